@@ -1,0 +1,48 @@
+"""Names of the robomimic HDF5 layout, as this package reads and writes it.
+
+One place for every group, dataset and attribute name, so reader, writer, labeler and validator
+cannot drift apart. See docs/architecture.md ("HDF5") for the full picture.
+"""
+
+from __future__ import annotations
+
+DATA_GROUP = "data"
+MASK_GROUP = "mask"
+DEMO_PREFIX = "demo_"
+
+ATTR_TOTAL = "total"
+ATTR_ENV_ARGS = "env_args"
+ATTR_TASK_DESCRIPTION = "task_description"
+ATTR_NUM_SAMPLES = "num_samples"
+ATTR_MODEL_FILE = "model_file"
+
+KEY_ACTIONS = "actions"
+KEY_STATES = "states"
+KEY_REWARDS = "rewards"
+KEY_DONES = "dones"
+KEY_OBS = "obs"
+KEY_NEXT_OBS = "next_obs"
+
+# Per-step instruction labels written by `guides-pl label`.
+INSTRUCTIONS_GROUP = "instructions"
+KEY_CONDITION = "condition"
+KEY_NEXT_ACTION = "next_action"
+KEY_PARSED = "parsed"
+ATTR_LABELER = "labeler"
+
+# Observation keys (robomimic's names for robosuite observations).
+EEF_POS = "robot0_eef_pos"
+EEF_QUAT = "robot0_eef_quat"  # (x, y, z, w), robosuite's convention
+GRIPPER_QPOS = "robot0_gripper_qpos"
+OBJECT = "object"
+IMAGE_SUFFIX = "_image"
+
+DEFAULT_LOW_DIM_KEYS = (EEF_POS, EEF_QUAT, GRIPPER_QPOS, OBJECT)
+
+
+def demo_name(i: int) -> str:
+    return f"{DEMO_PREFIX}{i}"
+
+
+def is_image_key(key: str) -> bool:
+    return key.endswith(IMAGE_SUFFIX)

@@ -1,0 +1,85 @@
+"""The one seam GUIDES needs: `decode(encode(obs) + g)`.
+
+Every base policy splits into an encoder φ (`phi`, observation → latent) and a decoder D (latent
+→ action distribution or denoiser output). Guidance g, when given, is added element-wise to φ's
+output; no tensor shape changes, so a policy trained without guidance is upgraded without any
+change to its architecture. Nothing in `guides_pl.policies` imports `guides_pl.guidance`: the
+guidance layer wraps a policy from outside.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Iterator
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+ObsDict = dict[str, Tensor]
+
+
+def add_guidance(latent: Tensor, guidance: Tensor | None) -> Tensor:
+    """Return `latent + guidance`, broadcasting a per-sample guidance over time.
+
+    Args:
+        latent: φ's output, (B, T, D).
+        guidance: None, (B, D) (same g for every frame) or (B, T, D).
+
+    Returns:
+        (B, T, D), the same shape as `latent`.
+    """
+    if guidance is None:
+        return latent
+    if guidance.dim() == 2:
+        guidance = guidance.unsqueeze(1)
+    if guidance.shape[0] != latent.shape[0] or guidance.shape[-1] != latent.shape[-1]:
+        raise ValueError(
+            f"guidance of shape {tuple(guidance.shape)} cannot be added to a latent of shape {tuple(latent.shape)}"
+        )
+    return latent + guidance.to(latent.dtype)
+
+
+class GuidablePolicy(nn.Module, ABC):
+    """A policy with an explicit encoder φ / decoder D split.
+
+    Attributes:
+        latent_dim: D, the width of φ's output and of any guidance added to it.
+        obs_horizon: T_o, the number of observation frames `act` needs (history + current).
+    """
+
+    latent_dim: int
+    obs_horizon: int
+
+    @abstractmethod
+    def encode(self, obs: ObsDict) -> Tensor:
+        """φ: observations {key: (B, T_o, *shape)} → latent (B, T_o, D)."""
+
+    @abstractmethod
+    def decode(self, latent: Tensor, **kwargs: Any) -> Any:
+        """D: latent (B, T_o, D) → action distribution (BC) or denoiser conditioning output (diffusion)."""
+
+    @abstractmethod
+    def compute_loss(self, batch: dict[str, Any], guidance: Tensor | None = None) -> dict[str, Tensor]:
+        """The policy's own training loss on a batch, with φ(x) + g when guidance is given.
+
+        Returns a dict with at least "loss" (a scalar)."""
+
+    @abstractmethod
+    @torch.no_grad()
+    def act(self, obs_history: ObsDict, guidance: Tensor | None = None) -> Tensor:
+        """Actions for rollouts: raw (unnormalized) obs {key: (B, T_o, *shape)} →
+        raw actions (B, n_action_steps, A) to execute in order (n_action_steps = 1 for BC)."""
+
+    @abstractmethod
+    def encoder_parameters(self) -> Iterator[nn.Parameter]:
+        """Parameters of φ (frozen during the guidance fine-tune)."""
+
+    def decoder_parameters(self) -> Iterator[nn.Parameter]:
+        """Parameters of D: everything that is not φ."""
+        phi = {id(p) for p in self.encoder_parameters()}
+        return (p for p in self.parameters() if id(p) not in phi)
+
+    def num_parameters(self) -> int:
+        """|θ|: all parameters of the base policy."""
+        return sum(p.numel() for p in self.parameters())
