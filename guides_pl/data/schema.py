@@ -39,6 +39,19 @@ IMAGE_SUFFIX = "_image"
 
 DEFAULT_LOW_DIM_KEYS = (EEF_POS, EEF_QUAT, GRIPPER_QPOS, OBJECT)
 
+# Filter keys under `mask/` (robomimic's `split_train_val.py` names).
+MASK_TRAIN = "train"
+MASK_VALID = "valid"
+
+# env_args JSON fields (robomimic's `EnvBase.serialize()`).
+ENV_NAME = "env_name"
+ENV_TYPE = "type"
+ENV_KWARGS = "env_kwargs"
+
+# Images: robomimic stores camera frames as (N, H, W, 3) uint8.
+IMAGE_DTYPE = "uint8"
+IMAGE_CHANNELS = 3
+
 
 def demo_name(i: int) -> str:
     return f"{DEMO_PREFIX}{i}"
@@ -46,3 +59,13 @@ def demo_name(i: int) -> str:
 
 def is_image_key(key: str) -> bool:
     return key.endswith(IMAGE_SUFFIX)
+
+
+def demo_sort_key(name: str) -> tuple[int, int | str]:
+    """robomimic's demo order (numeric: demo_2 < demo_10); names without a number sort last."""
+    suffix = name[len(DEMO_PREFIX) :] if name.startswith(DEMO_PREFIX) else name
+    return (0, int(suffix)) if suffix.isdigit() else (1, name)
+
+
+def obs_path(demo: str, key: str) -> str:
+    return f"{DATA_GROUP}/{demo}/{KEY_OBS}/{key}"

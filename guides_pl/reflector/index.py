@@ -1,0 +1,214 @@
+"""Top-k cosine search over the execution log's embeddings.
+
+Vectors are L2-normalised, so cosine = inner product. One :class:`VectorIndex` per task (the
+Reflector retrieves within the current task), grouped by :class:`GroupedIndex`, which merges
+per-task results for task-agnostic queries. Each index is exact numpy brute force while small
+and switches to a faiss IVF index with 8-bit scalar quantisation (`IVF{nlist},SQ8`, ~D bytes a
+vector) once it holds `ann_threshold` vectors; later vectors are added to it incrementally.
+The whole grouped index can be saved next to the store and loaded back, so a large log is not
+re-indexed at every start (see `ExecutionLog`).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["GroupedIndex", "VectorIndex", "normalize"]
+
+
+def normalize(x: np.ndarray) -> np.ndarray:
+    """Row-wise L2 normalisation of `(N, D)` (or `(D,)`) float32; zero rows stay zero."""
+    x = np.asarray(x, dtype=np.float32)
+    n = np.linalg.norm(x, axis=-1, keepdims=True)
+    return x / np.maximum(n, 1e-12)
+
+
+def _faiss() -> Any:
+    try:
+        import faiss
+    except ImportError as err:  # pragma: no cover - faiss-cpu is a dependency
+        raise ImportError("the execution log's ANN index needs faiss-cpu (`pip install faiss-cpu`)") from err
+    return faiss
+
+
+class VectorIndex:
+    """Inner-product top-k over `(N, D)` normalised vectors with int64 ids.
+
+    Args:
+        dim: D.
+        ann_threshold: size at which the exact index is replaced by faiss IVF-SQ8.
+        nprobe: IVF lists scanned per query (recall/speed trade-off).
+    """
+
+    def __init__(self, dim: int, ann_threshold: int = 50_000, nprobe: int = 16) -> None:
+        self.dim = int(dim)
+        self.ann_threshold = int(ann_threshold)
+        self.nprobe = int(nprobe)
+        self._ids = np.zeros(0, np.int64)
+        self._vecs = np.zeros((0, self.dim), np.float32)
+        self._pending: list[tuple[np.ndarray, np.ndarray]] = []
+        self._ann: Any = None
+        self._n_ann = 0
+
+    def __len__(self) -> int:
+        return self._n_ann if self._ann is not None else len(self._ids) + sum(len(i) for i, _ in self._pending)
+
+    @property
+    def is_ann(self) -> bool:
+        return self._ann is not None
+
+    def add(self, ids: np.ndarray, vecs: np.ndarray) -> None:
+        """Add `(N,)` int64 ids with `(N, D)` normalised float32 vectors."""
+        ids = np.asarray(ids, np.int64).reshape(-1)
+        vecs = np.ascontiguousarray(vecs, np.float32).reshape(-1, self.dim)
+        if len(ids) != len(vecs):
+            raise ValueError(f"{len(ids)} ids for {len(vecs)} vectors")
+        if not len(ids):
+            return
+        if self._ann is not None:
+            self._ann.add_with_ids(vecs, ids)
+            self._n_ann += len(ids)
+            return
+        self._pending.append((ids, vecs))  # concatenated lazily: adds are often one row at a time
+        if len(self) >= self.ann_threshold:
+            self._build_ann()
+
+    def _consolidate(self) -> None:
+        if self._pending:
+            self._ids = np.concatenate([self._ids] + [i for i, _ in self._pending])
+            self._vecs = np.concatenate([self._vecs] + [v for _, v in self._pending])
+            self._pending = []
+
+    def _build_ann(self) -> None:
+        faiss = _faiss()
+        self._consolidate()
+        n = len(self._ids)
+        nlist = int(np.clip(np.sqrt(n), 64, 8192))  # ~sqrt(N) lists: sqrt(N) vectors scanned per list
+        index = faiss.index_factory(self.dim, f"IVF{nlist},SQ8", faiss.METRIC_INNER_PRODUCT)
+        rng = np.random.default_rng(0)
+        sample = self._vecs[rng.choice(n, size=min(n, 40 * nlist), replace=False)]
+        index.train(sample)
+        index.nprobe = self.nprobe
+        index.add_with_ids(self._vecs, self._ids)
+        self._ann, self._n_ann = index, n
+        self._ids = np.zeros(0, np.int64)
+        self._vecs = np.zeros((0, self.dim), np.float32)
+
+    def search(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Top-k by inner product.
+
+        Args:
+            queries: `(Q, D)` normalised float32.
+        Returns:
+            `(scores (Q, k) float32, ids (Q, k) int64)`, best first; missing slots are
+            `(-inf, -1)` when the index holds fewer than k vectors.
+        """
+        q = np.ascontiguousarray(queries, np.float32).reshape(-1, self.dim)
+        scores = np.full((len(q), k), -np.inf, np.float32)
+        ids = np.full((len(q), k), -1, np.int64)
+        if k <= 0 or len(self) == 0:
+            return scores, ids
+        if self._ann is not None:
+            s, i = self._ann.search(q, k)
+            valid = i >= 0
+            scores[valid], ids[valid] = s[valid], i[valid]
+            return scores, ids
+        self._consolidate()
+        sims = q @ self._vecs.T  # (Q, N)
+        kk = min(k, sims.shape[1])
+        top = np.argpartition(-sims, kk - 1, axis=1)[:, :kk]
+        top_s = np.take_along_axis(sims, top, axis=1)
+        order = np.argsort(-top_s, axis=1)
+        scores[:, :kk] = np.take_along_axis(top_s, order, axis=1)
+        ids[:, :kk] = self._ids[np.take_along_axis(top, order, axis=1)]
+        return scores, ids
+
+    def state(self) -> dict[str, np.ndarray]:
+        """Arrays that :meth:`from_state` restores (faiss index serialised to uint8)."""
+        if self._ann is not None:
+            return {"ann": _faiss().serialize_index(self._ann), "n_ann": np.array(self._n_ann)}
+        self._consolidate()
+        return {"ids": self._ids, "vecs": self._vecs}
+
+    @classmethod
+    def from_state(cls, state: dict[str, np.ndarray], dim: int, ann_threshold: int, nprobe: int) -> VectorIndex:
+        index = cls(dim, ann_threshold, nprobe)
+        if "ann" in state:
+            index._ann = _faiss().deserialize_index(state["ann"])
+            index._ann.nprobe = nprobe
+            index._n_ann = int(state["n_ann"])
+        else:
+            index._ids, index._vecs = state["ids"].astype(np.int64), state["vecs"].astype(np.float32)
+        return index
+
+
+class GroupedIndex:
+    """One :class:`VectorIndex` per group (task id); search within a group or across all."""
+
+    def __init__(self, dim: int, ann_threshold: int = 50_000, nprobe: int = 16) -> None:
+        self.dim, self.ann_threshold, self.nprobe = int(dim), int(ann_threshold), int(nprobe)
+        self.groups: dict[int, VectorIndex] = {}
+
+    def __len__(self) -> int:
+        return sum(len(g) for g in self.groups.values())
+
+    def add(self, ids: np.ndarray, vecs: np.ndarray, groups: np.ndarray) -> None:
+        """`(N,)` ids, `(N, D)` normalised vectors, `(N,)` int group ids."""
+        ids, groups = np.asarray(ids, np.int64), np.asarray(groups, np.int64)
+        vecs = np.asarray(vecs, np.float32).reshape(-1, self.dim)
+        for g in np.unique(groups):
+            sel = groups == g
+            if int(g) not in self.groups:
+                self.groups[int(g)] = VectorIndex(self.dim, self.ann_threshold, self.nprobe)
+            self.groups[int(g)].add(ids[sel], vecs[sel])
+
+    def search(self, query: np.ndarray, k: int, group: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Top-k for one `(D,)` query: `(scores (<=k,), ids (<=k,))`, best first, no padding."""
+        if group is not None:
+            parts = [self.groups[group].search(query, k)] if group in self.groups else []
+        else:
+            parts = [g.search(query, k) for g in self.groups.values()]
+        if not parts:
+            return np.zeros(0, np.float32), np.zeros(0, np.int64)
+        scores = np.concatenate([s[0] for s, _ in parts])
+        ids = np.concatenate([i[0] for _, i in parts])
+        keep = ids >= 0
+        scores, ids = scores[keep], ids[keep]
+        order = np.argsort(-scores, kind="stable")[:k]
+        return scores[order], ids[order]
+
+    def save(self, path: str | os.PathLike[str], meta: dict[str, Any]) -> None:
+        """Write to `path` atomically (temp file + rename); `meta` is stored as JSON."""
+        arrays: dict[str, np.ndarray] = {"meta": np.frombuffer(json.dumps(meta).encode(), np.uint8)}
+        for g, index in self.groups.items():
+            for key, value in index.state().items():
+                arrays[f"{g}/{key}"] = np.asarray(value)
+        path = Path(path)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str], ann_threshold: int, nprobe: int) -> tuple[GroupedIndex, dict[str, Any]]:
+        """Inverse of :meth:`save`: `(index, meta)`."""
+        with open(path, "rb") as f:
+            data = np.load(io.BytesIO(f.read()), allow_pickle=False)
+            meta = json.loads(bytes(data["meta"]).decode())
+            out = cls(int(meta["dim"]), ann_threshold, nprobe)
+            states: dict[int, dict[str, np.ndarray]] = {}
+            for key in data.files:
+                if "/" in key:
+                    g, name = key.split("/", 1)
+                    states.setdefault(int(g), {})[name] = data[key]
+        for g, state in states.items():
+            out.groups[g] = VectorIndex.from_state(state, out.dim, ann_threshold, nprobe)
+        return out, meta

@@ -1,0 +1,168 @@
+"""Checksummed, resumable downloads of zoo files into the cache.
+
+Finished files live at `<cache>/<entry>/<file>` and are only ever put there by an atomic rename
+after their sha256 matched. Interrupted downloads wait in `<cache>/.incomplete/<sha256>.part`
+and resume with an HTTP range request; a file whose checksum does not match is deleted and
+refused.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+from urllib.parse import unquote, urlparse
+
+from guides_pl.zoo.manifest import ZooEntry, ZooFile, load_zoo
+
+CACHE_ENV = "GUIDES_PL_CACHE"
+_CHUNK = 1 << 20
+
+
+class ZooError(RuntimeError):
+    """A download or verification that failed; the message names the entry, file and cause."""
+
+
+def cache_dir() -> Path:
+    """`$GUIDES_PL_CACHE`, else the platform's user cache folder (e.g. ~/.cache/guides-pl)."""
+    env = os.environ.get(CACHE_ENV)
+    if env:
+        return Path(env).expanduser()
+    from platformdirs import user_cache_dir
+
+    return Path(user_cache_dir("guides-pl"))
+
+
+def sha256_of(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(_CHUNK), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def cached_path(entry: ZooEntry, zfile: ZooFile, root: Path | None = None) -> Path:
+    """Where a verified file lives; refuses anything that would land outside the cache."""
+    root = (root or cache_dir()).resolve()
+    path = (root / entry.name / zfile.name).resolve()
+    if root not in path.parents:
+        raise ZooError(f"zoo entry {entry.name!r}: file {zfile.name!r} would be written outside the cache {root}")
+    return path
+
+
+def _progress(total: int, initial: int, desc: str, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, unit="B", unit_scale=True, desc=desc, disable=not enabled, leave=False)
+
+
+def _http_download(url: str, part: Path, zfile: ZooFile, timeout: float, progress: bool) -> None:
+    import requests
+
+    have = part.stat().st_size if part.exists() else 0
+    if have > zfile.size:  # longer than the real file: cannot be a prefix of it
+        part.unlink()
+        have = 0
+    if have == zfile.size:
+        return
+    headers = {"Range": f"bytes={have}-"} if have else {}
+    try:
+        with requests.get(url, headers=headers, stream=True, timeout=timeout) as resp:
+            if resp.status_code == 404:
+                raise ZooError(f"{url}: not found (HTTP 404)")
+            if resp.status_code not in (200, 206):
+                raise ZooError(f"{url}: HTTP {resp.status_code}")
+            if have and resp.status_code == 200:  # server ignored the range: start over
+                have = 0
+            mode = "ab" if have else "wb"
+            with open(part, mode) as f, _progress(zfile.size, have, zfile.name, progress) as bar:
+                for chunk in resp.iter_content(_CHUNK):
+                    f.write(chunk)
+                    bar.update(len(chunk))
+    except requests.Timeout as err:
+        raise ZooError(f"{url}: timed out after {timeout:g} s (partial download kept for resume)") from err
+    except (requests.ConnectionError, requests.exceptions.ChunkedEncodingError) as err:
+        raise ZooError(f"{url}: connection failed or was cut ({err.__class__.__name__}); partial download kept") from err
+    got = part.stat().st_size
+    if got != zfile.size:
+        raise ZooError(f"{url}: got {got} of {zfile.size} bytes (truncated; rerun to resume)")
+
+
+def _local_source(url: str, entry: ZooEntry) -> Path:
+    if url.startswith("file://"):
+        return Path(unquote(urlparse(url).path))
+    return (entry.base_dir / url).resolve()
+
+
+def _hf_download(url: str, part: Path) -> None:
+    from huggingface_hub import hf_hub_download
+
+    rest = url[len("hf://"):]
+    bits = rest.split("/")
+    if len(bits) < 3:
+        raise ZooError(f"{url}: hf:// URLs are hf://<owner>/<repo>/<path in repo>")
+    repo_id, filename = "/".join(bits[:2]), "/".join(bits[2:])
+    local = hf_hub_download(repo_id=repo_id, filename=filename)
+    shutil.copyfile(local, part)
+
+
+def download_file(entry: ZooEntry, zfile: ZooFile, root: Path | None = None, timeout: float = 30.0,
+                  progress: bool = True) -> Path:
+    """Fetch one file into the cache (or find it there), verify its sha256, return its path."""
+    dest = cached_path(entry, zfile, root)
+    if dest.is_file() and dest.stat().st_size == zfile.size and sha256_of(dest) == zfile.sha256:
+        return dest
+    incomplete = dest.parents[1] / ".incomplete"
+    incomplete.mkdir(parents=True, exist_ok=True)
+    part = incomplete / f"{zfile.sha256}.part"
+    url = zfile.url
+    scheme = urlparse(url).scheme
+    if scheme in ("http", "https"):
+        _http_download(url, part, zfile, timeout, progress)
+    elif scheme == "hf":
+        _hf_download(url, part)
+    else:
+        src = _local_source(url, entry)
+        if not src.is_file():
+            raise ZooError(f"zoo entry {entry.name!r}: file {zfile.name!r}: {src} does not exist")
+        shutil.copyfile(src, part)
+    digest = sha256_of(part)
+    if digest != zfile.sha256:
+        part.unlink()
+        raise ZooError(
+            f"zoo entry {entry.name!r}: file {zfile.name!r} from {url}: sha256 {digest} does not match "
+            f"the manifest's {zfile.sha256}; refused and deleted"
+        )
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(part, dest)
+    return dest
+
+
+def get_entry(name: str, manifests: list[str | Path] | None = None) -> ZooEntry:
+    entries = load_zoo(manifests)
+    if name not in entries:
+        known = ", ".join(sorted(entries)) or "(none)"
+        raise ZooError(f"no zoo entry named {name!r}; known: {known}")
+    return entries[name]
+
+
+def fetch(name: str, manifests: list[str | Path] | None = None, root: Path | None = None,
+          progress: bool = True) -> Path:
+    """Download (or find) every file of entry `name`; returns the path of its first file."""
+    entry = get_entry(name, manifests)
+    paths = [download_file(entry, f, root, progress=progress) for f in entry.files]
+    return paths[0]
+
+
+def verify(entry: ZooEntry, root: Path | None = None) -> Iterator[tuple[ZooFile, str]]:
+    """Check cached files of an entry; yields (file, status) with status ok | missing | corrupt."""
+    for zfile in entry.files:
+        path = cached_path(entry, zfile, root)
+        if not path.is_file():
+            yield zfile, "missing"
+        elif path.stat().st_size != zfile.size or sha256_of(path) != zfile.sha256:
+            yield zfile, "corrupt"
+        else:
+            yield zfile, "ok"
