@@ -74,12 +74,85 @@ def _swap_wandb_for_csv(trainer_cfg: Any) -> None:
     trainer_cfg["logger"] = out if isinstance(loggers, list) else out[0]
 
 
+class ConfigError(ValueError):
+    """A --config file that is missing, malformed or has a wrong key; names the file and key."""
+
+
+def config_files(argv: list[str]) -> list[str]:
+    """The values of every `--config` / `-c` option, in order."""
+    out = []
+    for i, arg in enumerate(argv):
+        if arg in ("--config", "-c") and i + 1 < len(argv):
+            out.append(argv[i + 1])
+        elif arg.startswith("--config="):
+            out.append(arg.split("=", 1)[1])
+    return out
+
+
+def check_config_files(paths: list[str]) -> dict[str, Any]:
+    """Fail early, naming the file, for a missing or malformed YAML; returns the parsed files."""
+    import yaml
+
+    parsed: dict[str, Any] = {}
+    for path in paths:
+        if not os.path.isfile(path):
+            raise ConfigError(f"{path}: config file not found")
+        try:
+            with open(path) as f:
+                doc = yaml.safe_load(f)
+        except yaml.YAMLError as err:
+            mark = getattr(err, "problem_mark", None)
+            where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
+            raise ConfigError(f"{path}: malformed YAML{where}: {getattr(err, 'problem', err)}") from err
+        if doc is not None and not isinstance(doc, dict):
+            raise ConfigError(f"{path}: top level must be a mapping of config keys, got {type(doc).__name__}")
+        parsed[path] = doc or {}
+    return parsed
+
+
+def _has_key(doc: Any, dotted: str) -> bool:
+    node = doc
+    for part in dotted.split("."):
+        if isinstance(node, dict) and part in node:
+            node = node[part]
+        elif isinstance(node, dict) and "init_args" in node and part in (node["init_args"] or {}):
+            node = node["init_args"][part]
+        else:
+            return False
+    return True
+
+
+def _explain(err: Exception, parsed: dict[str, Any]) -> str:
+    """Add the offending file to jsonargparse's message when a config file holds the key."""
+    import re
+
+    lines = [ln.strip() for ln in str(err).strip().splitlines() if ln.strip()]
+    msg = " ".join(lines[:3]) if lines else repr(err)
+    keys = re.findall(r"['\"]([A-Za-z_][\w.]*)['\"]", str(err))
+    files = [p for p, doc in parsed.items() for k in keys if "." in k and _has_key(doc, k)]
+    if not files:  # e.g. "model.init_args.lr" in the message vs "model: init_args: lr" in files
+        files = [p for p, doc in parsed.items() for k in keys if _has_key(doc, k.replace(".init_args", ""))]
+    return f"{files[-1]}: {msg}" if files else msg
+
+
 def run_lightning_cli(argv: list[str]) -> int:
-    """Run `fit|validate|test|predict`; returns the exit code (argument errors exit with 2)."""
+    """Run `fit|validate|test|predict`; returns the exit code (config errors exit with 2 before
+    anything is written)."""
+    import argparse
+
+    try:
+        parsed = check_config_files(config_files(argv))
+    except ConfigError as err:
+        print(f"guides-pl: error: {err}", file=sys.stderr)
+        return 2
     import lightning.pytorch as pl
+
+    import warnings
 
     argv = resolve_checkpoint_arg(argv)
     cli_cls = _build_cli_class()
+    # We pass args explicitly (after resolving zoo: names); Lightning warns when sys.argv differs.
+    warnings.filterwarnings("ignore", message=".*args parameter is intended to run from within Python.*")
     try:
         cli_cls(
             model_class=pl.LightningModule,
@@ -89,7 +162,11 @@ def run_lightning_cli(argv: list[str]) -> int:
             args=argv,
             save_config_kwargs={"overwrite": True},
             auto_configure_optimizers=False,
+            parser_kwargs={"exit_on_error": False},
         )
+    except argparse.ArgumentError as err:
+        print(f"guides-pl: error: {_explain(err, parsed)}", file=sys.stderr)
+        return 2
     except SystemExit as exc:
         return int(exc.code or 0)
     return 0

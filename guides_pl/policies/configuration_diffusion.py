@@ -26,8 +26,8 @@ class DiffusionConfig:
 
     Observation encoder φ (per frame; output (B, T_o, D)):
         obs_keys: keys to use (None: every key of the data's shape_meta).
-        obs_norm / action_norm: normalizer modes; actions go to [-1, 1] ("minmax") so the
-            sampler can clip to that range.
+        obs_normalization / action_normalization: `Normalizer` modes; actions go to [-1, 1]
+            ("minmax") so the sampler can clip x₀ to that range.
         image_backbone: robomimic backbone class (`ResNet18Conv`, `ShallowConv`, ...).
         image_feature_dim: per-camera feature width after the spatial softmax and linear layer.
         spatial_softmax_num_kp: keypoints of the spatial softmax.
@@ -52,8 +52,8 @@ class DiffusionConfig:
     n_action_steps: int = 8
 
     obs_keys: list[str] | None = None
-    obs_norm: Literal["minmax", "gaussian", "identity"] = "minmax"
-    action_norm: Literal["minmax", "gaussian", "identity"] = "minmax"
+    obs_normalization: Literal["minmax", "gaussian", "identity"] = "minmax"
+    action_normalization: Literal["minmax", "gaussian", "identity"] = "minmax"
     image_backbone: str = "ResNet18Conv"
     image_feature_dim: int = 64
     spatial_softmax_num_kp: int = 32

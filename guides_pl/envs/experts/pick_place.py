@@ -1,0 +1,149 @@
+"""Pick-and-place family: Lift, Stack, PickPlaceCan.
+
+All three share one routine: approach above the object, descend, grasp, lift (re-trying the
+grasp when the object did not come up), then - for Stack and PickPlaceCan - carry above the goal,
+place, release and retreat. The goal point is closed-loop: the eef target is corrected every step
+by where the held object sits in the hand, so a grasp that slipped still lands on the goal.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+
+from guides_pl.envs.experts.base import GRIPPER_CLOSED, GRIPPER_OPEN, ScriptedExpert
+
+_UP = np.array([0.0, 0.0, 1.0])
+
+
+class PickExpert(ScriptedExpert):
+    """Grasps one object (picked by `obj()`) from above and lifts it."""
+
+    grasp_attempts = 3
+    #: object symmetry about z for choosing the grasp yaw (pi/2: box; 0: round, keep yaw)
+    symmetry = np.pi / 2
+
+    def obj(self):  # the MujocoObject to pick
+        raise NotImplementedError
+
+    def obj_pos(self) -> np.ndarray:
+        return self.body_pos(self.obj().root_body)
+
+    def half_height(self) -> float:
+        return float(-self.obj().bottom_offset[2])
+
+    def pick(self, lift_height: float) -> Iterator[np.ndarray]:
+        """approach -> descend -> grasp -> lift; sets `self.grasped` and `self.yaw`."""
+        self.grasped = False
+        for _ in range(self.grasp_attempts):
+            if self.symmetry:
+                self.yaw = self.grasp_yaw(self.body_yaw(self.obj().root_body), self.symmetry)
+            else:
+                self.yaw = self.grasp_yaw(0.0, 2 * np.pi) + float(self.rng.uniform(-0.3, 0.3)) * self.variety
+            off = self.jitter(0.004)
+            # grasp a little below the top face so the finger pads cover the upper half
+            depth = min(self.half_height(), 0.03) * float(self.rng.uniform(0.0, 0.3) * self.variety)
+            hover = self.style.hover
+
+            def above() -> np.ndarray:
+                return self.obj_pos() + off + _UP * (hover + self.half_height())
+
+            def grasp_point() -> np.ndarray:
+                return self.obj_pos() + off - _UP * depth
+
+            yield from self.move("approach", above, self.yaw, GRIPPER_OPEN, tol=0.015, max_steps=120)
+            yield from self.move("descend", grasp_point, self.yaw, tol=0.006, precise=True, max_steps=80,
+                                 settle=0.15)
+            yield from self.dwell("grasp", GRIPPER_CLOSED, self.yaw)
+            start = self.eef_pos()
+            yield from self.move("lift", start + _UP * 0.04, self.yaw, tol=0.01, max_steps=40)
+            if self.grasping(self.obj()):
+                self.grasped = True
+                yield from self.move("lift", start + _UP * lift_height, self.yaw, tol=0.015, max_steps=80)
+                return
+            yield from self.dwell("release", GRIPPER_OPEN, self.yaw, steps=6)  # missed: open and retry
+
+    def place(self, goal: np.ndarray, carry_z: float, drop: float) -> Iterator[np.ndarray]:
+        """carry -> place -> release -> retreat: put the held object's bottom `drop` m above
+        `goal` (x, y, surface z)."""
+        in_hand = self.eef_pos() - self.obj_pos()  # object's offset in the hand, re-read below
+
+        def over_goal(z: float):
+            def f() -> np.ndarray:
+                nonlocal in_hand
+                if self.grasping(self.obj()):
+                    in_hand = self.eef_pos() - self.obj_pos()
+                return np.array([goal[0] + in_hand[0], goal[1] + in_hand[1], z])
+
+            return f
+
+        place_z = goal[2] + self.half_height() + drop + in_hand[2]
+        yield from self.move("carry", over_goal(carry_z), self.yaw, tol=0.02, max_steps=200)
+        yield from self.move("carry", over_goal(carry_z), self.yaw, tol=0.006, max_steps=40, precise=True)
+        yield from self.move("place", over_goal(place_z), self.yaw, tol=0.008, max_steps=100, precise=True,
+                             settle=0.15)
+        yield from self.dwell("release", GRIPPER_OPEN, self.yaw)
+        top = self.eef_pos()
+        top[2] = carry_z
+        yield from self.move("retreat", top, self.yaw, tol=0.02, max_steps=60)
+
+
+class LiftExpert(PickExpert):
+    env_names = ("Lift",)
+    horizon = 250
+
+    def obj(self):
+        return self.env.env.cube
+
+    def script(self) -> Iterator[np.ndarray]:
+        yield from self.pick(lift_height=float(self.rng.uniform(0.12, 0.2)))
+
+
+class StackExpert(PickExpert):
+    """Put cubeA (red, small) on cubeB (green)."""
+
+    env_names = ("Stack",)
+    horizon = 400
+
+    def obj(self):
+        return self.env.env.cubeA
+
+    def script(self) -> Iterator[np.ndarray]:
+        cube_b = self.env.env.cubeB
+        for _ in range(2):
+            yield from self.pick(lift_height=self.style.hover + 0.06)
+            if not self.grasped:
+                return
+            b = self.body_pos(cube_b.root_body)
+            b_top = b[2] - cube_b.bottom_offset[2]
+            goal = np.array([b[0], b[1], b_top]) + self.jitter(0.003)
+            carry_z = self.eef_pos()[2] if self.eef_pos()[2] > b_top + 0.1 else b_top + 0.12
+            yield from self.place(goal, carry_z=carry_z, drop=0.004)
+            if self.env.is_success():
+                return
+
+
+class PickPlaceCanExpert(PickExpert):
+    """Move the can from the left bin into its quadrant of the right bin."""
+
+    env_names = ("PickPlaceCan",)
+    horizon = 400
+    symmetry = 0.0  # a can is round: any yaw grasps it
+
+    def obj(self):
+        env = self.env.env
+        return env.objects[env.object_id]
+
+    def script(self) -> Iterator[np.ndarray]:
+        env = self.env.env
+        bin_z = float(env.bin2_pos[2])
+        carry_z = bin_z + float(self.rng.uniform(0.2, 0.26))
+        for _ in range(2):
+            yield from self.pick(lift_height=max(0.0, carry_z - self.eef_pos()[2]))
+            if not self.grasped:
+                return
+            goal = np.array(env.target_bin_placements[env.object_id]) + self.jitter(0.02)
+            yield from self.place(goal, carry_z=carry_z, drop=float(self.rng.uniform(0.02, 0.05)))
+            if self.env.is_success():
+                return

@@ -1,0 +1,261 @@
+"""The rollout runner: N seeded episodes of one policy, spread over worker subprocesses.
+
+Episode i always uses seed `seed + i` and is reseeded from it alone (see `worker.py`), so a run's
+per-episode results do not depend on the number of workers or on which worker ran what.
+
+Workers are `spawn`ed processes (fresh interpreter: no forked MuJoCo/EGL or torch state), each
+with its own env and renderer. The parent schedules: it sends each idle worker the next episode
+index over the worker's own pipe and waits on all pipes and process sentinels at once. A worker
+that dies (segfault, OOM kill, SIGKILL) or runs past the episode timeout is killed, replaced by a
+fresh process, and its episode is rerun; the replacement is recorded in
+`RolloutResult.worker_events`. An episode whose worker dies `max_attempts` times is recorded as a
+failure and the run goes on. Per-worker pipes rather than one shared queue: a process killed
+while holding a shared queue's lock would deadlock every other worker.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import sys
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, fields
+from multiprocessing.connection import wait
+from typing import Any
+
+from guides_pl.evaluation import results as R
+from guides_pl.evaluation.results import EpisodeResult, RolloutResult, WorkerEvent
+from guides_pl.evaluation.specs import PolicySpec
+from guides_pl.evaluation.worker import EpisodeOptions, EpisodeRunner, configure_process, worker_main
+
+EpisodeStartHook = Callable[[int, int, int], None]  # (worker id, worker pid, episode index)
+
+
+@dataclass
+class RolloutConfig:
+    """Settings of a rollout run.
+
+    Attributes:
+        n_episodes: N; episode i uses seed `seed + i`.
+        horizon: H, the step limit of an episode.
+        n_workers: worker subprocesses; 0 runs episodes in this process (no restarts).
+        video_episodes: record the first this many episodes (by index) as mp4 into `video_dir`.
+        episode_timeout_s: a worker busy longer than this on one episode is killed and replaced
+            (None: 120 s + 1 s per step of horizon).
+        startup_timeout_s: limit for a worker to import, build its policy and env.
+        max_attempts: runs of one episode before it is recorded as failed by its worker dying.
+        mujoco_gl: headless GL backend of the workers ("egl" or "osmesa"; None: $MUJOCO_GL or egl).
+        episode_indices: run only these episode indices (seeds still `seed + i`); None: all N.
+    """
+
+    n_episodes: int = 50
+    horizon: int = 400
+    seed: int = 0
+    n_workers: int = 1
+    terminate_on_success: bool = True
+    video_episodes: int = 0
+    video_dir: str | None = None
+    video_camera: str = "agentview"
+    video_size: int = 128
+    video_fps: int = 20
+    episode_timeout_s: float | None = None
+    startup_timeout_s: float = 300.0
+    max_attempts: int = 3
+    mujoco_gl: str | None = None
+    episode_indices: Sequence[int] | None = field(default=None)
+
+    def episode_options(self) -> EpisodeOptions:
+        names = {f.name for f in fields(EpisodeOptions)}
+        return EpisodeOptions(**{k: getattr(self, k) for k in names})
+
+    @property
+    def timeout_s(self) -> float:
+        return self.episode_timeout_s if self.episode_timeout_s is not None else 120.0 + 1.0 * self.horizon
+
+    @property
+    def gl_backend(self) -> str:
+        return self.mujoco_gl or os.environ.get("MUJOCO_GL") or "egl"
+
+
+class _Worker:
+    """Parent-side handle of one worker process."""
+
+    def __init__(self, wid: int, ctx: Any, args: tuple, startup_timeout_s: float) -> None:
+        self.wid = wid
+        self.conn, child = ctx.Pipe(duplex=True)
+        self.process = ctx.Process(target=worker_main, args=(wid, child, *args), daemon=True,
+                                   name=f"guides-pl-rollout-{wid}")
+        self.process.start()
+        child.close()  # the child's end lives in the child only: EOF here when it dies
+        self.pid: int = self.process.pid or -1
+        self.ready = False
+        self.episode: int | None = None
+        self.deadline = time.monotonic() + startup_timeout_s
+
+    def kill(self) -> None:
+        if self.process.is_alive():
+            self.process.kill()
+        self.process.join(timeout=10)
+        self.conn.close()
+
+    def stop(self) -> None:
+        try:
+            self.conn.send(None)
+        except (BrokenPipeError, OSError):
+            pass
+        self.process.join(timeout=10)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join(timeout=5)
+        self.conn.close()
+
+
+def _failed_run(indices: list[int], seed: int, reason: str) -> list[EpisodeResult]:
+    return [EpisodeResult(index=i, seed=seed + i, reason=reason) for i in indices]
+
+
+def run_rollouts(
+    spec: PolicySpec,
+    env_args: dict[str, Any] | None,
+    config: RolloutConfig,
+    task: str | None = None,
+    on_episode_start: EpisodeStartHook | None = None,
+    on_result: Callable[[EpisodeResult], None] | None = None,
+) -> RolloutResult:
+    """Run the episodes of `config` for the policy `spec` in the env `env_args`.
+
+    Args:
+        spec: how each worker rebuilds the rollout policy.
+        env_args: robomimic env_args; None (no env metadata) fails every episode with reason
+            "no_env_metadata" without starting workers.
+        config: episodes, horizon, seeds, workers, videos, timeouts.
+        task: row name in reports (default: the env name).
+        on_episode_start: called in this process when an episode is handed to a worker, with
+            (worker id, worker pid, episode index); tests use it to kill workers.
+        on_result: called with each finished episode (progress reporting).
+
+    Returns:
+        RolloutResult with episodes sorted by index.
+    """
+    indices = list(config.episode_indices) if config.episode_indices is not None else list(range(config.n_episodes))
+    env_name = str((env_args or {}).get("env_name", "unknown"))
+    start = time.perf_counter()
+    events: list[WorkerEvent] = []
+    if env_args is None:
+        episodes = _failed_run(indices, config.seed, R.REASON_NO_ENV_METADATA)
+    elif not indices:
+        episodes = []
+    elif config.n_workers <= 0:
+        episodes = _run_in_process(spec, env_args, config, indices, on_result)
+    else:
+        episodes = _run_in_workers(spec, env_args, config, indices, events, on_episode_start, on_result)
+    return RolloutResult(
+        task=task or env_name, env_name=env_name, episodes=sorted(episodes, key=lambda e: e.index),
+        horizon=config.horizon, seed=config.seed, n_workers=config.n_workers,
+        wall_time_s=time.perf_counter() - start, worker_events=events, policy=spec.to_dict(),
+    )
+
+
+def _run_in_process(spec: PolicySpec, env_args: dict[str, Any], config: RolloutConfig, indices: list[int],
+                    on_result: Callable[[EpisodeResult], None] | None) -> list[EpisodeResult]:
+    os.environ.setdefault("MUJOCO_GL", config.gl_backend)
+    configure_process(os.environ["MUJOCO_GL"])
+    runner = EpisodeRunner(spec, env_args, config.episode_options(), worker=0)
+    out = []
+    try:
+        for i in indices:
+            res = runner.run(i, config.seed + i, i < config.video_episodes)
+            out.append(res)
+            if on_result is not None:
+                on_result(res)
+    finally:
+        runner.close()
+    return out
+
+
+def _run_in_workers(
+    spec: PolicySpec, env_args: dict[str, Any], config: RolloutConfig, indices: list[int],
+    events: list[WorkerEvent], on_episode_start: EpisodeStartHook | None,
+    on_result: Callable[[EpisodeResult], None] | None,
+) -> list[EpisodeResult]:
+    ctx = mp.get_context("spawn")
+    args = (spec, env_args, config.episode_options(), config.gl_backend)
+    n_workers = min(config.n_workers, len(indices))
+    pending: deque[int] = deque(indices)
+    attempts: dict[int, int] = dict.fromkeys(indices, 0)
+    done: dict[int, EpisodeResult] = {}
+    startup_failures = 0
+    workers = [_Worker(w, ctx, args, config.startup_timeout_s) for w in range(n_workers)]
+
+    def replace(w: _Worker, kind: str, detail: str) -> None:
+        nonlocal startup_failures
+        w.kill()
+        exitcode = w.process.exitcode
+        i = w.episode
+        events.append(WorkerEvent(worker=w.wid, pid=w.pid, episode=-1 if i is None else i, kind=kind,
+                                  exitcode=exitcode, detail=detail))
+        print(f"[rollout] worker {w.wid} (pid {w.pid}) {kind} (exit code {exitcode})"
+              + ("" if i is None else f" during episode {i}; rerunning it"), file=sys.stderr, flush=True)
+        if i is not None:
+            if attempts[i] >= config.max_attempts:
+                reason = R.REASON_TIMEOUT if kind == "timeout" else R.REASON_WORKER_CRASHED
+                done[i] = EpisodeResult(index=i, seed=config.seed + i, worker=w.wid, attempts=attempts[i],
+                                        reason=f"{reason}: worker {kind} {attempts[i]} times ({detail})")
+                if on_result is not None:
+                    on_result(done[i])
+            else:
+                pending.appendleft(i)
+        else:
+            startup_failures += 1
+        workers[w.wid] = _Worker(w.wid, ctx, args, config.startup_timeout_s)
+
+    try:
+        while len(done) < len(indices):
+            if startup_failures >= config.max_attempts * n_workers:  # workers cannot even start
+                for i in list(pending):
+                    done[i] = EpisodeResult(index=i, seed=config.seed + i,
+                                            reason=f"{R.REASON_WORKER_CRASHED}: workers failed to start {startup_failures} times")
+                pending.clear()
+                if len(done) >= len(indices):
+                    break
+            for w in workers:
+                if w.ready and w.episode is None and pending:
+                    i = pending.popleft()
+                    attempts[i] += 1
+                    w.episode = i
+                    w.deadline = time.monotonic() + config.timeout_s
+                    w.conn.send((i, config.seed + i, i < config.video_episodes))
+                    if on_episode_start is not None:
+                        on_episode_start(w.wid, w.pid, i)
+            busy = [w for w in workers if not w.ready or w.episode is not None]
+            if not busy:
+                continue
+            timeout = max(0.0, min(w.deadline for w in busy) - time.monotonic())
+            ready = set(wait([w.conn for w in busy] + [w.process.sentinel for w in busy], timeout=timeout))
+            for w in busy:
+                if w.conn in ready:
+                    try:
+                        kind, payload = w.conn.recv()
+                    except (EOFError, OSError):
+                        replace(w, "crashed", "pipe closed")
+                        continue
+                    if kind == "ready":
+                        w.ready = True
+                        startup_failures = 0
+                    elif kind == "result":
+                        res = EpisodeResult.from_dict(payload)
+                        res.attempts = attempts[res.index]
+                        done[res.index] = res
+                        w.episode = None
+                        if on_result is not None:
+                            on_result(res)
+                elif w.process.sentinel in ready or not w.process.is_alive():
+                    replace(w, "crashed", "process exited")
+                elif time.monotonic() > w.deadline:
+                    replace(w, "timeout", f"no result after {config.timeout_s if w.ready else config.startup_timeout_s:.0f} s")
+    finally:
+        for w in workers:
+            w.stop()
+    return list(done.values())

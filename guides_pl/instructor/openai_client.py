@@ -1,0 +1,156 @@
+"""A small client for OpenAI-compatible multimodal chat endpoints (vLLM, SGLang, TGI, OpenAI).
+
+`POST {base_url}/chat/completions` with `{"model", "messages", "max_tokens", "temperature"}`;
+images travel inline as `data:image/png;base64,...` URLs. Requests run on a bounded thread pool,
+retry with exponential backoff on connection errors, timeouts, 429 and 5xx, and give up with
+`None` for that request (the labeler counts it as unparsed) instead of failing a whole dataset.
+
+Credentials: none are sent unless `api_key` or `api_key_env` is given, and the key never appears
+in logs, reprs or exceptions.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import logging
+import os
+import time
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import numpy as np
+import requests
+
+log = logging.getLogger(__name__)
+_RETRY_STATUS = {408, 409, 425, 429, 500, 502, 503, 504}
+
+
+def image_data_url(image: np.ndarray) -> str:
+    """(H, W, 3) uint8 → `data:image/png;base64,...`."""
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8)).save(buf, format="PNG")
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def to_openai_messages(messages: list[dict[str, Any]], image: np.ndarray | None) -> list[dict[str, Any]]:
+    """Replace `{"type": "image"}` placeholders (see `prompt.build_messages`) by image_url parts."""
+    out = []
+    for m in messages:
+        content = m["content"]
+        if isinstance(content, str):
+            out.append({"role": m["role"], "content": content})
+            continue
+        parts = []
+        for c in content:
+            if c.get("type") == "image":
+                if image is not None:
+                    parts.append({"type": "image_url", "image_url": {"url": image_data_url(image)}})
+            else:
+                parts.append({"type": "text", "text": c.get("text", "")})
+        out.append({"role": m["role"], "content": parts})
+    return out
+
+
+class OpenAIChatClient:
+    """Chat completions against an OpenAI-compatible server.
+
+    Args:
+        base_url: e.g. "http://127.0.0.1:8000/v1" (the `/chat/completions` path is appended).
+        model: the served model name.
+        api_key: bearer token; `api_key_env` names an environment variable to read it from instead.
+        concurrency: most requests in flight at once.
+        max_retries: retries per request after the first try.
+        timeout: seconds per HTTP request.
+        backoff: first retry delay in seconds (doubles every retry, capped at 30 s).
+    """
+
+    def __init__(
+        self,
+        base_url: str,
+        model: str,
+        api_key: str | None = None,
+        api_key_env: str | None = None,
+        concurrency: int = 8,
+        max_retries: int = 3,
+        timeout: float = 60.0,
+        backoff: float = 0.5,
+        max_tokens: int = 128,
+        temperature: float = 0.0,
+    ) -> None:
+        self.url = base_url.rstrip("/") + "/chat/completions"
+        self.model = model
+        self._api_key = api_key if api_key else (os.environ.get(api_key_env) if api_key_env else None)
+        if api_key_env and not self._api_key:
+            raise ValueError(f"environment variable {api_key_env!r} (api_key_env) is not set")
+        self.concurrency = max(1, int(concurrency))
+        self.max_retries = max(0, int(max_retries))
+        self.timeout = timeout
+        self.backoff = backoff
+        self.max_tokens = max_tokens
+        self.temperature = temperature
+        self.stats = {"requests": 0, "retries": 0, "failures": 0}
+
+    def __repr__(self) -> str:  # never show the key
+        auth = "set" if self._api_key else "none"
+        return f"OpenAIChatClient(url={self.url!r}, model={self.model!r}, api_key={auth}, concurrency={self.concurrency})"
+
+    def _headers(self) -> dict[str, str]:
+        h = {"Content-Type": "application/json"}
+        if self._api_key:
+            h["Authorization"] = f"Bearer {self._api_key}"
+        return h
+
+    def complete(self, messages: list[dict[str, Any]]) -> str | None:
+        """One chat completion (OpenAI-format messages) → the answer text, or None after the
+        retries are spent or on a non-retryable error."""
+        body = {"model": self.model, "messages": messages, "max_tokens": self.max_tokens, "temperature": self.temperature}
+        delay = self.backoff
+        for attempt in range(self.max_retries + 1):
+            self.stats["requests"] += 1
+            try:
+                r = requests.post(self.url, json=body, headers=self._headers(), timeout=self.timeout)
+            except (requests.ConnectionError, requests.Timeout) as err:
+                why = type(err).__name__
+            else:
+                if r.status_code == 200:
+                    try:
+                        content = r.json()["choices"][0]["message"]["content"]
+                    except (ValueError, KeyError, IndexError, TypeError):
+                        log.warning("%s: malformed response body (status 200)", self.url)
+                        return None
+                    if isinstance(content, list):  # some servers return content parts
+                        content = "".join(p.get("text", "") for p in content if isinstance(p, dict))
+                    return content if isinstance(content, str) else None
+                why = f"HTTP {r.status_code}"
+                if r.status_code not in _RETRY_STATUS:
+                    log.warning("%s: %s, not retrying", self.url, why)
+                    self.stats["failures"] += 1
+                    return None
+            if attempt < self.max_retries:
+                self.stats["retries"] += 1
+                log.info("%s: %s, retry %d/%d in %.1fs", self.url, why, attempt + 1, self.max_retries, delay)
+                time.sleep(delay)
+                delay = min(delay * 2, 30.0)
+        self.stats["failures"] += 1
+        log.warning("%s: giving up after %d tries", self.url, self.max_retries + 1)
+        return None
+
+    def complete_many(
+        self, messages: Sequence[list[dict[str, Any]]], images: Sequence[np.ndarray | None] | None = None
+    ) -> list[str | None]:
+        """Many completions with at most `concurrency` in flight; answers in input order.
+
+        Args:
+            messages: prompt messages per query, with `{"type": "image"}` placeholders.
+            images: (H, W, 3) uint8 per query (or None), inlined where the placeholder is.
+        """
+        imgs = list(images) if images is not None else [None] * len(messages)
+        payloads = [to_openai_messages(m, im) for m, im in zip(messages, imgs, strict=True)]
+        if self.concurrency == 1 or len(payloads) <= 1:
+            return [self.complete(p) for p in payloads]
+        with ThreadPoolExecutor(max_workers=self.concurrency) as pool:
+            return list(pool.map(self.complete, payloads))

@@ -1,0 +1,393 @@
+"""Diffusion Policy (Chi et al. 2023) as a `GuidablePolicy`: `decode(encode(obs) + g)`.
+
+φ (`DiffusionObsEncoder`) maps each observation frame to a latent, giving (B, T_o, D); guidance g
+((B, D) or (B, T_o, D)) is added there. D is the conditional 1-D UNet denoiser, conditioned on the
+flattened (φ(x) + g) of width T_o · D. Training uses diffusers' `DDPMScheduler` (ε-prediction on
+actions normalized to [-1, 1]); sampling uses `DDIMScheduler` (10 steps by default) or DDPM.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Mapping, Sequence
+from typing import Any, ClassVar
+
+import lightning.pytorch as pl
+import torch
+import torch.nn.functional as F
+from diffusers import DDIMScheduler, DDPMScheduler
+from torch import Tensor, nn
+
+from guides_pl.data.schema import is_image_key
+from guides_pl.policies.base import GuidablePolicy, ObsDict, add_guidance
+from guides_pl.policies.configuration_diffusion import DiffusionConfig
+from guides_pl.policies.ema import DiffusionEMA
+from guides_pl.policies.module import BasePolicyModule
+from guides_pl.policies.normalizer import Normalizer
+from guides_pl.policies.unet1d import ConditionalUnet1D
+
+
+def _is_image(key: str, shape: tuple[int, ...]) -> bool:
+    return is_image_key(key) or len(shape) == 3
+
+
+def _batchnorm_to_groupnorm(module: nn.Module) -> None:
+    """Replace every BatchNorm2d by GroupNorm(C // 16, C) in place (Chi et al.: BN and EMA do not mix)."""
+    for name, child in module.named_children():
+        if isinstance(child, nn.BatchNorm2d):
+            setattr(module, name, nn.GroupNorm(max(1, child.num_features // 16), child.num_features))
+        else:
+            _batchnorm_to_groupnorm(child)
+
+
+class DiffusionObsEncoder(nn.Module):
+    """φ: normalized observations {key: (B, T, *shape)} → per-frame latent (B, T, D).
+
+    Low-dim keys are flattened and concatenated as they are (the paper's choice); each camera gets
+    robomimic's `VisualCore` (backbone + spatial softmax + linear) behind a `CropRandomizer`
+    (random crop in training, centre crop in eval). With `config.latent_dim` an MLP maps the
+    concatenation to D = latent_dim.
+    """
+
+    def __init__(self, config: DiffusionConfig, shape_meta: Mapping[str, Any]) -> None:
+        super().__init__()
+        all_shapes = {k: tuple(int(s) for s in v) for k, v in shape_meta["obs"].items()}
+        keys = list(config.obs_keys) if config.obs_keys is not None else sorted(all_shapes)
+        missing = [k for k in keys if k not in all_shapes]
+        if missing:
+            raise KeyError(f"DiffusionConfig.obs_keys {missing} are not in the data's shape_meta; known: {sorted(all_shapes)}")
+        if not keys:
+            raise ValueError("Diffusion Policy needs at least one observation key")
+        self.shapes = {k: all_shapes[k] for k in keys}
+        self.low_dim_keys = [k for k in keys if not _is_image(k, self.shapes[k])]
+        self.image_keys = [k for k in keys if _is_image(k, self.shapes[k])]
+        self.image_cores = nn.ModuleDict()
+        self.crops = nn.ModuleDict()
+        for k in self.image_keys:
+            self._add_camera(k, config)
+        width = sum(math.prod(self.shapes[k]) for k in self.low_dim_keys)
+        width += config.image_feature_dim * len(self.image_keys)
+        self.feature_dim = width
+        if config.latent_dim is None:
+            self.mlp: nn.Module = nn.Identity()
+            self.latent_dim = width
+        else:
+            layers: list[nn.Module] = []
+            for h in config.phi_hidden_dims:
+                layers += [nn.Linear(width, h), nn.Mish()]
+                width = h
+            layers.append(nn.Linear(width, config.latent_dim))
+            self.mlp = nn.Sequential(*layers)
+            self.latent_dim = config.latent_dim
+
+    def _add_camera(self, key: str, config: DiffusionConfig) -> None:
+        # robomimic imports torchvision (and its registries): only pay for it with cameras.
+        from robomimic.models.obs_core import CropRandomizer, VisualCore
+
+        c, h, w = self.shapes[key]
+        if c not in (1, 3, 4):
+            raise ValueError(f"image key {key!r}: shape_meta shape {self.shapes[key]} is not (C, H, W)")
+        shape = (c, h, w)
+        if config.crop_fraction is not None and config.crop_fraction < 1.0:
+            # Even crop sides: robomimic's shape arithmetic for stride-2 backbones assumes them.
+            ch, cw = (max(2, 2 * (round(n * config.crop_fraction) // 2)) for n in (h, w))
+            if ch < h and cw < w:
+                self.crops[key] = CropRandomizer(input_shape=shape, crop_height=ch, crop_width=cw)
+                shape = (c, ch, cw)
+        backbone_kwargs: dict[str, Any] = {"pretrained": False} if "ResNet" in config.image_backbone else {}
+        core = VisualCore(
+            input_shape=shape,
+            backbone_class=config.image_backbone,
+            backbone_kwargs=backbone_kwargs,
+            pool_class="SpatialSoftmax",
+            pool_kwargs={"num_kp": config.spatial_softmax_num_kp, "learnable_temperature": False,
+                         "temperature": 1.0, "noise_std": 0.0},
+            flatten=True,
+            feature_dimension=config.image_feature_dim,
+        )
+        if config.image_group_norm:
+            _batchnorm_to_groupnorm(core)
+        self.image_cores[key] = core
+
+    def forward(self, obs: ObsDict) -> Tensor:
+        """{key: (B, T, *shape)} (low-dim normalized, images float in [0, 1]) → (B, T, D)."""
+        missing = [k for k in self.shapes if k not in obs]
+        if missing:
+            raise KeyError(f"observation lacks keys {missing} the policy was built with; got {sorted(obs)}")
+        first = obs[next(iter(self.shapes))]
+        b, t = first.shape[:2]
+        feats = [obs[k].reshape(b, t, -1) for k in self.low_dim_keys]
+        for k in self.image_keys:
+            x = obs[k].reshape(b * t, *obs[k].shape[2:])
+            if k in self.crops:
+                x = self.crops[k].forward_in(x)
+                f = self.crops[k].forward_out(self.image_cores[k](x))
+            else:
+                f = self.image_cores[k](x)
+            feats.append(f.reshape(b, t, -1))
+        return self.mlp(torch.cat(feats, dim=-1))
+
+
+class DiffusionPolicy(GuidablePolicy):
+    """Diffusion Policy with the GUIDES seam.
+
+    Args:
+        config: architecture and sampler (`DiffusionConfig`).
+        shape_meta: `{"obs": {key: shape}, "action_dim": A}` from the data module.
+        normalizer: the policy's `Normalizer` (buffers, saved with the weights). When None it is
+            built from `stats` (the data module's `NormalizationStats` or its `to_dict()`) with
+            the config's modes; both None gives identity normalization.
+
+    Shapes: T_o = config.obs_horizon, H = config.horizon, A = action_dim, D = latent_dim.
+    """
+
+    def __init__(
+        self,
+        config: DiffusionConfig,
+        shape_meta: Mapping[str, Any],
+        normalizer: Normalizer | None = None,
+        stats: Any = None,
+    ) -> None:
+        super().__init__()
+        self.config = config
+        self.shape_meta = {"obs": {k: list(v) for k, v in shape_meta["obs"].items()},
+                           "action_dim": int(shape_meta["action_dim"])}
+        self.action_dim = self.shape_meta["action_dim"]
+        self.obs_horizon = config.obs_horizon
+        self.horizon = config.horizon
+        self.n_action_steps = config.n_action_steps
+        if normalizer is None:
+            normalizer = Normalizer.from_stats(
+                stats, self.shape_meta, obs_mode=config.obs_normalization, action_mode=config.action_normalization
+            )
+        self.normalizer = normalizer
+        self.phi = DiffusionObsEncoder(config, self.shape_meta)
+        self.latent_dim = self.phi.latent_dim
+        self.unet = ConditionalUnet1D(
+            action_dim=self.action_dim,
+            global_cond_dim=self.obs_horizon * self.latent_dim,
+            down_dims=config.down_dims,
+            kernel_size=config.kernel_size,
+            n_groups=config.n_groups,
+            diffusion_step_embed_dim=config.diffusion_step_embed_dim,
+            film_scale=config.film_scale,
+        )
+        self.noise_scheduler = self.make_scheduler("DDPM")
+
+    # ----------------------------------------------------------------------------- schedulers
+    def make_scheduler(self, kind: str) -> DDPMScheduler | DDIMScheduler:
+        """A fresh diffusers scheduler ("DDPM" or "DDIM") with this policy's noise schedule."""
+        c = self.config
+        common = dict(
+            num_train_timesteps=c.num_train_timesteps, beta_start=c.beta_start, beta_end=c.beta_end,
+            beta_schedule=c.beta_schedule, clip_sample=c.clip_sample, prediction_type=c.prediction_type,
+        )
+        if kind == "DDPM":
+            return DDPMScheduler(variance_type="fixed_small", **common)
+        if kind == "DDIM":
+            return DDIMScheduler(set_alpha_to_one=True, steps_offset=0, **common)
+        raise ValueError(f"unknown scheduler {kind!r}; use 'DDIM' or 'DDPM'")
+
+    # ----------------------------------------------------------------------------- φ and D
+    def _prepare_obs(self, obs: ObsDict) -> ObsDict:
+        """Raw obs → network inputs: low-dim normalized; uint8 (…, H, W, C) images to float CHW."""
+        device = self.unet.final_conv[1].weight.device
+        out: dict[str, Tensor] = {}
+        for k in self.phi.shapes:
+            if k not in obs:
+                raise KeyError(f"observation lacks key {k!r} the policy was built with; got {sorted(obs)}")
+            v = obs[k].to(device)
+            if k in self.phi.image_keys:
+                if v.dtype == torch.uint8:
+                    v = v.float() / 255.0
+                c = self.phi.shapes[k][0]
+                if v.shape[-3] != c and v.shape[-1] == c:
+                    v = v.movedim(-1, -3)
+            else:
+                v = v.float()
+            out[k] = v
+        return self.normalizer.normalize_obs(out)
+
+    def encode(self, obs: ObsDict) -> Tensor:
+        """φ: raw obs {key: (B, T, *shape)} → latent (B, T, D)."""
+        return self.phi(self._prepare_obs(obs))
+
+    def decode(self, latent: Tensor, sample: Tensor | None = None, timestep: Tensor | int | None = None,
+               **kwargs: Any) -> Tensor:
+        """D: the denoiser ε_θ(a_k, k | φ(x) + g).
+
+        Args:
+            latent: (B, T_o, D), φ(x) + g.
+            sample: noisy normalized actions a_k, (B, H, A).
+            timestep: k, (B,) or an int.
+
+        Returns:
+            predicted noise (or clean actions for prediction_type="sample"), (B, H, A).
+        """
+        if sample is None or timestep is None:
+            raise TypeError("DiffusionPolicy.decode needs sample (B, H, A) and timestep; use sample_actions() to sample")
+        if latent.dim() != 3 or latent.shape[1:] != (self.obs_horizon, self.latent_dim):
+            raise ValueError(
+                f"latent must be (B, {self.obs_horizon}, {self.latent_dim}), got {tuple(latent.shape)}"
+            )
+        return self.unet(sample, timestep, latent.flatten(1))
+
+    # ----------------------------------------------------------------------------- training
+    def compute_loss(self, batch: dict[str, Any], guidance: Tensor | None = None) -> dict[str, Tensor]:
+        """Denoising loss on a batch of robomimic windows.
+
+        batch["obs"][key]: (B, T, *shape) with T ≥ H; the first T_o frames are the observation
+        (frame T_o - 1 is "now"). batch["actions"]: (B, T, A), the first H are the target.
+        guidance: None, (B, D) or (B, T_o, D).
+
+        Returns {"loss": scalar mse}.
+        """
+        actions = batch["actions"]
+        if actions.dim() != 3 or actions.shape[1] < self.horizon:
+            raise ValueError(
+                f"batch['actions'] must be (B, T >= {self.horizon}, A), got {tuple(actions.shape)}: set the data "
+                f"config to frame_stack={self.obs_horizon}, seq_length={self.config.seq_length}"
+            )
+        obs = {k: v[:, : self.obs_horizon] for k, v in batch["obs"].items() if k in self.phi.shapes}
+        latent = add_guidance(self.encode(obs), guidance)
+        trajectory = self.normalizer.normalize_actions(actions[:, : self.horizon].to(latent.device).float())
+        noise = torch.randn_like(trajectory)
+        steps = torch.randint(0, self.config.num_train_timesteps, (trajectory.shape[0],), device=trajectory.device)
+        noisy = self.noise_scheduler.add_noise(trajectory, noise, steps)
+        pred = self.decode(latent, noisy, steps)
+        target = noise if self.config.prediction_type == "epsilon" else trajectory
+        err = F.mse_loss(pred, target, reduction="none")
+        if self.config.mask_padding and "pad_mask" in batch:
+            mask = batch["pad_mask"][:, : self.horizon].to(err.device).unsqueeze(-1).float()
+            loss = (err * mask).sum() / (mask.sum() * err.shape[-1]).clamp_min(1.0)
+        else:
+            loss = err.mean()
+        return {"loss": loss}
+
+    # ----------------------------------------------------------------------------- sampling
+    @torch.no_grad()
+    def sample_actions(
+        self,
+        latent: Tensor,
+        generator: torch.Generator | None = None,
+        scheduler: str | None = None,
+        num_inference_steps: int | None = None,
+        noise: Tensor | None = None,
+    ) -> Tensor:
+        """Reverse diffusion from Gaussian noise: latent (B, T_o, D) → normalized actions (B, H, A).
+
+        Args:
+            generator: seeds the initial noise (and DDPM's per-step noise): same seed, same actions.
+            scheduler: "DDIM" or "DDPM" (default: config.inference_scheduler).
+            num_inference_steps: default config.num_inference_steps (None: num_train_timesteps).
+            noise: explicit initial sample (B, H, A) instead of drawing one.
+        """
+        sched = self.make_scheduler(scheduler or self.config.inference_scheduler)
+        steps = num_inference_steps or self.config.num_inference_steps or self.config.num_train_timesteps
+        sched.set_timesteps(steps, device=latent.device)
+        cond = latent.flatten(1)
+        if noise is None:
+            noise = torch.randn((latent.shape[0], self.horizon, self.action_dim), generator=generator,
+                                device=latent.device if generator is None else generator.device, dtype=latent.dtype)
+        x = noise.to(latent.device, latent.dtype)
+        if latent.shape[1:] != (self.obs_horizon, self.latent_dim):
+            raise ValueError(f"latent must be (B, {self.obs_horizon}, {self.latent_dim}), got {tuple(latent.shape)}")
+        for t in sched.timesteps:
+            model_out = self.unet(x, t, cond)
+            x = sched.step(model_out, t, x, generator=generator).prev_sample
+        return x
+
+    @torch.no_grad()
+    def act(
+        self,
+        obs_history: ObsDict,
+        guidance: Tensor | None = None,
+        generator: torch.Generator | None = None,
+        num_inference_steps: int | None = None,
+        scheduler: str | None = None,
+    ) -> Tensor:
+        """Raw obs {key: (B, T ≥ T_o, *shape)} (last T_o frames used) → raw actions (B, n_action_steps, A).
+
+        The executed chunk starts at the current frame: predicted indices
+        [T_o - 1, T_o - 1 + n_action_steps).
+        """
+        short = {k: tuple(obs_history[k].shape) for k in self.phi.shapes if k in obs_history
+                 and obs_history[k].shape[1] < self.obs_horizon}
+        if short:
+            raise ValueError(f"act needs {self.obs_horizon} observation frames per key, got shapes {short}")
+        obs = {k: v[:, -self.obs_horizon:] for k, v in obs_history.items() if k in self.phi.shapes}
+        latent = add_guidance(self.encode(obs), guidance)
+        naction = self.sample_actions(latent, generator, scheduler, num_inference_steps)
+        actions = self.normalizer.unnormalize_actions(naction)
+        start = self.obs_horizon - 1
+        return actions[:, start : start + self.n_action_steps]
+
+    def encoder_parameters(self) -> Iterator[nn.Parameter]:
+        return self.phi.parameters()
+
+
+class DiffusionPolicyModule(BasePolicyModule):
+    """LightningModule for Diffusion Policy; `.policy` is the `DiffusionPolicy`.
+
+    Optimizer defaults are the paper's (AdamW lr 1e-4, weight decay 1e-6, betas (0.95, 0.999),
+    cosine schedule with 500 warm-up steps). With `ema=True` (default) a `DiffusionEMA` callback
+    is attached: validation, the end of `fit` and every checkpoint's `state_dict` use the EMA
+    weights; the raw weights and the EMA step count ride along for exact `--ckpt_path` resume.
+
+    Args:
+        config: `DiffusionConfig` (or a dict of its fields); None: the paper's full size.
+        ema, ema_power, ema_max_decay, ema_update_after_step: the EMA (see `guides_pl.policies.ema`).
+        Others: see `BasePolicyModule`.
+    """
+
+    architecture: ClassVar[str] = "diffusion_policy"
+    config_class: ClassVar[type] = DiffusionConfig
+
+    def __init__(
+        self,
+        config: DiffusionConfig | None = None,
+        *,
+        policy: GuidablePolicy | None = None,
+        lr: float = 1e-4,
+        weight_decay: float = 1e-6,
+        betas: Sequence[float] = (0.95, 0.999),
+        lr_scheduler: str | None = "cosine",
+        lr_warmup_steps: int = 500,
+        lr_milestones: Sequence[int] = (),
+        lr_decay_factor: float = 0.1,
+        epoch_every_n_steps: int | None = 100,
+        init_from: str | None = None,
+        ema: bool = True,
+        ema_power: float = 0.75,
+        ema_max_decay: float = 0.9999,
+        ema_update_after_step: int = 0,
+    ) -> None:
+        super().__init__(
+            config,
+            policy=policy,
+            lr=lr,
+            weight_decay=weight_decay,
+            betas=betas,
+            lr_scheduler=lr_scheduler,
+            lr_warmup_steps=lr_warmup_steps,
+            lr_milestones=lr_milestones,
+            lr_decay_factor=lr_decay_factor,
+            epoch_every_n_steps=epoch_every_n_steps,
+            init_from=init_from,
+        )
+
+    def make_policy(self, shape_meta: dict[str, Any], normalizer: Normalizer) -> DiffusionPolicy:
+        return DiffusionPolicy(self.config, shape_meta, normalizer=normalizer)
+
+    def configure_callbacks(self) -> list[pl.Callback]:
+        hp = self.hparams
+        if not hp.get("ema", True):
+            return []
+        return [DiffusionEMA(power=hp["ema_power"], max_decay=hp["ema_max_decay"],
+                             update_after_step=hp["ema_update_after_step"])]
+
+    def metadata(self) -> dict[str, Any]:
+        meta = super().metadata()
+        # Which weights `state_dict` holds: inference tools need not know about the callback.
+        meta["state_dict_weights"] = "ema" if self.hparams.get("ema", True) else "raw"
+        return meta

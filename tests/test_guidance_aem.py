@@ -1,0 +1,65 @@
+"""ψ_η: shapes, zero-init, parameter counts, padding, and that training moves it."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from guides_pl.guidance.aem import AuxiliaryEncodingModule, count_aem_parameters, largest_d_aem
+
+
+@pytest.mark.parametrize("use_task,task_tokens", [(True, True), (True, False), (False, True)])
+def test_shapes_zero_init_and_counts(use_task: bool, task_tokens: bool) -> None:
+    torch.manual_seed(0)
+    aem = AuxiliaryEncodingModule(text_dim=24, latent_dim=40, d_aem=16, n_heads=4, use_task=use_task, task_tokens=task_tokens)
+    inst = torch.randn(5, 24)
+    task = torch.randn(5, 7, 24) if task_tokens else torch.randn(5, 24)
+    g = aem(inst, task)
+    assert g.shape == (5, 40)
+    assert torch.count_nonzero(g) == 0  # zero-init: GUIDES at step 0 is the base policy
+    assert aem.num_parameters() == count_aem_parameters(24, 40, 16, use_task=use_task)
+
+
+def test_zero_layer_learns_in_one_step_and_then_depends_on_both_texts() -> None:
+    torch.manual_seed(0)
+    aem = AuxiliaryEncodingModule(text_dim=24, latent_dim=8, d_aem=16, n_heads=2)
+    opt = torch.optim.SGD(aem.parameters(), lr=0.5)
+    inst, task = torch.randn(4, 24), torch.randn(4, 6, 24)
+    target = torch.randn(4, 8)
+    for _ in range(3):
+        opt.zero_grad()
+        loss = torch.nn.functional.mse_loss(aem(inst, task), target)
+        loss.backward()
+        opt.step()
+    g = aem(inst, task)
+    assert torch.count_nonzero(g) > 0
+    # g is a function of the instruction and, through cross-attention, of the task description.
+    assert not torch.allclose(aem(inst, task.flip(0)), g)
+    assert not torch.allclose(aem(inst.flip(0), task), g)
+
+
+def test_padded_task_tokens_are_ignored() -> None:
+    torch.manual_seed(0)
+    aem = AuxiliaryEncodingModule(text_dim=12, latent_dim=6, d_aem=8, n_heads=2, zero_init=False).eval()
+    inst, task = torch.randn(2, 12), torch.randn(2, 3, 12)
+    padded = torch.cat([task, 100 * torch.randn(2, 4, 12)], dim=1)
+    mask = torch.zeros(2, 7, dtype=torch.bool)
+    mask[:, 3:] = True
+    assert torch.allclose(aem(inst, task), aem(inst, padded, mask), atol=1e-5)
+
+
+def test_no_task_ablation_ignores_the_task() -> None:
+    aem = AuxiliaryEncodingModule(text_dim=12, latent_dim=6, d_aem=8, use_task=False, zero_init=False)
+    inst = torch.randn(3, 12)
+    assert torch.equal(aem(inst, torch.randn(3, 5, 12)), aem(inst))
+    with pytest.raises(ValueError, match="task"):
+        AuxiliaryEncodingModule(text_dim=12, latent_dim=6, d_aem=8)(inst)
+
+
+def test_budget_helper_respects_one_percent_for_the_full_bc_transformer() -> None:
+    # robomimic's BC-Transformer preset (embed 512, ~20M parameters): 1% is ~200k.
+    d = largest_d_aem(384, 512, budget=200_000)
+    assert d is not None and count_aem_parameters(384, 512, d) <= 200_000
+    assert largest_d_aem(384, 512, budget=1_000) is None
+    with pytest.raises(ValueError, match="divisible"):
+        AuxiliaryEncodingModule(24, 8, d_aem=10, n_heads=3)
