@@ -15,11 +15,11 @@ from typing import Any, Literal
 
 import lightning.pytorch as pl
 import numpy as np
-import torch
 from torch.utils.data import DataLoader
 
 from guides_pl.data import schema
 from guides_pl.data.dataset import WindowDataset, collate_windows, load_frames, uncache_low_dim
+from guides_pl.data.loader import ResumableDataLoader
 from guides_pl.data.normalization import NormalizationStats
 from guides_pl.data.validate import DatasetError, FileMeta, open_readonly, read_file_meta, split_demos
 
@@ -191,12 +191,11 @@ class RobomimicDataModule(pl.LightningDataModule):
         return True
 
     def _loader(self, dataset: WindowDataset, shuffle: bool) -> DataLoader:
-        generator = torch.Generator().manual_seed(self.seed) if shuffle else None
-        return DataLoader(
+        return ResumableDataLoader(
             dataset,
             batch_size=self.batch_size,
             shuffle=shuffle,
-            generator=generator,
+            seed=self.seed,
             num_workers=self.num_workers,
             persistent_workers=self.persistent_workers and self.num_workers > 0,
             pin_memory=self.pin_memory,

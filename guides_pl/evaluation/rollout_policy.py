@@ -119,8 +119,12 @@ class GuidablePolicyRollout:
         return self._queue.popleft()
 
 
-def _obs_shapes_from(module: Any, meta: dict[str, Any]) -> dict[str, Sequence[int]]:
-    shape_meta = getattr(module, "shape_meta", None) or meta.get("shape_meta") or {}
+def _obs_shapes_from(module: Any, checkpoint: str) -> dict[str, Sequence[int]]:
+    shape_meta = getattr(module, "shape_meta", None)
+    if not shape_meta:
+        from guides_pl.evaluation.specs import read_checkpoint_metadata
+
+        shape_meta = read_checkpoint_metadata(checkpoint).get("shape_meta") or {}
     return dict(shape_meta.get("obs", {}))
 
 
@@ -130,12 +134,10 @@ def from_checkpoint(
     """Builder for `PolicySpec(entry="checkpoint")`: a base-policy checkpoint (ours or robomimic's)."""
     if checkpoint is None:
         raise ValueError("PolicySpec(entry='checkpoint') needs a checkpoint path")
-    from guides_pl.evaluation.specs import read_checkpoint_metadata
     from guides_pl.policies.checkpoint import load_policy_module
 
     module = load_policy_module(checkpoint)
-    meta = read_checkpoint_metadata(checkpoint)
-    obs_shapes = _obs_shapes_from(module, meta)
+    obs_shapes = _obs_shapes_from(module, checkpoint)
     if not obs_shapes:
         raise ValueError(f"{checkpoint}: no observation keys (field checkpoint['guides_pl']['shape_meta']['obs'])")
     return GuidablePolicyRollout(module.policy, obs_shapes, n_action_steps=n_action_steps, device=device)

@@ -141,7 +141,8 @@ class SimilarityGate:
             query = True
             self.last_similarity = None
         else:
-            sim = float(torch.nn.functional.cosine_similarity(f, self._prev, dim=0))
+            # Clamped: rounding can put identical frames at 1.0000001, and τ_sim = 1 must mean "always".
+            sim = min(1.0, max(-1.0, float(torch.nn.functional.cosine_similarity(f, self._prev, dim=0))))
             self.last_similarity = sim
             self.similarities.append(sim)
             query = sim <= self.tau_sim

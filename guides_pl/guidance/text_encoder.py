@@ -237,6 +237,14 @@ class TextEncoder:
     def __len__(self) -> int:
         return len(self._cache)
 
+    def __deepcopy__(self, memo: dict[int, Any]) -> TextEncoder:
+        # Frozen and stateless apart from its cache: copies of a module (EMA, swa) share it.
+        return self
+
+    def __reduce__(self) -> tuple[Any, tuple[str, str]]:
+        # Pickled (spawned workers, DDP) as its name: the receiving process loads its own.
+        return (get_text_encoder, (self.name, self.device))
+
     def __repr__(self) -> str:
         return f"TextEncoder(name={self.name!r}, dim={self.dim}, cached={len(self)}, hit_rate={self.stats.hit_rate:.2f})"
 

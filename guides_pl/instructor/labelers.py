@@ -60,10 +60,10 @@ class ObjectSpec:
     """Where the manipulated object's position sits in the `object` obs, and what to call it."""
 
     name: str
-    pos_slice: slice = slice(0, 3)
+    pos_slice: tuple[int, int] = (0, 3)  # [start, stop) in the `object` obs
     target: str = "the target"
     articulated: bool = False  # Door: pulled/pushed instead of lifted
-    anchor_slice: slice | None = None  # Door: door body position; pulling moves away from it
+    anchor_slice: tuple[int, int] | None = None  # Door: door body position; pulling moves away from it
 
 
 # robosuite object-state layouts (object pos first, except Door: door_pos then handle_pos).
@@ -77,7 +77,7 @@ OBJECT_SPECS: dict[str, ObjectSpec] = {
     "NutAssemblySquare": ObjectSpec("square nut", target="the square peg"),
     "NutAssemblyRound": ObjectSpec("round nut", target="the round peg"),
     "Door": ObjectSpec(
-        "door handle", pos_slice=slice(3, 6), target="the open position", articulated=True, anchor_slice=slice(0, 3)
+        "door handle", pos_slice=(3, 6), target="the open position", articulated=True, anchor_slice=(0, 3)
     ),
 }
 
@@ -139,9 +139,9 @@ class KinematicLabeler(Labeler):
         eef = demo.obs[schema.EEF_POS].astype(np.float64)
         n = len(eef)
         obj = demo.obs.get(schema.OBJECT)
-        usable = obj is not None and obj.ndim == 2 and obj.shape[1] >= spec.pos_slice.stop
-        obj_pos = obj[:, spec.pos_slice].astype(np.float64) if usable else None
-        anchor = obj[:, spec.anchor_slice].astype(np.float64) if usable and spec.anchor_slice else None
+        usable = obj is not None and obj.ndim == 2 and obj.shape[1] >= spec.pos_slice[1]
+        obj_pos = obj[:, slice(*spec.pos_slice)].astype(np.float64) if usable else None
+        anchor = obj[:, slice(*spec.anchor_slice)].astype(np.float64) if usable and spec.anchor_slice else None
         width = motion.gripper_width
         open_width = float(np.max(width)) if n else 0.0
         out: list[ParsedInstruction] = []

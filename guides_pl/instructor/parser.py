@@ -9,8 +9,9 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-# Tolerates markdown emphasis, numbering and case: "1. **Condition:**", "next action -".
-_FIELD = r"(?:^|\n)[ \t>#*_\-]*(?:\d+[.)][ \t]*)?[*_]*{name}[*_]*[ \t]*[:\-][*_]*[ \t]*"
+# Tolerates markdown emphasis, numbering, case and fields run into one line:
+# "1. **Condition:**", "next action -", "... cube. Next Action : Lift ...".
+_FIELD = r"(?:^|(?<=[\s.;,!?>*_]))[ \t>#*_\-]*(?:\d+[.)][ \t]*)?[*_]*{name}[*_]*[ \t]*[:\-][*_]*[ \t]*"
 _CONDITION_RE = re.compile(_FIELD.format(name=r"condition"), re.IGNORECASE)
 _ACTION_RE = re.compile(_FIELD.format(name=r"next[ \t_]*action"), re.IGNORECASE)
 _MAX_FIELD_CHARS = 500
@@ -33,16 +34,27 @@ def _clean(text: str) -> str:
     return text[:_MAX_FIELD_CHARS].strip()
 
 
+def _action_match(text: str) -> re.Match[str] | None:
+    """The Next Action field: the first one after the first Condition field (a model that loops
+    repeats fields; a chain of thought may say "next action" before the Condition), else the
+    first one anywhere."""
+    cond = _CONDITION_RE.search(text)
+    if cond is not None:
+        m = _ACTION_RE.search(text, cond.end())
+        if m is not None:
+            return m
+    return _ACTION_RE.search(text)
+
+
 def next_action_span(text: str) -> tuple[int, int] | None:
     """Character span [start, end) of the Next Action value in `text`, or None.
 
     The value runs to the end of its line (blank lines before it are skipped)."""
     if not isinstance(text, str):
         return None
-    matches = list(_ACTION_RE.finditer(text))
-    if not matches:
+    m = _action_match(text)
+    if m is None:
         return None
-    m = matches[-1]  # a chain of thought may mention "next action" before the real field
     start = m.end()
     while start < len(text) and text[start] in " \t\r\n":
         start += 1
@@ -64,13 +76,14 @@ def parse_instruction(text: object) -> ParsedInstruction:
     span = next_action_span(text)
     if span is None:
         return ParsedInstruction("", "", _clean(text), False, raw)
-    action_match = list(_ACTION_RE.finditer(text))[-1]
+    action_match = _action_match(text)
+    assert action_match is not None  # span found one
     next_action = _clean(text[span[0] : span[1]])
     head = text[: action_match.start()]
     cond_matches = list(_CONDITION_RE.finditer(head))
     condition = ""
     if cond_matches:
-        condition = _clean(head[cond_matches[-1].end() :])
+        condition = _clean(head[cond_matches[0].end() :])
     chain = head.strip()
     ok = bool(condition) and bool(next_action)
     return ParsedInstruction(condition, next_action, chain[:2000], ok, raw)

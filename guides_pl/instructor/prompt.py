@@ -53,20 +53,33 @@ def format_state(state: Mapping[str, np.ndarray]) -> str:
     return text + "."
 
 
+PROMPT_STYLES = ("full", "compact")
+
+
 def build_prompt_text(
     task: str,
     state: Mapping[str, np.ndarray],
     motion: str | None = None,
     extra_context: str | None = None,
+    style: str = "full",
 ) -> tuple[str, str]:
-    """The two text parts around the image: (before image, after image)."""
+    """The two text parts around the image: (before image, after image).
+
+    `style="compact"` drops the constant system instruction and format lines (a model fine-tuned
+    on the format does not need them, and they are ~60% of the tokens the tiny CPU model reads);
+    a saved Instructor records its style so inference uses the prompt it was trained on."""
+    if style not in PROMPT_STYLES:
+        raise ValueError(f"prompt style must be one of {PROMPT_STYLES}, got {style!r}")
     before = f"Task: {task}\nRGB Observation:"
-    after = [f"Robot State: {format_state(state)}", "", SYSTEM_INSTRUCTION]
+    after = [f"Robot State: {format_state(state)}"]
+    if style == "full":
+        after += ["", SYSTEM_INSTRUCTION]
     if motion is not None:
         after += ["", MOTION_INSTRUCTION.format(motion=motion)]
     if extra_context:
         after += ["", EXAMPLES_SENTENCE, extra_context.strip()]
-    after += ["", OUTPUT_FORMAT]
+    if style == "full":
+        after += ["", OUTPUT_FORMAT]
     return before, "\n".join(after)
 
 
@@ -76,10 +89,11 @@ def build_messages(
     has_image: bool = True,
     motion: str | None = None,
     extra_context: str | None = None,
+    style: str = "full",
 ) -> list[dict[str, Any]]:
     """Chat messages for one query; the image part is a placeholder `{"type": "image"}` that the
     backend fills (processor pixel values, or a data URL for an HTTP endpoint)."""
-    before, after = build_prompt_text(task, state, motion=motion, extra_context=extra_context)
+    before, after = build_prompt_text(task, state, motion=motion, extra_context=extra_context, style=style)
     if has_image:
         content: list[dict[str, Any]] = [
             {"type": "text", "text": before},

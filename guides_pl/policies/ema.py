@@ -13,6 +13,7 @@ already averaged. Early weights are forgotten fast; the average settles at `max_
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import torch
@@ -81,6 +82,12 @@ class DiffusionEMA(WeightAveraging):
         )
         self.update_after_step = update_after_step
         self.update_every_n_steps = update_every_n_steps
+
+    def setup(self, trainer: Any, pl_module: Any, stage: str) -> None:
+        with warnings.catch_warnings():
+            # Our configure_model only builds the policy lazily (no sharding): the warning is moot.
+            warnings.filterwarnings("ignore", message=".*overrides the configure_model.*")
+            super().setup(trainer, pl_module, stage)
 
     @property
     def state_key(self) -> str:

@@ -13,7 +13,7 @@ Checkpoint metadata (``checkpoint["guides_pl"]``, see docs/architecture.md)::
      "config": dict, "shape_meta": dict, "normalization": dict, "env_args": dict | None,
      "task_descriptions": list[str], "epochs_trained": int, "global_step": int,
      "epoch_definition": {"kind": "gradient_steps", "steps": N} | {"kind": "dataset_pass"},
-     "wandb_run_id": str | None}
+     "wandb_run_id": str | None, "source": dict | None}
 """
 
 from __future__ import annotations
@@ -92,6 +92,8 @@ class BasePolicyModule(pl.LightningModule):
         self._wandb_run_id: str | None = None
         self._pending_rng: dict[str, Any] | None = None
         self._init_done = False
+        # Where the weights came from when imported (e.g. {"format": "robomimic", "path", "epoch"}).
+        self.source: dict[str, Any] | None = None
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -285,11 +287,14 @@ class BasePolicyModule(pl.LightningModule):
             "global_step": int(self.trainer.global_step) if self._trainer is not None else 0,
             "epoch_definition": self.epoch_definition(),
             "wandb_run_id": self.wandb_run_id(),
+            "source": self.source,
         }
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         checkpoint[METADATA_KEY] = self.metadata()
-        checkpoint[RNG_KEY] = capture_rng_state()
+        rng = capture_rng_state()
+        rng["loader_generators"] = [g.get_state() for g in self._train_loader_generators()]
+        checkpoint[RNG_KEY] = rng
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         meta = checkpoint.get(METADATA_KEY) or {}
@@ -303,13 +308,38 @@ class BasePolicyModule(pl.LightningModule):
         # Restore RNG when the next training epoch starts: sanity-check validation and other
         # setup between here and there would otherwise consume random numbers.
         self._pending_rng = checkpoint.get(RNG_KEY)
-        if self._trainer is not None and self._wandb_run_id:
-            _resume_wandb_run(self.trainer, self._wandb_run_id)
 
     def on_train_epoch_start(self) -> None:
         if self._pending_rng is not None:
             restore_rng_state(self._pending_rng)
+            gens = self._train_loader_generators()
+            for gen, state in zip(gens, self._pending_rng.get("loader_generators", []), strict=False):
+                gen.set_state(state)
             self._pending_rng = None
+
+    def _train_loader_generators(self) -> list[torch.Generator]:
+        """Explicit generators of the training loaders (a seeded `DataLoader(generator=...)`
+        shuffles from its own generator, not the global RNG)."""
+        if self._trainer is None:
+            return []
+        try:
+            loaders = self.trainer.train_dataloader
+        except (AttributeError, RuntimeError):
+            return []
+        found: dict[int, torch.Generator] = {}
+        for dl in _flatten_loaders(loaders):
+            sampler = getattr(dl, "sampler", None)
+            batch_sampler = getattr(dl, "batch_sampler", None)
+            candidates = [
+                getattr(dl, "generator", None),
+                getattr(sampler, "generator", None),
+                getattr(getattr(sampler, "base", None), "generator", None),
+                getattr(getattr(batch_sampler, "sampler", None), "generator", None),
+            ]
+            for g in candidates:
+                if isinstance(g, torch.Generator):
+                    found.setdefault(id(g), g)
+        return list(found.values())
 
     @classmethod
     def from_checkpoint_dict(cls, checkpoint: Mapping[str, Any], strict: bool = True) -> BasePolicyModule:
@@ -330,6 +360,7 @@ class BasePolicyModule(pl.LightningModule):
         )
         module.load_state_dict(checkpoint["state_dict"], strict=strict)
         module._wandb_run_id = meta.get("wandb_run_id")
+        module.source = meta.get("source")
         return module
 
 
@@ -345,14 +376,11 @@ def _init_arg_names(cls: type) -> set[str]:
     return names
 
 
-def _resume_wandb_run(trainer: pl.Trainer, run_id: str) -> None:
-    """Point a not-yet-started WandbLogger at the checkpoint's run, so `--ckpt_path` resume
-    keeps logging into the same wandb run (unless the user gave an id explicitly)."""
-    for lg in trainer.loggers:
-        if type(lg).__name__ != "WandbLogger" or getattr(lg, "_experiment", None) is not None:
-            continue
-        init = getattr(lg, "_wandb_init", None)
-        if isinstance(init, dict) and not init.get("id"):
-            init["id"] = run_id
-            init["resume"] = "allow"
-            lg._id = run_id
+def _flatten_loaders(obj: Any) -> list[Any]:
+    if obj is None:
+        return []
+    if isinstance(obj, Mapping):
+        return [x for v in obj.values() for x in _flatten_loaders(v)]
+    if isinstance(obj, list | tuple):
+        return [x for v in obj for x in _flatten_loaders(v)]
+    return [obj]

@@ -50,14 +50,23 @@ class VectorIndex:
         self.dim = int(dim)
         self.ann_threshold = int(ann_threshold)
         self.nprobe = int(nprobe)
-        self._ids = np.zeros(0, np.int64)
-        self._vecs = np.zeros((0, self.dim), np.float32)
-        self._pending: list[tuple[np.ndarray, np.ndarray]] = []
+        # Exact mode: capacity-doubling buffers, so one-row adds cost O(1) amortised.
+        self._id_buf = np.zeros(0, np.int64)
+        self._vec_buf = np.zeros((0, self.dim), np.float32)
+        self._n = 0
         self._ann: Any = None
         self._n_ann = 0
 
     def __len__(self) -> int:
-        return self._n_ann if self._ann is not None else len(self._ids) + sum(len(i) for i, _ in self._pending)
+        return self._n_ann if self._ann is not None else self._n
+
+    @property
+    def _ids(self) -> np.ndarray:
+        return self._id_buf[: self._n]
+
+    @property
+    def _vecs(self) -> np.ndarray:
+        return self._vec_buf[: self._n]
 
     @property
     def is_ann(self) -> bool:
@@ -75,20 +84,20 @@ class VectorIndex:
             self._ann.add_with_ids(vecs, ids)
             self._n_ann += len(ids)
             return
-        self._pending.append((ids, vecs))  # concatenated lazily: adds are often one row at a time
-        if len(self) >= self.ann_threshold:
+        need = self._n + len(ids)
+        if need > len(self._id_buf):
+            cap = max(need, 2 * len(self._id_buf), 1024)
+            self._id_buf = np.concatenate([self._ids, np.zeros(cap - self._n, np.int64)])
+            self._vec_buf = np.concatenate([self._vecs, np.zeros((cap - self._n, self.dim), np.float32)])
+        self._id_buf[self._n : need] = ids
+        self._vec_buf[self._n : need] = vecs
+        self._n = need
+        if self._n >= self.ann_threshold:
             self._build_ann()
-
-    def _consolidate(self) -> None:
-        if self._pending:
-            self._ids = np.concatenate([self._ids] + [i for i, _ in self._pending])
-            self._vecs = np.concatenate([self._vecs] + [v for _, v in self._pending])
-            self._pending = []
 
     def _build_ann(self) -> None:
         faiss = _faiss()
-        self._consolidate()
-        n = len(self._ids)
+        n = self._n
         nlist = int(np.clip(np.sqrt(n), 64, 8192))  # ~sqrt(N) lists: sqrt(N) vectors scanned per list
         index = faiss.index_factory(self.dim, f"IVF{nlist},SQ8", faiss.METRIC_INNER_PRODUCT)
         rng = np.random.default_rng(0)
@@ -97,8 +106,7 @@ class VectorIndex:
         index.nprobe = self.nprobe
         index.add_with_ids(self._vecs, self._ids)
         self._ann, self._n_ann = index, n
-        self._ids = np.zeros(0, np.int64)
-        self._vecs = np.zeros((0, self.dim), np.float32)
+        self._id_buf, self._vec_buf, self._n = np.zeros(0, np.int64), np.zeros((0, self.dim), np.float32), 0
 
     def search(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Top-k by inner product.
@@ -119,10 +127,10 @@ class VectorIndex:
             valid = i >= 0
             scores[valid], ids[valid] = s[valid], i[valid]
             return scores, ids
-        self._consolidate()
         sims = q @ self._vecs.T  # (Q, N)
         kk = min(k, sims.shape[1])
-        top = np.argpartition(-sims, kk - 1, axis=1)[:, :kk]
+        top = np.argpartition(sims, sims.shape[1] - kk, axis=1)[:, -kk:] if kk < sims.shape[1] else \
+            np.broadcast_to(np.arange(kk), (len(q), kk))
         top_s = np.take_along_axis(sims, top, axis=1)
         order = np.argsort(-top_s, axis=1)
         scores[:, :kk] = np.take_along_axis(top_s, order, axis=1)
@@ -133,8 +141,7 @@ class VectorIndex:
         """Arrays that :meth:`from_state` restores (faiss index serialised to uint8)."""
         if self._ann is not None:
             return {"ann": _faiss().serialize_index(self._ann), "n_ann": np.array(self._n_ann)}
-        self._consolidate()
-        return {"ids": self._ids, "vecs": self._vecs}
+        return {"ids": self._ids.copy(), "vecs": self._vecs.copy()}
 
     @classmethod
     def from_state(cls, state: dict[str, np.ndarray], dim: int, ann_threshold: int, nprobe: int) -> VectorIndex:
@@ -144,7 +151,8 @@ class VectorIndex:
             index._ann.nprobe = nprobe
             index._n_ann = int(state["n_ann"])
         else:
-            index._ids, index._vecs = state["ids"].astype(np.int64), state["vecs"].astype(np.float32)
+            index._id_buf, index._vec_buf = state["ids"].astype(np.int64), state["vecs"].astype(np.float32)
+            index._n = len(index._id_buf)
         return index
 
 

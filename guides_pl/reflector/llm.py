@@ -99,8 +99,10 @@ class TemplateLLM(LLMBackend):
     name = "template (deterministic fallback, no LLM)"
 
     def diagnose(self, chain_of_thought: str, task: str) -> str:
+        # The situation: the answer's Condition when the trace has one, else its last step.
+        cond = re.search(r"Condition\s*:\s*(.+?)\s*(?:\n|Next Action\s*:|$)", chain_of_thought, flags=re.I | re.S)
         steps = [s for s in re.split(r"[\n.;]+", chain_of_thought) if s.strip()]
-        situation = one_sentence(steps[-1] if steps else "").rstrip(".?! ")
+        situation = one_sentence(cond.group(1) if cond else (steps[-1] if steps else "")).rstrip(".?! ")
         task = task.strip().rstrip(".?! ")
         if situation:
             situation = situation[0].lower() + situation[1:]

@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
+import random
 import re
 import sqlite3
 import threading
@@ -235,7 +236,7 @@ class ExecutionLog:
             if conn.in_transaction:
                 yield conn
                 return
-            conn.execute("BEGIN IMMEDIATE")
+            self._begin_immediate(conn)
             try:
                 yield conn
                 conn.execute("COMMIT")
@@ -243,6 +244,23 @@ class ExecutionLog:
                 conn.execute("ROLLBACK")
                 self._index = None  # it may hold rows of the rolled-back transaction
                 raise
+
+    def _begin_immediate(self, conn: sqlite3.Connection) -> None:
+        # SQLite's own busy handler sleeps up to 100 ms between tries, leaving the lock idle under
+        # contention; retrying with short random sleeps keeps concurrent writers ~10x faster.
+        deadline = time.monotonic() + self.busy_timeout_s
+        conn.execute("PRAGMA busy_timeout=0")
+        try:
+            while True:
+                try:
+                    conn.execute("BEGIN IMMEDIATE")
+                    return
+                except sqlite3.OperationalError as err:
+                    if ("locked" not in str(err) and "busy" not in str(err)) or time.monotonic() > deadline:
+                        raise
+                    time.sleep(random.uniform(0.0005, 0.003))
+        finally:
+            conn.execute(f"PRAGMA busy_timeout={int(self.busy_timeout_s * 1000)}")
 
     # ---- writing -----------------------------------------------------------------------------------
     def _task_id(self, conn: sqlite3.Connection, task: str, create: bool) -> int | None:

@@ -30,6 +30,7 @@ def export_jsonl(log: ExecutionLog, path: str | os.PathLike[str], task: str | No
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     n = 0
+    model = log.stats()["embedding_model"]  # the vectors' own embedder, whatever this handle was opened with
     try:
         with open(tmp, "w", encoding="utf-8") as f:
             batch: list = []
@@ -41,7 +42,7 @@ def export_jsonl(log: ExecutionLog, path: str | os.PathLike[str], task: str | No
                            "run_id": rec.run_id, "episode": rec.episode, "step": rec.step,
                            "created_at": rec.created_at, "last_seen": rec.last_seen, "count": rec.count}
                     if vecs is not None:
-                        row["embedding_model"] = log.embedder_name
+                        row["embedding_model"] = model
                         row["embedding"] = [round(float(x), 7) for x in vecs[j]]
                     f.write(json.dumps(row, ensure_ascii=False) + "\n")
                 batch.clear()

@@ -35,6 +35,7 @@ GRIPPER_CLOSED = 1.0
 DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 
 Target = Callable[[], np.ndarray]
+Orientation = float | np.ndarray | Callable[[], float | np.ndarray]
 
 
 def rot_z(theta: float) -> np.ndarray:
@@ -183,7 +184,7 @@ class ScriptedExpert(ABC):
         return current + wrap_angle(object_yaw - current, symmetry)
 
     # -- control ----------------------------------------------------------------------------------
-    def _pose_action(self, target: np.ndarray, yaw: float, gripper: float, precise: bool,
+    def _pose_action(self, target: np.ndarray, yaw: float | np.ndarray, gripper: float, precise: bool,
                      speed: float = 1.0) -> np.ndarray:
         s = self.style
         err = target - self.eef_pos()
@@ -197,28 +198,38 @@ class ScriptedExpert(ABC):
         # OU noise: temporally correlated, so it bends the path instead of jittering it
         self._noise = 0.8 * self._noise + np.sqrt(1 - 0.8**2) * self.rng.normal(0.0, s.noise, 3)
         a = a + self._noise * (0.25 if precise else 1.0)
-        rot_err = rotvec(down_rotation(yaw) @ self.eef_rot().T)
-        r = np.clip(3.0 * rot_err / ROT_SCALE, -1.0, 1.0)
+        goal_rot = yaw if isinstance(yaw, np.ndarray) else down_rotation(yaw)
+        rot_err = rotvec(goal_rot @ self.eef_rot().T)
+        r = 2.0 * rot_err / ROT_SCALE
+        rnorm = np.linalg.norm(r)
+        if rnorm > 0.5:  # large turns slowly: OSC swings the eef site about when rotating fast
+            r *= 0.5 / rnorm
         self._hold_yaw = yaw
         return np.concatenate([np.clip(a, -1.0, 1.0), r, [gripper]])
 
-    def move(self, phase: str, target: Target | np.ndarray, yaw: float | Callable[[], float],
+    def move(self, phase: str, target: Target | np.ndarray, yaw: Orientation,
              gripper: float | None = None, tol: float = 0.01, max_steps: int = 150,
              precise: bool = False, speed: float = 1.0, settle: float = 0.0) -> Iterator[np.ndarray]:
         """Move the eef to `target` (a point or a callable re-read every step, e.g. a moving
-        object), turning to `yaw`; ends when within `tol` m (and, with `settle`, once the
+        object), turning to `yaw` (a downward gripper's yaw, or a rotation matrix; either may be
+        a callable); ends when within `tol` m (and, with `settle`, once the
         commanded action norm is below `settle`) or after `max_steps`."""
         self.phase = phase
         if gripper is not None:
             self._gripper = gripper
+        recent: list[np.ndarray] = []
         for _ in range(max_steps):
             tgt = target() if callable(target) else target
             y = yaw() if callable(yaw) else yaw
-            if np.linalg.norm(tgt - self.eef_pos()) < tol and (not settle or np.linalg.norm(self._prev) < settle):
+            pos = self.eef_pos()
+            if np.linalg.norm(tgt - pos) < tol and (not settle or np.linalg.norm(self._prev) < settle):
                 return
+            recent = [*recent[-7:], pos]
+            if precise and len(recent) == 8 and np.linalg.norm(recent[-1] - recent[0]) < 0.002:
+                return  # blocked by contact (object, table): this is as close as it gets
             yield self._pose_action(tgt, y, self._gripper, precise, speed)
 
-    def dwell(self, phase: str, gripper: float, yaw: float, steps: int | None = None,
+    def dwell(self, phase: str, gripper: float, yaw: float | np.ndarray, steps: int | None = None,
               target: np.ndarray | None = None) -> Iterator[np.ndarray]:
         """Hold the pose (at `target`, default: where the eef is now) while the gripper acts."""
         self.phase = phase

@@ -33,8 +33,12 @@ class PickExpert(ScriptedExpert):
     def half_height(self) -> float:
         return float(-self.obj().bottom_offset[2])
 
-    def pick(self, lift_height: float) -> Iterator[np.ndarray]:
-        """approach -> descend -> grasp -> lift; sets `self.grasped` and `self.yaw`."""
+    def grasp_offset(self) -> float:
+        """Height of the grasp point above the object's centre (m): a little below for boxes."""
+        return -min(self.half_height(), 0.03) * float(self.rng.uniform(0.0, 0.3)) * self.variety
+
+    def pick(self, lift_z: float) -> Iterator[np.ndarray]:
+        """approach -> descend -> grasp -> lift (to height `lift_z`); sets `self.grasped`, `self.yaw`."""
         self.grasped = False
         for _ in range(self.grasp_attempts):
             if self.symmetry:
@@ -42,15 +46,14 @@ class PickExpert(ScriptedExpert):
             else:
                 self.yaw = self.grasp_yaw(0.0, 2 * np.pi) + float(self.rng.uniform(-0.3, 0.3)) * self.variety
             off = self.jitter(0.004)
-            # grasp a little below the top face so the finger pads cover the upper half
-            depth = min(self.half_height(), 0.03) * float(self.rng.uniform(0.0, 0.3) * self.variety)
+            grasp_z = self.grasp_offset()
             hover = self.style.hover
 
             def above() -> np.ndarray:
                 return self.obj_pos() + off + _UP * (hover + self.half_height())
 
             def grasp_point() -> np.ndarray:
-                return self.obj_pos() + off - _UP * depth
+                return self.obj_pos() + off + _UP * grasp_z
 
             yield from self.move("approach", above, self.yaw, GRIPPER_OPEN, tol=0.015, max_steps=120)
             yield from self.move("descend", grasp_point, self.yaw, tol=0.006, precise=True, max_steps=80,
@@ -60,7 +63,8 @@ class PickExpert(ScriptedExpert):
             yield from self.move("lift", start + _UP * 0.04, self.yaw, tol=0.01, max_steps=40)
             if self.grasping(self.obj()):
                 self.grasped = True
-                yield from self.move("lift", start + _UP * lift_height, self.yaw, tol=0.015, max_steps=80)
+                top = np.array([start[0], start[1], max(lift_z, start[2] + 0.04)])
+                yield from self.move("lift", top, self.yaw, tol=0.015, max_steps=80)
                 return
             yield from self.dwell("release", GRIPPER_OPEN, self.yaw, steps=6)  # missed: open and retry
 
@@ -97,7 +101,7 @@ class LiftExpert(PickExpert):
         return self.env.env.cube
 
     def script(self) -> Iterator[np.ndarray]:
-        yield from self.pick(lift_height=float(self.rng.uniform(0.12, 0.2)))
+        yield from self.pick(lift_z=self.obj_pos()[2] + float(self.rng.uniform(0.12, 0.2)))
 
 
 class StackExpert(PickExpert):
@@ -112,13 +116,14 @@ class StackExpert(PickExpert):
     def script(self) -> Iterator[np.ndarray]:
         cube_b = self.env.env.cubeB
         for _ in range(2):
-            yield from self.pick(lift_height=self.style.hover + 0.06)
+            b = self.body_pos(cube_b.root_body)
+            b_top = b[2] - cube_b.bottom_offset[2]
+            carry_z = b_top + self.style.hover + 0.04
+            yield from self.pick(lift_z=carry_z)
             if not self.grasped:
                 return
             b = self.body_pos(cube_b.root_body)
-            b_top = b[2] - cube_b.bottom_offset[2]
             goal = np.array([b[0], b[1], b_top]) + self.jitter(0.003)
-            carry_z = self.eef_pos()[2] if self.eef_pos()[2] > b_top + 0.1 else b_top + 0.12
             yield from self.place(goal, carry_z=carry_z, drop=0.004)
             if self.env.is_success():
                 return
@@ -135,15 +140,27 @@ class PickPlaceCanExpert(PickExpert):
         env = self.env.env
         return env.objects[env.object_id]
 
+    def grasp_offset(self) -> float:
+        # above the centre: the fingertips would otherwise touch the bin floor
+        return float(self.rng.uniform(0.005, 0.02))
+
+    def goal(self) -> np.ndarray:
+        """A point in the can's quadrant of bin 2, on the side near the robot (the far corner is
+        at the edge of the Panda's reach at carry height)."""
+        env = self.env.env
+        x_low = env.target_bin_placements[env.object_id][0] - env.bin_size[0] / 4
+        y_low = env.target_bin_placements[env.object_id][1] - env.bin_size[1] / 4
+        return np.array([x_low + 0.06, y_low + 0.065, env.bin2_pos[2]]) + self.jitter(0.015)
+
     def script(self) -> Iterator[np.ndarray]:
         env = self.env.env
         bin_z = float(env.bin2_pos[2])
-        carry_z = bin_z + float(self.rng.uniform(0.2, 0.26))
+        carry_z = bin_z + float(self.rng.uniform(0.15, 0.2))
         for _ in range(2):
-            yield from self.pick(lift_height=max(0.0, carry_z - self.eef_pos()[2]))
+            yield from self.pick(lift_z=carry_z)
             if not self.grasped:
                 return
-            goal = np.array(env.target_bin_placements[env.object_id]) + self.jitter(0.02)
+            goal = self.goal()
             yield from self.place(goal, carry_z=carry_z, drop=float(self.rng.uniform(0.02, 0.05)))
             if self.env.is_success():
                 return

@@ -1,0 +1,130 @@
+"""Samples/s of `RobomimicDataModule` vs robomimic's `SequenceDataset` on the same file and windows.
+
+Both loaders read the same demos (the file's `mask/train` when present, else all), with the same
+frame_stack / seq_length / padding, batch size, shuffling and worker count, in one process and
+one run (timings drift ±20% between runs on shared machines). robomimic's loader is used the way
+its `scripts/train.py` uses it (`hdf5_cache_mode="all"`, `DataLoader(shuffle=True, drop_last=True)`);
+with images, its batches are also passed through `ObsUtils.process_obs_dict` (uint8 HWC → float
+CHW in [0, 1]), which our batches already are.
+
+    python benchmarks/dataloader.py --data data/lift.hdf5 --frame-stack 10 --seq-length 1
+    python benchmarks/dataloader.py --collect 50 --task Lift   # collect the file first
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def _time_loader(make: Callable[[], Iterable], batches: int, batch_size: int) -> tuple[float, float]:
+    """(construction seconds, samples/s over `batches` batches after one warm-up batch)."""
+    t0 = time.perf_counter()
+    loader = make()
+    setup_s = time.perf_counter() - t0
+    it, done = iter(loader), 0
+    next(it)
+    t0 = time.perf_counter()
+    while done < batches:
+        try:
+            next(it)
+        except StopIteration:
+            it = iter(loader)
+            continue
+        done += 1
+    return setup_s, batches * batch_size / (time.perf_counter() - t0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--data", type=Path, help="robomimic HDF5 file")
+    p.add_argument("--collect", type=int, default=0, help="collect this many episodes first (guides_pl.envs)")
+    p.add_argument("--task", default="Lift")
+    p.add_argument("--obs-keys", nargs="+", default=None, help="low-dim keys (default: schema defaults)")
+    p.add_argument("--rgb-keys", nargs="*", default=[])
+    p.add_argument("--frame-stack", type=int, default=10)
+    p.add_argument("--seq-length", type=int, default=1)
+    p.add_argument("--batch-size", type=int, default=100)
+    p.add_argument("--batches", type=int, default=200)
+    p.add_argument("--num-workers", type=int, default=0)
+    p.add_argument("--rounds", type=int, default=2, help="alternate the two loaders this many times")
+    args = p.parse_args(argv)
+
+    import torch
+
+    torch.set_num_threads(1)
+    import h5py
+    import robomimic.utils.obs_utils as ObsUtils
+    from robomimic.utils.dataset import SequenceDataset
+    from torch.utils.data import DataLoader
+
+    from guides_pl.data import RobomimicDataModule, schema
+
+    if args.collect:
+        from guides_pl.envs.collect import collect
+
+        args.data = Path(tempfile.mkdtemp()) / f"{args.task.lower()}.hdf5"
+        cams = tuple(k[: -len(schema.IMAGE_SUFFIX)] for k in args.rgb_keys)
+        collect(task=args.task, n_episodes=args.collect, out_path=args.data, seed=0, workers=1, cameras=cams)
+    if args.data is None:
+        p.error("give --data or --collect")
+    low_dim = list(args.obs_keys or schema.DEFAULT_LOW_DIM_KEYS)
+    with h5py.File(args.data, "r") as f:
+        filter_key = schema.MASK_TRAIN if f"{schema.MASK_GROUP}/{schema.MASK_TRAIN}" in f else None
+    ObsUtils.initialize_obs_utils_with_obs_specs({"obs": {"low_dim": low_dim, "rgb": list(args.rgb_keys)}})
+    window = dict(frame_stack=args.frame_stack, seq_length=args.seq_length, pad_frame_stack=True, pad_seq_length=True)
+
+    def ours() -> DataLoader:
+        dm = RobomimicDataModule(
+            str(args.data), obs_keys=low_dim, rgb_keys=list(args.rgb_keys), train_filter_key=filter_key,
+            valid_filter_key=None, split_ratio=0.0, cache_mode="all", batch_size=args.batch_size,
+            num_workers=args.num_workers, **window,
+        )
+        dm.setup("fit")
+        return dm.train_dataloader()
+
+    def theirs() -> Iterable:
+        ds = SequenceDataset(
+            hdf5_path=str(args.data), obs_keys=(*low_dim, *args.rgb_keys), dataset_keys=("actions",),
+            get_pad_mask=True, hdf5_cache_mode="all", hdf5_use_swmr=True, load_next_obs=False,
+            filter_by_attribute=filter_key, **window,
+        )
+        loader = DataLoader(ds, batch_size=args.batch_size, shuffle=True, num_workers=args.num_workers,
+                            drop_last=True, persistent_workers=args.num_workers > 0)
+        if not args.rgb_keys:
+            return loader
+        return (dict(b, obs=ObsUtils.process_obs_dict(b["obs"])) for b in _cycle(loader))
+
+    results: dict[str, list[tuple[float, float]]] = {"guides_pl RobomimicDataModule": [], "robomimic SequenceDataset": []}
+    for _ in range(args.rounds):
+        results["guides_pl RobomimicDataModule"].append(_time_loader(ours, args.batches, args.batch_size))
+        results["robomimic SequenceDataset"].append(_time_loader(theirs, args.batches, args.batch_size))
+
+    print(f"file: {args.data}  keys: {low_dim + list(args.rgb_keys)}  frame_stack={args.frame_stack} "
+          f"seq_length={args.seq_length} batch={args.batch_size} workers={args.num_workers} "
+          f"batches/round={args.batches} rounds={args.rounds}")
+    print(f"| loader | setup s (best) | samples/s (best) | samples/s (all rounds) |\n|---|---|---|---|")
+    best = {}
+    for name, runs in results.items():
+        best[name] = max(r[1] for r in runs)
+        rounds = ", ".join(f"{r[1]:,.0f}" for r in runs)
+        print(f"| {name} | {min(r[0] for r in runs):.2f} | {best[name]:,.0f} | {rounds} |")
+    ratio = best["guides_pl RobomimicDataModule"] / best["robomimic SequenceDataset"]
+    print(f"ratio (ours / robomimic, best rounds): {ratio:.1f}x  (goal >= 2x)")
+    return 0
+
+
+def _cycle(loader: Iterable) -> Iterable:
+    while True:
+        yield from loader
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,18 @@
+# Lift, low-dim observations, windowed for Diffusion Policy: observation horizon 2
+# (frame_stack 2) and prediction horizon 16 starting at the current step (seq_length 16),
+# so a window has T = 17 steps; actions at the end of a demo are padded by repeating the last.
+data:
+  class_path: guides_pl.data.RobomimicDataModule
+  init_args:
+    paths: data/lift.hdf5
+    obs_keys: [robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos, object]
+    frame_stack: 2
+    seq_length: 16
+    pad_frame_stack: true
+    pad_seq_length: true
+    cache_mode: all
+    batch_size: 256
+    num_workers: 0
+    with_instructions: null
+    collect_if_missing: {task: Lift, n_episodes: 50, seed: 0, workers: 1}
+    seed: 0

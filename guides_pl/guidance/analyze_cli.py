@@ -1,0 +1,38 @@
+"""`guides-pl analyze tsne --ckpt guided.ckpt --data lift.hdf5 [--data can.hdf5 ...] --out tsne.png`."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="guides-pl analyze", description="Analyses of guidance embeddings.")
+    sub = p.add_subparsers(dest="analysis", required=True)
+    t = sub.add_parser("tsne", help="t-SNE of g_t colored by task and by instruction verb (PNG + JSON)")
+    t.add_argument("--ckpt", required=True, help="GuidanceFinetune checkpoint (or zoo:NAME)")
+    t.add_argument("--data", required=True, action="append", help="labeled HDF5 (repeat for several tasks)")
+    t.add_argument("--out", default="tsne_guidance.png", help="output PNG (a .json of the points is written beside it)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--perplexity", type=float, default=None, help="default min(30, (N-1)/3)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    if args.analysis == "tsne":
+        from guides_pl.guidance.tsne import run_tsne
+
+        try:
+            rec = run_tsne(args.ckpt, args.data, args.out, seed=args.seed, perplexity=args.perplexity)
+        except (FileNotFoundError, ValueError) as err:
+            print(f"guides-pl analyze tsne: {err}", file=sys.stderr)
+            return 2
+        print(f"wrote {rec['png']} ({len(rec['points'])} (task, instruction) pairs)")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

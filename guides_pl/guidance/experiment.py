@@ -1,0 +1,278 @@
+"""`guides-pl experiment`: control vs GUIDES (and ablations) from one base checkpoint.
+
+One YAML names the base checkpoint, the data, the fine-tune arguments shared by every arm, the
+Trainer, the seeds, the rollout settings and the arms. For every seed each training arm is
+fine-tuned from the same base checkpoint (control: `guidance: none`, with the epochs of the
+GUIDES arm it is matched to), then every arm is rolled out on the same episode seeds, and the
+side-by-side table is printed and written as JSON, Markdown and PNG
+(:mod:`guides_pl.guidance.experiment_report`).
+
+Arms (`arms:` list entries):
+    name: row name.
+    kind: "finetune" (default) or "base" (the base checkpoint rolled out as it is).
+    guidance: "aem" (default) or "none" (the control arm).
+    finetune: GuidanceFinetune arguments overriding the shared ones (e.g. `aem: {use_task: false}`).
+    train_from: reuse the checkpoint another arm trained (inference-only ablations).
+    ablation: one of `guides_pl.guidance.ablations.ABLATIONS` (fills the fields above).
+    match_epochs: arm whose E_η this arm trains for (default for `guidance: none`: the first
+        `aem` arm), so control and GUIDES train equally long.
+    rollout: rollout-policy options overriding the shared ones (`source: random`, `tau_sim`, ...).
+
+Rollouts run through the evaluation layer's runner, named by `evaluator` ("module:function",
+default `guides_pl.evaluation.rollout:run_rollouts`) and resolved at run time: the guidance
+layer sits below evaluation and never imports it.
+"""
+
+from __future__ import annotations
+
+import copy
+import importlib
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from guides_pl.guidance.ablations import apply_ablation
+
+log = logging.getLogger(__name__)
+
+DEFAULT_EVALUATOR = "guides_pl.evaluation.rollout:run_rollouts"
+_SPECS_MODULE = "guides_pl.evaluation.specs"
+_ROLLOUT_MODULE = "guides_pl.evaluation.rollout"
+ARM_KEYS = {"name", "kind", "guidance", "finetune", "train_from", "match_epochs", "rollout", "description"}
+# An arm may instead name an ablation (guides_pl.guidance.ablations) and the arm it builds on.
+ARM_SHORTHAND = {"ablation", "reference"}
+TOP_KEYS = {"name", "base_ckpt", "data", "finetune", "trainer", "seeds", "rollout", "rollout_policy", "arms",
+            "output_dir", "evaluator", "description"}
+
+
+class ExperimentConfigError(ValueError):
+    def __init__(self, path: str | Path, message: str) -> None:
+        super().__init__(f"{path}: {message}")
+
+
+@dataclass
+class ArmConfig:
+    name: str
+    kind: str = "finetune"
+    guidance: str = "aem"
+    finetune: dict[str, Any] = field(default_factory=dict)
+    train_from: str | None = None
+    match_epochs: str | None = None
+    rollout: dict[str, Any] = field(default_factory=dict)
+    description: str = ""
+
+    @property
+    def trains(self) -> bool:
+        return self.kind == "finetune" and self.train_from is None
+
+
+@dataclass
+class ExperimentConfig:
+    name: str
+    base_ckpt: str
+    data: dict[str, Any]
+    arms: list[ArmConfig]
+    finetune: dict[str, Any] = field(default_factory=dict)
+    trainer: dict[str, Any] = field(default_factory=dict)
+    seeds: list[int] = field(default_factory=lambda: [0])
+    rollout: dict[str, Any] = field(default_factory=dict)
+    rollout_policy: dict[str, Any] = field(default_factory=dict)
+    output_dir: str = "runs/experiments"
+    evaluator: str = DEFAULT_EVALUATOR
+    description: str = ""
+    source: str = "<dict>"
+
+    def arm(self, name: str) -> ArmConfig:
+        for a in self.arms:
+            if a.name == name:
+                return a
+        raise KeyError(name)
+
+    @property
+    def data_paths(self) -> list[str]:
+        paths = self.data.get("init_args", {}).get("paths", [])
+        return [paths] if isinstance(paths, str) else list(paths)
+
+
+def parse_experiment_config(raw: dict[str, Any], source: str | Path = "<dict>") -> ExperimentConfig:
+    """Validate an experiment dict; errors name the file and the field."""
+    if not isinstance(raw, dict):
+        raise ExperimentConfigError(source, "the experiment config must be a mapping")
+    unknown = sorted(set(raw) - TOP_KEYS)
+    if unknown:
+        raise ExperimentConfigError(source, f"unknown top-level fields {unknown}; known: {sorted(TOP_KEYS)}")
+    for key in ("base_ckpt", "data", "arms"):
+        if key not in raw:
+            raise ExperimentConfigError(source, f"missing field '{key}'")
+    if "class_path" not in raw["data"]:
+        raise ExperimentConfigError(source, "field 'data' needs class_path and init_args (a LightningDataModule)")
+    arms = []
+    for i, a in enumerate(raw["arms"]):
+        if not isinstance(a, dict) or "name" not in a:
+            raise ExperimentConfigError(source, f"arms[{i}] needs a 'name'")
+        bad = sorted(set(a) - ARM_KEYS - ARM_SHORTHAND)
+        if bad:
+            raise ExperimentConfigError(source, f"arms[{i}] ({a['name']}): unknown fields {bad}; known: {sorted(ARM_KEYS)}")
+        try:
+            a = apply_ablation(a)
+        except ValueError as err:
+            raise ExperimentConfigError(source, f"arms[{i}].ablation: {err}") from err
+        bad = sorted(set(a) - ARM_KEYS)
+        if bad:
+            raise ExperimentConfigError(source, f"arms[{i}] ({a['name']}): unknown fields {bad}; known: {sorted(ARM_KEYS)}")
+        arm = ArmConfig(**a)
+        if arm.kind not in ("finetune", "base"):
+            raise ExperimentConfigError(source, f"arms[{i}].kind must be 'finetune' or 'base', got {arm.kind!r}")
+        if arm.guidance not in ("aem", "none"):
+            raise ExperimentConfigError(source, f"arms[{i}].guidance must be 'aem' or 'none', got {arm.guidance!r}")
+        arms.append(arm)
+    names = [a.name for a in arms]
+    if len(set(names)) != len(names):
+        raise ExperimentConfigError(source, f"arm names must be unique: {names}")
+    for i, arm in enumerate(arms):
+        for ref_field in ("train_from", "match_epochs"):
+            ref = getattr(arm, ref_field)
+            if ref is not None and (ref not in names or not next(a for a in arms if a.name == ref).trains):
+                raise ExperimentConfigError(source, f"arms[{i}].{ref_field}={ref!r} is not a training arm of this experiment")
+    seeds = raw.get("seeds", [0])
+    cfg = ExperimentConfig(
+        name=str(raw.get("name", Path(str(source)).stem)), base_ckpt=str(raw["base_ckpt"]), data=raw["data"], arms=arms,
+        finetune=dict(raw.get("finetune") or {}), trainer=dict(raw.get("trainer") or {}),
+        seeds=[int(s) for s in (seeds if isinstance(seeds, list) else [seeds])], rollout=dict(raw.get("rollout") or {}),
+        rollout_policy=dict(raw.get("rollout_policy") or {}), output_dir=str(raw.get("output_dir", "runs/experiments")),
+        evaluator=str(raw.get("evaluator", DEFAULT_EVALUATOR)), description=str(raw.get("description", "")),
+        source=str(source),
+    )
+    return cfg
+
+
+def load_experiment_config(path: str | Path) -> ExperimentConfig:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"experiment config not found: {path}")
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise ExperimentConfigError(path, f"invalid YAML: {err}") from err
+    return parse_experiment_config(raw, path)
+
+
+def _deep_merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(a)
+    for k, v in (b or {}).items():
+        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
+    return out
+
+
+def _instantiate(spec: dict[str, Any]) -> Any:
+    module_name, cls_name = spec["class_path"].rsplit(".", 1)
+    return getattr(importlib.import_module(module_name), cls_name)(**(spec.get("init_args") or {}))
+
+
+def _resolve(target: str) -> Any:
+    module_name, func = target.split(":")
+    return getattr(importlib.import_module(module_name), func)
+
+
+# ---------------------------------------------------------------------------------------------- training
+def train_arm(cfg: ExperimentConfig, arm: ArmConfig, seed: int, out_dir: Path,
+              schedule_override: int | None = None) -> dict[str, Any]:
+    """Fine-tune one arm; returns its record (checkpoint path, schedule, counts, train time)."""
+    import lightning.pytorch as pl
+
+    from guides_pl.guidance.finetune import FollowGuidanceSchedule, GuidanceFinetune
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ckpt = out_dir / "final.ckpt"
+    args = _deep_merge(cfg.finetune, arm.finetune)
+    args["guidance"] = arm.guidance
+    if schedule_override is not None:
+        args["schedule_override"] = schedule_override
+    pl.seed_everything(seed, workers=True)
+    module = GuidanceFinetune(cfg.base_ckpt, **args)
+    record = {"checkpoint": str(ckpt), "schedule": module.schedule.to_dict(), "eta_params": module.eta_params,
+              "theta_params": module.theta_params, "guidance": arm.guidance, "seed": seed}
+    if ckpt.is_file():
+        log.info("%s seed %d: %s exists, not retrained", arm.name, seed, ckpt)
+        record["train_time_s"] = json.loads((out_dir / "train.json").read_text()).get("train_time_s") if (
+            out_dir / "train.json").is_file() else None
+        return record
+    from lightning.pytorch.loggers import CSVLogger
+
+    trainer_kwargs = {"enable_checkpointing": False, "enable_progress_bar": False, **cfg.trainer}
+    trainer_kwargs.pop("max_epochs", None)  # E_η decides (FollowGuidanceSchedule)
+    trainer = pl.Trainer(**trainer_kwargs, default_root_dir=str(out_dir), callbacks=[FollowGuidanceSchedule()],
+                         logger=CSVLogger(str(out_dir), name="logs"), max_epochs=module.schedule.epochs)
+    dm = _instantiate(cfg.data)
+    t0 = time.perf_counter()
+    trainer.fit(module, dm)
+    record["train_time_s"] = time.perf_counter() - t0
+    record["epochs_trained"] = module.epochs_trained()
+    tmp = ckpt.with_suffix(".tmp")
+    trainer.save_checkpoint(str(tmp))
+    tmp.replace(ckpt)
+    (out_dir / "train.json").write_text(json.dumps(record, indent=2))
+    return record
+
+
+# ---------------------------------------------------------------------------------------------- rollouts
+def evaluate_arm(cfg: ExperimentConfig, arm: ArmConfig, checkpoint: str, out_dir: Path) -> dict[str, Any]:
+    """Roll out one arm's checkpoint on the experiment's episode seeds; returns the result dict."""
+    result_path = out_dir / "rollouts.json"
+    if result_path.is_file():
+        return json.loads(result_path.read_text())
+    specs = importlib.import_module(_SPECS_MODULE)
+    rollout = importlib.import_module(_ROLLOUT_MODULE)
+    from guides_pl.zoo.resolve import resolve_path
+
+    base = resolve_path(cfg.base_ckpt)
+    env_args = specs.env_args_from_checkpoint(base)
+    if arm.kind == "base":
+        spec = specs.PolicySpec(entry="checkpoint", checkpoint=base, options={})
+    else:
+        opts = _deep_merge({"dataset": cfg.data_paths}, _deep_merge(cfg.rollout_policy, arm.rollout))
+        spec = specs.PolicySpec(entry="guided", checkpoint=checkpoint, options=opts)
+    rcfg = rollout.RolloutConfig(**{**cfg.rollout, "video_dir": str(out_dir / "videos")})
+    result = _resolve(cfg.evaluator)(spec, env_args, rcfg, task=arm.name)
+    data = result.to_dict()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tmp = result_path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=str))
+    tmp.replace(result_path)
+    return data
+
+
+# ---------------------------------------------------------------------------------------------- driver
+def run_experiment(cfg: ExperimentConfig, arms: list[str] | None = None, skip_rollouts: bool = False) -> dict[str, Any]:
+    """Train and evaluate every arm for every seed; write and return the report dict."""
+    from guides_pl.guidance.experiment_report import build_report, write_report
+
+    selected = [a for a in cfg.arms if arms is None or a.name in arms]
+    needed = {a.name for a in selected} | {a.train_from for a in selected if a.train_from} | {
+        a.match_epochs for a in selected if a.match_epochs}
+    root = Path(cfg.output_dir) / cfg.name
+    first_aem = next((a.name for a in cfg.arms if a.trains and a.guidance == "aem"), None)
+    records: dict[str, dict[int, dict[str, Any]]] = {}
+    for seed in cfg.seeds:
+        trained: dict[str, dict[str, Any]] = {}
+        # GUIDES arms first: the control arms take their E_η.
+        order = sorted((a for a in cfg.arms if a.trains and a.name in needed), key=lambda a: a.guidance != "aem")
+        for arm in order:
+            match = arm.match_epochs or (first_aem if arm.guidance == "none" else None)
+            override = trained[match]["schedule"]["epochs"] if match and match in trained else None
+            trained[arm.name] = train_arm(cfg, arm, seed, root / arm.name / f"seed_{seed}", schedule_override=override)
+        for arm in selected:
+            rec = dict(trained.get(arm.train_from or arm.name, {}))
+            if arm.kind == "base":
+                rec = {"checkpoint": cfg.base_ckpt, "seed": seed}
+            if not skip_rollouts:
+                rec["rollouts"] = evaluate_arm(cfg, arm, rec["checkpoint"], root / arm.name / f"seed_{seed}")
+            records.setdefault(arm.name, {})[seed] = rec
+    report = build_report(cfg, selected, records)
+    write_report(report, root)
+    return report

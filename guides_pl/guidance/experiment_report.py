@@ -1,0 +1,152 @@
+"""The side-by-side table of an experiment: JSON, Markdown and a PNG bar chart.
+
+Success is pooled over seeds (successes / episodes, Wilson 95% interval) and also given per seed,
+so a reader sees both the estimate and its spread. Training columns say how long each arm
+trained (E_η and the rule behind it) and how big ψ_η is.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+Z_95 = 1.959963984540054
+
+
+def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (nan, nan) for n = 0."""
+    if n <= 0:
+        return math.nan, math.nan
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def _mean(xs: Sequence[float]) -> float:
+    xs = [x for x in xs if x is not None and not (isinstance(x, float) and math.isnan(x))]
+    return float(sum(xs) / len(xs)) if xs else math.nan
+
+
+def build_report(cfg: Any, arms: Sequence[Any], records: dict[str, dict[int, dict[str, Any]]]) -> dict[str, Any]:
+    """Rows of the table from the per-arm, per-seed records of `run_experiment`."""
+    rows = []
+    for arm in arms:
+        per_seed = records.get(arm.name, {})
+        succ = n = 0
+        seed_rates, query_rates, instr_ms, train_s, epochs = [], [], [], [], []
+        for rec in per_seed.values():
+            summary = (rec.get("rollouts") or {}).get("summary") or {}
+            if summary:
+                succ += int(summary.get("successes", 0))
+                n += int(summary.get("episodes", 0))
+                seed_rates.append(summary.get("success_rate", math.nan))
+                query_rates.append((summary.get("guidance") or {}).get("query_rate", math.nan))
+                instr_ms.append((summary.get("time_per_step_ms") or {}).get("instructor", math.nan))
+            train_s.append(rec.get("train_time_s"))
+            if rec.get("schedule"):
+                epochs.append(rec["schedule"]["epochs"])
+        lo, hi = wilson_interval(succ, n)
+        first = next(iter(per_seed.values()), {})
+        sched = first.get("schedule") or {}
+        rows.append({
+            "arm": arm.name, "description": arm.description, "kind": arm.kind, "guidance": arm.guidance,
+            "train_from": arm.train_from, "rollout": arm.rollout,
+            "episodes": n, "successes": succ, "success_rate": succ / n if n else math.nan, "success_ci95": [lo, hi],
+            "success_per_seed": seed_rates, "seeds": sorted(per_seed),
+            "epochs": epochs[0] if epochs else None, "schedule_rule": sched.get("rule"),
+            "eta_params": first.get("eta_params") if arm.guidance == "aem" and arm.kind != "base" else 0,
+            "theta_params": first.get("theta_params"),
+            "eta_ratio": (first["eta_params"] / first["theta_params"]) if arm.guidance == "aem" and first.get("theta_params")
+            else 0.0,
+            "query_rate": _mean(query_rates), "instructor_ms_per_step": _mean(instr_ms), "train_time_s": _mean(train_s),
+        })
+    return {"name": cfg.name, "description": cfg.description, "config": cfg.source, "base_ckpt": cfg.base_ckpt,
+            "seeds": cfg.seeds, "rollout": cfg.rollout, "rows": rows}
+
+
+def _pct(x: float | None) -> str:
+    return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.1f}"
+
+
+def format_markdown(report: dict[str, Any]) -> str:
+    """A GitHub Markdown table, one row per arm."""
+    head = ["arm", "episodes", "success %", "95% CI", "per seed %", "epochs (rule)", "|eta|", "|eta|/|theta| %",
+            "query rate", "instructor ms/step"]
+    lines = [f"### {report['name']}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in report["rows"]:
+        lo, hi = r["success_ci95"]
+        per = ", ".join(_pct(x) for x in r["success_per_seed"]) or "n/a"
+        ep = "—" if r["epochs"] is None else f"{r['epochs']} ({r['schedule_rule']})"
+        qr = "—" if math.isnan(r["query_rate"]) else f"{r['query_rate']:.2f}"
+        ims = "—" if math.isnan(r["instructor_ms_per_step"]) else f"{r['instructor_ms_per_step']:.2f}"
+        lines.append("| " + " | ".join([
+            r["arm"], str(r["episodes"]), _pct(r["success_rate"]), f"[{_pct(lo)}, {_pct(hi)}]", per, ep,
+            f"{r['eta_params']:,}" if r["eta_params"] else "0", f"{100 * r['eta_ratio']:.2f}", qr, ims,
+        ]) + " |")
+    lines += ["", f"Base checkpoint `{report['base_ckpt']}`, seeds {report['seeds']}, rollouts "
+              f"{ {k: report['rollout'][k] for k in ('n_episodes', 'horizon', 'seed') if k in report['rollout']} }."]
+    return "\n".join(lines) + "\n"
+
+
+def _atomic_write(path: Path, data: bytes) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+    return path
+
+
+def _clean(x: Any) -> Any:
+    if isinstance(x, float) and math.isnan(x):
+        return None
+    if isinstance(x, dict):
+        return {str(k): _clean(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_clean(v) for v in x]
+    return x
+
+
+def plot_report(report: dict[str, Any], path: Path) -> Path:
+    """Bar chart of success per arm with Wilson 95% error bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = report["rows"]
+    names = [r["arm"] for r in rows]
+    rates = [0.0 if math.isnan(r["success_rate"]) else 100 * r["success_rate"] for r in rows]
+    err = [[max(0.0, v - (0 if math.isnan(r["success_ci95"][0]) else 100 * r["success_ci95"][0])) for v, r in zip(rates, rows, strict=True)],
+           [max(0.0, (0 if math.isnan(r["success_ci95"][1]) else 100 * r["success_ci95"][1]) - v) for v, r in zip(rates, rows, strict=True)]]
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.1 * len(rows) + 1.5), 3.2))
+    colors = ["#999999" if r["guidance"] == "none" or r["kind"] == "base" else "#2a7ab9" for r in rows]
+    ax.bar(names, rates, yerr=err, capsize=4, color=colors)
+    for i, r in enumerate(rows):
+        ax.text(i, 1, f"n={r['episodes']}", ha="center", va="bottom", fontsize=7, color="white")
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(0, 100)
+    ax.set_title(report["name"])
+    plt.setp(ax.get_xticklabels(), rotation=20, ha="right")
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def write_report(report: dict[str, Any], out_dir: str | Path) -> dict[str, Path]:
+    """results.json, results.md and results.png under `out_dir`."""
+    out_dir = Path(out_dir)
+    paths = {
+        "json": _atomic_write(out_dir / "results.json", json.dumps(_clean(report), indent=2).encode()),
+        "markdown": _atomic_write(out_dir / "results.md", format_markdown(report).encode()),
+    }
+    paths["png"] = plot_report(report, out_dir / "results.png")
+    return paths

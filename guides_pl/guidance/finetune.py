@@ -1,0 +1,354 @@
+"""`GuidanceFinetune`: Guidance Awareness Training (paper, Methods) as a LightningModule.
+
+From a base checkpoint (ours, robomimic's `model_epoch_*.pth` or `zoo:NAME`) it freezes φ and
+trains the decoder D together with ψ_η on the policy's own loss, `policy.compute_loss(batch,
+guidance=g)` with g = ψ_η(task, instruction) — `decode(phi(x) + g)`. With `guidance="none"` it is
+the control arm: the same checkpoint, optimizer, data and schedule, and g = None.
+
+The schedule is E_η = |η|/|θ| · E (:mod:`guides_pl.guidance.schedule`), E read from the base
+checkpoint's `epochs_trained`. It is computed once, logged, stored in every checkpoint, and
+restored on resume; :class:`FollowGuidanceSchedule` makes the Trainer's `max_epochs` follow it.
+The control arm counts the |η| of the AEM it would have had, so both arms train equally long.
+
+Checkpoint metadata (``checkpoint["guides_pl"]``): ``{"kind": "guidance", "format_version",
+"guidance", "base": <the base checkpoint's metadata>, "base_hparams", "base_ckpt", "schedule",
+"aem", "text_encoder", "instruction_source", "instruction_field", "epochs_trained",
+"epoch_definition", "env_args", "shape_meta", "task_descriptions", "architecture"}``;
+:func:`guides_pl.guidance.loading.load_guidance_module` rebuilds the module from it alone.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator, Mapping, Sequence
+from typing import Any, Literal
+
+import lightning.pytorch as pl
+import torch
+from torch import Tensor, nn
+
+from guides_pl.guidance.aem import AuxiliaryEncodingModule, count_aem_parameters
+from guides_pl.guidance.loading import BaseCheckpoint, read_base_checkpoint
+from guides_pl.guidance.schedule import GuidanceSchedule, compute_schedule
+from guides_pl.guidance.text_encoder import DEFAULT_TEXT_ENCODER, TextEncoder, get_text_encoder
+
+log = logging.getLogger(__name__)
+
+METADATA_KEY = "guides_pl"
+KIND = "guidance"
+FORMAT_VERSION = 1
+AEM_DEFAULTS: dict[str, Any] = {"d_aem": 32, "n_heads": 2, "ffn_hidden": None, "use_task": True, "task_tokens": True,
+                                "dropout": 0.0}
+
+
+class GuidanceFinetune(pl.LightningModule):
+    """Fine-tune D and ψ_η of a base policy with φ frozen.
+
+    Args:
+        base_ckpt: the base policy: our .ckpt, robomimic `model_epoch_*.pth`, or `zoo:NAME`.
+        guidance: "aem" (GUIDES) or "none" (the control arm: no ψ, same everything else).
+        instruction_source: "labels" (the dataset's stored labels) or "instructor" (the trained
+            Instructor relabels every training frame at `setup`, gated like at rollout time).
+        instruction_field: which label the AEM reads: "next_action" (the paper's I_str^t) or "condition".
+        instructor: options of the Instructor when `instruction_source="instructor"`:
+            {"checkpoint": path, "camera": "agentview", "tau_sim": 0.95, "gate": "auto", "clip_model": None}.
+        text_encoder: frozen text encoder name (see :class:`~guides_pl.guidance.text_encoder.TextEncoder`).
+        aem: AEM options (`d_aem`, `n_heads`, `ffn_hidden`, `use_task`, `task_tokens`, `dropout`).
+        lr, aem_lr, weight_decay, betas: AdamW; ψ uses `aem_lr` (default `lr`).
+        base_epochs: E; default the base checkpoint's `epochs_trained`.
+        schedule_override: fixed E_η (e.g. the seed's 100), bypassing the PAC rule.
+        schedule_fraction: E_η = fraction · E instead of the PAC rule (e.g. 0.1).
+        min_epochs, max_epochs: clamps on the computed E_η.
+        eta_budget: warn when |η|/|θ| exceeds this (the paper's ~1%); None to silence.
+        epoch_every_n_steps: gradient steps per epoch; "base" (default) uses the base checkpoint's
+            epoch definition, so E and E_η count the same unit.
+        ema: EMA of the weights (Diffusion Policy); None = as the base module was trained.
+    """
+
+    def __init__(
+        self,
+        base_ckpt: str,
+        guidance: Literal["aem", "none"] = "aem",
+        instruction_source: Literal["labels", "instructor"] = "labels",
+        instruction_field: str = "next_action",
+        instructor: dict[str, Any] | None = None,
+        text_encoder: str = DEFAULT_TEXT_ENCODER,
+        aem: dict[str, Any] | None = None,
+        lr: float = 1e-4,
+        aem_lr: float | None = None,
+        weight_decay: float = 0.01,
+        betas: Sequence[float] = (0.9, 0.999),
+        base_epochs: int | None = None,
+        schedule_override: int | None = None,
+        schedule_fraction: float | None = None,
+        min_epochs: int = 1,
+        max_epochs: int | None = None,
+        eta_budget: float | None = 0.01,
+        epoch_every_n_steps: int | str | None = "base",
+        ema: bool | None = None,
+        _base: BaseCheckpoint | None = None,
+    ) -> None:
+        super().__init__()
+        if guidance not in ("aem", "none"):
+            raise ValueError(f"guidance must be 'aem' or 'none', got {guidance!r}")
+        if instruction_source not in ("labels", "instructor"):
+            raise ValueError(f"instruction_source must be 'labels' or 'instructor', got {instruction_source!r}")
+        if instruction_field not in ("next_action", "condition"):
+            raise ValueError(f"instruction_field must be 'next_action' or 'condition', got {instruction_field!r}")
+        unknown = sorted(set(aem or {}) - set(AEM_DEFAULTS))
+        if unknown:
+            raise ValueError(f"unknown aem options {unknown}; known: {sorted(AEM_DEFAULTS)}")
+        self.save_hyperparameters(ignore=["_base"])
+        self.aem_config = {**AEM_DEFAULTS, **(aem or {})}
+        self._encoder: TextEncoder | None = None
+        self.base = _base if _base is not None else read_base_checkpoint(base_ckpt)
+        self.policy = self.base.module.policy
+        self.text_dim = self._text_dim()
+        self.aem: AuxiliaryEncodingModule | None = None
+        if guidance == "aem":
+            self.aem = AuxiliaryEncodingModule(self.text_dim, self.policy.latent_dim, **self.aem_config)
+        self._freeze_phi()
+        # Base checkpoints load in eval mode and Lightning keeps a module's mode: D and ψ train,
+        # φ stays in eval (see train()).
+        self.train()
+        self.eta_params = self.aem.num_parameters() if self.aem is not None else count_aem_parameters(
+            self.text_dim, self.policy.latent_dim, self.aem_config["d_aem"], self.aem_config["ffn_hidden"],
+            self.aem_config["use_task"],
+        )
+        self.theta_params = self.policy.num_parameters()
+        self.schedule: GuidanceSchedule = compute_schedule(
+            self.eta_params, self.theta_params, base_epochs if base_epochs is not None else self.base.epochs_trained,
+            override=schedule_override, fraction=schedule_fraction, min_epochs=min_epochs, max_epochs=max_epochs,
+        )
+        if eta_budget is not None and self.schedule.ratio > eta_budget:
+            log.warning("|eta|/|theta| = %.2f%% exceeds the %.2f%% budget (|eta|=%d, |theta|=%d); lower aem.d_aem",
+                        100 * self.schedule.ratio, 100 * eta_budget, self.eta_params, self.theta_params)
+        log.info("GuidanceFinetune(%s): %s", guidance, self.schedule.describe())
+        self._resumed_schedule = False
+
+    # ------------------------------------------------------------------ construction helpers
+    def _text_dim(self) -> int:
+        if self.hparams["guidance"] == "none":
+            return 384 if self.hparams["text_encoder"] == DEFAULT_TEXT_ENCODER else self.text_encoder.dim
+        return self.text_encoder.dim
+
+    @property
+    def text_encoder(self) -> TextEncoder:
+        """The frozen, cached text encoder (shared per process, never part of the state dict)."""
+        if self._encoder is None:
+            self._encoder = get_text_encoder(self.hparams["text_encoder"])
+        return self._encoder
+
+    def phi_parameters(self) -> Iterator[nn.Parameter]:
+        """φ's parameters (frozen)."""
+        return self.policy.encoder_parameters()
+
+    def _phi_modules(self) -> list[nn.Module]:
+        """The largest submodules of the policy whose parameters all belong to φ (kept in eval
+        mode: dropout off, BatchNorm statistics frozen)."""
+        phi = {id(p) for p in self.policy.encoder_parameters()}
+        out: list[nn.Module] = []
+
+        def visit(module: nn.Module) -> None:
+            params = list(module.parameters())
+            if params and all(id(p) in phi for p in params):
+                out.append(module)
+                return
+            for child in module.children():
+                visit(child)
+
+        visit(self.policy)
+        return out
+
+    def _freeze_phi(self) -> None:
+        for p in self.policy.encoder_parameters():
+            p.requires_grad_(False)
+        self._phi_eval = self._phi_modules()
+        for m in self._phi_eval:
+            m.eval()
+
+    def train(self, mode: bool = True) -> GuidanceFinetune:
+        super().train(mode)
+        for m in getattr(self, "_phi_eval", []):
+            m.eval()
+        return self
+
+    def trainable_parameters(self) -> Iterator[nn.Parameter]:
+        """D and ψ_η: everything with requires_grad."""
+        return (p for p in self.parameters() if p.requires_grad)
+
+    # ------------------------------------------------------------------ guidance
+    def guidance_for(self, tasks: Sequence[str], instructions: Sequence[str]) -> Tensor | None:
+        """g (B, D) for a batch of (task description, instruction) pairs; None for the control arm."""
+        if self.aem is None:
+            return None
+        return self.aem.embed_texts(self.text_encoder, tasks, instructions)
+
+    def _batch_guidance(self, batch: Mapping[str, Any]) -> Tensor | None:
+        if self.aem is None:
+            return None
+        field = self.hparams["instruction_field"]
+        if field not in batch:
+            raise KeyError(
+                f"GuidanceFinetune reads batch[{field!r}] but the batch has {sorted(batch)}: the dataset has no "
+                "per-step labels (run `guides-pl label` on it, or set instruction_source: instructor)"
+            )
+        return self.guidance_for(batch["task"], batch[field])
+
+    def forward(self, obs: dict[str, Tensor], tasks: Sequence[str], instructions: Sequence[str]) -> Tensor:
+        """Raw obs {key: (B, T_o, *shape)} → raw actions (B, n_action_steps, A), guided."""
+        return self.policy.act(obs, guidance=self.guidance_for(tasks, instructions))
+
+    # ------------------------------------------------------------------ Lightning hooks
+    def setup(self, stage: str) -> None:
+        dm = self.trainer.datamodule if self._trainer is not None else None
+        if dm is not None and self.aem is not None and stage in ("fit", "validate"):
+            if self.hparams["instruction_source"] == "instructor":
+                from guides_pl.guidance.instructor_labels import relabel_with_instructor
+
+                relabel_with_instructor(dm, self.hparams["instructor"] or {}, field=self.hparams["instruction_field"])
+            self._precompute_embeddings(dm)
+        if stage == "fit":
+            self._wrap_epoch_definition(dm)
+
+    def _precompute_embeddings(self, dm: Any) -> None:
+        texts: list[str] = list(getattr(dm, "task_descriptions", []) or [])
+        store = getattr(getattr(dm, "train_dataset", None), "store", None)
+        labels = getattr(store, self.hparams["instruction_field"], None) if store is not None else None
+        labels = [] if labels is None else [str(s) for s in set(labels.tolist())]
+        n = self.text_encoder.precompute(labels, tokens=False)
+        self.text_encoder.precompute(texts, tokens=self.aem_config["task_tokens"])
+        log.info("text encoder: %d new label embeddings precomputed (%d cached)", n, len(self.text_encoder))
+
+    def steps_per_epoch(self) -> int | None:
+        n = self.hparams["epoch_every_n_steps"]
+        if n == "base":
+            d = self.base.epoch_definition
+            return int(d["steps"]) if d.get("kind") == "gradient_steps" else None
+        return None if n is None else int(n)
+
+    def epoch_definition(self) -> dict[str, Any]:
+        n = self.steps_per_epoch()
+        return {"kind": "dataset_pass"} if n is None else {"kind": "gradient_steps", "steps": n}
+
+    def _wrap_epoch_definition(self, dm: Any) -> None:
+        from guides_pl.policies.epochs import steps_per_epoch_loader
+
+        n = self.steps_per_epoch()
+        if n is None:
+            return
+        world = max(int(self.trainer.world_size), 1)
+        if dm is not None:
+            original = dm.train_dataloader
+            if getattr(original, "_guides_pl_steps", None) is None:
+
+                def train_dataloader() -> Any:
+                    return steps_per_epoch_loader(original(), n, world)
+
+                train_dataloader._guides_pl_steps = n  # type: ignore[attr-defined]
+                dm.train_dataloader = train_dataloader  # type: ignore[method-assign]
+            return
+        source = getattr(self.trainer.fit_loop, "_data_source", None)
+        if source is not None and isinstance(source.instance, torch.utils.data.DataLoader):
+            source.instance = steps_per_epoch_loader(source.instance, n, world)
+
+    def on_fit_start(self) -> None:
+        s = self.schedule
+        metrics = {"guidance/eta_params": float(s.eta_params), "guidance/theta_params": float(s.theta_params),
+                   "guidance/eta_ratio": s.ratio, "guidance/E_eta": float(s.epochs),
+                   "guidance/E_base": float(s.base_epochs or 0)}
+        for lg in self.loggers:
+            lg.log_metrics(metrics, step=int(self.global_step))
+            lg.log_hyperparams({"schedule": s.to_dict()})
+        if self.trainer.max_epochs not in (None, -1, s.epochs) and not self._follows_schedule():
+            log.warning("Trainer max_epochs=%s differs from the guidance schedule E_eta=%d (add the "
+                        "FollowGuidanceSchedule callback to follow it)", self.trainer.max_epochs, s.epochs)
+
+    def _follows_schedule(self) -> bool:
+        return any(isinstance(cb, FollowGuidanceSchedule) for cb in self.trainer.callbacks)
+
+    def training_step(self, batch: dict[str, Any], batch_idx: int) -> Tensor:
+        g = self._batch_guidance(batch)
+        out = self.policy.compute_loss(batch, guidance=g)
+        bs = int(batch["actions"].shape[0])
+        self.log("train/loss", out["loss"], prog_bar=True, batch_size=bs)
+        if g is not None:
+            self.log("guidance/g_norm", g.detach().norm(dim=-1).mean(), batch_size=bs)
+        return out["loss"]
+
+    def validation_step(self, batch: dict[str, Any], batch_idx: int) -> Tensor:
+        out = self.policy.compute_loss(batch, guidance=self._batch_guidance(batch))
+        self.log("val/loss", out["loss"], prog_bar=True, sync_dist=True, batch_size=int(batch["actions"].shape[0]))
+        return out["loss"]
+
+    def on_train_epoch_end(self) -> None:
+        if self.aem is not None:
+            self.log("guidance/text_cache_hit_rate", self.text_encoder.stats.hit_rate)
+
+    def configure_optimizers(self) -> Any:
+        hp = self.hparams
+        decoder = [p for p in self.policy.parameters() if p.requires_grad]
+        groups = [{"params": decoder, "lr": hp["lr"]}]
+        if self.aem is not None:
+            groups.append({"params": list(self.aem.parameters()), "lr": hp["aem_lr"] or hp["lr"]})
+        return torch.optim.AdamW(groups, lr=hp["lr"], weight_decay=hp["weight_decay"], betas=tuple(hp["betas"]))
+
+    def configure_callbacks(self) -> list[pl.Callback]:
+        use_ema = self.hparams["ema"]
+        if use_ema is None:
+            use_ema = bool(self.base.hparams.get("ema", False))
+        if not use_ema:
+            return []
+        from guides_pl.policies.ema import DiffusionEMA
+
+        hp = self.base.hparams
+        return [DiffusionEMA(power=hp.get("ema_power", 0.75), max_decay=hp.get("ema_max_decay", 0.9999))]
+
+    # ------------------------------------------------------------------ checkpoints
+    def epochs_trained(self) -> int:
+        if self._trainer is None:
+            return 0
+        n = self.steps_per_epoch()
+        if n is not None:
+            return int(self.trainer.global_step) // n
+        return int(self.trainer.current_epoch) + int(bool(self.trainer.fit_loop.epoch_loop.done))
+
+    def metadata(self) -> dict[str, Any]:
+        """The ``checkpoint["guides_pl"]`` dict (JSON-able)."""
+        hp = self.hparams
+        base = self.base.metadata
+        return {
+            "kind": KIND, "format_version": FORMAT_VERSION, "guidance": hp["guidance"],
+            "base": base, "base_hparams": self.base.hparams, "base_ckpt": self.base.path,
+            "schedule": self.schedule.to_dict(), "aem": dict(self.aem_config), "text_encoder": hp["text_encoder"],
+            "text_dim": self.text_dim, "instruction_source": hp["instruction_source"],
+            "instruction_field": hp["instruction_field"], "epochs_trained": self.epochs_trained(),
+            "epoch_definition": self.epoch_definition(), "env_args": base.get("env_args"),
+            "shape_meta": base.get("shape_meta"), "task_descriptions": base.get("task_descriptions", []),
+            "architecture": base.get("architecture"),
+        }
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        checkpoint[METADATA_KEY] = self.metadata()
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        meta = checkpoint.get(METADATA_KEY) or {}
+        if meta.get("kind") != KIND:
+            raise ValueError(f"not a guidance checkpoint: checkpoint['{METADATA_KEY}']['kind'] = {meta.get('kind')!r}")
+        if "schedule" in meta:
+            # Resume continues the stored schedule, whatever the base checkpoint or clamps say now.
+            self.schedule = GuidanceSchedule.from_dict(meta["schedule"])
+            self._resumed_schedule = True
+
+
+class FollowGuidanceSchedule(pl.Callback):
+    """Set the Trainer's `max_epochs` to the module's E_η when fitting starts (also on resume,
+    where E_η comes from the checkpoint)."""
+
+    def on_fit_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        schedule = getattr(pl_module, "schedule", None)
+        if not isinstance(schedule, GuidanceSchedule):
+            raise TypeError(f"FollowGuidanceSchedule needs a module with a GuidanceSchedule, got {type(pl_module).__name__}")
+        if trainer.fit_loop.max_epochs != schedule.epochs:
+            log.info("max_epochs %s -> E_eta = %d", trainer.fit_loop.max_epochs, schedule.epochs)
+        trainer.fit_loop.max_epochs = schedule.epochs

@@ -1,0 +1,241 @@
+"""The guided rollout policy: obs → gate → instruction → ψ_η → g_t → `policy.act(obs, guidance=g)`.
+
+Implements the rollout protocol of `guides_pl.evaluation` (docs/architecture.md, "Rollout
+policies": `reset()`, `__call__(obs) -> (A,)`, `episode_stats()`, `cameras`, `image_size`)
+without importing it (guidance sits below evaluation). Workers build it with
+`PolicySpec(entry="guided", checkpoint=<guidance .ckpt>, options={...})` → :func:`from_spec`.
+
+Per planning step (every step for BC, every `n_action_steps` for Diffusion Policy):
+1. the similarity gate compares this frame with the previous planning frame (CLIP features of the
+   gate camera, or φ features of the observation history);
+2. when s_t ≤ τ_sim (or on the first step) the instruction source is queried, else the previous
+   instruction is reused;
+3. g_t = ψ_η(task, instruction), cached per instruction; the control arm (no ψ) passes g = None.
+Time spent in the source is reported as `instructor_time_s`, so the runner books it apart.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from guides_pl.data import schema
+from guides_pl.guidance.gate import DEFAULT_TAU_SIM, SimilarityGate, build_gate
+from guides_pl.guidance.instructions import (
+    FixedSource,
+    InstructionSource,
+    InstructorSource,
+    OracleSource,
+    RandomSource,
+    load_instructor,
+    read_label_vocabulary,
+)
+
+SOURCES = ("instructor", "oracle", "random", "fixed", "none")
+
+
+class GuidedRolloutPolicy:
+    """A `GuidanceFinetune` module as a rollout policy.
+
+    Args:
+        module: the trained `GuidanceFinetune` (GUIDES or control arm).
+        source: where instructions come from (None for the control arm).
+        task: the task description T_str given to ψ_η (default: the checkpoint's first one).
+        gate: the similarity gate (default: φ features, τ_sim = 0.95).
+        n_action_steps: actions executed per planning step (None: the whole chunk `act` returns).
+        extra_cameras: cameras the env must render for the source or the gate (beyond the policy's).
+        image_size: camera resolution when the policy itself reads no images.
+        device: torch device.
+    """
+
+    def __init__(
+        self,
+        module: Any,
+        source: InstructionSource | None,
+        task: str | None = None,
+        gate: SimilarityGate | None = None,
+        gate_camera: str | None = None,
+        n_action_steps: int | None = None,
+        extra_cameras: Sequence[str] = (),
+        image_size: int = 84,
+        device: str = "cpu",
+    ) -> None:
+        self.device = torch.device(device)
+        self.module = module.to(self.device).eval()
+        self.policy = module.policy
+        if module.aem is not None and source is None:
+            raise ValueError("a GUIDES checkpoint needs an instruction source (instructor, oracle, random or fixed)")
+        self.source = source if module.aem is not None else None
+        meta_tasks = list(getattr(module.base, "metadata", {}).get("task_descriptions") or [])
+        self.task = task or (meta_tasks[0] if meta_tasks else "")
+        self.gate = gate or build_gate(DEFAULT_TAU_SIM, backend="phi", policy=self.policy)
+        self.gate_camera = gate_camera
+        shape_meta = module.base.metadata.get("shape_meta") or {}
+        self.obs_shapes = {k: tuple(int(d) for d in v) for k, v in (shape_meta.get("obs") or {}).items()}
+        if not self.obs_shapes:
+            raise ValueError("the checkpoint has no observation keys (checkpoint['guides_pl']['shape_meta']['obs'])")
+        self.obs_horizon = int(getattr(self.policy, "obs_horizon", 1))
+        self.n_action_steps = n_action_steps
+        image_keys = [k for k in self.obs_shapes if schema.is_image_key(k)]
+        cams = [k[: -len(schema.IMAGE_SUFFIX)] for k in image_keys]
+        self.cameras: tuple[str, ...] = tuple(dict.fromkeys([*cams, *extra_cameras]))
+        sizes = {int(self.obs_shapes[k][1]) for k in image_keys}
+        self.image_size: int = sizes.pop() if sizes else image_size
+        self._history: deque[dict[str, Tensor]] = deque(maxlen=self.obs_horizon)
+        self._queue: deque[np.ndarray] = deque()
+        self._g_cache: dict[str, Tensor] = {}
+        self.instruction: str | None = None
+        self.instructions: list[str] = []
+        self._time_source = 0.0
+        self._n_plans = 0
+
+    # ------------------------------------------------------------------ protocol
+    def reset(self) -> None:
+        self._history.clear()
+        self._queue.clear()
+        self.gate.reset()
+        self.gate.reset_counts()
+        if self.source is not None:
+            self.source.reset()
+        self.instruction = None
+        self.instructions = []
+        self._time_source = 0.0
+        self._n_plans = 0
+
+    def _frame(self, obs: Mapping[str, np.ndarray]) -> dict[str, Tensor]:
+        frame = {}
+        for key in self.obs_shapes:
+            if key not in obs:
+                raise KeyError(f"the policy reads observation {key!r}; the env gives {sorted(obs)}")
+            value = torch.as_tensor(np.asarray(obs[key]))
+            # (H, W, 3) uint8 → (3, H, W) float in [0, 1], as batches carry images
+            value = value.permute(2, 0, 1).float() / 255.0 if schema.is_image_key(key) else value.float()
+            frame[key] = value
+        return frame
+
+    def _guidance(self, obs: Mapping[str, np.ndarray], history: dict[str, Tensor]) -> Tensor | None:
+        if self.source is None:
+            return None
+        if self.gate.backend == "clip":
+            key = f"{self.gate_camera}{schema.IMAGE_SUFFIX}"
+            if key not in obs:
+                raise KeyError(f"the CLIP gate reads {key!r}; the env gives {sorted(obs)}")
+            features = self.gate.features(np.asarray(obs[key]))
+        else:
+            features = self.gate.features(history)
+        if self.gate.step(features) or self.instruction is None:
+            t0 = time.perf_counter()
+            self.instruction = self.source(obs, self.task)
+            self._time_source += time.perf_counter() - t0
+            self.instructions.append(self.instruction)
+        g = self._g_cache.get(self.instruction)
+        if g is None:
+            with torch.no_grad():
+                g = self.module.guidance_for([self.task], [self.instruction])
+            self._g_cache[self.instruction] = g
+        return g
+
+    def __call__(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
+        frame = self._frame(obs)
+        if not self._history:  # pad the first window by repeating the first frame
+            self._history.extend([frame] * self.obs_horizon)
+        else:
+            self._history.append(frame)
+        if not self._queue:
+            batch = {k: torch.stack([f[k] for f in self._history])[None].to(self.device) for k in self.obs_shapes}
+            with torch.no_grad():
+                g = self._guidance(obs, batch)
+                actions = self.policy.act(batch, guidance=g)
+            if actions.dim() != 3 or actions.shape[0] != 1:
+                raise ValueError(f"policy.act must return (1, n_action_steps, A), got {tuple(actions.shape)}")
+            n = actions.shape[1] if self.n_action_steps is None else min(self.n_action_steps, actions.shape[1])
+            self._queue.extend(actions[0, :n].detach().to("cpu", torch.float64).numpy())
+            self._n_plans += 1
+        return self._queue.popleft()
+
+    def episode_stats(self) -> dict[str, float]:
+        """Read by the runner after each episode."""
+        stats = {"instructor_time_s": self._time_source, "planning_steps": float(self._n_plans)}
+        if self.source is not None:
+            g = self.gate.stats()
+            stats.update({
+                "instructor_queries": g["gate/n_queries"], "query_rate": g["gate/query_rate"],
+                "mean_similarity": g["gate/mean_similarity"],
+                "distinct_instructions": float(len(set(self.instructions))),
+            })
+        return stats
+
+
+def build_source(
+    kind: str, module: Any, field: str, instructor: Mapping[str, Any] | None, dataset: str | Sequence[str] | None,
+    fixed_text: str | None, seed: int, device: str,
+) -> tuple[InstructionSource | None, tuple[str, ...]]:
+    """(source, cameras it needs) for `kind` in SOURCES."""
+    datasets = [dataset] if isinstance(dataset, str) else list(dataset or [])
+    if kind == "none" or module.aem is None:
+        return None, ()
+    if kind == "instructor":
+        opts = dict(instructor or {})
+        camera = opts.get("camera", "agentview")
+        return InstructorSource(load_instructor(opts, device=device), camera=camera, field=field), ((camera,) if camera else ())
+    if kind == "oracle":
+        if not datasets:
+            raise ValueError("source 'oracle' needs options['dataset']: the labeled expert demos of the task")
+        env_name = (module.base.metadata.get("env_args") or {}).get("env_name", "")
+        obj = slice(3, 6) if env_name == "Door" else slice(0, 3)
+        return OracleSource(datasets, field=field, object_slice=obj), ()
+    if kind == "random":
+        if not datasets:
+            raise ValueError("source 'random' needs options['dataset'] (its labels are the vocabulary)")
+        return RandomSource(read_label_vocabulary(datasets, field), seed=seed, field=field), ()
+    if kind == "fixed":
+        if not fixed_text:
+            raise ValueError("source 'fixed' needs options['instruction']")
+        return FixedSource(fixed_text, field=field), ()
+    raise ValueError(f"unknown instruction source {kind!r}; choose from {SOURCES}")
+
+
+def from_spec(
+    checkpoint: str | None,
+    source: str = "instructor",
+    instructor: Mapping[str, Any] | None = None,
+    dataset: str | Sequence[str] | None = None,
+    instruction: str | None = None,
+    task: str | None = None,
+    tau_sim: float = DEFAULT_TAU_SIM,
+    gate: str = "auto",
+    clip_model: str | None = None,
+    gate_camera: str = "agentview",
+    n_action_steps: int | None = None,
+    image_size: int = 84,
+    seed: int = 0,
+    device: str = "cpu",
+) -> GuidedRolloutPolicy:
+    """Builder for `PolicySpec(entry="guided", checkpoint=..., options={...})`.
+
+    Args:
+        checkpoint: a `GuidanceFinetune` checkpoint (GUIDES or control arm).
+        source: "instructor", "oracle", "random", "fixed" or "none" (see `guides_pl.guidance.instructions`).
+        instructor: Instructor options ({"checkpoint": ..., "camera": "agentview"} or {"zero_shot": true}).
+        dataset: labeled HDF5(s): the oracle's expert demos / the random source's vocabulary.
+        instruction: the fixed source's text.
+        tau_sim, gate, clip_model, gate_camera: the similarity gate (see `guides_pl.guidance.gate.build_gate`).
+    """
+    if checkpoint is None:
+        raise ValueError("PolicySpec(entry='guided') needs the guidance checkpoint path")
+    from guides_pl.guidance.loading import load_guidance_module
+
+    module = load_guidance_module(checkpoint, map_location=device)
+    field = module.hparams["instruction_field"]
+    src, cams = build_source(source, module, field, instructor, dataset, instruction, seed, device)
+    g = build_gate(tau_sim, backend=gate, clip_model=clip_model, policy=module.policy, device=device)
+    if g.backend == "clip":
+        cams = (*cams, gate_camera)
+    return GuidedRolloutPolicy(module, src, task=task, gate=g, gate_camera=gate_camera, n_action_steps=n_action_steps,
+                               extra_cameras=cams, image_size=image_size, device=device)

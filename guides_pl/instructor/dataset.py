@@ -1,0 +1,139 @@
+"""Instruction fine-tuning data: (image, robot state, task) → "Condition: ... / Next Action: ...".
+
+Reads labeled robomimic HDF5s (`guides-pl label` output). The prompt excludes δM^t (paper,
+stage 2). Unparsed steps are skipped. Batches are lists (images (H, W, 3) uint8, state dicts,
+strings); the module turns them into tensors with its own processor, so one data module serves
+any VLM.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import h5py
+import lightning.pytorch as pl
+import numpy as np
+from torch.utils.data import DataLoader, Dataset
+
+from guides_pl.data import schema
+from guides_pl.instructor.demo_io import demo_names, env_name_and_task
+from guides_pl.instructor.prompt import format_answer
+
+STATE_KEYS = (schema.EEF_POS, schema.EEF_QUAT, schema.GRIPPER_QPOS)
+
+
+def collate_instructions(samples: list[dict[str, Any]]) -> dict[str, list[Any]]:
+    """List-of-dicts → dict-of-lists (no tensors: the model's processor does that)."""
+    return {k: [s[k] for s in samples] for k in samples[0]}
+
+
+class InstructionDataset(Dataset):
+    """Every labeled step of the given demos, held in memory.
+
+    Args:
+        path: labeled HDF5.
+        demos: demo names (default: all).
+        image_key: obs key of the camera (e.g. "agentview_image"), or None for text-only.
+        stride: keep every `stride`-th step.
+    """
+
+    def __init__(self, path: str | Path, demos: Sequence[str] | None = None, image_key: str | None = "agentview_image",
+                 stride: int = 1) -> None:
+        self.path = Path(path)
+        self.samples: list[dict[str, Any]] = []
+        with h5py.File(self.path, "r") as f:
+            _, task = env_name_and_task(f)
+            names = list(demos) if demos is not None else demo_names(f)
+            for name in names:
+                g = f[schema.DATA_GROUP][name]
+                if schema.INSTRUCTIONS_GROUP not in g:
+                    raise ValueError(f"{self.path}: data/{name} has no '{schema.INSTRUCTIONS_GROUP}'; run `guides-pl label` first")
+                ig = g[schema.INSTRUCTIONS_GROUP]
+                cond = ig[schema.KEY_CONDITION].asstr()[()]
+                act = ig[schema.KEY_NEXT_ACTION].asstr()[()]
+                ok = np.asarray(ig[schema.KEY_PARSED][()], dtype=bool)
+                obs = g[schema.KEY_OBS]
+                missing = [k for k in (schema.EEF_POS, schema.GRIPPER_QPOS) if k not in obs]
+                if image_key is not None and image_key not in obs:
+                    missing.append(image_key)
+                if missing:
+                    raise ValueError(f"{self.path}: data/{name}/obs is missing {missing}")
+                low = {k: np.asarray(obs[k]) for k in STATE_KEYS if k in obs}
+                imgs = np.asarray(obs[image_key]) if image_key is not None else None
+                for t in range(0, len(ok), max(1, stride)):
+                    if not ok[t]:
+                        continue
+                    self.samples.append({
+                        "image": imgs[t] if imgs is not None else None,
+                        "state": {k: v[t] for k, v in low.items()},
+                        "task": task,
+                        "answer": format_answer(str(cond[t]), str(act[t])),
+                        "next_action": str(act[t]),
+                        "demo": name,
+                        "t": t,
+                    })
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        return self.samples[i]
+
+
+def _names(arr: np.ndarray) -> list[str]:
+    return [x.decode() if isinstance(x, bytes) else str(x) for x in arr]
+
+
+def split_demos(path: str | Path, val_fraction: float = 0.2) -> tuple[list[str], list[str]]:
+    """(train, valid) demo names: `mask/train` / `mask/valid` when the file has them, else the
+    last `val_fraction` of demos (at least one) held out."""
+    with h5py.File(path, "r") as f:
+        if schema.MASK_GROUP in f and "train" in f[schema.MASK_GROUP] and "valid" in f[schema.MASK_GROUP]:
+            m = f[schema.MASK_GROUP]
+            return _names(m["train"][()]), _names(m["valid"][()])
+        names = demo_names(f)
+    n_val = max(1, int(round(len(names) * val_fraction))) if len(names) > 1 else 0
+    return names[: len(names) - n_val], names[len(names) - n_val :]
+
+
+class InstructorDataModule(pl.LightningDataModule):
+    """Train/valid instruction data from one labeled HDF5.
+
+    Args:
+        data_path: labeled HDF5.
+        image_key: camera obs key, or None.
+        batch_size: samples per batch.
+        val_fraction: held-out demo fraction when the file has no `mask/valid`.
+        stride: keep every `stride`-th step (consecutive steps are near-duplicates).
+        train_demos / val_demos: explicit demo lists (override the split).
+    """
+
+    def __init__(self, data_path: str, image_key: str | None = "agentview_image", batch_size: int = 16,
+                 val_fraction: float = 0.2, stride: int = 1, train_demos: list[str] | None = None,
+                 val_demos: list[str] | None = None, num_workers: int = 0) -> None:
+        super().__init__()
+        self.save_hyperparameters()
+        self.train_set: InstructionDataset | None = None
+        self.val_set: InstructionDataset | None = None
+
+    def setup(self, stage: str | None = None) -> None:
+        h = self.hparams
+        if not Path(h.data_path).exists():
+            raise FileNotFoundError(f"InstructorDataModule: data_path {h.data_path} does not exist")
+        train, val = split_demos(h.data_path, h.val_fraction)
+        train = h.train_demos or train
+        val = h.val_demos if h.val_demos is not None else val
+        self.train_set = InstructionDataset(h.data_path, train, h.image_key, h.stride)
+        self.val_set = InstructionDataset(h.data_path, val, h.image_key, h.stride) if val else None
+
+    def train_dataloader(self) -> DataLoader:
+        return DataLoader(self.train_set, batch_size=self.hparams.batch_size, shuffle=True,
+                          collate_fn=collate_instructions, num_workers=self.hparams.num_workers)
+
+    def val_dataloader(self) -> DataLoader | list:
+        if self.val_set is None or len(self.val_set) == 0:
+            return []
+        return DataLoader(self.val_set, batch_size=self.hparams.batch_size, shuffle=False,
+                          collate_fn=collate_instructions, num_workers=self.hparams.num_workers)

@@ -1,0 +1,176 @@
+"""`InstructorModule`: stage-2 fine-tuning of a VLM on 𝒫^t_str (no δM^t) → stage-1 label.
+
+`finetune="lora"` wraps the VLM in a peft LoRA (r, alpha, dropout, target_modules; default: every
+Linear of the language model) and trains only the adapters; `finetune="full"` trains every
+weight. The offline tiny default (`model_name_or_path=None`) has random weights, which LoRA
+cannot adapt (low-rank updates of noise learn little), so use `full` for it; LoRA is meant for a
+real checkpoint (`model_name_or_path="Qwen/Qwen2-VL-2B-Instruct"` or a local folder). The loss
+is on the answer tokens only. Validation also decodes a few batches and logs `val/verb_acc`:
+how often the generated Next Action has the label's phase verb.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import lightning.pytorch as pl
+import torch
+from lightning.pytorch.utilities import rank_zero_info
+
+from guides_pl.instructor.inference import Instructor
+from guides_pl.instructor.labelers import action_verb
+from guides_pl.instructor.models import (
+    build_tiny_tokenizer,
+    build_tiny_vlm,
+    count_parameters,
+    default_corpus,
+    language_model_linear_targets,
+    load_vlm,
+)
+from guides_pl.instructor.processing import encode_training
+from guides_pl.instructor.prompt import build_messages
+
+
+def _labels_corpus(paths: list[str]) -> list[str]:
+    import h5py
+
+    from guides_pl.instructor.demo_io import demo_names, read_labels
+
+    texts: list[str] = []
+    for p in paths:
+        with h5py.File(p, "r") as f:
+            names = demo_names(f)
+        for n in names:
+            lab = read_labels(p, n)
+            if lab is not None:
+                texts += sorted(set(lab[0]) | set(lab[1]))
+    return texts
+
+
+class InstructorModule(pl.LightningModule):
+    """Fine-tune the Instructor VLM.
+
+    Args:
+        model_name_or_path: HF VLM name/folder; None builds the tiny offline Llava.
+        finetune: "full" or "lora".
+        lora_r, lora_alpha, lora_dropout: LoRA hyperparameters.
+        lora_target_modules: module names/regex; None = all Linear layers of the language model.
+        image_size: tiny model's image side (images are resized by the processor).
+        tiny_text_hidden, tiny_text_layers, tiny_vision_hidden, tiny_vision_layers: tiny sizes.
+        vocab_from: labeled HDF5s whose label words join the tiny tokenizer's vocabulary.
+        lr, weight_decay, warmup_steps: AdamW with linear warmup.
+        max_length: truncate prompt+answer to this many tokens (None: no limit).
+        prompt_style: "full" (the seed's prompt) or "compact" (no constant system text; cheaper).
+        max_new_tokens: generation budget (validation decoding and the saved Instructor).
+        val_generate_batches: validation batches decoded for `val/verb_acc` (0: none).
+        save_dir: where `on_fit_end` writes `Instructor.save_pretrained` (None: not saved).
+        merge_lora_on_save: merge adapters into the base weights when saving.
+    """
+
+    def __init__(
+        self,
+        model_name_or_path: str | None = None,
+        finetune: Literal["full", "lora"] = "full",
+        lora_r: int = 8,
+        lora_alpha: int = 16,
+        lora_dropout: float = 0.05,
+        lora_target_modules: list[str] | str | None = None,
+        image_size: int = 32,
+        tiny_text_hidden: int = 128,
+        tiny_text_layers: int = 2,
+        tiny_vision_hidden: int = 64,
+        tiny_vision_layers: int = 2,
+        vocab_from: list[str] | None = None,
+        lr: float = 1e-3,
+        weight_decay: float = 0.01,
+        warmup_steps: int = 20,
+        max_length: int | None = None,
+        prompt_style: Literal["full", "compact"] = "full",
+        max_new_tokens: int = 48,
+        val_generate_batches: int = 1,
+        save_dir: str | None = None,
+        merge_lora_on_save: bool = False,
+        dtype: str | None = None,
+    ) -> None:
+        super().__init__()
+        self.save_hyperparameters()
+        if model_name_or_path is None:
+            corpus = default_corpus() + (_labels_corpus(vocab_from) if vocab_from else [])
+            model, self.processor = build_tiny_vlm(
+                build_tiny_tokenizer(corpus), image_size=image_size, vision_hidden=tiny_vision_hidden,
+                vision_layers=tiny_vision_layers, text_hidden=tiny_text_hidden, text_layers=tiny_text_layers,
+            )
+            if finetune == "lora":
+                rank_zero_info("InstructorModule: LoRA on the random-init tiny VLM cannot learn much; "
+                               "use finetune='full' for it (LoRA is for pre-trained checkpoints).")
+        else:
+            model, self.processor = load_vlm(model_name_or_path, dtype=dtype)
+        if finetune == "lora":
+            from peft import LoraConfig, get_peft_model
+
+            targets = lora_target_modules if lora_target_modules is not None else language_model_linear_targets(model)
+            model = get_peft_model(model, LoraConfig(r=lora_r, lora_alpha=lora_alpha, lora_dropout=lora_dropout,
+                                                     target_modules=targets, bias="none"))
+        elif finetune != "full":
+            raise ValueError(f"finetune must be 'full' or 'lora', got {finetune!r}")
+        self.model = model
+        trainable, total = count_parameters(model)
+        self.trainable_fraction = trainable / max(total, 1)
+        rank_zero_info(f"InstructorModule ({finetune}): {trainable:,} / {total:,} parameters trainable "
+                       f"({100 * self.trainable_fraction:.3f}%)")
+
+    # --- steps ----------------------------------------------------------------------------------
+    def _encode(self, batch: dict[str, list[Any]]) -> dict[str, torch.Tensor]:
+        msgs = [build_messages(task, state, has_image=img is not None, style=self.hparams.prompt_style)
+                for img, state, task in zip(batch["image"], batch["state"], batch["task"], strict=True)]
+        enc = encode_training(self.processor, msgs, batch["image"], batch["answer"], self.hparams.max_length)
+        return {k: v.to(self.device) if torch.is_tensor(v) else v for k, v in enc.items()}
+
+    def forward(self, **enc: torch.Tensor) -> Any:
+        return self.model(**enc)
+
+    def training_step(self, batch: dict[str, list[Any]], batch_idx: int) -> torch.Tensor:
+        loss = self.model(**self._encode(batch)).loss
+        self.log("train/loss", loss, prog_bar=True, batch_size=len(batch["task"]))
+        return loss
+
+    def validation_step(self, batch: dict[str, list[Any]], batch_idx: int) -> None:
+        n = len(batch["task"])
+        loss = self.model(**self._encode(batch)).loss
+        self.log("val/loss", loss, prog_bar=True, batch_size=n)
+        if batch_idx < self.hparams.val_generate_batches:
+            outs = self.instructor(cache_size=0).generate(batch["image"], batch["state"], batch["task"])
+            hits = [float(action_verb(o.next_action) == action_verb(a)) for o, a in zip(outs, batch["next_action"], strict=True)]
+            self.log("val/verb_acc", sum(hits) / n, prog_bar=True, batch_size=n)
+            self.log("val/confidence", sum(o.confidence for o in outs) / n, batch_size=n)
+
+    def on_train_start(self) -> None:
+        if self.logger is not None:
+            self.logger.log_metrics({"trainable_fraction": self.trainable_fraction}, step=0)
+
+    def configure_optimizers(self) -> Any:
+        params = [p for p in self.model.parameters() if p.requires_grad]
+        opt = torch.optim.AdamW(params, lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
+        warm = max(1, self.hparams.warmup_steps)
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: min(1.0, (s + 1) / warm))
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+
+    # --- export ---------------------------------------------------------------------------------
+    def instructor(self, cache_size: int = 4096) -> Instructor:
+        """An `Instructor` sharing this module's model and processor."""
+        h = self.hparams
+        meta = {"base_model": h.model_name_or_path or "tiny", "finetune": h.finetune, "dtype": h.dtype,
+                "prompt_style": h.prompt_style}
+        return Instructor(self.model, self.processor, max_new_tokens=h.max_new_tokens, cache_size=cache_size, meta=meta)
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        # The tiny tokenizer is built at init; keep its exact vocabulary with the weights.
+        checkpoint["guides_pl"] = {"kind": "instructor", "base_model": self.hparams.model_name_or_path or "tiny",
+                                   "finetune": self.hparams.finetune,
+                                   "tokenizer_json": self.processor.tokenizer.backend_tokenizer.to_str()}
+
+    def on_fit_end(self) -> None:
+        if self.hparams.save_dir and self.trainer.is_global_zero:
+            path = self.instructor().save_pretrained(self.hparams.save_dir, merge_lora=self.hparams.merge_lora_on_save or None)
+            rank_zero_info(f"InstructorModule: saved Instructor to {path}")
+            self.model.train()

@@ -1,0 +1,206 @@
+"""Load base policies from checkpoints: ours (Lightning `.ckpt`) and robomimic's `model_epoch_*.pth`.
+
+Files are read with `torch.load(weights_only=True)`: no pickled code runs, whatever the file
+holds. Ours need nothing beyond tensors and plain Python; robomimic's need nothing either (it
+stores configs as JSON strings and statistics as lists). The architecture class is looked up in
+:data:`ARCHITECTURES`, never imported from a path stored in the file.
+"""
+
+from __future__ import annotations
+
+import pickle
+import re
+import zipfile
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from guides_pl.policies.module import KIND, METADATA_KEY, BasePolicyModule
+
+# architecture name (checkpoint["guides_pl"]["architecture"]) -> "module:Class"
+ARCHITECTURES: dict[str, str] = {
+    "bc_transformer": "guides_pl.policies.modeling_bc_transformer:BCTransformerModule",
+    "diffusion_policy": "guides_pl.policies.modeling_diffusion:DiffusionPolicyModule",
+}
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used: names the file and what is wrong with it."""
+
+    def __init__(self, path: str | Path, message: str) -> None:
+        self.path = str(path)
+        super().__init__(f"{path}: {message}")
+
+
+def module_class(architecture: str, path: str | Path = "<checkpoint>") -> type[BasePolicyModule]:
+    """The `BasePolicyModule` subclass registered for `architecture`."""
+    import importlib
+
+    if architecture not in ARCHITECTURES:
+        raise CheckpointError(
+            path, f"unknown architecture {architecture!r} in field 'guides_pl.architecture'; known: {sorted(ARCHITECTURES)}"
+        )
+    mod_name, cls_name = ARCHITECTURES[architecture].split(":")
+    return getattr(importlib.import_module(mod_name), cls_name)
+
+
+def read_checkpoint(path: str | Path, map_location: Any = "cpu") -> dict[str, Any]:
+    """`torch.load(path, weights_only=True)` with errors that say what is wrong with the file."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"{p}: no such checkpoint file")
+    try:
+        ckpt = torch.load(p, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as err:
+        raise CheckpointError(
+            p, f"holds objects outside the weights-only allow-list; refusing to unpickle it ({err})".split("\n")[0]
+        ) from err
+    except (RuntimeError, EOFError, zipfile.BadZipFile, ValueError, OSError) as err:
+        raise CheckpointError(p, f"cannot be read: truncated or not a torch checkpoint ({err})") from err
+    if not isinstance(ckpt, Mapping):
+        raise CheckpointError(p, f"holds a {type(ckpt).__name__}, not a checkpoint dict")
+    return dict(ckpt)
+
+
+def checkpoint_format(ckpt: Mapping[str, Any]) -> str:
+    """"guides_pl", "robomimic" or "unknown"."""
+    if METADATA_KEY in ckpt:
+        return "guides_pl"
+    from guides_pl.policies.robomimic_import import is_robomimic_checkpoint
+
+    return "robomimic" if is_robomimic_checkpoint(ckpt) else "unknown"
+
+
+def load_policy_module(
+    path: str | Path,
+    map_location: Any = "cpu",
+    obs_keys: Iterable[str] | None = None,
+    architecture: str | None = None,
+) -> BasePolicyModule:
+    """A base policy module from our `.ckpt`, a robomimic `.pth`, or `zoo:NAME`, in eval mode.
+
+    Args:
+        path: checkpoint file (or `zoo:NAME`).
+        map_location: as for `torch.load`.
+        obs_keys: if given, every key must be one the checkpoint was trained on (clear error
+            otherwise); keys the policy needs but that are not listed are reported too.
+        architecture: if given, the checkpoint must be of this architecture.
+    """
+    from guides_pl.zoo.resolve import resolve_path
+
+    path = Path(resolve_path(str(path)))
+    ckpt = read_checkpoint(path, map_location)
+    fmt = checkpoint_format(ckpt)
+    if fmt == "guides_pl":
+        module = _module_from_ours(ckpt, path)
+    elif fmt == "robomimic":
+        from guides_pl.policies.robomimic_import import module_from_robomimic
+
+        module = module_from_robomimic(ckpt, path)
+    else:
+        raise CheckpointError(
+            path,
+            "is neither a guides-pl checkpoint (no 'guides_pl' metadata) nor a robomimic one (no 'model'/'config'/"
+            f"'algo_name'); top-level keys: {sorted(map(str, ckpt))[:10]}",
+        )
+    if architecture is not None and module.architecture != architecture:
+        raise CheckpointError(path, f"is a {module.architecture!r} checkpoint, expected {architecture!r}")
+    if obs_keys is not None:
+        check_obs_keys(module, obs_keys, path)
+    return module.eval()
+
+
+def _module_from_ours(ckpt: dict[str, Any], path: Path) -> BasePolicyModule:
+    meta = ckpt[METADATA_KEY]
+    if not isinstance(meta, Mapping):
+        raise CheckpointError(path, "field 'guides_pl' is not a dict")
+    if meta.get("kind") != KIND:
+        raise CheckpointError(
+            path, f"field 'guides_pl.kind' is {meta.get('kind')!r}, not a base policy ({KIND!r}); load it with the "
+            "loader of the layer that wrote it"
+        )
+    for field in ("architecture", "config", "shape_meta", "normalization"):
+        if field not in meta:
+            raise CheckpointError(path, f"field 'guides_pl.{field}' is missing")
+    if "state_dict" not in ckpt:
+        raise CheckpointError(path, "field 'state_dict' is missing")
+    cls = module_class(meta["architecture"], path)
+    try:
+        return cls.from_checkpoint_dict(ckpt)
+    except RuntimeError as err:  # load_state_dict mismatch
+        raise CheckpointError(path, f"weights do not fit a {meta['architecture']!r} built from its config: {err}") from err
+
+
+def check_obs_keys(module: BasePolicyModule, obs_keys: Iterable[str], path: str | Path = "<checkpoint>") -> None:
+    """Raise if `obs_keys` differs from the keys `module` was trained on."""
+    known = list((module.shape_meta or {}).get("obs", {}))
+    given = list(obs_keys)
+    unknown = [k for k in given if k not in known]
+    missing = [k for k in known if k not in given]
+    if unknown or missing:
+        parts = []
+        if unknown:
+            parts.append(f"obs keys {unknown} are unknown to this checkpoint")
+        if missing:
+            parts.append(f"it needs {missing}")
+        raise CheckpointError(path, "; ".join(parts) + f" (trained on {known})")
+
+
+def load_weights_into(module: BasePolicyModule, ref: str | Path) -> None:
+    """`init_from`: copy a checkpoint's policy weights and normalization into `module.policy`.
+
+    The source must be of the same architecture, with the same observation keys and shapes and
+    action dimension as the module (built from the current data module)."""
+    src = load_policy_module(ref)
+    path = str(ref)
+    if src.architecture != module.architecture:
+        raise CheckpointError(path, f"init_from is a {src.architecture!r} checkpoint; this module is {module.architecture!r}")
+    assert module.policy is not None and module.shape_meta is not None and src.shape_meta is not None
+    check_obs_keys(src, module.shape_meta["obs"], path)
+    for k, shape in module.shape_meta["obs"].items():
+        if list(src.shape_meta["obs"][k]) != list(shape):
+            raise CheckpointError(path, f"obs key {k!r} has shape {src.shape_meta['obs'][k]} there, {list(shape)} here")
+    if int(src.shape_meta["action_dim"]) != int(module.shape_meta["action_dim"]):
+        raise CheckpointError(
+            path, f"action_dim is {src.shape_meta['action_dim']} there, {module.shape_meta['action_dim']} here"
+        )
+    # The checkpoint's normalization is part of what it learned: it replaces the data's.
+    if hasattr(src.policy, "normalizer"):
+        module.policy.normalizer = src.policy.normalizer
+    try:
+        module.policy.load_state_dict(src.policy.state_dict())
+    except RuntimeError as err:
+        diff = _config_diff(module, src)
+        raise CheckpointError(path, f"weights do not fit this module's config (differs in {diff}): {err}") from err
+    module.source = {"init_from": path, **(src.source or {})}
+    if not module.env_args and src.env_args:
+        module.env_args = src.env_args
+    if not module.task_descriptions and src.task_descriptions:
+        module.task_descriptions = list(src.task_descriptions)
+
+
+def _config_diff(a: BasePolicyModule, b: BasePolicyModule) -> list[str]:
+    import dataclasses
+
+    da, db = dataclasses.asdict(a.config), dataclasses.asdict(b.config)
+    return [f"{k}: {db.get(k)!r} there vs {da.get(k)!r} here" for k in da if da.get(k) != db.get(k)]
+
+
+def wandb_run_id(path: str | Path) -> str | None:
+    """The wandb run id stored in our checkpoint (None for robomimic's or when absent).
+
+    Lightning creates logger experiments before any checkpoint hook runs, so to keep logging
+    into the same run on `--ckpt_path` resume, pass this as `WandbLogger(id=..., resume="allow")`
+    when building the trainer (the CLI does it from `--ckpt_path`)."""
+    ckpt = read_checkpoint(path)
+    meta = ckpt.get(METADATA_KEY) or {}
+    run_id = meta.get("wandb_run_id") if isinstance(meta, Mapping) else None
+    return str(run_id) if run_id else None
+
+
+def epoch_from_filename(path: str | Path) -> int | None:
+    """robomimic's `model_epoch_900.pth` (optionally with a suffix) → 900."""
+    m = re.search(r"model_epoch_(\d+)", Path(path).name)
+    return int(m.group(1)) if m else None

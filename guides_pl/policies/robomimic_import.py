@@ -1,0 +1,171 @@
+"""Bring a robomimic 0.3 BC-Transformer-GMM checkpoint (`model_epoch_*.pth`) into guides-pl.
+
+robomimic saves ``{"model": nets.state_dict(), "config": json, "algo_name", "env_metadata",
+"shape_metadata", "obs_normalization_stats"?}``. Our :class:`BCTransformerPolicy` holds the
+very same `TransformerGMMActorNetwork`, so the import is a config translation plus a key prefix
+(``policy.*`` → ``policy.net.*``). Normalization follows robomimic: observations z-scored with the
+checkpoint's statistics when it was trained with `hdf5_normalize_obs`, actions untouched.
+See docs/robomimic.md.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from guides_pl.policies.checkpoint import CheckpointError, epoch_from_filename
+from guides_pl.policies.configuration_bc_transformer import BCTransformerConfig
+from guides_pl.policies.normalizer import Normalizer
+
+ROBOMIMIC_KEYS = ("model", "config", "algo_name", "shape_metadata")
+_PREFIX = "policy."
+
+
+def is_robomimic_checkpoint(ckpt: Mapping[str, Any]) -> bool:
+    return all(k in ckpt for k in ROBOMIMIC_KEYS)
+
+
+def _robomimic_config(ckpt: Mapping[str, Any], path: Path) -> dict[str, Any]:
+    cfg = ckpt["config"]
+    if isinstance(cfg, str):
+        try:
+            cfg = json.loads(cfg)
+        except json.JSONDecodeError as err:
+            raise CheckpointError(path, f"field 'config' is not valid JSON ({err})") from err
+    if not isinstance(cfg, Mapping):
+        raise CheckpointError(path, "field 'config' is neither a JSON string nor a dict")
+    return dict(cfg)
+
+
+def config_from_robomimic(cfg: Mapping[str, Any], path: str | Path = "<checkpoint>") -> BCTransformerConfig:
+    """Translate robomimic's config tree into a :class:`BCTransformerConfig`.
+
+    Raises :class:`CheckpointError` for any other algorithm (BC-RNN, plain BC, diffusion, ...)."""
+    algo_name = cfg.get("algo_name")
+    algo = cfg.get("algo", {})
+    tr, gmm = algo.get("transformer", {}), algo.get("gmm", {})
+    if algo_name != "bc" or not tr.get("enabled"):
+        kind = "BC-RNN" if algo.get("rnn", {}).get("enabled") else algo_name
+        raise CheckpointError(
+            path, f"is a robomimic {kind!r} checkpoint (config.algo.transformer.enabled is false); only BC-Transformer-GMM "
+            "checkpoints can be imported as a BC-Transformer"
+        )
+    if not gmm.get("enabled"):
+        raise CheckpointError(path, "robomimic BC-Transformer without GMM head (config.algo.gmm.enabled false) is not supported")
+    rgb = cfg.get("observation", {}).get("encoder", {}).get("rgb", {})
+    core = rgb.get("core_kwargs") or {}
+    if rgb.get("core_class") not in (None, "VisualCore"):
+        raise CheckpointError(path, f"rgb encoder core_class {rgb.get('core_class')!r} is not supported (VisualCore only)")
+    crop = rgb.get("obs_randomizer_kwargs") or {}
+    use_crop = rgb.get("obs_randomizer_class") == "CropRandomizer"
+    if rgb.get("obs_randomizer_class") not in (None, "CropRandomizer"):
+        raise CheckpointError(path, f"rgb obs_randomizer_class {rgb.get('obs_randomizer_class')!r} is not supported")
+    frame_stack = int(cfg.get("train", {}).get("frame_stack", tr.get("context_length", 10)))
+    defaults = BCTransformerConfig(embed_dim=int(tr.get("embed_dim", 512)), num_heads=int(tr.get("num_heads", 8)))
+    return BCTransformerConfig(
+        context_length=int(tr.get("context_length", frame_stack)),
+        embed_dim=int(tr.get("embed_dim", 512)),
+        num_layers=int(tr.get("num_layers", 6)),
+        num_heads=int(tr.get("num_heads", 8)),
+        emb_dropout=float(tr.get("emb_dropout", 0.1)),
+        attn_dropout=float(tr.get("attn_dropout", 0.1)),
+        block_output_dropout=float(tr.get("block_output_dropout", 0.1)),
+        sinusoidal_embedding=bool(tr.get("sinusoidal_embedding", False)),
+        activation=str(tr.get("activation", "gelu")),
+        nn_parameter_for_timesteps=bool(tr.get("nn_parameter_for_timesteps", True)),
+        supervise_all_steps=bool(tr.get("supervise_all_steps", False)),
+        gmm_num_modes=int(gmm.get("num_modes", 5)),
+        gmm_min_std=float(gmm.get("min_std", 1e-4)),
+        gmm_std_activation=str(gmm.get("std_activation", "softplus")),
+        gmm_low_noise_eval=bool(gmm.get("low_noise_eval", True)),
+        rgb_feature_dimension=int(core.get("feature_dimension", defaults.rgb_feature_dimension)),
+        rgb_backbone=str(core.get("backbone_class", defaults.rgb_backbone)),
+        rgb_backbone_kwargs=dict(core.get("backbone_kwargs") or defaults.rgb_backbone_kwargs),
+        rgb_pool=str(core.get("pool_class", defaults.rgb_pool)),
+        rgb_pool_kwargs=dict(core.get("pool_kwargs") or defaults.rgb_pool_kwargs),
+        rgb_crop_randomizer=use_crop,
+        rgb_crop_shape=[int(crop["crop_height"]), int(crop["crop_width"])] if use_crop else None,
+        rgb_num_crops=int(crop.get("num_crops", 1)) if use_crop else 1,
+        obs_normalization="gaussian" if cfg.get("train", {}).get("hdf5_normalize_obs") else "identity",
+        action_normalization="identity",
+    )
+
+
+def shape_meta_from_robomimic(ckpt: Mapping[str, Any], cfg: Mapping[str, Any], path: Path) -> dict[str, Any]:
+    """Our shape_meta in robomimic's key order (the order its encoder concatenates features in)."""
+    sm = ckpt["shape_metadata"]
+    try:
+        shapes = {str(k): [int(x) for x in v] for k, v in sm["all_shapes"].items()}
+        action_dim = int(sm["ac_dim"])
+    except (KeyError, TypeError, ValueError) as err:
+        raise CheckpointError(path, f"field 'shape_metadata' lacks 'all_shapes'/'ac_dim' ({err})") from err
+    mods = cfg.get("observation", {}).get("modalities", {}).get("obs", {})
+    used = [k for keys in mods.values() for k in keys]
+    shapes = {k: v for k, v in shapes.items() if k in used} if used else shapes
+    unsupported = [m for m, keys in mods.items() if keys and m not in ("low_dim", "rgb")]
+    if unsupported:
+        raise CheckpointError(path, f"observation modalities {unsupported} are not supported (low_dim and rgb only)")
+    return {
+        "obs": shapes,
+        "action_dim": action_dim,
+        "obs_modalities": {"low_dim": [k for k in mods.get("low_dim", []) if k in shapes],
+                           "rgb": [k for k in mods.get("rgb", []) if k in shapes]},
+    }
+
+
+def normalizer_from_robomimic(ckpt: Mapping[str, Any], shape_meta: Mapping[str, Any], path: Path) -> Normalizer:
+    stats = ckpt.get("obs_normalization_stats")
+    if not stats:
+        return Normalizer.identity(shape_meta)
+    obs = {}
+    for k, st in stats.items():
+        if k not in shape_meta["obs"] or k in shape_meta["obs_modalities"]["rgb"]:
+            continue
+        try:
+            obs[k] = {"mean": st["mean"], "std": st["std"]}
+        except (KeyError, TypeError) as err:
+            raise CheckpointError(path, f"obs_normalization_stats[{k!r}] lacks mean/std") from err
+    return Normalizer.from_stats({"obs": obs}, shape_meta, obs_mode="gaussian", action_mode="identity")
+
+
+def module_from_robomimic(ckpt: Mapping[str, Any], path: str | Path) -> Any:
+    """A :class:`BCTransformerModule` carrying the robomimic checkpoint's weights."""
+    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+
+    path = Path(path)
+    cfg = _robomimic_config(ckpt, path)
+    config = config_from_robomimic(cfg, path)
+    shape_meta = shape_meta_from_robomimic(ckpt, cfg, path)
+    module = BCTransformerModule(config=config)
+    env_meta = ckpt.get("env_metadata") or None
+    module.build(
+        shape_meta,
+        normalizer=normalizer_from_robomimic(ckpt, shape_meta, path),
+        env_args=dict(env_meta) if env_meta else None,
+        task_descriptions=_task_descriptions(env_meta),
+    )
+    weights = ckpt["model"]
+    if not isinstance(weights, Mapping) or not all(str(k).startswith(_PREFIX) for k in weights):
+        raise CheckpointError(path, "field 'model' is not a robomimic nets state_dict with 'policy.*' entries")
+    state = {k[len(_PREFIX):]: v for k, v in weights.items()}
+    try:
+        module.policy.net.load_state_dict(state, strict=True)
+    except RuntimeError as err:
+        raise CheckpointError(path, f"weights do not match the architecture its config describes: {err}") from err
+    module.source = {"format": "robomimic", "path": str(path), "epoch": epoch_from_filename(path)}
+    return module
+
+
+def _task_descriptions(env_meta: Mapping[str, Any] | None) -> list[str]:
+    if not env_meta or not env_meta.get("env_name"):
+        return []
+    try:
+        from guides_pl.envs import task_description
+    except ImportError:
+        return []
+    try:
+        return [task_description(env_meta["env_name"])]
+    except (KeyError, ValueError):
+        return []

@@ -1,0 +1,241 @@
+"""The Reflector's refinement loop (paper, "Reflector: Inference-Time Action Refinement").
+
+At each step the Instructor answers; when `Conf(a) < tau` the Reflector
+
+1. asks the diagnosis LLM, given the Instructor's thinking steps and the task, for the key
+   information still needed (one sentence: the query),
+2. retrieves the top-k (condition, action) pairs nearest that query from the execution log,
+3. re-prompts the Instructor with the original inputs plus the examples (after the seed's
+   "Here are some examples to help you decide..." sentence) and lets the new answer replace the
+   old one, repeating up to `max_iterations` times while the confidence stays below `tau`.
+
+The final pair of each step is buffered per batch slot; :meth:`Reflector.end_episode` writes a
+successful episode's pairs to the log (source "reflector" for refined steps), which is how the
+log grows run after run. :class:`ReflectorStats` records trigger rate, confidence before/after
+and the extra time per step.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import time
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from guides_pl.reflector.confidence import ConfidenceTrigger
+from guides_pl.reflector.llm import FallbackLLM, LLMBackend, TemplateLLM, make_llm
+from guides_pl.reflector.memory import AddReport, ExecutionLog, Record
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Reflector", "ReflectorConfig", "ReflectorStats", "format_examples"]
+
+
+def format_examples(records: Sequence[Record]) -> str:
+    """The augmented context, one line per example, in the paper's wording."""
+    return "\n".join(
+        f"Retrieved Example {i}: (Condition: {r.condition.strip().rstrip('.')}. Action: {r.action.strip().rstrip('.')}.)"
+        for i, r in enumerate(records, 1)
+    )
+
+
+@dataclass
+class ReflectorStats:
+    """Counters of one Reflector; `summary()` is what rollouts record."""
+
+    steps: int = 0
+    triggered: int = 0
+    reprompted: int = 0
+    no_examples: int = 0
+    conf_before: list[float] = field(default_factory=list)
+    conf_after: list[float] = field(default_factory=list)
+    extra_time_s: float = 0.0
+
+    def summary(self) -> dict[str, float | int | None]:
+        def mean(xs: list[float]) -> float | None:
+            xs = [x for x in xs if not math.isnan(x)]
+            return sum(xs) / len(xs) if xs else None
+
+        return {
+            "steps": self.steps, "triggered": self.triggered, "reprompted": self.reprompted,
+            "no_examples": self.no_examples, "trigger_rate": self.triggered / self.steps if self.steps else None,
+            "conf_before": mean(self.conf_before), "conf_after": mean(self.conf_after),
+            "extra_time_per_step_s": self.extra_time_s / self.steps if self.steps else None,
+            "extra_time_s": self.extra_time_s,
+        }
+
+    def merge(self, other: ReflectorStats) -> ReflectorStats:
+        """Sum of two stats (e.g. from rollout workers)."""
+        return ReflectorStats(
+            self.steps + other.steps, self.triggered + other.triggered, self.reprompted + other.reprompted,
+            self.no_examples + other.no_examples, self.conf_before + other.conf_before,
+            self.conf_after + other.conf_after, self.extra_time_s + other.extra_time_s,
+        )
+
+
+def _conf(out: Any) -> float:
+    return float("nan") if out.confidence is None else float(out.confidence)
+
+
+class Reflector:
+    """Confidence-triggered refinement of Instructor answers with retrieval from an execution log.
+
+    Args:
+        instructor: has `generate(images, states, tasks, extra_context=None) -> list[InstructorOutput]`.
+        memory: an :class:`ExecutionLog`, a path to one, or None (reflection then has nothing to
+            retrieve and never re-prompts; it is still counted).
+        llm: the diagnosis backend; default :class:`TemplateLLM`. Other backends are wrapped in
+            :class:`FallbackLLM` so an unreachable endpoint degrades to the template, loudly.
+        tau: trigger threshold on `Conf(a)`.
+        k: examples retrieved per reflection.
+        max_iterations: re-prompts per step while the confidence stays below `tau`.
+        same_task_only: retrieve only pairs of the current task (the paper's M_task).
+        run_id: provenance written with stored pairs.
+    """
+
+    def __init__(self, instructor: Any, memory: ExecutionLog | str | os.PathLike[str] | None = None,
+                 llm: LLMBackend | None = None, tau: float = 0.7, k: int = 3, max_iterations: int = 1,
+                 same_task_only: bool = True, min_score: float | None = None, run_id: str | None = None) -> None:
+        self.instructor = instructor
+        self.memory = ExecutionLog(memory) if isinstance(memory, (str, os.PathLike)) else memory
+        llm = llm or TemplateLLM()
+        self.llm = llm if isinstance(llm, (TemplateLLM, FallbackLLM)) else FallbackLLM(llm)
+        self.trigger = ConfidenceTrigger(tau)
+        self.k, self.max_iterations = int(k), int(max_iterations)
+        self.same_task_only, self.min_score = same_task_only, min_score
+        self.run_id = run_id or time.strftime("run-%Y%m%d-%H%M%S")
+        self.stats = ReflectorStats()
+        self.events: deque[dict[str, Any]] = deque(maxlen=1000)  # last reflections: query, examples, confs
+        self._episodes: dict[int, list[tuple[str, str, str]]] = {}
+        self._tasks: dict[int, str] = {}
+        self._episode_counter = 0
+        log.info("Reflector: tau=%.2f k=%d diagnosis by %s", self.trigger.tau, self.k, self.llm.name)
+
+    # ---- one step ----------------------------------------------------------------------------------
+    def generate(self, images: Any, states: Any, tasks: Sequence[str]) -> list[Any]:
+        """Instructor answers for a batch, refined where confidence is low; buffered for the log."""
+        images, states, tasks = list(images), list(states), list(tasks)
+        outputs = list(self.instructor.generate(images, states, tasks))
+        outputs, sources = self.reflect(images, states, tasks, outputs)
+        for slot, (out, src) in enumerate(zip(outputs, sources, strict=True)):
+            self._tasks[slot] = tasks[slot]
+            if out.parsed and out.condition.strip() and out.next_action.strip():
+                self._episodes.setdefault(slot, []).append((out.condition, out.next_action, src))
+        return outputs
+
+    def reflect(self, images: Sequence[Any], states: Sequence[Any], tasks: Sequence[str],
+                outputs: Sequence[Any]) -> tuple[list[Any], list[str]]:
+        """Refine the low-confidence entries of `outputs`; returns (outputs, source per entry).
+
+        Re-prompts of one iteration go to the Instructor as one batch (per-query extra_context).
+        """
+        outputs, sources = list(outputs), ["instructor"] * len(outputs)
+        self.stats.steps += len(outputs)
+        pending = [i for i, out in enumerate(outputs) if self.trigger(out.confidence)]
+        if not pending:
+            return outputs, sources
+        t0 = time.perf_counter()
+        before = {i: _conf(outputs[i]) for i in pending}
+        self.stats.triggered += len(pending)
+        for _ in range(self.max_iterations):
+            found = {i: self._examples_for(outputs[i], tasks[i]) for i in pending}
+            contexts = {i: ctx for i, (ctx, _) in found.items()}
+            ask = [i for i in pending if contexts[i]]
+            self.stats.no_examples += len(pending) - len(ask)
+            if not ask:
+                break
+            self.stats.reprompted += len(ask)
+            new = self.instructor.generate([images[i] for i in ask], [states[i] for i in ask], [tasks[i] for i in ask],
+                                           extra_context=[contexts[i] for i in ask])
+            for i, out in zip(ask, new, strict=True):
+                found[i][1]["conf_after"] = out.confidence
+                if out.parsed or not outputs[i].parsed:  # an unparseable re-answer never replaces a parsed one
+                    outputs[i], sources[i] = out, "reflector"
+            pending = [i for i in ask if self.trigger(outputs[i].confidence)]
+            if not pending:
+                break
+        for i in before:
+            self.stats.conf_before.append(before[i])
+            self.stats.conf_after.append(_conf(outputs[i]))
+        self.stats.extra_time_s += time.perf_counter() - t0
+        return outputs, sources
+
+    def _examples_for(self, out: Any, task: str) -> tuple[str, dict[str, Any]]:
+        """Steps 1-2 for one answer: diagnostic query, top-k retrieval, formatted examples ('' if none)."""
+        thinking = (out.chain_of_thought or out.raw or "").strip() or f"Condition: {out.condition}"
+        query = self.llm.diagnose(thinking, task)
+        if not query.strip():  # a bare local model may say nothing usable
+            log.warning("Reflector: %s returned no query; using the template", self.llm.name)
+            query = TemplateLLM().diagnose(thinking, task)
+        examples = [] if self.memory is None else self.memory.search(
+            query, k=self.k, task=task if self.same_task_only else None, min_score=self.min_score)
+        event = {"task": task, "query": query, "conf_before": out.confidence,
+                 "examples": [(r.condition, r.action, r.score, r.run_id) for r in examples]}
+        self.events.append(event)
+        return format_examples(examples), event
+
+    # ---- episodes ----------------------------------------------------------------------------------
+    def end_episode(self, success: bool | Sequence[bool], episode: int | None = None) -> AddReport:
+        """Close the episode of every batch slot; store the pairs of the successful ones.
+
+        Args:
+            success: one bool for all slots, or one per slot.
+            episode: provenance episode index (default: a counter of this Reflector).
+        """
+        report = AddReport()
+        slots = sorted(self._episodes)
+        flags = [bool(success)] * len(slots) if isinstance(success, bool) else [bool(success[s]) for s in slots]
+        for slot, ok in zip(slots, flags, strict=True):
+            ep = (episode if episode is not None else self._episode_counter) + slot
+            if ok and self.memory is not None:
+                rep = self.memory.add_episode(self._tasks[slot], self._episodes[slot], success=True,
+                                              provenance={"run_id": self.run_id, "episode": ep})
+                report.added += rep.added
+                report.merged += rep.merged
+                report.ids += rep.ids
+        self._episode_counter += max(len(slots), 1)
+        self.reset()
+        return report
+
+    def reset(self) -> None:
+        """Drop the buffered pairs of the current episode (e.g. after an aborted rollout)."""
+        self._episodes.clear()
+        self._tasks.clear()
+
+
+@dataclass
+class ReflectorConfig:
+    """Picklable Reflector options (for rollout workers and CLIs); `build(instructor)` makes one.
+
+    `llm` is `template`, `local` (needs `llm_model`) or `openai` (needs `llm_base_url` and
+    `llm_model`; the key, if any, is read from the environment variable `llm_api_key_env`).
+    `embedder` is `minilm` (the packaged sentence encoder) or `hashing` (lexical, no model).
+    """
+
+    store: str
+    tau: float = 0.7
+    k: int = 3
+    max_iterations: int = 1
+    same_task_only: bool = True
+    llm: str = "template"
+    llm_model: str | None = None
+    llm_base_url: str | None = None
+    llm_api_key_env: str | None = None
+    llm_timeout_s: float = 10.0
+    embedder: str = "minilm"
+    run_id: str | None = None
+
+    def build(self, instructor: Any) -> Reflector:
+        from guides_pl.reflector.embed import HashingEmbedder, SentenceEncoder
+
+        if self.embedder not in ("minilm", "hashing"):
+            raise ValueError(f"ReflectorConfig.embedder must be 'minilm' or 'hashing', got {self.embedder!r}")
+        memory = ExecutionLog(self.store, embedder=SentenceEncoder() if self.embedder == "minilm" else HashingEmbedder())
+        llm = make_llm(self.llm, model=self.llm_model, base_url=self.llm_base_url, api_key_env=self.llm_api_key_env,
+                       timeout_s=self.llm_timeout_s)
+        return Reflector(instructor, memory, llm=llm, tau=self.tau, k=self.k, max_iterations=self.max_iterations,
+                         same_task_only=self.same_task_only, run_id=self.run_id)

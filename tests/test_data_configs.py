@@ -1,0 +1,32 @@
+"""The shipped configs/data/*.yaml parse and build a RobomimicDataModule through jsonargparse."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import lightning.pytorch as pl
+import pytest
+from jsonargparse import ArgumentParser
+
+from guides_pl.data import RobomimicDataModule
+
+CONFIGS = sorted((Path(__file__).parents[1] / "configs" / "data").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
+def test_data_config_builds_module(path: Path) -> None:
+    parser = ArgumentParser()
+    parser.add_subclass_arguments(pl.LightningDataModule, "data")
+    cfg = parser.parse_path(path)
+    build = getattr(parser, "instantiate", None) or parser.instantiate_classes
+    dm = build(cfg).data
+    assert isinstance(dm, RobomimicDataModule)
+    assert dm.collect_if_missing and dm.collect_if_missing["task"] == "Lift"  # fresh machines collect first
+    assert dm.hparams["frame_stack"] == dm.frame_stack
+
+
+def test_diffusion_window_is_obs_horizon_plus_prediction_horizon() -> None:
+    parser = ArgumentParser()
+    parser.add_subclass_arguments(pl.LightningDataModule, "data")
+    dm = parser.instantiate_classes(parser.parse_path(CONFIGS[0].parent / "lift_diffusion.yaml")).data
+    assert (dm.frame_stack, dm.seq_length) == (2, 16)

@@ -1,0 +1,189 @@
+"""GuidanceFinetune on real collected Lift demos: φ frozen, step-0 equivalence, schedule, resume,
+control arm, loading without the base file. Both base policies, tiny sizes."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import lightning.pytorch as pl
+import pytest
+import torch
+
+from guides_pl.guidance.finetune import FollowGuidanceSchedule, GuidanceFinetune
+from guides_pl.guidance.loading import load_guidance_module
+
+TINY_BC = {"embed_dim": 32, "num_layers": 1, "num_heads": 2, "context_length": 4, "emb_dropout": 0.1}
+TINY_DP = {"down_dims": [16, 32], "diffusion_step_embed_dim": 16, "horizon": 8, "n_action_steps": 4,
+           "num_inference_steps": 4, "num_train_timesteps": 20}
+WINDOWS = {"bc_transformer": {"frame_stack": 4, "seq_length": 1}, "diffusion_policy": {"frame_stack": 2, "seq_length": 7}}
+AEM = {"d_aem": 8, "n_heads": 2}
+
+
+def _trainer(root: Path, **kw) -> pl.Trainer:
+    kw.setdefault("max_epochs", 1)
+    return pl.Trainer(accelerator="cpu", logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                      enable_model_summary=False, num_sanity_val_steps=0, default_root_dir=str(root), **kw)
+
+
+def _dm(path: Path, arch: str):
+    from guides_pl.data import RobomimicDataModule
+
+    return RobomimicDataModule(str(path), batch_size=16, train_filter_key=None, valid_filter_key=None, **WINDOWS[arch])
+
+
+@pytest.fixture(scope="module")
+def labeled_lift(lift_hdf5: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from guides_pl.instructor.label_cli import main as label_main
+
+    path = tmp_path_factory.mktemp("guidance") / "lift_labeled.hdf5"
+    shutil.copy(lift_hdf5, path)
+    assert label_main(["--data", str(path)]) == 0
+    return path
+
+
+def _train_base(arch: str, data: Path, root: Path) -> Path:
+    if arch == "bc_transformer":
+        from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+
+        module = BCTransformerModule(config=TINY_BC, epoch_every_n_steps=3)
+    else:
+        from guides_pl.policies.configuration_diffusion import DiffusionConfig
+        from guides_pl.policies.modeling_diffusion import DiffusionPolicyModule
+
+        module = DiffusionPolicyModule(config=DiffusionConfig.cpu(**TINY_DP).to_dict(), epoch_every_n_steps=3,
+                                       lr_warmup_steps=0)
+    torch.manual_seed(0)
+    trainer = _trainer(root, max_epochs=2)
+    trainer.fit(module, _dm(data, arch))
+    path = root / f"{arch}_base.ckpt"
+    trainer.save_checkpoint(str(path))
+    return path
+
+
+@pytest.fixture(scope="module", params=["bc_transformer", "diffusion_policy"])
+def base(request: pytest.FixtureRequest, labeled_lift: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[str, Path]:
+    root = tmp_path_factory.mktemp(request.param)
+    return request.param, _train_base(request.param, labeled_lift, root)
+
+
+def test_phi_is_frozen_and_decoder_and_aem_train(base, labeled_lift, tmp_path) -> None:
+    arch, ckpt = base
+    module = GuidanceFinetune(str(ckpt), aem=AEM, schedule_override=1, eta_budget=None)
+    phi_ids = {id(p) for p in module.policy.encoder_parameters()}
+    assert phi_ids and all(not p.requires_grad for p in module.policy.encoder_parameters())
+    before = {n: p.detach().clone() for n, p in module.named_parameters()}
+    grads_on_phi: list[str] = []
+
+    class Spy(pl.Callback):
+        def on_before_optimizer_step(self, trainer, pl_module, optimizer) -> None:
+            grads_on_phi.extend(n for n, p in pl_module.named_parameters() if id(p) in phi_ids and p.grad is not None)
+            # Optimizer holds only D and ψ.
+            held = {id(p) for g in optimizer.param_groups for p in g["params"]}
+            assert not held & phi_ids
+
+    _trainer(tmp_path, max_steps=3, callbacks=[Spy()]).fit(module, _dm(labeled_lift, arch))
+    assert not grads_on_phi
+    after = dict(module.named_parameters())
+    phi_names = [n for n, p in after.items() if id(p) in phi_ids]
+    assert all(torch.equal(before[n], after[n]) for n in phi_names)
+    changed = [n for n, p in after.items() if id(p) not in phi_ids and not torch.equal(before[n], p)]
+    assert any(n.startswith("aem.") for n in changed) and any(n.startswith("policy.") for n in changed)
+    # φ stays in eval mode (dropout off) while D trains.
+    assert all(not m.training for m in module._phi_eval)
+
+
+def test_guides_at_step_zero_is_the_base_policy(base, labeled_lift) -> None:
+    from guides_pl.policies.checkpoint import load_policy_module
+
+    arch, ckpt = base
+    ref = load_policy_module(str(ckpt)).policy.eval()
+    module = GuidanceFinetune(str(ckpt), aem=AEM, schedule_override=1, eta_budget=None).eval()
+    dm = _dm(labeled_lift, arch)
+    dm.setup("fit")
+    batch = next(iter(dm.train_dataloader()))
+    g = module.guidance_for(batch["task"], batch["next_action"])
+    assert g.shape == (16, ref.latent_dim) and torch.count_nonzero(g) == 0
+    obs = {k: v[:, -ref.obs_horizon:] if arch == "bc_transformer" else v[:, : ref.obs_horizon] for k, v in batch["obs"].items()}
+    torch.manual_seed(1)
+    a_base = ref.act(obs)
+    torch.manual_seed(1)
+    a_guided = module.policy.act(obs, guidance=g)
+    assert torch.equal(a_base, a_guided)
+
+
+def test_schedule_follows_the_checkpoint_and_is_stored(base, labeled_lift, tmp_path) -> None:
+    arch, ckpt = base
+    module = GuidanceFinetune(str(ckpt), aem=AEM, base_epochs=900, min_epochs=1, eta_budget=None)
+    s = module.schedule
+    assert s.eta_params == module.aem.num_parameters() == sum(p.numel() for p in module.aem.parameters())
+    assert s.theta_params == sum(p.numel() for p in module.policy.parameters())
+    assert s.epochs == -(-s.eta_params * 900 // s.theta_params)  # ceil(|η|/|θ| · E)
+    from_ckpt = GuidanceFinetune(str(ckpt), aem=AEM, min_epochs=2, eta_budget=None)
+    assert from_ckpt.schedule.base_epochs == 2  # the base trained 2 epochs
+    assert (from_ckpt.schedule.epochs, from_ckpt.schedule.clamped) == (2, "min")
+    trainer = _trainer(tmp_path, max_epochs=50, callbacks=[FollowGuidanceSchedule()])
+    trainer.fit(from_ckpt, _dm(labeled_lift, arch))
+    assert trainer.current_epoch == 2 and trainer.global_step == 6  # 3 steps per epoch, like the base
+    out = tmp_path / "guided.ckpt"
+    trainer.save_checkpoint(str(out))
+    meta = torch.load(out, weights_only=True)["guides_pl"]
+    assert meta["kind"] == "guidance" and meta["schedule"] == from_ckpt.schedule.to_dict()
+    assert meta["epochs_trained"] == 2 and meta["base"]["epochs_trained"] == 2
+
+
+def test_resume_continues_the_stored_schedule(base, labeled_lift, tmp_path) -> None:
+    arch, ckpt = base
+    first = GuidanceFinetune(str(ckpt), aem=AEM, schedule_override=3, eta_budget=None)
+    t1 = _trainer(tmp_path, max_epochs=1)
+    t1.fit(first, _dm(labeled_lift, arch))
+    mid = tmp_path / "mid.ckpt"
+    t1.save_checkpoint(str(mid))
+    # Different schedule arguments now: the resumed run must keep E_η = 3 from the checkpoint.
+    second = GuidanceFinetune(str(ckpt), aem=AEM, schedule_override=9, eta_budget=None)
+    t2 = _trainer(tmp_path, max_epochs=100, callbacks=[FollowGuidanceSchedule()])
+    t2.fit(second, _dm(labeled_lift, arch), ckpt_path=str(mid))
+    assert second.schedule.epochs == 3 and t2.current_epoch == 3 and t2.global_step == 9
+
+
+def test_control_arm_has_no_psi_and_the_same_schedule(base, labeled_lift, tmp_path) -> None:
+    arch, ckpt = base
+    guides = GuidanceFinetune(str(ckpt), aem=AEM, base_epochs=900, eta_budget=None)
+    control = GuidanceFinetune(str(ckpt), guidance="none", aem=AEM, base_epochs=900, eta_budget=None)
+    assert control.aem is None and control.schedule.epochs == guides.schedule.epochs
+    assert not any(n.startswith("aem.") for n, _ in control.named_parameters())
+    t = _trainer(tmp_path, max_steps=2)
+    t.fit(control, _dm(labeled_lift, arch))
+    path = tmp_path / "control.ckpt"
+    t.save_checkpoint(str(path))
+    loaded = load_guidance_module(str(path))
+    assert loaded.aem is None and loaded.guidance_for(["t"], ["i"]) is None
+
+
+def test_guidance_checkpoint_loads_without_the_base_file(base, labeled_lift, tmp_path) -> None:
+    arch, ckpt = base
+    base_copy = tmp_path / "base_copy.ckpt"
+    shutil.copy(ckpt, base_copy)
+    module = GuidanceFinetune(str(base_copy), aem=AEM, schedule_override=1, eta_budget=None)
+    t = _trainer(tmp_path, max_steps=3)
+    t.fit(module, _dm(labeled_lift, arch))
+    path = tmp_path / "guided.ckpt"
+    t.save_checkpoint(str(path))
+    base_copy.unlink()
+    loaded = load_guidance_module(str(path))
+    module.eval()
+    g0 = module.guidance_for(["lift the cube"], ["Lift the cube vertically."])
+    g1 = loaded.guidance_for(["lift the cube"], ["Lift the cube vertically."])
+    assert torch.count_nonzero(g0) > 0 and torch.allclose(g0, g1)
+    for (n, p), (n2, p2) in zip(module.state_dict().items(), loaded.state_dict().items(), strict=True):
+        assert n == n2 and torch.equal(p, p2), n
+
+
+def test_bad_arguments_fail_clearly(base, tmp_path) -> None:
+    _, ckpt = base
+    with pytest.raises(ValueError, match="guidance"):
+        GuidanceFinetune(str(ckpt), guidance="film")
+    with pytest.raises(ValueError, match="unknown aem options"):
+        GuidanceFinetune(str(ckpt), aem={"width": 3})
+    with pytest.raises(FileNotFoundError, match="nope.ckpt"):
+        GuidanceFinetune(str(tmp_path / "nope.ckpt"))
