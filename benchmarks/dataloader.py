@@ -81,16 +81,16 @@ def main(argv: list[str] | None = None) -> int:
     ObsUtils.initialize_obs_utils_with_obs_specs({"obs": {"low_dim": low_dim, "rgb": list(args.rgb_keys)}})
     window = dict(frame_stack=args.frame_stack, seq_length=args.seq_length, pad_frame_stack=True, pad_seq_length=True)
 
-    def ours() -> DataLoader:
+    def ours(uint8_images: bool = False) -> DataLoader:
         dm = RobomimicDataModule(
             str(args.data), obs_keys=low_dim, rgb_keys=list(args.rgb_keys), train_filter_key=filter_key,
             valid_filter_key=None, split_ratio=0.0, cache_mode="all", batch_size=args.batch_size,
-            num_workers=args.num_workers, **window,
+            num_workers=args.num_workers, uint8_images=uint8_images, **window,
         )
         dm.setup("fit")
         return dm.train_dataloader()
 
-    def theirs() -> Iterable:
+    def theirs(process_obs: bool = True) -> Iterable:
         ds = SequenceDataset(
             hdf5_path=str(args.data), obs_keys=(*low_dim, *args.rgb_keys), dataset_keys=("actions",),
             get_pad_mask=True, hdf5_cache_mode="all", hdf5_use_swmr=True, load_next_obs=False,
@@ -98,26 +98,32 @@ def main(argv: list[str] | None = None) -> int:
         )
         loader = DataLoader(ds, batch_size=args.batch_size, shuffle=True, num_workers=args.num_workers,
                             drop_last=True, persistent_workers=args.num_workers > 0)
-        if not args.rgb_keys:
+        if not (args.rgb_keys and process_obs):
             return loader
         return (dict(b, obs=ObsUtils.process_obs_dict(b["obs"])) for b in _cycle(loader))
 
-    results: dict[str, list[tuple[float, float]]] = {"guides_pl RobomimicDataModule": [], "robomimic SequenceDataset": []}
+    # (name, loader factory); pairs compared: float images both sides, then uint8 both sides.
+    pairs = [("guides_pl RobomimicDataModule", ours, "robomimic SequenceDataset" + (
+        " + ObsUtils.process_obs_dict" if args.rgb_keys else ""), theirs)]
+    if args.rgb_keys:
+        pairs.append(("guides_pl, uint8_images=True (uint8 CHW)", lambda: ours(True),
+                      "robomimic SequenceDataset, loader only (uint8 HWC)", lambda: theirs(False)))
+    results: dict[str, list[tuple[float, float]]] = {}
     for _ in range(args.rounds):
-        results["guides_pl RobomimicDataModule"].append(_time_loader(ours, args.batches, args.batch_size))
-        results["robomimic SequenceDataset"].append(_time_loader(theirs, args.batches, args.batch_size))
+        for name_a, make_a, name_b, make_b in pairs:
+            results.setdefault(name_a, []).append(_time_loader(make_a, args.batches, args.batch_size))
+            results.setdefault(name_b, []).append(_time_loader(make_b, args.batches, args.batch_size))
 
     print(f"file: {args.data}  keys: {low_dim + list(args.rgb_keys)}  frame_stack={args.frame_stack} "
           f"seq_length={args.seq_length} batch={args.batch_size} workers={args.num_workers} "
           f"batches/round={args.batches} rounds={args.rounds}")
-    print(f"| loader | setup s (best) | samples/s (best) | samples/s (all rounds) |\n|---|---|---|---|")
-    best = {}
+    print("| loader | setup s (best) | samples/s (best) | samples/s (all rounds) |\n|---|---|---|---|")
     for name, runs in results.items():
-        best[name] = max(r[1] for r in runs)
         rounds = ", ".join(f"{r[1]:,.0f}" for r in runs)
-        print(f"| {name} | {min(r[0] for r in runs):.2f} | {best[name]:,.0f} | {rounds} |")
-    ratio = best["guides_pl RobomimicDataModule"] / best["robomimic SequenceDataset"]
-    print(f"ratio (ours / robomimic, best rounds): {ratio:.1f}x  (goal >= 2x)")
+        print(f"| {name} | {min(r[0] for r in runs):.2f} | {max(r[1] for r in runs):,.0f} | {rounds} |")
+    for name_a, _, name_b, _ in pairs:
+        ratio = max(r[1] for r in results[name_a]) / max(r[1] for r in results[name_b])
+        print(f"ratio {name_a} / {name_b}: {ratio:.1f}x  (goal >= 2x)")
     return 0
 
 

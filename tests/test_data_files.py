@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import pickle
 import shutil
 from pathlib import Path
 
@@ -21,6 +22,7 @@ import torch
 
 from guides_pl.data import DatasetError, RobomimicDataModule, validate_file
 from guides_pl.data.schema import DEFAULT_LOW_DIM_KEYS
+from guides_pl.data.validate import describe_task
 
 LOW_DIM = {"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2, "object": 10,
            "robot0_joint_pos_cos": 7, "robot0_joint_vel": 7}  # v0.1 low-dim files hold extra keys
@@ -106,12 +108,20 @@ def test_loads_robomimic_written_file(rm_file: Path) -> None:
     assert [dm.train_dataset.store.demo_name[i] for i in dm.train_dataset.demo_ids] == sorted(
         train, key=lambda d: int(d[5:]))
     assert sorted(dm.train_dataset.store.demo_name[i] for i in dm.val_dataset.demo_ids) == valid
-    assert dm.task_descriptions[0]  # derived from env_name: robomimic writes no description
+    assert dm.task_descriptions == [describe_task("Lift")]  # robomimic writes no description
     assert dm.env_args == ENV_META
     assert dm.shape_meta["obs"] == {k: (LOW_DIM[k],) for k in DEFAULT_LOW_DIM_KEYS}
     batch = next(iter(dm.train_dataloader()))
     assert batch["obs"]["object"].dtype == torch.float32 and batch["obs"]["object"].shape == (4, 4, 10)
     assert batch["actions"].shape == (4, 4, 7)
+    # Per-sample indexing (e.g. under ConcatDataset) collates to the same batch as __getitems__.
+    from guides_pl.data import collate_windows
+
+    ds = dm.train_dataset
+    one_by_one, at_once = collate_windows([ds[3], ds[8]]), collate_windows(ds.__getitems__([3, 8]))
+    for k, v in at_once["obs"].items():
+        torch.testing.assert_close(one_by_one["obs"][k], v)
+    assert one_by_one["task"] == at_once["task"] and torch.equal(one_by_one["pad_mask"], at_once["pad_mask"])
 
 
 @pytest.mark.parametrize("fs,sl,pad_fs,pad_sl", [(10, 1, True, True), (2, 16, True, True), (3, 4, False, False)])
@@ -256,6 +266,7 @@ def test_bad_input_raises_one_error_naming_file_demo_key(rm_file: Path, tmp_path
             assert f"data/{demo}/" in msg, msg
         assert isinstance(info.value, ValueError) and info.value.file == str(path)
         assert "\n" not in msg  # one line
+        assert str(pickle.loads(pickle.dumps(info.value))) == msg  # survives worker processes
     assert sha256(path) == before
 
 
@@ -274,3 +285,21 @@ def test_unknown_filter_key_and_required_instructions(rm_file: Path) -> None:
         RobomimicDataModule(str(rm_file), train_filter_key="20_percent").setup()
     with pytest.raises(DatasetError, match="instructions"):
         RobomimicDataModule(str(rm_file), with_instructions=True).setup()
+
+
+def test_filter_key_semantics(rm_file: Path, tmp_path: Path) -> None:
+    """train_filter_key=None trains on every demo except the validation ones; a missing valid key warns."""
+    dm = RobomimicDataModule(str(rm_file), train_filter_key=None, frame_stack=1)
+    dm.setup()
+    names = dm.train_dataset.store.demo_name
+    train = {names[i] for i in dm.train_dataset.demo_ids}
+    valid = {names[i] for i in dm.val_dataset.demo_ids}
+    assert train | valid == {f"demo_{i}" for i in range(5)} and not train & valid
+    only_train = tmp_path / "only_train.hdf5"
+    shutil.copy(rm_file, only_train)
+    with h5py.File(only_train, "a") as f:
+        del f["mask/valid"]
+    with pytest.warns(UserWarning, match="no filter key 'valid'"):
+        dm = RobomimicDataModule(str(only_train), frame_stack=1)
+        dm.setup()
+    assert dm.val_dataset is None and dm.val_dataloader() == []

@@ -37,3 +37,25 @@ def test_resumable_loader_skips_consumed_batches() -> None:
     # After a finished epoch the next pass is a whole epoch again.
     resumed.load_state_dict(resumed.state_dict())
     assert len(list(resumed)) == 6
+
+
+def test_ddp_rewrap_keeps_epoch_shuffle_and_disjoint_ranks() -> None:
+    """Lightning re-creates the loader around a DistributedSamplerWrapper under DDP."""
+    from lightning.fabric.utilities.data import _replace_dunder_methods
+    from lightning.fabric.utilities.distributed import DistributedSamplerWrapper
+    from lightning.pytorch.utilities.data import _update_dataloader
+    from torch.utils.data import DataLoader
+
+    with _replace_dunder_methods(DataLoader, "dataset"):
+        loader = ResumableDataLoader(torch.arange(20), batch_size=4, shuffle=True, seed=1)
+    seen = {}
+    for rank in (0, 1):
+        ddp = _update_dataloader(loader, DistributedSamplerWrapper(loader.sampler, num_replicas=2, rank=rank,
+                                                                   shuffle=False))
+        for epoch in (0, 1):
+            ddp.sampler.set_epoch(epoch)
+            seen[rank, epoch] = torch.cat(list(ddp)).tolist()
+    for epoch in (0, 1):
+        assert sorted(seen[0, epoch] + seen[1, epoch]) == list(range(20))
+    assert seen[0, 0] != seen[0, 1]
+    assert ddp.state_dict() == {}  # mid-epoch resume is not offered under DDP

@@ -8,7 +8,6 @@ from pathlib import Path
 import h5py
 import lightning.pytorch as pl
 import numpy as np
-import pytest
 import torch
 
 from guides_pl.data import NormalizationStats, RobomimicDataModule
@@ -83,6 +82,12 @@ def test_images_identical_across_cache_modes(lift_hdf5_images: Path) -> None:
         for k, v in batches["all"]["obs"].items():
             torch.testing.assert_close(batches[mode]["obs"][k], v, rtol=0, atol=0)
         torch.testing.assert_close(batches[mode]["actions"], batches["all"]["actions"], rtol=0, atol=0)
+    dm8 = RobomimicDataModule(str(lift_hdf5_images), rgb_keys=["agentview_image"], frame_stack=2, seq_length=3,
+                              train_filter_key=None, valid_filter_key=None, batch_size=16, uint8_images=True)
+    dm8.setup()
+    b8 = next(iter(dm8.train_dataloader()))
+    assert b8["obs"]["agentview_image"].dtype == torch.uint8  # converted after transfer, on the device
+    torch.testing.assert_close(dm8.on_after_batch_transfer(b8, 0)["obs"]["agentview_image"], img)
     ds = dm.train_dataset
     raw = _raw(lift_hdf5_images, ds.store.demo_name[0], "obs/agentview_image")
     got = ds.__getitems__([5])["obs"]["agentview_image"][0, 1]  # current step of window 5 = frame 5

@@ -1,5 +1,6 @@
 """GuidanceFinetune on real collected Lift demos: φ frozen, step-0 equivalence, schedule, resume,
-control arm, loading without the base file. Both base policies, tiny sizes."""
+control arm, loading without the base file. Both base policies, tiny sizes: the BC-Transformer on
+low-dim obs, the Diffusion Policy with a camera (so its φ has a conv encoder to freeze)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,8 @@ from guides_pl.guidance.loading import load_guidance_module
 TINY_BC = {"embed_dim": 32, "num_layers": 1, "num_heads": 2, "context_length": 4, "emb_dropout": 0.1}
 TINY_DP = {"down_dims": [16, 32], "diffusion_step_embed_dim": 16, "horizon": 8, "n_action_steps": 4,
            "num_inference_steps": 4, "num_train_timesteps": 20}
-WINDOWS = {"bc_transformer": {"frame_stack": 4, "seq_length": 1}, "diffusion_policy": {"frame_stack": 2, "seq_length": 7}}
+WINDOWS = {"bc_transformer": {"frame_stack": 4, "seq_length": 1},
+           "diffusion_policy": {"frame_stack": 2, "seq_length": 7, "rgb_keys": ["agentview_image"]}}
 AEM = {"d_aem": 8, "n_heads": 2}
 
 
@@ -32,14 +34,12 @@ def _dm(path: Path, arch: str):
     return RobomimicDataModule(str(path), batch_size=16, train_filter_key=None, valid_filter_key=None, **WINDOWS[arch])
 
 
-@pytest.fixture(scope="module")
-def labeled_lift(lift_hdf5: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+def _labeled_copy(src: Path, dst: Path) -> Path:
     from guides_pl.instructor.label_cli import main as label_main
 
-    path = tmp_path_factory.mktemp("guidance") / "lift_labeled.hdf5"
-    shutil.copy(lift_hdf5, path)
-    assert label_main(["--data", str(path)]) == 0
-    return path
+    shutil.copy(src, dst)
+    assert label_main(["--data", str(dst)]) == 0
+    return dst
 
 
 def _train_base(arch: str, data: Path, root: Path) -> Path:
@@ -62,9 +62,15 @@ def _train_base(arch: str, data: Path, root: Path) -> Path:
 
 
 @pytest.fixture(scope="module", params=["bc_transformer", "diffusion_policy"])
-def base(request: pytest.FixtureRequest, labeled_lift: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[str, Path]:
+def base(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> tuple[str, Path]:
     root = tmp_path_factory.mktemp(request.param)
-    return request.param, _train_base(request.param, labeled_lift, root)
+    raw = request.getfixturevalue("lift_hdf5" if request.param == "bc_transformer" else "lift_hdf5_images")
+    return request.param, _train_base(request.param, _labeled_copy(raw, root / "labeled.hdf5"), root)
+
+
+@pytest.fixture()
+def labeled_lift(base: tuple[str, Path]) -> Path:
+    return base[1].parent / "labeled.hdf5"
 
 
 def test_phi_is_frozen_and_decoder_and_aem_train(base, labeled_lift, tmp_path) -> None:
@@ -134,14 +140,14 @@ def test_schedule_follows_the_checkpoint_and_is_stored(base, labeled_lift, tmp_p
 
 def test_resume_continues_the_stored_schedule(base, labeled_lift, tmp_path) -> None:
     arch, ckpt = base
-    first = GuidanceFinetune(str(ckpt), aem=AEM, schedule_override=3, eta_budget=None)
-    t1 = _trainer(tmp_path, max_epochs=1)
+    first = GuidanceFinetune(str(ckpt), aem=AEM, schedule_override=3, eta_budget=None, follow_schedule=False)
+    t1 = _trainer(tmp_path, max_epochs=1)  # stopped after 1 of its 3 epochs
     t1.fit(first, _dm(labeled_lift, arch))
     mid = tmp_path / "mid.ckpt"
     t1.save_checkpoint(str(mid))
     # Different schedule arguments now: the resumed run must keep E_η = 3 from the checkpoint.
     second = GuidanceFinetune(str(ckpt), aem=AEM, schedule_override=9, eta_budget=None)
-    t2 = _trainer(tmp_path, max_epochs=100, callbacks=[FollowGuidanceSchedule()])
+    t2 = _trainer(tmp_path, max_epochs=100)  # the module's FollowGuidanceSchedule sets max_epochs
     t2.fit(second, _dm(labeled_lift, arch), ckpt_path=str(mid))
     assert second.schedule.epochs == 3 and t2.current_epoch == 3 and t2.global_step == 9
 

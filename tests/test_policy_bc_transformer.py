@@ -94,9 +94,12 @@ def test_learns_a_fixed_batch_and_acts_in_raw_action_space() -> None:
     m.eval()
     act = m.policy.act(batch["obs"])
     assert act.shape == (16, 1, A)
-    # Unnormalized back into the data's range and close to the demonstrated current actions.
-    err = (act[:, 0] - batch["actions"][:, -1]).abs().mean()
-    assert err < 0.5, err
+    # Unnormalized back into the data's range, and far closer to the demonstrated actions than
+    # the best constant guess (the mean action).
+    target = batch["actions"][:, -1]
+    err = (act[:, 0] - target).abs().mean()
+    baseline = (target - target.mean(0)).abs().mean()
+    assert err < 0.5 * baseline, (err, baseline)
 
 
 def test_history_padding_missing_keys_and_image_formats() -> None:

@@ -24,16 +24,34 @@ def _data(path: Path) -> RobomimicDataModule:
 
 
 def _module(**kw) -> DiffusionPolicyModule:
-    return DiffusionPolicyModule(TINY, lr=1e-3, lr_scheduler="cosine", lr_warmup_steps=2, epoch_every_n_steps=3, **kw)
+    # An epoch is a (limited) pass over the data here: see test_checkpoint_resume.py for the
+    # robomimic epoch definition, which is BasePolicyModule's business, not the EMA's.
+    return DiffusionPolicyModule(TINY, lr=1e-3, lr_scheduler="cosine", lr_warmup_steps=2, epoch_every_n_steps=None,
+                                 **kw)
 
 
-def _fit(path: Path, root: Path, max_epochs: int, ckpt_path: str | None = None, **kw) -> DiffusionPolicyModule:
+class _StopAfter(pl.Callback):
+    """Interrupt a run after `epochs` epochs (same max_epochs, so the LR schedule is the same run's)."""
+
+    def __init__(self, epochs: int) -> None:
+        self.epochs = epochs
+
+    def on_train_epoch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        if trainer.current_epoch + 1 >= self.epochs:
+            trainer.should_stop = True
+
+
+def _fit(path: Path, root: Path, max_epochs: int, ckpt_path: str | None = None, stop_after: int | None = None,
+         **kw) -> DiffusionPolicyModule:
     pl.seed_everything(0, workers=True)
     module = _module(**kw)
-    ckpt = pl.callbacks.ModelCheckpoint(dirpath=root, filename="{epoch}", every_n_epochs=1, save_top_k=-1)
-    trainer = pl.Trainer(max_epochs=max_epochs, accelerator="cpu", logger=False, callbacks=[ckpt],
+    callbacks: list[pl.Callback] = [
+        pl.callbacks.ModelCheckpoint(dirpath=root, filename="{epoch}", every_n_epochs=1, save_top_k=-1)]
+    if stop_after is not None:
+        callbacks.append(_StopAfter(stop_after))
+    trainer = pl.Trainer(max_epochs=max_epochs, accelerator="cpu", logger=False, callbacks=callbacks,
                          enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
-                         default_root_dir=root, deterministic=True)
+                         default_root_dir=root, deterministic=True, limit_train_batches=3, limit_val_batches=2)
     trainer.fit(module, _data(path), ckpt_path=ckpt_path)
     return module
 
@@ -57,7 +75,7 @@ def test_warmup_ema_matches_the_formula():
 
 def test_checkpoint_holds_ema_and_resume_is_exact(lift_hdf5: Path, tmp_path: Path):
     full = _fit(lift_hdf5, tmp_path / "full", max_epochs=4)
-    _fit(lift_hdf5, tmp_path / "half", max_epochs=2)
+    _fit(lift_hdf5, tmp_path / "half", max_epochs=4, stop_after=2)
     resumed = _fit(lift_hdf5, tmp_path / "resumed", max_epochs=4, ckpt_path=str(tmp_path / "half" / "epoch=1.ckpt"))
 
     a = torch.load(tmp_path / "full" / "epoch=3.ckpt", weights_only=True)
@@ -91,8 +109,11 @@ def test_loaded_checkpoint_acts_with_ema_weights_and_no_data_module(lift_hdf5: P
     module.eval()
     actions = module.policy.act(obs, generator=torch.Generator().manual_seed(0))
     assert actions.shape == (obs["object"].shape[0], 8, dm.shape_meta["action_dim"])
-    lo, hi = dm.stats.actions.min, dm.stats.actions.max
-    assert (actions >= torch.as_tensor(lo) - 1e-4).all() and (actions <= torch.as_tensor(hi) + 1e-4).all()
+    # Raw units out; the normalizer maps the data's [min, max] to [-1, 1], which DDIM clips to.
+    normalized = module.policy.normalizer.normalize_actions(actions)
+    assert normalized.abs().max() <= 1 + 1e-4 and actions.abs().max() > 1e-3
+    torch.testing.assert_close(module.policy.normalizer.fields["actions"].offset,
+                               torch.as_tensor((dm.stats.actions.min + dm.stats.actions.max) / 2))
     # Without EMA the checkpoint says so, and holds only the raw weights.
     _fit(lift_hdf5, tmp_path / "noema", max_epochs=1, ema=False)
     plain = torch.load(tmp_path / "noema" / "epoch=0.ckpt", weights_only=True)

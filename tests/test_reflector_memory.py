@@ -66,6 +66,12 @@ def test_near_duplicate_by_cosine_within_task_only(tmp_path: Path) -> None:
         far = np.random.default_rng(2).normal(size=384).astype(np.float32)
         assert log.add(LIFT, "c2", "a2", embedding=far) != a
         assert len(log) == 3
+        # Duplicates inside one call fold together too (exact text first, then cosine).
+        w = np.random.default_rng(3).normal(size=384).astype(np.float32)
+        rep = log.add_many(LIFT, [("c3", "a3"), ("C3.", "A3"), ("c3 again", "a3 again")],
+                           embeddings=np.stack([w, w, w + 0.01]))
+        assert (rep.added, rep.merged) == (1, 2) and len(set(rep.ids)) == 1
+        assert next(r for r in log.records() if r.id == rep.ids[0]).count == 3
 
 
 def test_search_ranks_by_cosine_and_filters_task(tmp_path: Path) -> None:

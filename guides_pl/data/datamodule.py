@@ -8,6 +8,7 @@ in every checkpoint through `state_dict()`.
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections.abc import Sequence
 from pathlib import Path
@@ -18,7 +19,13 @@ import numpy as np
 from torch.utils.data import DataLoader
 
 from guides_pl.data import schema
-from guides_pl.data.dataset import WindowDataset, collate_windows, load_frames, uncache_low_dim
+from guides_pl.data.dataset import (
+    WindowDataset,
+    collate_windows,
+    images_to_float,
+    load_frames,
+    uncache_low_dim,
+)
 from guides_pl.data.loader import ResumableDataLoader
 from guides_pl.data.normalization import NormalizationStats
 from guides_pl.data.validate import DatasetError, FileMeta, open_readonly, read_file_meta, split_demos
@@ -44,6 +51,9 @@ class RobomimicDataModule(pl.LightningDataModule):
         cache_mode: "all" (everything in memory), "low_dim" (images read from disk), "none".
         with_instructions: add `condition` / `next_action` at the current step; None = when every
             file has `instructions`, True = require them.
+        uint8_images: let the loader yield uint8 images and convert them to float in
+            `on_after_batch_transfer`, i.e. on the accelerator after a 4x smaller transfer; the
+            LightningModule still sees float images in [0, 1].
         collect_if_missing: kwargs for `guides_pl.envs.collect.collect` (e.g. {"task": "Lift",
             "n_episodes": 50}); `prepare_data()` then creates a missing file instead of failing.
         seed: seed of the training shuffle.
@@ -68,6 +78,7 @@ class RobomimicDataModule(pl.LightningDataModule):
         persistent_workers: bool | None = None,
         pin_memory: bool = False,
         with_instructions: bool | None = None,
+        uint8_images: bool = False,
         collect_if_missing: dict[str, Any] | None = None,
         seed: int = 0,
     ) -> None:
@@ -93,6 +104,7 @@ class RobomimicDataModule(pl.LightningDataModule):
         self.persistent_workers = num_workers > 0 if persistent_workers is None else persistent_workers
         self.pin_memory, self.seed = pin_memory, seed
         self.with_instructions_arg = with_instructions
+        self.uint8_images = uint8_images
         self.collect_if_missing = collect_if_missing
 
         self.stats: NormalizationStats | None = None
@@ -199,8 +211,11 @@ class RobomimicDataModule(pl.LightningDataModule):
             num_workers=self.num_workers,
             persistent_workers=self.persistent_workers and self.num_workers > 0,
             pin_memory=self.pin_memory,
-            collate_fn=collate_windows,
+            collate_fn=functools.partial(collate_windows, uint8_images=self.uint8_images),
         )
+
+    def on_after_batch_transfer(self, batch: Any, dataloader_idx: int) -> Any:
+        return images_to_float(batch) if self.uint8_images else batch
 
     def train_dataloader(self) -> DataLoader:
         if self.train_dataset is None:

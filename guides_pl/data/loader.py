@@ -39,26 +39,55 @@ class EpochSampler(Sampler[int]):
 
 
 class ResumableDataLoader(DataLoader):
-    """`DataLoader` over an `EpochSampler` that counts the batches it has handed out this epoch."""
+    """`DataLoader` over an `EpochSampler` that counts the batches it has handed out this epoch.
 
-    def __init__(self, dataset: Any, *, batch_size: int, shuffle: bool = False, seed: int = 0, **kwargs: Any) -> None:
-        super().__init__(dataset, batch_size=batch_size, sampler=EpochSampler(len(dataset), shuffle, seed), **kwargs)
+    Under DDP Lightning re-creates it with its `DistributedSamplerWrapper` around our sampler;
+    the epoch is then passed through, and mid-epoch resume falls back to restarting the epoch.
+    """
+
+    def __init__(
+        self,
+        dataset: Any,
+        *,
+        batch_size: int,
+        shuffle: bool = False,
+        seed: int = 0,
+        sampler: Sampler | None = None,
+        **kwargs: Any,
+    ) -> None:
+        sampler = EpochSampler(len(dataset), shuffle, seed) if sampler is None else sampler
+        super().__init__(dataset, batch_size=batch_size, sampler=sampler, **kwargs)
         self._batches_done = 0
 
+    def _epoch_sampler(self) -> EpochSampler | None:
+        if isinstance(self.sampler, EpochSampler):
+            return self.sampler
+        inner = getattr(getattr(self.sampler, "dataset", None), "_sampler", None)  # Lightning's wrapper
+        if isinstance(inner, EpochSampler):
+            inner.set_epoch(getattr(self.sampler, "epoch", inner.epoch))
+            return inner
+        return None
+
     def __iter__(self) -> Iterator[Any]:
-        sampler: EpochSampler = self.sampler  # type: ignore[assignment]
-        self._batches_done = sampler.skip // self.batch_size if self.batch_size else 0
+        sampler = self._epoch_sampler()
+        resumable = sampler is self.sampler and sampler is not None
+        self._batches_done = sampler.skip // self.batch_size if resumable and self.batch_size else 0
         for batch in super().__iter__():
             self._batches_done += 1
             yield batch
 
     def state_dict(self) -> dict[str, int]:
-        return {"epoch": self.sampler.epoch, "batches_done": self._batches_done}  # type: ignore[attr-defined]
+        sampler = self._epoch_sampler()
+        if sampler is None or sampler is not self.sampler:
+            return {}
+        return {"epoch": sampler.epoch, "batches_done": self._batches_done}
 
     def load_state_dict(self, state_dict: dict[str, int]) -> None:
-        sampler: EpochSampler = self.sampler  # type: ignore[assignment]
+        sampler = self._epoch_sampler()
+        if not state_dict or sampler is None or sampler is not self.sampler:
+            return
         sampler.set_epoch(state_dict["epoch"])
-        done = int(state_dict["batches_done"])
+        done, size = int(state_dict["batches_done"]), self.batch_size or 1
         # A finished epoch starts the next one from its beginning.
-        sampler.skip = 0 if done * (self.batch_size or 1) >= len(sampler) else done * (self.batch_size or 1)
+        sampler.skip = 0 if done * size >= len(sampler) else done * size
         self._batches_done = done

@@ -52,6 +52,11 @@ ENV_KWARGS = "env_kwargs"
 IMAGE_DTYPE = "uint8"
 IMAGE_CHANNELS = 3
 
+# Written by `guides-pl collect` (scripted experts); optional on read.
+KEY_EXPERT_PHASE = "expert_phase"  # data/demo_i/expert_phase (N,) UTF-8: approach, descend, grasp, ...
+ATTR_EPISODE_SEED = "seed"  # demo attr: the seed that reproduces the episode's initial state
+ATTR_COLLECTOR = "collector"  # data attr: what wrote the demos, e.g. "scripted:LiftExpert"
+
 
 def demo_name(i: int) -> str:
     return f"{DEMO_PREFIX}{i}"

@@ -8,6 +8,7 @@ of the robomimic layout (`next_obs`, `states`, `rewards`, `dones`, `mask`, `num_
 from __future__ import annotations
 
 import json
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,7 +26,15 @@ class DatasetError(ValueError):
     def __init__(self, message: str, *, file: str | Path, demo: str | None = None, key: str | None = None):
         self.file, self.demo, self.key = str(file), demo, key
         where = "/".join(p for p in (schema.DATA_GROUP if demo else None, demo, key) if p)
+        self.message = message
         super().__init__(f"{self.file}: {where + ': ' if where else ''}{message}")
+
+    def __reduce__(self) -> tuple:  # picklable across worker processes despite keyword-only fields
+        return (_rebuild_error, (self.message, self.file, self.demo, self.key))
+
+
+def _rebuild_error(message: str, file: str, demo: str | None, key: str | None) -> DatasetError:
+    return DatasetError(message, file=file, demo=demo, key=key)
 
 
 def open_readonly(path: str | Path) -> h5py.File:
@@ -225,16 +234,20 @@ def split_demos(
         val = {meta.demos[i] for i in perm[:n_val]}
         return [d for d in meta.demos if d not in val], [d for d in meta.demos if d in val]
 
-    def pick(name: str | None) -> list[str]:
-        if name is None:
-            return []
-        if name not in meta.masks:
-            raise DatasetError(f"no filter key '{name}' (file has {sorted(meta.masks)})", file=meta.path,
-                               key=f"{schema.MASK_GROUP}/{name}")
-        return list(meta.masks[name])
-
-    train = pick(train_filter_key) if train_filter_key is not None else list(meta.demos)
-    return train, pick(valid_filter_key)
+    if train_filter_key is not None and train_filter_key not in meta.masks:
+        raise DatasetError(f"no filter key '{train_filter_key}' (file has {sorted(meta.masks)})", file=meta.path,
+                           key=f"{schema.MASK_GROUP}/{train_filter_key}")
+    valid: list[str] = []
+    if valid_filter_key is not None:
+        if valid_filter_key in meta.masks:
+            valid = list(meta.masks[valid_filter_key])
+        else:
+            warnings.warn(f"{meta.path}: no filter key '{valid_filter_key}' (file has {sorted(meta.masks)}); "
+                          "no validation split", stacklevel=2)
+    if train_filter_key is None:  # every demo not held out for validation
+        held_out = set(valid)
+        return [d for d in meta.demos if d not in held_out], valid
+    return list(meta.masks[train_filter_key]), valid
 
 
 def validate_file(

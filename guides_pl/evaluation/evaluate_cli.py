@@ -1,7 +1,7 @@
 """`guides-pl evaluate`: roll checkpoints out in robosuite and report success rates.
 
     guides-pl evaluate --ckpt runs/lift/last.ckpt --episodes 50 --workers 2 --horizon 400 --out out/
-    guides-pl evaluate --ckpt zoo:NAME --guidance GUIDES.ckpt --instructor INSTR.ckpt --out out/
+    guides-pl evaluate --ckpt guides.ckpt --instructor INSTRUCTOR --tau-sim 0.95 --out out/
     guides-pl evaluate --replay data/lift.hdf5 --episodes 4 --out out/     # env sanity check
 
 Prints a table (task, episodes, success rate with Wilson 95% interval, mean length) and writes
@@ -36,11 +36,16 @@ def build_parser() -> argparse.ArgumentParser:
                      help="builder of the rollout policy, alias or module:function (default: checkpoint / guided)")
     src.add_argument("--n-action-steps", type=int, default=None, help="actions executed per chunk (default: all)")
     src.add_argument("--device", default="cpu", help="policy device: cpu, cuda, auto")
-    g = p.add_argument_group("guidance (GUIDES)")
-    g.add_argument("--guidance", metavar="CKPT", help="GUIDES fine-tune checkpoint (AEM + decoder) or zoo:NAME")
-    g.add_argument("--instructor", metavar="CKPT", help="Instructor checkpoint or zoo:NAME")
-    g.add_argument("--tau-sim", type=float, default=None, help="similarity-gate threshold (paper: 0.95)")
-    g.add_argument("--reflector", metavar="CONFIG", help="Reflector config / checkpoint (enables reflection)")
+    g = p.add_argument_group("guidance (GUIDES checkpoints, i.e. guides_pl.kind == 'guidance')")
+    g.add_argument("--guidance", choices=("instructor", "oracle", "random", "fixed", "none"), default=None,
+                   help="instruction source of a GUIDES checkpoint (default: instructor)")
+    g.add_argument("--instructor", metavar="CKPT", help="Instructor checkpoint folder/archive, zoo:NAME, or 'zero-shot'")
+    g.add_argument("--instructor-camera", default="agentview", help="camera the Instructor sees")
+    g.add_argument("--labels", nargs="+", metavar="HDF5", help="labeled demos (oracle source; random source's vocabulary)")
+    g.add_argument("--instruction", help="the text of the 'fixed' source")
+    g.add_argument("--tau-sim", type=float, default=None, help="similarity-gate threshold τ_sim (paper: 0.95)")
+    g.add_argument("--gate", choices=("auto", "phi", "clip"), default=None, help="similarity-gate features")
+    g.add_argument("--reflector", metavar="JSON", help="Reflector options (ReflectorConfig fields) as JSON or a .json file")
     e = p.add_argument_group("environment")
     e.add_argument("--dataset", metavar="HDF5", help="take env_args from this dataset (overrides the checkpoint's)")
     e.add_argument("--env-args", metavar="JSON", help="env_args as JSON (overrides checkpoint and dataset)")
@@ -80,26 +85,53 @@ def _env_args(args: argparse.Namespace, ckpt: str | None) -> dict[str, Any] | No
     return env_args
 
 
+def _guided_options(args: argparse.Namespace) -> dict[str, Any]:
+    from guides_pl.zoo.resolve import resolve_path
+
+    options: dict[str, Any] = {"source": args.guidance or "instructor"}
+    if args.instructor == "zero-shot":
+        options["instructor"] = {"zero_shot": True, "camera": args.instructor_camera}
+    elif args.instructor:
+        options["instructor"] = {"checkpoint": resolve_path(args.instructor), "camera": args.instructor_camera}
+    if args.labels:
+        options["dataset"] = list(args.labels)
+    if args.instruction:
+        options["instruction"] = args.instruction
+    if args.tau_sim is not None:
+        options["tau_sim"] = args.tau_sim
+    if args.gate:
+        options["gate"] = args.gate
+    options["seed"] = args.seed
+    if args.reflector:
+        text = Path(args.reflector).read_text() if args.reflector.endswith(".json") else args.reflector
+        options["reflector"] = json.loads(text)
+    return options
+
+
 def _spec(args: argparse.Namespace, ckpt: str | None) -> PolicySpec:
+    """The rollout policy for one row: demo replay, a GUIDES checkpoint, or a base policy."""
+    import inspect
+
+    from guides_pl.evaluation.specs import read_checkpoint_metadata, resolve_entry
+
     if args.replay:
         return PolicySpec("replay", options={"dataset": str(args.replay)})
-    if args.guidance or args.instructor or args.reflector:
-        from guides_pl.zoo.resolve import resolve_path
-
-        options: dict[str, Any] = {"device": args.device}
-        for key in ("guidance", "instructor", "reflector"):
-            value = getattr(args, key)
-            if value:
-                options[key] = resolve_path(value) if key != "reflector" else value
-        if args.tau_sim is not None:
-            options["tau_sim"] = args.tau_sim
-        if args.n_action_steps is not None:
-            options["n_action_steps"] = args.n_action_steps
-        return PolicySpec(args.policy_entry or "guided", ckpt, options)
-    options = {"device": args.device}
+    kind = read_checkpoint_metadata(ckpt).get("kind") if ckpt else None
+    guided = kind == "guidance"
+    if not guided and (args.guidance or args.instructor or args.reflector):
+        raise ValueError(f"{ckpt}: --guidance/--instructor/--reflector need a GUIDES checkpoint "
+                         f"(guides_pl.kind 'guidance'), this one is {kind!r}")
+    options: dict[str, Any] = _guided_options(args) if guided else {}
+    options["device"] = args.device
     if args.n_action_steps is not None:
         options["n_action_steps"] = args.n_action_steps
-    return PolicySpec(args.policy_entry or "checkpoint", ckpt, options)
+    entry = args.policy_entry or ("guided" if guided else "checkpoint")
+    params = inspect.signature(resolve_entry(entry)).parameters
+    if not any(p.kind is p.VAR_KEYWORD for p in params.values()):
+        unknown = sorted(set(options) - set(params))
+        if unknown:
+            raise ValueError(f"the rollout policy builder {entry!r} takes no option(s) {unknown}")
+    return PolicySpec(entry, ckpt, options)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -143,8 +175,14 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"  episode {e.index + 1}/{n} seed {e.seed}: {'success' if e.success else 'failure'} "
                       f"({e.reason}) in {e.length} steps", file=sys.stderr, flush=True)
 
-        task = row or (Path(ckpt).stem if ckpt and len(sources) > 1 else None)
-        result = run_rollouts(_spec(args, ckpt), env_args, config, task=task, on_result=progress)
+        try:
+            spec = _spec(args, ckpt)
+        except (ValueError, OSError) as err:
+            print(f"guides-pl evaluate: {err}", file=sys.stderr)
+            return 2
+        task = row or (f"{env_args.get('env_name', '?') if env_args else '?'}:{Path(ckpt).stem}"
+                       if ckpt and len(sources) > 1 else None)
+        result = run_rollouts(spec, env_args, config, task=task, on_result=progress)
         results.append(result)
     print(format_table(results))
     for r in results:

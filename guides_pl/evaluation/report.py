@@ -25,7 +25,7 @@ def format_table(results: Sequence[RolloutResult], names: Sequence[str] | None =
     mean return, and how many episodes ended by an error (not by the policy failing)."""
     names = list(names) if names is not None else [r.task for r in results]
     rows = []
-    for name, r in zip(names, results):
+    for name, r in zip(names, results, strict=True):
         s = r.summary()
         lo, hi = s["success_ci95"]
         rows.append([
@@ -35,7 +35,7 @@ def format_table(results: Sequence[RolloutResult], names: Sequence[str] | None =
         ])
     header = ["task", "episodes", "success", "95% CI", "mean length", "mean return", "errors"]
     widths = [max(len(h), *(len(row[i]) for row in rows)) if rows else len(h) for i, h in enumerate(header)]
-    fmt = lambda cells: "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))  # noqa: E731
+    fmt = lambda cells: "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths, strict=True)))  # noqa: E731
     lines = [fmt(header), "  ".join("-" * w for w in widths), *(fmt(row) for row in rows)]
     return "\n".join(lines)
 
@@ -95,10 +95,10 @@ def plot_success(results: Sequence[RolloutResult], path: str | Path, names: Sequ
     rates = [0.0 if math.isnan(r.success_rate) else 100 * r.success_rate for r in results]
     lows = [100 * r.success_interval[0] for r in results]
     highs = [100 * r.success_interval[1] for r in results]
-    err = [[max(0.0, v - lo) for v, lo in zip(rates, lows)], [max(0.0, hi - v) for v, hi in zip(rates, highs)]]
+    err = [[max(0.0, v - lo) for v, lo in zip(rates, lows, strict=True)], [max(0.0, hi - v) for v, hi in zip(rates, highs, strict=True)]]
     fig, ax = plt.subplots(figsize=(max(4.0, 1.2 * len(results) + 2), 3.5), dpi=120)
     bars = ax.bar(range(len(results)), rates, yerr=err, capsize=4, color="#4C72B0")
-    for bar, r, hi in zip(bars, results, highs):  # label above the error bar, not on it
+    for bar, r, hi in zip(bars, results, highs, strict=True):  # label above the error bar, not on it
         ax.annotate(f"{r.n_success}/{r.n_episodes}", (bar.get_x() + bar.get_width() / 2, hi),
                     xytext=(0, 3), textcoords="offset points", ha="center", va="bottom", fontsize=8)
     ax.set_xticks(range(len(results)), names, rotation=20 if len(results) > 3 else 0, ha="right" if len(results) > 3 else "center")

@@ -9,6 +9,8 @@ The protocol (docs/architecture.md, "Rollout policies"):
 * optional `episode_stats() -> dict[str, float]`, read after the episode: guided policies report
   `instructor_time_s` (seconds spent in the Instructor; the runner books it separately from the
   policy's time), `instructor_queries`, `query_rate`;
+* optional `end_episode(success: bool)`, called after the episode (a Reflector stores the
+  (condition, action) pairs of successful episodes in its execution log);
 * optional `cameras: tuple[str, ...]` and `image_size: int`: camera observations the env must
   produce.
 

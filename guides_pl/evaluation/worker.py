@@ -206,6 +206,12 @@ class EpisodeRunner:
             res.time_instructor_s = stats.get("instructor_time_s", 0.0)
             res.time_policy_s = max(0.0, t_policy - res.time_instructor_s)
             res.guidance = stats or None
+        end_episode = getattr(policy, "end_episode", None)
+        if end_episode is not None:  # e.g. the Reflector keeps the pairs of successful episodes
+            try:
+                end_episode(res.success)
+            except Exception as err:  # noqa: BLE001 - the episode's outcome stands
+                print(f"[rollout worker {self.worker}] episode {res.index}: end_episode failed: {err}", flush=True)
         if record_video and frames and opts.video_dir:
             try:
                 res.video = str(write_video(frames, Path(opts.video_dir) / f"episode_{res.index:04d}.mp4", opts.video_fps))

@@ -185,7 +185,7 @@ def train_arm(cfg: ExperimentConfig, arm: ArmConfig, seed: int, out_dir: Path,
     """Fine-tune one arm; returns its record (checkpoint path, schedule, counts, train time)."""
     import lightning.pytorch as pl
 
-    from guides_pl.guidance.finetune import FollowGuidanceSchedule, GuidanceFinetune
+    from guides_pl.guidance.finetune import GuidanceFinetune
 
     out_dir.mkdir(parents=True, exist_ok=True)
     ckpt = out_dir / "final.ckpt"
@@ -205,9 +205,9 @@ def train_arm(cfg: ExperimentConfig, arm: ArmConfig, seed: int, out_dir: Path,
     from lightning.pytorch.loggers import CSVLogger
 
     trainer_kwargs = {"enable_checkpointing": False, "enable_progress_bar": False, **cfg.trainer}
-    trainer_kwargs.pop("max_epochs", None)  # E_η decides (FollowGuidanceSchedule)
-    trainer = pl.Trainer(**trainer_kwargs, default_root_dir=str(out_dir), callbacks=[FollowGuidanceSchedule()],
-                         logger=CSVLogger(str(out_dir), name="logs"), max_epochs=module.schedule.epochs)
+    trainer_kwargs.pop("max_epochs", None)  # E_η decides (the module's FollowGuidanceSchedule)
+    trainer = pl.Trainer(**trainer_kwargs, default_root_dir=str(out_dir), logger=CSVLogger(str(out_dir), name="logs"),
+                         max_epochs=module.schedule.epochs)
     dm = _instantiate(cfg.data)
     t0 = time.perf_counter()
     trainer.fit(module, dm)

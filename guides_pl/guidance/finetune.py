@@ -37,7 +37,7 @@ log = logging.getLogger(__name__)
 METADATA_KEY = "guides_pl"
 KIND = "guidance"
 FORMAT_VERSION = 1
-AEM_DEFAULTS: dict[str, Any] = {"d_aem": 32, "n_heads": 2, "ffn_hidden": None, "use_task": True, "task_tokens": True,
+AEM_DEFAULTS: dict[str, Any] = {"d_aem": 64, "n_heads": 4, "ffn_hidden": None, "use_task": True, "task_tokens": True,
                                 "dropout": 0.0}
 
 
@@ -63,6 +63,8 @@ class GuidanceFinetune(pl.LightningModule):
         epoch_every_n_steps: gradient steps per epoch; "base" (default) uses the base checkpoint's
             epoch definition, so E and E_η count the same unit.
         ema: EMA of the weights (Diffusion Policy); None = as the base module was trained.
+        follow_schedule: attach :class:`FollowGuidanceSchedule`, so the Trainer trains E_η
+            epochs whatever its `max_epochs` says (False: the Trainer's `max_epochs` rules).
     """
 
     def __init__(
@@ -86,6 +88,7 @@ class GuidanceFinetune(pl.LightningModule):
         eta_budget: float | None = 0.01,
         epoch_every_n_steps: int | str | None = "base",
         ema: bool | None = None,
+        follow_schedule: bool = True,
         _base: BaseCheckpoint | None = None,
     ) -> None:
         super().__init__()
@@ -294,15 +297,16 @@ class GuidanceFinetune(pl.LightningModule):
         return torch.optim.AdamW(groups, lr=hp["lr"], weight_decay=hp["weight_decay"], betas=tuple(hp["betas"]))
 
     def configure_callbacks(self) -> list[pl.Callback]:
+        callbacks: list[pl.Callback] = [FollowGuidanceSchedule()] if self.hparams["follow_schedule"] else []
         use_ema = self.hparams["ema"]
         if use_ema is None:
             use_ema = bool(self.base.hparams.get("ema", False))
-        if not use_ema:
-            return []
-        from guides_pl.policies.ema import DiffusionEMA
+        if use_ema:
+            from guides_pl.policies.ema import DiffusionEMA
 
-        hp = self.base.hparams
-        return [DiffusionEMA(power=hp.get("ema_power", 0.75), max_decay=hp.get("ema_max_decay", 0.9999))]
+            hp = self.base.hparams
+            callbacks.append(DiffusionEMA(power=hp.get("ema_power", 0.75), max_decay=hp.get("ema_max_decay", 0.9999)))
+        return callbacks
 
     # ------------------------------------------------------------------ checkpoints
     def epochs_trained(self) -> int:

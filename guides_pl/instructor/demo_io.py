@@ -119,7 +119,7 @@ def iter_demos(
 ) -> Iterator[DemoSteps]:
     """Validated demos of an HDF5, one at a time."""
     with h5py.File(path, "r") as f:
-        names = list(demos) if demos else demo_names(f)
+        names = list(demos) if demos is not None else demo_names(f)
         check_keys(path, f, names)
         env_name, task = env_name_and_task(f)
         for name in names:

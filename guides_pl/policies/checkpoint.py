@@ -8,6 +8,7 @@ stores configs as JSON strings and statistics as lists). The architecture class 
 
 from __future__ import annotations
 
+import copy
 import pickle
 import re
 import zipfile
@@ -166,19 +167,21 @@ def load_weights_into(module: BasePolicyModule, ref: str | Path) -> None:
         raise CheckpointError(
             path, f"action_dim is {src.shape_meta['action_dim']} there, {module.shape_meta['action_dim']} here"
         )
-    # The checkpoint's normalization is part of what it learned: it replaces the data's.
-    if hasattr(src.policy, "normalizer"):
-        module.policy.normalizer = src.policy.normalizer
+    # Rebuild with the checkpoint's key order (robomimic concatenates features in sorted key
+    # order; ours in data-module order) and its normalization, which is part of what it learned.
+    module.build(
+        {**src.shape_meta, "obs": {k: src.shape_meta["obs"][k] for k in src.shape_meta["obs"]}},
+        normalizer=copy.deepcopy(src.policy.normalizer) if hasattr(src.policy, "normalizer") else None,
+        env_args=module.env_args or src.env_args,
+        task_descriptions=module.task_descriptions or src.task_descriptions,
+    )
+    module.policy.train(module.training)
     try:
         module.policy.load_state_dict(src.policy.state_dict())
     except RuntimeError as err:
         diff = _config_diff(module, src)
         raise CheckpointError(path, f"weights do not fit this module's config (differs in {diff}): {err}") from err
     module.source = {"init_from": path, **(src.source or {})}
-    if not module.env_args and src.env_args:
-        module.env_args = src.env_args
-    if not module.task_descriptions and src.task_descriptions:
-        module.task_descriptions = list(src.task_descriptions)
 
 
 def _config_diff(a: BasePolicyModule, b: BasePolicyModule) -> list[str]:

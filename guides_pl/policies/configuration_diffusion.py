@@ -120,7 +120,7 @@ class DiffusionConfig:
 
     @classmethod
     def cpu(cls, **overrides: Any) -> DiffusionConfig:
-        """Small preset that trains in minutes on 2 CPU cores: ~0.5 M parameters."""
+        """Small preset for 2 CPU cores: UNet 32/64/128, ~1.1 M parameters on low-dim Lift."""
         base = dict(
             down_dims=[32, 64, 128],
             diffusion_step_embed_dim=32,

@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Iterator, Sized
 from typing import Any
 
+import torch
 from torch.utils.data import DataLoader, Sampler
 
 
@@ -21,8 +22,11 @@ class StepsPerEpochSampler(Sampler[int]):
     """Cycle `base` (any sampler) until `num_samples` indices have been yielded.
 
     Args:
-        base: the loader's sampler; iterated again on exhaustion, so a `RandomSampler` gives a
-            new permutation each pass, exactly like robomimic re-creating its iterator.
+        base: the loader's sampler, iterated again on exhaustion. A `RandomSampler` gives a new
+            permutation each pass, exactly like robomimic re-creating its iterator. A sampler
+            with `set_epoch` (seeded by epoch, like `DistributedSampler` or the data module's
+            `EpochSampler`) gets a distinct pass number for every pass of every epoch, so the
+            order depends only on (seed, epoch): resume needs no sampler state.
         num_samples: indices per epoch = steps × batch size × world size.
     """
 
@@ -33,10 +37,23 @@ class StepsPerEpochSampler(Sampler[int]):
             raise ValueError("cannot draw an epoch of gradient steps from an empty training set")
         self.base = base
         self.num_samples = int(num_samples)
+        self.epoch = 0
+
+    @property
+    def passes_per_epoch(self) -> int:
+        n = len(self.base)  # type: ignore[arg-type]
+        return -(-self.num_samples // n)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
 
     def __iter__(self) -> Iterator[int]:
-        count = 0
+        count, p = 0, 0
+        seeded = callable(getattr(self.base, "set_epoch", None))
         while count < self.num_samples:
+            if seeded:
+                self.base.set_epoch(self.epoch * self.passes_per_epoch + p)  # type: ignore[attr-defined]
+            p += 1
             for idx in self.base:  # type: ignore[attr-defined]
                 yield idx
                 count += 1
@@ -67,7 +84,10 @@ def steps_per_epoch_loader(loader: DataLoader, steps: int, world_size: int = 1) 
         drop_last=False,
         timeout=loader.timeout,
         worker_init_fn=loader.worker_init_fn,
-        generator=loader.generator,
+        # An own generator (checkpointed by BasePolicyModule): creating the iterator then draws
+        # its worker seed from here, not from the global RNG, whichever point Lightning creates
+        # it at on resume.
+        generator=loader.generator if loader.generator is not None else torch.Generator().manual_seed(torch.initial_seed()),
         persistent_workers=loader.persistent_workers,
     )
     if loader.num_workers > 0:
@@ -76,5 +96,20 @@ def steps_per_epoch_loader(loader: DataLoader, steps: int, world_size: int = 1) 
     return DataLoader(loader.dataset, **kwargs)
 
 
-def is_steps_loader(loader: Any) -> bool:
-    return isinstance(loader, DataLoader) and isinstance(loader.sampler, StepsPerEpochSampler)
+def find_steps_samplers(loaders: Any) -> list[StepsPerEpochSampler]:
+    """Our samplers inside (possibly nested) loaders, including inside Lightning's
+    `DistributedSamplerWrapper` (which does not forward `set_epoch`)."""
+    if isinstance(loaders, dict):
+        return [s for v in loaders.values() for s in find_steps_samplers(v)]
+    if isinstance(loaders, list | tuple):
+        return [s for v in loaders for s in find_steps_samplers(v)]
+    found = []
+    sampler = getattr(loaders, "sampler", None)
+    for cand in (
+        sampler,
+        getattr(getattr(sampler, "dataset", None), "_sampler", None),
+        getattr(getattr(loaders, "batch_sampler", None), "sampler", None),
+    ):
+        if isinstance(cand, StepsPerEpochSampler) and all(cand is not f for f in found):
+            found.append(cand)
+    return found

@@ -28,7 +28,7 @@ import torch
 from torch import nn
 
 from guides_pl.policies.base import GuidablePolicy
-from guides_pl.policies.epochs import steps_per_epoch_loader
+from guides_pl.policies.epochs import find_steps_samplers, steps_per_epoch_loader
 from guides_pl.policies.normalizer import Normalizer
 from guides_pl.policies.rng import capture_rng_state, restore_rng_state
 
@@ -135,8 +135,13 @@ class BasePolicyModule(pl.LightningModule):
         task_descriptions: Sequence[str] | None = None,
     ) -> GuidablePolicy:
         """Build `self.policy` (no data module needed). Returns it."""
-        shape_meta = {"obs": {k: list(v) for k, v in shape_meta["obs"].items()}, "action_dim": int(shape_meta["action_dim"])}
-        self.shape_meta = shape_meta
+        meta: dict[str, Any] = {
+            "obs": {k: [int(x) for x in v] for k, v in shape_meta["obs"].items()},
+            "action_dim": int(shape_meta["action_dim"]),
+        }
+        if shape_meta.get("obs_modalities"):
+            meta["obs_modalities"] = {m: list(ks) for m, ks in shape_meta["obs_modalities"].items()}
+        self.shape_meta = shape_meta = meta
         if normalizer is None:
             normalizer = self.make_normalizer(shape_meta, stats)
         self.policy = self.make_policy(shape_meta, normalizer)
@@ -310,6 +315,10 @@ class BasePolicyModule(pl.LightningModule):
         self._pending_rng = checkpoint.get(RNG_KEY)
 
     def on_train_epoch_start(self) -> None:
+        # Lightning's DistributedSamplerWrapper does not forward set_epoch to our sampler.
+        if self._trainer is not None:
+            for sampler in find_steps_samplers(self.trainer.train_dataloader):
+                sampler.set_epoch(self.current_epoch)
         if self._pending_rng is not None:
             restore_rng_state(self._pending_rng)
             gens = self._train_loader_generators()

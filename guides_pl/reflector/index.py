@@ -56,6 +56,7 @@ class VectorIndex:
         self._n = 0
         self._ann: Any = None
         self._n_ann = 0
+        self._n_planned = 0  # the size the IVF lists were chosen for
 
     def __len__(self) -> int:
         return self._n_ann if self._ann is not None else self._n
@@ -95,18 +96,37 @@ class VectorIndex:
         if self._n >= self.ann_threshold:
             self._build_ann()
 
-    def _build_ann(self) -> None:
+    @staticmethod
+    def nlist_for(n: int) -> int:
+        """IVF lists for n vectors: ~sqrt(N), so a probe scans ~sqrt(N) vectors per list."""
+        return int(np.clip(np.sqrt(max(n, 1)), 64, 8192))
+
+    @classmethod
+    def train_size(cls, n: int) -> int:
+        """Training sample for n vectors (faiss wants >= 39 points per list)."""
+        return min(n, 40 * cls.nlist_for(n))
+
+    @property
+    def needs_retrain(self) -> bool:
+        """True once the IVF holds 8x the vectors its lists were sized for (rebuild from the store)."""
+        return self._ann is not None and self._n_ann > 8 * self._n_planned
+
+    def init_ann(self, sample: np.ndarray, expected_n: int) -> None:
+        """Replace this index with an empty IVF-SQ8 trained on `sample (S, D)`, sized for `expected_n`."""
         faiss = _faiss()
-        n = self._n
-        nlist = int(np.clip(np.sqrt(n), 64, 8192))  # ~sqrt(N) lists: sqrt(N) vectors scanned per list
+        sample = np.ascontiguousarray(sample, np.float32)
+        nlist = max(1, min(self.nlist_for(expected_n), len(sample) // 39))
         index = faiss.index_factory(self.dim, f"IVF{nlist},SQ8", faiss.METRIC_INNER_PRODUCT)
-        rng = np.random.default_rng(0)
-        sample = self._vecs[rng.choice(n, size=min(n, 40 * nlist), replace=False)]
         index.train(sample)
         index.nprobe = self.nprobe
-        index.add_with_ids(self._vecs, self._ids)
-        self._ann, self._n_ann = index, n
+        self._ann, self._n_ann, self._n_planned = index, 0, int(expected_n)
         self._id_buf, self._vec_buf, self._n = np.zeros(0, np.int64), np.zeros((0, self.dim), np.float32), 0
+
+    def _build_ann(self) -> None:
+        ids, vecs = self._ids.copy(), self._vecs.copy()
+        rng = np.random.default_rng(0)
+        self.init_ann(vecs[rng.choice(len(ids), size=self.train_size(len(ids)), replace=False)], len(ids))
+        self.add(ids, vecs)
 
     def search(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Top-k by inner product.
@@ -140,7 +160,8 @@ class VectorIndex:
     def state(self) -> dict[str, np.ndarray]:
         """Arrays that :meth:`from_state` restores (faiss index serialised to uint8)."""
         if self._ann is not None:
-            return {"ann": _faiss().serialize_index(self._ann), "n_ann": np.array(self._n_ann)}
+            return {"ann": _faiss().serialize_index(self._ann), "n_ann": np.array(self._n_ann),
+                    "n_planned": np.array(self._n_planned)}
         return {"ids": self._ids.copy(), "vecs": self._vecs.copy()}
 
     @classmethod
@@ -149,7 +170,7 @@ class VectorIndex:
         if "ann" in state:
             index._ann = _faiss().deserialize_index(state["ann"])
             index._ann.nprobe = nprobe
-            index._n_ann = int(state["n_ann"])
+            index._n_ann, index._n_planned = int(state["n_ann"]), int(state["n_planned"])
         else:
             index._id_buf, index._vec_buf = state["ids"].astype(np.int64), state["vecs"].astype(np.float32)
             index._n = len(index._id_buf)

@@ -229,6 +229,36 @@ class ReflectorConfig:
     embedder: str = "minilm"
     run_id: str | None = None
 
+    @classmethod
+    def load(cls, spec: str | os.PathLike[str] | dict[str, Any]) -> ReflectorConfig:
+        """From a dict, a YAML/JSON file (flat, or LightningCLI `class_path`/`init_args`), or a
+        store path (`*.sqlite`/`*.db`: defaults for everything else). Errors name file and field."""
+        import dataclasses
+
+        source = "<dict>"
+        if isinstance(spec, (str, os.PathLike)):
+            path = os.fspath(spec)
+            if not path.endswith((".yaml", ".yml", ".json")):
+                return cls(store=path)
+            source = path
+            if not os.path.isfile(path):
+                raise FileNotFoundError(f"{path}: no Reflector config file")
+            import yaml
+
+            with open(path, encoding="utf-8") as f:
+                spec = yaml.safe_load(f) or {}
+        if not isinstance(spec, dict):
+            raise ValueError(f"{source}: a Reflector config must be a mapping, got {type(spec).__name__}")
+        if "init_args" in spec:
+            spec = spec["init_args"] or {}
+        fields = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(spec) - fields)
+        if unknown:
+            raise ValueError(f"{source}: unknown Reflector field(s) {unknown}; expected some of {sorted(fields)}")
+        if "store" not in spec:
+            raise ValueError(f"{source}: field 'store' (the execution log path) is required")
+        return cls(**spec)
+
     def build(self, instructor: Any) -> Reflector:
         from guides_pl.reflector.embed import HashingEmbedder, SentenceEncoder
 

@@ -17,12 +17,10 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
-import random
 import re
 import sqlite3
 import threading
 import time
-import uuid
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,37 +30,19 @@ import numpy as np
 
 from guides_pl.reflector.embed import SentenceEncoder, embedder_name, pair_text
 from guides_pl.reflector.index import GroupedIndex, normalize
+from guides_pl.reflector.memory_index import IndexSyncMixin
+from guides_pl.reflector.memory_schema import (
+    SOURCES,
+    ExecutionLogError,
+    begin_immediate,
+    create_schema,
+    read_meta,
+    validate_store,
+)
 
 __all__ = ["AddReport", "ExecutionLog", "ExecutionLogError", "Record", "SOURCES"]
 
-FORMAT = "guides-pl-execution-log"
-SCHEMA_VERSION = 1
-SOURCES = ("instructor", "reflector")
-
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS tasks (id INTEGER PRIMARY KEY, name TEXT NOT NULL UNIQUE);
-CREATE TABLE IF NOT EXISTS records (
-    id INTEGER PRIMARY KEY AUTOINCREMENT,
-    task_id INTEGER NOT NULL REFERENCES tasks(id),
-    condition TEXT NOT NULL,
-    action TEXT NOT NULL,
-    text_hash TEXT NOT NULL,
-    embedding BLOB NOT NULL,
-    source TEXT NOT NULL,
-    run_id TEXT, episode INTEGER, step INTEGER,
-    created_at REAL NOT NULL,
-    last_seen REAL NOT NULL,
-    count INTEGER NOT NULL DEFAULT 1,
-    UNIQUE (task_id, text_hash)
-);
-CREATE INDEX IF NOT EXISTS records_last_seen ON records(last_seen);
-"""
 _COLS = "r.id, t.name, r.condition, r.action, r.source, r.run_id, r.episode, r.step, r.created_at, r.last_seen, r.count"
-
-
-class ExecutionLogError(RuntimeError):
-    """The store is unusable (corrupt, not an execution log, incompatible); names the file."""
 
 
 @dataclass
@@ -99,7 +79,7 @@ def text_hash(condition: str, action: str) -> str:
     return hashlib.sha1(f"{_normalize_text(condition)}\x1f{_normalize_text(action)}".encode()).hexdigest()
 
 
-class ExecutionLog:
+class ExecutionLog(IndexSyncMixin):
     """A persistent, process-safe store of (condition, action) pairs with top-k retrieval.
 
     Args:
@@ -152,48 +132,15 @@ class ExecutionLog:
         with self._errors(conn):
             conn.execute(f"PRAGMA busy_timeout={int(self.busy_timeout_s * 1000)}")
             if existed:
-                self._validate(conn)
+                validate_store(conn, self.path, self.read_only)
             if not self.read_only:
                 conn.execute("PRAGMA journal_mode=WAL")
                 conn.execute(f"PRAGMA synchronous={self.synchronous}")
                 if not existed or not self._meta(conn):
-                    self._create(conn)
+                    create_schema(conn)
         return conn
 
-    def _validate(self, conn: sqlite3.Connection) -> None:
-        tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")}
-        if not tables and not self.read_only:
-            return  # an empty SQLite file: initialise it
-        meta = self._meta(conn) if "meta" in tables else {}
-        if meta.get("format") != FORMAT:
-            raise ExecutionLogError(f"{self.path}: a SQLite database but not a guides-pl execution log (tables: {sorted(tables)})")
-        if int(meta.get("schema_version", -1)) > SCHEMA_VERSION:
-            raise ExecutionLogError(f"{self.path}: schema_version {meta['schema_version']} is newer than this guides-pl ({SCHEMA_VERSION})")
-        if self.path.stat().st_size <= 256 << 20:
-            bad = conn.execute("PRAGMA quick_check(1)").fetchone()[0]
-            if bad != "ok":
-                raise ExecutionLogError(f"{self.path}: corrupt execution log (SQLite quick_check: {bad}); the file was left untouched")
-
-    def _create(self, conn: sqlite3.Connection) -> None:
-        conn.execute("BEGIN IMMEDIATE")
-        try:
-            for stmt in _SCHEMA.split(";"):
-                if stmt.strip():
-                    conn.execute(stmt)
-            defaults = {"format": FORMAT, "schema_version": str(SCHEMA_VERSION), "store_uid": uuid.uuid4().hex,
-                        "generation": "0", "created_at": str(time.time())}
-            conn.executemany("INSERT OR IGNORE INTO meta(key, value) VALUES (?, ?)", list(defaults.items()))
-            conn.execute("COMMIT")
-        except BaseException:
-            conn.execute("ROLLBACK")
-            raise
-
-    @staticmethod
-    def _meta(conn: sqlite3.Connection) -> dict[str, str]:
-        try:
-            return dict(conn.execute("SELECT key, value FROM meta").fetchall())
-        except sqlite3.OperationalError:
-            return {}
+    _meta = staticmethod(read_meta)
 
     @contextlib.contextmanager
     def _errors(self, conn: sqlite3.Connection | None = None) -> Iterator[None]:
@@ -236,7 +183,7 @@ class ExecutionLog:
             if conn.in_transaction:
                 yield conn
                 return
-            self._begin_immediate(conn)
+            begin_immediate(conn, self.busy_timeout_s)
             try:
                 yield conn
                 conn.execute("COMMIT")
@@ -244,23 +191,6 @@ class ExecutionLog:
                 conn.execute("ROLLBACK")
                 self._index = None  # it may hold rows of the rolled-back transaction
                 raise
-
-    def _begin_immediate(self, conn: sqlite3.Connection) -> None:
-        # SQLite's own busy handler sleeps up to 100 ms between tries, leaving the lock idle under
-        # contention; retrying with short random sleeps keeps concurrent writers ~10x faster.
-        deadline = time.monotonic() + self.busy_timeout_s
-        conn.execute("PRAGMA busy_timeout=0")
-        try:
-            while True:
-                try:
-                    conn.execute("BEGIN IMMEDIATE")
-                    return
-                except sqlite3.OperationalError as err:
-                    if ("locked" not in str(err) and "busy" not in str(err)) or time.monotonic() > deadline:
-                        raise
-                    time.sleep(random.uniform(0.0005, 0.003))
-        finally:
-            conn.execute(f"PRAGMA busy_timeout={int(self.busy_timeout_s * 1000)}")
 
     # ---- writing -----------------------------------------------------------------------------------
     def _task_id(self, conn: sqlite3.Connection, task: str, create: bool) -> int | None:
@@ -335,82 +265,60 @@ class ExecutionLog:
         vecs = self.embed([pair_text(c, a) for c, a in pairs]) if embeddings is None else normalize(embeddings)
         vecs = vecs.reshape(len(pairs), -1)
         now = time.time() if created_at is None else float(created_at)
-        report = AddReport()
+        hashes = [text_hash(c, a) for c, a in pairs]
         with self.transaction() as conn:
             self._check_embedder(conn, vecs.shape[1])
             tid = self._task_id(conn, task, create=True)
-            index = self._sync(conn)
-            for (cond, act), src, step, vec in zip(pairs, sources, steps, vecs, strict=True):
-                h = text_hash(cond, act)
-                row = conn.execute("SELECT id FROM records WHERE task_id = ? AND text_hash = ?", (tid, h)).fetchone()
-                dup = int(row[0]) if row else None
-                if dup is None and self.dedup_threshold is not None:
-                    s, i = index.search(vec, 1, group=tid)
-                    if len(i) and s[0] >= self.dedup_threshold:
-                        dup = int(i[0])
-                if dup is not None:
-                    conn.execute("UPDATE records SET count = count + 1, last_seen = ? WHERE id = ?", (now, dup))
-                    report.merged += 1
-                    report.ids.append(dup)
-                    continue
-                cur = conn.execute(
-                    "INSERT INTO records(task_id, condition, action, text_hash, embedding, source, run_id, episode, step,"
-                    " created_at, last_seen) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                    (tid, cond, act, h, vec.astype(np.float32).tobytes(), src, run_id, episode, step, now, now),
-                )
-                rid = int(cur.lastrowid)
-                index.add(np.array([rid]), vec[None], np.array([tid]))
-                self._synced_id = max(self._synced_id, rid)
-                report.added += 1
-                report.ids.append(rid)
+            group = self._sync(conn).groups.get(tid)
+            existing: dict[str, int] = {}
+            for i in range(0, len(hashes), 900):  # SQLite's bound-parameter limit
+                part = hashes[i : i + 900]
+                existing.update(conn.execute(f"SELECT text_hash, id FROM records WHERE task_id = ? AND text_hash IN "
+                                             f"({','.join('?' * len(part))})", [tid, *part]).fetchall())
+            near_s, near_i = (group.search(vecs, 1) if group is not None and self.dedup_threshold is not None
+                              else (np.full((len(pairs), 1), -np.inf), np.full((len(pairs), 1), -1)))
+            # Decide per pair: merge into a stored record, into an earlier new pair of this call, or insert.
+            new: list[int] = []  # positions in `pairs` that become new rows
+            target: list[tuple[str, int]] = []  # per pair: ("old", record id) or ("new", new-row position)
+            seen_hash: dict[str, int] = {}
+            for j, h in enumerate(hashes):
+                if h in existing:
+                    target.append(("old", existing[h]))
+                elif h in seen_hash:
+                    target.append(("new", seen_hash[h]))
+                elif self.dedup_threshold is not None and near_s[j, 0] >= self.dedup_threshold:
+                    target.append(("old", int(near_i[j, 0])))
+                else:
+                    if self.dedup_threshold is not None and new:
+                        sims = vecs[new] @ vecs[j]
+                        best = int(np.argmax(sims))
+                        if sims[best] >= self.dedup_threshold:
+                            target.append(("new", new[best]))
+                            continue
+                    seen_hash[h] = j
+                    new.append(j)
+                    target.append(("new", j))
+            counts: dict[tuple[str, int], int] = {}  # occurrences per target (a new row counts itself)
+            for t in target:
+                counts[t] = counts.get(t, 0) + 1
+            olds = {ref: c for (kind, ref), c in counts.items() if kind == "old"}
+            conn.executemany("UPDATE records SET count = count + ?, last_seen = ? WHERE id = ?",
+                             [(c, now, rid) for rid, c in olds.items()])
+            first = int(conn.execute("SELECT COALESCE(MAX(id), 0) FROM records").fetchone()[0])
+            conn.executemany(
+                "INSERT INTO records(task_id, condition, action, text_hash, embedding, source, run_id, episode, step,"
+                " created_at, last_seen, count) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                [(tid, pairs[j][0], pairs[j][1], hashes[j], vecs[j].tobytes(), sources[j], run_id, episode, steps[j],
+                  now, now, counts[("new", j)]) for j in new])
+            # We hold the write lock, so the rows above `first` are exactly ours, in insertion order.
+            ids = [int(r[0]) for r in conn.execute("SELECT id FROM records WHERE id > ? ORDER BY id", (first,))]
+            row_id = dict(zip(new, ids, strict=True))
+            if new:
+                self._index.add(np.array(ids), vecs[new], np.full(len(new), tid))
+                self._synced_id = max(self._synced_id, ids[-1])
+        report = AddReport(added=len(new), merged=len(pairs) - len(new))
+        report.ids = [ref if kind == "old" else row_id[ref] for kind, ref in target]
         return report
-
-    # ---- index -------------------------------------------------------------------------------------
-    def _generation(self, conn: sqlite3.Connection) -> int:
-        row = conn.execute("SELECT value FROM meta WHERE key = 'generation'").fetchone()
-        return int(row[0]) if row else 0
-
-    def _sync(self, conn: sqlite3.Connection) -> GroupedIndex:
-        """Bring the in-memory index up to date with the store (new rows only, unless pruned)."""
-        gen = self._generation(conn)
-        if self._index is None or gen != self._synced_gen:
-            self._index, self._synced_id, self._saved_id = None, 0, 0
-            if self.index_path.exists():
-                self._try_load_index(gen)
-            if self._index is None:
-                dim = int(self._meta(conn).get("dim", 0) or 0) or int(getattr(self.embedder, "dim", 384))
-                self._index = GroupedIndex(dim, self.ann_threshold, self.nprobe)
-            self._synced_gen = gen
-        while True:  # chunked, so a first sync of a 1M-row store does not hold every blob at once
-            rows = conn.execute("SELECT id, task_id, embedding FROM records WHERE id > ? ORDER BY id LIMIT 100000",
-                                (self._synced_id,)).fetchall()
-            if not rows:
-                return self._index
-            ids = np.fromiter((r[0] for r in rows), np.int64, len(rows))
-            groups = np.fromiter((r[1] for r in rows), np.int64, len(rows))
-            vecs = np.frombuffer(b"".join(r[2] for r in rows), np.float32).reshape(len(rows), -1)
-            self._index.add(ids, vecs, groups)
-            self._synced_id = int(ids[-1])
-
-    def _try_load_index(self, gen: int) -> None:
-        meta = self._meta(self.conn)
-        try:
-            index, saved = GroupedIndex.load(self.index_path, self.ann_threshold, self.nprobe)
-        except Exception:  # a stale or partial sidecar is only a cache: rebuild from the store
-            return
-        if saved.get("store_uid") == meta.get("store_uid") and saved.get("generation") == gen:
-            self._index, self._synced_id = index, int(saved["max_id"])
-            self._saved_id = self._synced_id
-
-    def save_index(self) -> Path:
-        """Write the search index beside the store (`<store>.index.npz`) for fast reopening."""
-        with self._lock, self._errors():
-            index = self._sync(self.conn)
-            meta = self._meta(self.conn)
-            index.save(self.index_path, {"store_uid": meta.get("store_uid"), "generation": self._synced_gen,
-                                         "max_id": self._synced_id, "dim": index.dim})
-            self._saved_id = self._synced_id
-        return self.index_path
 
     # ---- reading -----------------------------------------------------------------------------------
     def search(self, query: str | np.ndarray, k: int = 3, task: str | None = None, min_score: float | None = None) -> list[Record]:
@@ -427,7 +335,10 @@ class ExecutionLog:
                 tid = self._task_id(conn, task, create=False)
                 if tid is None:
                     return []
-            _, ids = self._sync(conn).search(q, k, group=tid)
+            index = self._sync(conn)
+            approx = any(g.is_ann for t, g in index.groups.items() if tid is None or t == tid)
+            # An approximate index over-fetches; the exact cosines below pick the final k.
+            _, ids = index.search(q, max(4 * k, k + 16) if approx else k, group=tid)
             if not len(ids):
                 return []
             marks = ",".join("?" * len(ids))
@@ -439,7 +350,7 @@ class ExecutionLog:
             rec.score = float(np.frombuffer(row[-1], np.float32) @ q)
             if min_score is None or rec.score >= min_score:
                 out.append(rec)
-        return sorted(out, key=lambda r: -r.score)
+        return sorted(out, key=lambda r: -r.score)[:k]
 
     def records(self, task: str | None = None) -> Iterator[Record]:
         """All records (optionally of one task), oldest first."""

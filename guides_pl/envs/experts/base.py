@@ -209,11 +209,12 @@ class ScriptedExpert(ABC):
 
     def move(self, phase: str, target: Target | np.ndarray, yaw: Orientation,
              gripper: float | None = None, tol: float = 0.01, max_steps: int = 150,
-             precise: bool = False, speed: float = 1.0, settle: float = 0.0) -> Iterator[np.ndarray]:
+             precise: bool = False, speed: float = 1.0, settle: float = 0.0,
+             until: Callable[[], bool] | None = None) -> Iterator[np.ndarray]:
         """Move the eef to `target` (a point or a callable re-read every step, e.g. a moving
         object), turning to `yaw` (a downward gripper's yaw, or a rotation matrix; either may be
         a callable); ends when within `tol` m (and, with `settle`, once the
-        commanded action norm is below `settle`) or after `max_steps`."""
+        commanded action norm is below `settle`), once `until()` holds, or after `max_steps`."""
         self.phase = phase
         if gripper is not None:
             self._gripper = gripper
@@ -222,6 +223,8 @@ class ScriptedExpert(ABC):
             tgt = target() if callable(target) else target
             y = yaw() if callable(yaw) else yaw
             pos = self.eef_pos()
+            if until is not None and until():
+                return
             if np.linalg.norm(tgt - pos) < tol and (not settle or np.linalg.norm(self._prev) < settle):
                 return
             recent = [*recent[-7:], pos]

@@ -62,18 +62,28 @@ class DoorExpert(ScriptedExpert):
         # turn the lever: pick the sense of rotation that moves the grasp point down
         rel = self.eef_pos() - pivot
         sign = 1.0 if (axis_rotation(latch_axis, 0.3) @ rel)[2] < (axis_rotation(latch_axis, -0.3) @ rel)[2] else -1.0
-        turn = float(self.rng.uniform(0.9, 1.2))
+        turn = float(self.rng.uniform(1.3, 1.45))  # the bolt clears the frame past ~1.15 rad
         for phi in np.linspace(0.0, turn, 7)[1:]:
             rot = axis_rotation(latch_axis, sign * phi)
             yield from self.move("turn handle", pivot + rot @ rel, rot @ grip_rot, tol=0.01, max_steps=20)
 
-        # pull the door open about its hinge
+        # pull the door open about its hinge, leading the door's actual angle by `lead`
         hinge, hinge_axis = self.joint_frame("Door_hinge")
-        start = self.eef_pos()
+        rel = self.eef_pos() - hinge
         start_rot = self.eef_rot()
-        rel = start - hinge
-        target = float(self.rng.uniform(0.36, 0.4))
-        for theta in np.linspace(0.0, target, 9)[1:]:
-            rot = axis_rotation(hinge_axis, theta)
-            yield from self.move("pull", hinge + rot @ rel, rot @ start_rot, tol=0.01, max_steps=20)
+        theta0 = self.joint_qpos("Door_hinge")
+        goal = float(self.rng.uniform(0.33, 0.38))
+        lead = float(self.rng.uniform(0.08, 0.14))
+
+        def ahead() -> float:
+            return min(self.joint_qpos("Door_hinge") - theta0 + lead, 0.45)
+
+        yield from self.move(
+            "pull",
+            lambda: hinge + axis_rotation(hinge_axis, ahead()) @ rel,
+            lambda: axis_rotation(hinge_axis, ahead()) @ start_rot,
+            tol=0.0,
+            max_steps=160,
+            until=lambda: self.joint_qpos("Door_hinge") > goal,
+        )
         yield from self.dwell("release", GRIPPER_OPEN, self.eef_rot())
