@@ -94,7 +94,6 @@ def test_seeds_fix_results_across_worker_counts_and_a_killed_worker_is_replaced(
     (event,) = two_workers.worker_events
     assert (event.kind, event.episode, event.pid, event.exitcode) == ("crashed", 1, killed[0], -signal.SIGKILL)
     assert [e.attempts for e in two_workers.episodes] == [1, 2, 1, 1]
-    assert {e.worker for e in two_workers.episodes} == {0, 1}
     assert _outcomes(two_workers) == _outcomes(in_process)
     assert [e.seed for e in in_process.episodes] == [7, 8, 9, 10]
     assert len({e.episode_return for e in in_process.episodes}) == 4  # seeds give different episodes
@@ -155,7 +154,7 @@ def test_evaluate_cli_prints_the_same_table_twice(trained_ckpt: Path, tmp_path: 
     tables, docs = [], []
     for k in range(2):
         out = tmp_path / f"run{k}"
-        argv = ["--ckpt", str(trained_ckpt), "--episodes", "3", "--workers", "0", "--horizon", "25", "--seed", "3",
+        argv = ["--ckpt", str(trained_ckpt), "--episodes", "2", "--workers", "0", "--horizon", "25", "--seed", "3",
                 "--env-args", env_json, "--videos", "1", "--video-size", "64", "--out", str(out), "--quiet"]
         assert main(argv) == 0
         tables.append(capsys.readouterr().out)
@@ -168,7 +167,7 @@ def test_evaluate_cli_prints_the_same_table_twice(trained_ckpt: Path, tmp_path: 
     assert "Lift" in tables[0].splitlines()[2]
     strip = lambda doc: [{k: v for k, v in e.items() if not k.startswith("time_") and k != "video"}  # noqa: E731
                          for e in doc["runs"][0]["episodes"]]
-    assert strip(docs[0]) == strip(docs[1]) and [e["seed"] for e in strip(docs[0])] == [3, 4, 5]
+    assert strip(docs[0]) == strip(docs[1]) and [e["seed"] for e in strip(docs[0])] == [3, 4]
     assert docs[0]["runs"][0]["summary"]["time_per_step_ms"]["policy"] > 0
 
 

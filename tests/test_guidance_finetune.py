@@ -31,7 +31,7 @@ def _trainer(root: Path, **kw) -> pl.Trainer:
 def _dm(path: Path, arch: str):
     from guides_pl.data import RobomimicDataModule
 
-    return RobomimicDataModule(str(path), batch_size=16, train_filter_key=None, valid_filter_key=None, **WINDOWS[arch])
+    return RobomimicDataModule(str(path), batch_size=8, train_filter_key=None, valid_filter_key=None, **WINDOWS[arch])
 
 
 def _labeled_copy(src: Path, dst: Path) -> Path:
@@ -46,12 +46,12 @@ def _train_base(arch: str, data: Path, root: Path) -> Path:
     if arch == "bc_transformer":
         from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
 
-        module = BCTransformerModule(config=TINY_BC, epoch_every_n_steps=3)
+        module = BCTransformerModule(config=TINY_BC, epoch_every_n_steps=1)
     else:
         from guides_pl.policies.configuration_diffusion import DiffusionConfig
         from guides_pl.policies.modeling_diffusion import DiffusionPolicyModule
 
-        module = DiffusionPolicyModule(config=DiffusionConfig.cpu(**TINY_DP).to_dict(), epoch_every_n_steps=3,
+        module = DiffusionPolicyModule(config=DiffusionConfig.cpu(**TINY_DP).to_dict(), epoch_every_n_steps=1,
                                        lr_warmup_steps=0)
     torch.manual_seed(0)
     trainer = _trainer(root, max_epochs=2)
@@ -61,21 +61,38 @@ def _train_base(arch: str, data: Path, root: Path) -> Path:
     return path
 
 
-@pytest.fixture(scope="module", params=["bc_transformer", "diffusion_policy"])
+_BASES: dict[str, Path] = {}
+
+
+def _base(arch: str, request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> tuple[str, Path]:
+    if arch not in _BASES:
+        root = tmp_path_factory.mktemp(arch)
+        raw = request.getfixturevalue("lift_hdf5" if arch == "bc_transformer" else "lift_hdf5_images")
+        _BASES[arch] = _train_base(arch, _labeled_copy(raw, root / "labeled.hdf5"), root)
+    return arch, _BASES[arch]
+
+
+@pytest.fixture(params=["bc_transformer", "diffusion_policy"])
 def base(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> tuple[str, Path]:
-    root = tmp_path_factory.mktemp(request.param)
-    raw = request.getfixturevalue("lift_hdf5" if request.param == "bc_transformer" else "lift_hdf5_images")
-    return request.param, _train_base(request.param, _labeled_copy(raw, root / "labeled.hdf5"), root)
+    """A trained tiny base checkpoint of each architecture (2 epochs of 1 step)."""
+    return _base(request.param, request, tmp_path_factory)
 
 
 @pytest.fixture()
-def labeled_lift(base: tuple[str, Path]) -> Path:
-    return base[1].parent / "labeled.hdf5"
+def bc_base(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> tuple[str, Path]:
+    """The schedule and resume logic does not depend on the architecture: BC only."""
+    return _base("bc_transformer", request, tmp_path_factory)
+
+
+@pytest.fixture()
+def labeled_lift(request: pytest.FixtureRequest) -> Path:
+    arch_ckpt = request.getfixturevalue("bc_base" if "bc_base" in request.fixturenames else "base")
+    return arch_ckpt[1].parent / "labeled.hdf5"
 
 
 def test_phi_is_frozen_and_decoder_and_aem_train(base, labeled_lift, tmp_path) -> None:
     arch, ckpt = base
-    module = GuidanceFinetune(str(ckpt), aem=AEM, schedule_override=1, eta_budget=None)
+    module = GuidanceFinetune(str(ckpt), aem=AEM, schedule_override=3, eta_budget=None)
     phi_ids = {id(p) for p in module.policy.encoder_parameters()}
     assert phi_ids and all(not p.requires_grad for p in module.policy.encoder_parameters())
     before = {n: p.detach().clone() for n, p in module.named_parameters()}
@@ -109,7 +126,7 @@ def test_guides_at_step_zero_is_the_base_policy(base, labeled_lift) -> None:
     dm.setup("fit")
     batch = next(iter(dm.train_dataloader()))
     g = module.guidance_for(batch["task"], batch["next_action"])
-    assert g.shape == (16, ref.latent_dim) and torch.count_nonzero(g) == 0
+    assert g.shape == (8, ref.latent_dim) and torch.count_nonzero(g) == 0
     obs = {k: v[:, -ref.obs_horizon:] if arch == "bc_transformer" else v[:, : ref.obs_horizon] for k, v in batch["obs"].items()}
     torch.manual_seed(1)
     a_base = ref.act(obs)
@@ -118,8 +135,8 @@ def test_guides_at_step_zero_is_the_base_policy(base, labeled_lift) -> None:
     assert torch.equal(a_base, a_guided)
 
 
-def test_schedule_follows_the_checkpoint_and_is_stored(base, labeled_lift, tmp_path) -> None:
-    arch, ckpt = base
+def test_schedule_follows_the_checkpoint_and_is_stored(bc_base, labeled_lift, tmp_path) -> None:
+    arch, ckpt = bc_base
     module = GuidanceFinetune(str(ckpt), aem=AEM, base_epochs=900, min_epochs=1, eta_budget=None)
     s = module.schedule
     assert s.eta_params == module.aem.num_parameters() == sum(p.numel() for p in module.aem.parameters())
@@ -130,7 +147,7 @@ def test_schedule_follows_the_checkpoint_and_is_stored(base, labeled_lift, tmp_p
     assert (from_ckpt.schedule.epochs, from_ckpt.schedule.clamped) == (2, "min")
     trainer = _trainer(tmp_path, max_epochs=50, callbacks=[FollowGuidanceSchedule()])
     trainer.fit(from_ckpt, _dm(labeled_lift, arch))
-    assert trainer.current_epoch == 2 and trainer.global_step == 6  # 3 steps per epoch, like the base
+    assert trainer.current_epoch == 2 and trainer.global_step == 2  # 1 step per epoch, like the base
     out = tmp_path / "guided.ckpt"
     trainer.save_checkpoint(str(out))
     meta = torch.load(out, weights_only=True)["guides_pl"]
@@ -138,8 +155,8 @@ def test_schedule_follows_the_checkpoint_and_is_stored(base, labeled_lift, tmp_p
     assert meta["epochs_trained"] == 2 and meta["base"]["epochs_trained"] == 2
 
 
-def test_resume_continues_the_stored_schedule(base, labeled_lift, tmp_path) -> None:
-    arch, ckpt = base
+def test_resume_continues_the_stored_schedule(bc_base, labeled_lift, tmp_path) -> None:
+    arch, ckpt = bc_base
     first = GuidanceFinetune(str(ckpt), aem=AEM, schedule_override=3, eta_budget=None, follow_schedule=False)
     t1 = _trainer(tmp_path, max_epochs=1)  # stopped after 1 of its 3 epochs
     t1.fit(first, _dm(labeled_lift, arch))
@@ -149,11 +166,11 @@ def test_resume_continues_the_stored_schedule(base, labeled_lift, tmp_path) -> N
     second = GuidanceFinetune(str(ckpt), aem=AEM, schedule_override=9, eta_budget=None)
     t2 = _trainer(tmp_path, max_epochs=100)  # the module's FollowGuidanceSchedule sets max_epochs
     t2.fit(second, _dm(labeled_lift, arch), ckpt_path=str(mid))
-    assert second.schedule.epochs == 3 and t2.current_epoch == 3 and t2.global_step == 9
+    assert second.schedule.epochs == 3 and t2.current_epoch == 3 and t2.global_step == 3
 
 
-def test_control_arm_has_no_psi_and_the_same_schedule(base, labeled_lift, tmp_path) -> None:
-    arch, ckpt = base
+def test_control_arm_has_no_psi_and_the_same_schedule(bc_base, labeled_lift, tmp_path) -> None:
+    arch, ckpt = bc_base
     guides = GuidanceFinetune(str(ckpt), aem=AEM, base_epochs=900, eta_budget=None)
     control = GuidanceFinetune(str(ckpt), guidance="none", aem=AEM, base_epochs=900, eta_budget=None)
     assert control.aem is None and control.schedule.epochs == guides.schedule.epochs
@@ -170,7 +187,7 @@ def test_guidance_checkpoint_loads_without_the_base_file(base, labeled_lift, tmp
     arch, ckpt = base
     base_copy = tmp_path / "base_copy.ckpt"
     shutil.copy(ckpt, base_copy)
-    module = GuidanceFinetune(str(base_copy), aem=AEM, schedule_override=1, eta_budget=None)
+    module = GuidanceFinetune(str(base_copy), aem=AEM, schedule_override=3, eta_budget=None)
     t = _trainer(tmp_path, max_steps=3)
     t.fit(module, _dm(labeled_lift, arch))
     path = tmp_path / "guided.ckpt"

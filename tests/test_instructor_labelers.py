@@ -21,17 +21,22 @@ def _scripted_lift(n_approach: int = 20, n_descend: int = 15, n_grasp: int = 8, 
     """A hand-written Lift trajectory: approach above the cube, descend, close, lift."""
     cube = np.array([0.0, 0.0, 0.82])
     pos, width, obj = [], [], []
+
+    def add(p: np.ndarray, w: float, o: np.ndarray) -> None:
+        pos.append(np.array(p, dtype=float))
+        width.append(w)
+        obj.append(np.array(o, dtype=float))
+
     p = np.array([-0.10, 0.05, 1.00])
     above = cube + [0, 0, 0.10]
     for i in range(n_approach):
-        pos.append(p + (above - p) * i / (n_approach - 1)); width.append(0.08); obj.append(cube)
+        add(p + (above - p) * i / (n_approach - 1), 0.08, cube)
     for i in range(1, n_descend + 1):
-        pos.append(above + (cube - above) * i / n_descend); width.append(0.08); obj.append(cube)
+        add(above + (cube - above) * i / n_descend, 0.08, cube)
     for i in range(1, n_grasp + 1):
-        pos.append(cube.copy()); width.append(0.08 - 0.04 * min(1.0, i / 5)); obj.append(cube)
+        add(cube, 0.08 - 0.04 * min(1.0, i / 5), cube)
     for i in range(1, n_lift + 1):
-        c = cube + [0, 0, 0.01 * i]
-        pos.append(c.copy()); width.append(0.04); obj.append(c)
+        add(cube + [0, 0, 0.01 * i], 0.04, cube + [0, 0, 0.01 * i])
     pos, width, obj = np.array(pos), np.array(width), np.array(obj)
     n = len(pos)
     quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))  # gripper pointing down, xyzw

@@ -128,6 +128,7 @@ def test_lora_path_trains_adapters_only_and_round_trips(labeled: Path, tmp_path:
     torch.testing.assert_close(got, ref, atol=1e-4, rtol=1e-4)
 
 
+@pytest.mark.slow
 def test_fit_from_config_via_guides_pl_cli(labeled: Path, tmp_path: Path) -> None:
     from guides_pl.cli import main as cli_main
 

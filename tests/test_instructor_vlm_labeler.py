@@ -129,3 +129,24 @@ def test_client_retries_then_gives_up() -> None:
         assert "secret" not in repr(client)
     dead = OpenAIChatClient("http://127.0.0.1:9/v1", "m", max_retries=1, backoff=0.01, timeout=1)
     assert dead.complete(msgs) is None and dead.stats["failures"] == 1
+
+
+def test_local_transformers_vlm_garbage_is_counted_unparsed(labeled_copy: Path, tmp_path: Path,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    """An untrained tiny VLM as the local stage-1 labeler answers noise: every queried step is
+    unparsed, counted, and stored as parsed=False with empty strings."""
+    import torch
+
+    from guides_pl.instructor.inference import Instructor
+    from guides_pl.instructor.models import build_tiny_vlm
+
+    torch.manual_seed(0)
+    model, processor = build_tiny_vlm(image_size=16, vision_hidden=32, vision_layers=1, text_hidden=32, text_layers=1)
+    Instructor(model, processor, meta={"base_model": "tiny"}).save_pretrained(tmp_path / "untrained")
+    argv = ["--data", str(labeled_copy), "--labeler", "vlm", "--local-model", str(tmp_path / "untrained"),
+            "--every", "6", "--max-tokens", "6"]
+    assert label_main(argv) == 0
+    n_steps = 2 * len(read_labels(labeled_copy, "demo_0")[2])
+    assert f"unparsed  {n_steps:>7}" in capsys.readouterr().out
+    cond, act, ok = read_labels(labeled_copy, "demo_1")
+    assert not ok.any() and set(act) == {""} and set(cond) == {""}

@@ -21,6 +21,7 @@ from guides_pl.reflector.llm import (
     LocalLLM,
     OpenAICompatibleLLM,
     TemplateLLM,
+    build_diagnostic_prompt,
     make_llm,
     one_sentence,
 )
@@ -126,10 +127,14 @@ def test_closed_port_falls_back_to_template_and_says_so(caplog: pytest.LogCaptur
     assert llm.fallbacks == 2 and len(caplog.records) == 1
 
 
-def test_tiny_offline_local_llm_plumbing() -> None:
+def test_tiny_offline_local_llm_plumbing(tmp_path) -> None:
     llm = LocalLLM.tiny(seed=0)
     text = llm.complete("what is the gripper doing ?", max_new_tokens=8)
     assert isinstance(text, str)
+    llm.model.save_pretrained(tmp_path)  # the by-name/path route: AutoModelForCausalLM + AutoTokenizer
+    llm.tokenizer.save_pretrained(tmp_path)
+    again = LocalLLM(str(tmp_path))
+    assert again.name == f"local({tmp_path})" and again.complete("what is the gripper doing ?", max_new_tokens=8) == text
     query = llm.diagnose(COT, TASK)  # random weights: only the plumbing is tested
     assert isinstance(query, str) and "\n" not in query
     assert isinstance(make_llm("template"), TemplateLLM)
@@ -143,6 +148,10 @@ def test_one_sentence() -> None:
     assert one_sentence("Assistant: How far is the cube? Then grasp.") == "How far is the cube?"
     assert one_sentence('  "What is\n needed."  ') == "What is needed."
     assert one_sentence("") == ""
+    assert one_sentence("<think>hmm. maybe.</think>\nIs the cube held?") == "Is the cube held?"
+    cot = "I look at the scene.\nCondition: the cube is in the gripper.\n"
+    assert TemplateLLM().complete(build_diagnostic_prompt(cot, TASK)) == TemplateLLM().diagnose(cot, TASK)
+    assert TemplateLLM().diagnose("", TASK) == "Which next action worked at this stage of the task to lift the cube?"
 
 
 def test_confidence_matches_definition_and_trigger() -> None:

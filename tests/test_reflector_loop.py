@@ -85,7 +85,7 @@ def test_log_grows_across_two_runs_and_second_run_uses_it(instructor: Instructor
     run2.end_episode(success=True)
     recs = {(r.condition, r.action): r for r in log2.records(TASK)}
     assert len(recs) == 2 and recs[B].source == "reflector" and recs[B].run_id == "run-2"
-    assert recs[A].source == "instructor" and recs[A].count == 3
+    assert recs[A].source == "instructor" and recs[A].count == 3 and recs[A].step == 0 and recs[B].step == 0
 
     run3 = Reflector(instructor, log2, tau=tau, run_id="run-3")  # failed episodes are not remembered
     _episode(run3)
@@ -121,3 +121,18 @@ def test_unreachable_endpoint_falls_back_to_template(instructor: Instructor, tmp
     assert reflector.events[0]["query"] == TemplateLLM().diagnose(
         instructor.generate([IMAGE], STATES[:1], [TASK])[0].chain_of_thought, TASK)
     assert (out.condition, out.next_action) == B  # retrieval and re-prompt still happened
+
+
+def test_later_iterations_retrieve_fresh_examples(instructor: Instructor, tmp_path: Path) -> None:
+    from guides_pl.reflector.embed import HashingEmbedder
+
+    log = ExecutionLog(tmp_path / "m.sqlite", embedder=HashingEmbedder())
+    log.add(TASK, *A)
+    log.add(TASK, "The cube is held above the table.", "Lift the cube higher.")
+    reflector = Reflector(instructor, log, tau=0.999, k=1, max_iterations=3)
+    reflector.generate([IMAGE], STATES[:1], [TASK])
+    shown = [ev["examples"] for ev in reflector.events]
+    assert len(shown) == 3 and len(shown[0]) == len(shown[1]) == 1 and shown[2] == []
+    assert shown[0][0][:2] != shown[1][0][:2]
+    s = reflector.stats.summary()
+    assert s["triggered"] == 1 and s["reprompted"] == 2 and s["no_examples"] == 1

@@ -229,3 +229,28 @@ def test_writer_killed_mid_transaction_keeps_committed_records(tmp_path: Path) -
         assert log.conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
         log.add(LIFT, "after the crash", "still writable")
         assert len(log) == 41
+
+
+def test_ann_index_is_resized_from_the_store_as_it_grows(tmp_path: Path) -> None:
+    rng = np.random.default_rng(5)
+    vecs = rng.normal(size=(2000, 384)).astype(np.float32)
+    with _log(tmp_path / "m.sqlite", ann_threshold=200, dedup_threshold=None) as log:
+        log.add_many(LIFT, [(f"c{i}", f"a{i}") for i in range(200)], embeddings=vecs[:200])
+        assert log._index.groups[1].is_ann and log._index.groups[1]._n_planned == 200
+        for s in range(200, 2000, 300):
+            log.add_many(LIFT, [(f"c{i}", f"a{i}") for i in range(s, s + 300)], embeddings=vecs[s : s + 300])
+        log.search(vecs[0], k=1)  # the sync after 8x growth rebuilt the IVF for the new size
+        assert log._index.groups[1]._n_planned >= 1600 and len(log._index) == 2000
+        hits = [log.search(vecs[i], k=1, task=LIFT)[0].id for i in range(0, 2000, 97)]
+        assert hits == [i + 1 for i in range(0, 2000, 97)]
+
+
+@pytest.mark.slow
+def test_benchmark_script_runs_small(tmp_path: Path) -> None:
+    out = tmp_path / "bench.json"
+    subprocess.run([sys.executable, str(ROOT / "benchmarks/memory_topk.py"), "--n", "4000", "--ann-threshold", "1000",
+                    "--queries", "20", "--clusters", "40", "--mode", "both", "--workdir", str(tmp_path), "--out", str(out)],
+                   check=True, capture_output=True, timeout=300)
+    res = json.loads(out.read_text())
+    assert res["store"]["search"]["recall_at_k"] >= 0.9 and res["index"]["ivf"]["recall_at_k"] >= 0.8
+    assert res["store"]["reopen_saved_index_first_query_s"] > 0

@@ -20,11 +20,14 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from guides_pl.data import schema
+
+if TYPE_CHECKING:
+    from guides_pl.envs.episode import Episode
 
 _WORKER: dict[str, Any] = {}
 
@@ -49,11 +52,11 @@ def _worker_init(task: str, cameras: tuple[str, ...], image_size: int, variety: 
     _WORKER.update(_build(task, cameras, image_size, variety, seed))
 
 
-def _worker_run(args: tuple[int, int, int]) -> tuple[int, Any]:
+def _worker_run(args: tuple[int, int, int, bool]) -> tuple[int, Any]:
     from guides_pl.envs.episode import run_episode
 
-    attempt, ep_seed, horizon = args
-    return attempt, run_episode(_WORKER["env"], _WORKER["expert"], ep_seed, horizon)
+    attempt, ep_seed, horizon, record = args
+    return attempt, run_episode(_WORKER["env"], _WORKER["expert"], ep_seed, horizon, record=record)
 
 
 @contextmanager
@@ -102,22 +105,36 @@ class _Progress:
             self._bar.stop()
 
 
+def iter_attempts(task: str, seed: int, n_attempts: int, workers: int = 1, cameras: tuple[str, ...] = (),
+                  image_size: int = 84, horizon: int | None = None, variety: float = 1.0,
+                  record: bool = True) -> Iterator[tuple[int, Episode]]:
+    """Yield (attempt, Episode) for attempts 0..n_attempts-1 in attempt order, successful or not.
+
+    With `workers > 1` attempts run in a spawn pool, two in flight per worker; closing the
+    generator early terminates the pool. `record=False` skips observations (benchmarks)."""
+    if workers == 1:
+        yield from _attempts_inline(task, tuple(cameras), image_size, variety, seed, horizon, n_attempts, record)
+    else:
+        yield from _attempts_parallel(task, tuple(cameras), image_size, variety, seed, horizon, n_attempts, workers,
+                                      record)
+
+
 def _attempts_inline(task: str, cameras: tuple[str, ...], image_size: int, variety: float, seed: int,
-                     horizon: int | None, max_attempts: int) -> Iterator[tuple[int, Any]]:
+                     horizon: int | None, max_attempts: int, record: bool) -> Iterator[tuple[int, Episode]]:
     from guides_pl.envs.episode import run_episode
 
     built = _build(task, cameras, image_size, variety, seed)
     try:
         h = horizon or built["expert"].horizon
         for k in range(max_attempts):
-            yield k, run_episode(built["env"], built["expert"], episode_seed(seed, k), h)
+            yield k, run_episode(built["env"], built["expert"], episode_seed(seed, k), h, record=record)
     finally:
         built["env"].close()
 
 
 def _attempts_parallel(task: str, cameras: tuple[str, ...], image_size: int, variety: float, seed: int,
-                       horizon: int | None, max_attempts: int, workers: int) -> Iterator[tuple[int, Any]]:
-    """Yield (attempt, episode) in attempt order from a spawn pool, two attempts in flight per worker."""
+                       horizon: int | None, max_attempts: int, workers: int,
+                       record: bool) -> Iterator[tuple[int, Episode]]:
     from guides_pl.envs.experts import EXPERTS
 
     h = horizon or EXPERTS[task].horizon
@@ -128,7 +145,7 @@ def _attempts_parallel(task: str, cameras: tuple[str, ...], image_size: int, var
         submitted, in_flight, ready, nxt = 0, 0, {}, 0
         while nxt < max_attempts:
             while in_flight < 2 * workers and submitted < max_attempts:
-                pool.apply_async(_worker_run, ((submitted, episode_seed(seed, submitted), h),),
+                pool.apply_async(_worker_run, ((submitted, episode_seed(seed, submitted), h, record),),
                                  callback=results.put, error_callback=results.put)
                 submitted += 1
                 in_flight += 1
@@ -189,13 +206,9 @@ def collect(task: str, n_episodes: int, out_path: str | Path, seed: int = 0, wor
         out_path, env_args, task_description(task), attrs={schema.ATTR_COLLECTOR: f"scripted:{expert_name}"}
     ) as writer:
         try:
-            if workers == 1:
-                stream = _attempts_inline(task, cameras, image_size, variety, seed, horizon, max_attempts)
-            else:
-                stream = _attempts_parallel(task, cameras, image_size, variety, seed, horizon, max_attempts, workers)
+            stream = iter_attempts(task, seed, max_attempts, workers, cameras, image_size, horizon, variety)
             try:
-                for attempts, ep in enumerate(stream, start=1):
-                    ep = ep[1]
+                for attempts, (_, ep) in enumerate(stream, start=1):
                     if ep.success:
                         writer.add_demo(
                             ep.actions, ep.obs, ep.next_obs, ep.states, ep.rewards, ep.dones,

@@ -12,6 +12,7 @@ first K episodes of each checkpoint are saved under `<out>/videos/<row>/`.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -182,7 +183,8 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         task = row or (f"{env_args.get('env_name', '?') if env_args else '?'}:{Path(ckpt).stem}"
                        if ckpt and len(sources) > 1 else None)
-        result = run_rollouts(spec, env_args, config, task=task, on_result=progress)
+        with contextlib.redirect_stdout(sys.stderr):  # stdout carries the table only
+            result = run_rollouts(spec, env_args, config, task=task, on_result=progress)
         results.append(result)
     print(format_table(results))
     for r in results:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import random
 import signal
+import sys
 import time
 import traceback
 from dataclasses import dataclass
@@ -246,6 +247,7 @@ def worker_main(worker: int, conn: Any, spec: PolicySpec, env_args: dict[str, An
     Messages to the parent: ("ready", pid), ("result", EpisodeResult dict). `None` received
     (or the parent's end of the pipe closing) ends the loop."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    sys.stdout = sys.stderr  # library chatter must not mix into the parent's stdout (the table)
     configure_process(mujoco_gl)
     runner = EpisodeRunner(spec, env_args, options, worker=worker)
     runner.prepare()

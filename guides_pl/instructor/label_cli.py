@@ -72,6 +72,18 @@ def make_labeler(args: argparse.Namespace) -> Labeler:
     return VLMLabeler(backend, name=name, every=args.every)
 
 
+def _image_key(data: Path, requested: str | None) -> str | None:
+    """--image-key, or the file's only camera when it has exactly one (None for low-dim files)."""
+    if requested:
+        return requested
+    with h5py.File(data, "r") as f:
+        names = demo_names(f)
+        keys = sorted(k for k in f["data"][names[0]]["obs"] if k.endswith("_image")) if names else []
+    if len(keys) > 1:
+        raise ValueError(f"{data}: several cameras {keys}; choose one with --image-key")
+    return keys[0] if keys else None
+
+
 def _journal_path(data: Path) -> Path:
     return data.with_name(data.name + ".label-journal.jsonl")
 
@@ -111,7 +123,7 @@ def run(args: argparse.Namespace) -> dict[str, int]:
     if skip:
         print(f"skipping {len(skip)} demos already labeled by {labeler.name}")
     labels: dict[str, list[ParsedInstruction]] = {}
-    image_key = getattr(args, "image_key", None) if args.labeler == "vlm" else None
+    image_key = _image_key(data, args.image_key) if args.labeler == "vlm" else None
     with open(journal, "a") if labeler.resumable else open(os.devnull, "w") as jf:
         pending = [n for n in todo if n not in done]
         labels.update({n: done[n] for n in todo if n in done})

@@ -66,16 +66,18 @@ class ObjectSpec:
     anchor_slice: tuple[int, int] | None = None  # Door: door body position; pulling moves away from it
 
 
-# robosuite object-state layouts (object pos first, except Door: door_pos then handle_pos).
+# robosuite 1.5 object-state layouts, in sensor registration order: Lift/Stack start with the
+# object pos; PickPlace*/NutAssembly* register [obj_to_eef_pos, obj_to_eef_quat, obj_pos,
+# obj_quat]; Door [door_pos, handle_pos, hinge_qpos, ...].
 OBJECT_SPECS: dict[str, ObjectSpec] = {
     "Lift": ObjectSpec("cube"),
     "Stack": ObjectSpec("red cube", target="the green cube"),
-    "PickPlaceCan": ObjectSpec("can", target="its bin"),
-    "PickPlaceMilk": ObjectSpec("milk carton", target="its bin"),
-    "PickPlaceBread": ObjectSpec("bread", target="its bin"),
-    "PickPlaceCereal": ObjectSpec("cereal box", target="its bin"),
-    "NutAssemblySquare": ObjectSpec("square nut", target="the square peg"),
-    "NutAssemblyRound": ObjectSpec("round nut", target="the round peg"),
+    "PickPlaceCan": ObjectSpec("can", pos_slice=(7, 10), target="its bin"),
+    "PickPlaceMilk": ObjectSpec("milk carton", pos_slice=(7, 10), target="its bin"),
+    "PickPlaceBread": ObjectSpec("bread", pos_slice=(7, 10), target="its bin"),
+    "PickPlaceCereal": ObjectSpec("cereal box", pos_slice=(7, 10), target="its bin"),
+    "NutAssemblySquare": ObjectSpec("square nut", pos_slice=(7, 10), target="the square peg"),
+    "NutAssemblyRound": ObjectSpec("round nut", pos_slice=(7, 10), target="the round peg"),
     "Door": ObjectSpec(
         "door handle", pos_slice=(3, 6), target="the open position", articulated=True, anchor_slice=(0, 3)
     ),
@@ -207,7 +209,10 @@ class KinematicLabeler(Labeler):
                 ref = anchor[t] if anchor is not None else obj_pos[t]
                 return ("pull" if float(np.dot(dp, eef[t] - ref)) >= 0 else "push"), cond
             if speed < self.move_eps:
-                return ("grasp" if not lifted else "hold_object"), cond
+                if not lifted:
+                    return "grasp", cond
+                # a slow, settling descent with the object in the air is still placing it
+                return ("place" if -dz > 0.2 * self.move_eps and -dz > dxy else "hold_object"), cond
             if dz > 0.5 * dxy:
                 return "lift", cond
             if -dz > 0.5 * dxy:

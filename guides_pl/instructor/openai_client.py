@@ -15,6 +15,7 @@ import base64
 import io
 import logging
 import os
+import threading
 import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -93,6 +94,11 @@ class OpenAIChatClient:
         self.max_tokens = max_tokens
         self.temperature = temperature
         self.stats = {"requests": 0, "retries": 0, "failures": 0}
+        self._lock = threading.Lock()
+
+    def _count(self, key: str) -> None:
+        with self._lock:
+            self.stats[key] += 1
 
     def __repr__(self) -> str:  # never show the key
         auth = "set" if self._api_key else "none"
@@ -110,7 +116,7 @@ class OpenAIChatClient:
         body = {"model": self.model, "messages": messages, "max_tokens": self.max_tokens, "temperature": self.temperature}
         delay = self.backoff
         for attempt in range(self.max_retries + 1):
-            self.stats["requests"] += 1
+            self._count("requests")
             try:
                 r = requests.post(self.url, json=body, headers=self._headers(), timeout=self.timeout)
             except (requests.ConnectionError, requests.Timeout) as err:
@@ -128,14 +134,14 @@ class OpenAIChatClient:
                 why = f"HTTP {r.status_code}"
                 if r.status_code not in _RETRY_STATUS:
                     log.warning("%s: %s, not retrying", self.url, why)
-                    self.stats["failures"] += 1
+                    self._count("failures")
                     return None
             if attempt < self.max_retries:
-                self.stats["retries"] += 1
+                self._count("retries")
                 log.info("%s: %s, retry %d/%d in %.1fs", self.url, why, attempt + 1, self.max_retries, delay)
                 time.sleep(delay)
                 delay = min(delay * 2, 30.0)
-        self.stats["failures"] += 1
+        self._count("failures")
         log.warning("%s: giving up after %d tries", self.url, self.max_retries + 1)
         return None
 

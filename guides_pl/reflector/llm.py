@@ -19,6 +19,7 @@ import os
 import re
 import time
 import urllib.error
+import urllib.parse
 import urllib.request
 from typing import Any
 
@@ -67,6 +68,7 @@ _SENTENCE_END = re.compile(r"(?<=[.?!])\s")
 
 def one_sentence(text: str, max_chars: int = 300) -> str:
     """The first sentence of `text` (whitespace collapsed, role prefixes and quotes removed)."""
+    text = re.sub(r"<think>.*?(</think>|$)", " ", text, flags=re.S)  # reasoning models' hidden thoughts
     text = " ".join(text.replace("\r", " ").split())
     text = re.sub(r"^(assistant|answer|output|query|diagnostic query)\s*:\s*", "", text, flags=re.I)
     text = text.strip(" \"'`")
@@ -93,7 +95,7 @@ class LLMBackend:
 
 class TemplateLLM(LLMBackend):
     """Deterministic template fallback (no language model): asks for the action that fits the
-    situation described by the last thinking step. Good enough as a retrieval query because the
+    situation in the trace (its Condition, else its last step). Good enough as a retrieval query because the
     execution log is searched by (condition, action) text, and honest about what it is."""
 
     name = "template (deterministic fallback, no LLM)"
@@ -111,7 +113,7 @@ class TemplateLLM(LLMBackend):
 
     def complete(self, prompt: str, max_new_tokens: int = 64) -> str:
         # Accept our own Step-1 prompt so the template is a drop-in `complete` backend too.
-        cot = re.search(r"VLM's Thinking Steps:(.*)", prompt)
+        cot = re.search(r"VLM's Thinking Steps:(.*?)\nTask Description:", prompt, flags=re.S)
         task = re.search(r"Task Description:(.*)", prompt)
         return self.diagnose(cot.group(1) if cot else "", task.group(1) if task else "")
 
@@ -154,6 +156,10 @@ class OpenAICompatibleLLM(LLMBackend):
         self.temperature = float(temperature)
         self.system_prompt = system_prompt
         self.name = f"openai-compatible({self.base_url}, model={model})"
+        host = urllib.parse.urlsplit(self.base_url).hostname or ""
+        # A local server is reached directly even when HTTP(S)_PROXY is set without NO_PROXY.
+        local = host in ("localhost", "127.0.0.1", "::1")
+        self._opener = urllib.request.build_opener(urllib.request.ProxyHandler({})) if local else urllib.request.build_opener()
 
     @property
     def url(self) -> str:
@@ -175,7 +181,7 @@ class OpenAICompatibleLLM(LLMBackend):
                 time.sleep(self.backoff_s * 2 ** (attempt - 1))
             req = urllib.request.Request(self.url, data=body, headers=headers, method="POST")
             try:
-                with urllib.request.urlopen(req, timeout=self.timeout_s) as resp:
+                with self._opener.open(req, timeout=self.timeout_s) as resp:
                     payload = json.loads(resp.read().decode("utf-8"))
             except urllib.error.HTTPError as err:
                 if err.code == 429 or err.code >= 500:

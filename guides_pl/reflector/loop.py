@@ -110,7 +110,8 @@ class Reflector:
         self.run_id = run_id or time.strftime("run-%Y%m%d-%H%M%S")
         self.stats = ReflectorStats()
         self.events: deque[dict[str, Any]] = deque(maxlen=1000)  # last reflections: query, examples, confs
-        self._episodes: dict[int, list[tuple[str, str, str]]] = {}
+        self._episodes: dict[int, list[tuple[str, str, str, int]]] = {}  # slot -> (cond, action, source, step)
+        self._steps: dict[int, int] = {}
         self._tasks: dict[int, str] = {}
         self._episode_counter = 0
         log.info("Reflector: tau=%.2f k=%d diagnosis by %s", self.trigger.tau, self.k, self.llm.name)
@@ -123,8 +124,10 @@ class Reflector:
         outputs, sources = self.reflect(images, states, tasks, outputs)
         for slot, (out, src) in enumerate(zip(outputs, sources, strict=True)):
             self._tasks[slot] = tasks[slot]
+            step = self._steps.get(slot, 0)
+            self._steps[slot] = step + 1
             if out.parsed and out.condition.strip() and out.next_action.strip():
-                self._episodes.setdefault(slot, []).append((out.condition, out.next_action, src))
+                self._episodes.setdefault(slot, []).append((out.condition, out.next_action, src, step))
         return outputs
 
     def reflect(self, images: Sequence[Any], states: Sequence[Any], tasks: Sequence[str],
@@ -141,8 +144,9 @@ class Reflector:
         t0 = time.perf_counter()
         before = {i: _conf(outputs[i]) for i in pending}
         self.stats.triggered += len(pending)
+        shown: dict[int, set[int]] = {i: set() for i in pending}  # later iterations get fresh examples
         for _ in range(self.max_iterations):
-            found = {i: self._examples_for(outputs[i], tasks[i]) for i in pending}
+            found = {i: self._examples_for(outputs[i], tasks[i], shown[i]) for i in pending}
             contexts = {i: ctx for i, (ctx, _) in found.items()}
             ask = [i for i in pending if contexts[i]]
             self.stats.no_examples += len(pending) - len(ask)
@@ -164,15 +168,17 @@ class Reflector:
         self.stats.extra_time_s += time.perf_counter() - t0
         return outputs, sources
 
-    def _examples_for(self, out: Any, task: str) -> tuple[str, dict[str, Any]]:
+    def _examples_for(self, out: Any, task: str, shown: set[int]) -> tuple[str, dict[str, Any]]:
         """Steps 1-2 for one answer: diagnostic query, top-k retrieval, formatted examples ('' if none)."""
         thinking = (out.chain_of_thought or out.raw or "").strip() or f"Condition: {out.condition}"
         query = self.llm.diagnose(thinking, task)
         if not query.strip():  # a bare local model may say nothing usable
             log.warning("Reflector: %s returned no query; using the template", self.llm.name)
             query = TemplateLLM().diagnose(thinking, task)
-        examples = [] if self.memory is None else self.memory.search(
-            query, k=self.k, task=task if self.same_task_only else None, min_score=self.min_score)
+        examples = [] if self.memory is None else [r for r in self.memory.search(
+            query, k=self.k + len(shown), task=task if self.same_task_only else None, min_score=self.min_score)
+            if r.id not in shown][: self.k]
+        shown.update(r.id for r in examples)
         event = {"task": task, "query": query, "conf_before": out.confidence,
                  "examples": [(r.condition, r.action, r.score, r.run_id) for r in examples]}
         self.events.append(event)
@@ -187,13 +193,16 @@ class Reflector:
             episode: provenance episode index (default: a counter of this Reflector).
         """
         report = AddReport()
-        slots = sorted(self._episodes)
-        flags = [bool(success)] * len(slots) if isinstance(success, bool) else [bool(success[s]) for s in slots]
+        slots = sorted(self._steps)
+        per_slot = hasattr(success, "__len__")  # a list/array of flags, else one flag (bool, np.bool_)
+        flags = [bool(success[s]) for s in slots] if per_slot else [bool(success)] * len(slots)
         for slot, ok in zip(slots, flags, strict=True):
             ep = (episode if episode is not None else self._episode_counter) + slot
-            if ok and self.memory is not None:
-                rep = self.memory.add_episode(self._tasks[slot], self._episodes[slot], success=True,
-                                              provenance={"run_id": self.run_id, "episode": ep})
+            buf = self._episodes.get(slot, [])
+            if ok and self.memory is not None and buf:
+                rep = self.memory.add_many(self._tasks[slot], [(c, a) for c, a, _, _ in buf],
+                                           sources=[s for _, _, s, _ in buf], steps=[t for *_, t in buf],
+                                           run_id=self.run_id, episode=ep)
                 report.added += rep.added
                 report.merged += rep.merged
                 report.ids += rep.ids
@@ -205,6 +214,7 @@ class Reflector:
         """Drop the buffered pairs of the current episode (e.g. after an aborted rollout)."""
         self._episodes.clear()
         self._tasks.clear()
+        self._steps.clear()
 
 
 @dataclass

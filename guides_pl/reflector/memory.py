@@ -353,12 +353,17 @@ class ExecutionLog(IndexSyncMixin):
         return sorted(out, key=lambda r: -r.score)[:k]
 
     def records(self, task: str | None = None) -> Iterator[Record]:
-        """All records (optionally of one task), oldest first."""
-        where, args = ("WHERE t.name = ?", (task,)) if task is not None else ("", ())
-        with self._lock, self._errors():
-            cur = self.conn.execute(f"SELECT {_COLS} FROM records r JOIN tasks t ON t.id = r.task_id {where} ORDER BY r.id", args)
-            for row in cur:
-                yield Record(*row)
+        """All records (optionally of one task), oldest first; read in chunks, lock released between."""
+        where, args = ("AND t.name = ?", [task]) if task is not None else ("", [])
+        last = 0
+        while True:
+            with self._lock, self._errors():
+                rows = self.conn.execute(f"SELECT {_COLS} FROM records r JOIN tasks t ON t.id = r.task_id "
+                                         f"WHERE r.id > ? {where} ORDER BY r.id LIMIT 1000", [last, *args]).fetchall()
+            if not rows:
+                return
+            last = rows[-1][0]
+            yield from (Record(*row) for row in rows)
 
     def embeddings(self, ids: Sequence[int]) -> np.ndarray:
         """`(N, D)` stored vectors of the given record ids, in order."""

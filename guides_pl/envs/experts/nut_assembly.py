@@ -55,10 +55,14 @@ class NutAssemblySquareExpert(ScriptedExpert):
             yaw = self.grasp_yaw(self.nut_yaw(), np.pi)
             off = self.jitter(0.003)
             hover = self.style.hover
-            yield from self.move("approach", lambda: self.site_pos(handle) + off + [0, 0, hover], yaw, GRIPPER_OPEN,
-                                 tol=0.012, max_steps=120)
-            yield from self.move("descend", lambda: self.site_pos(handle) + off - [0, 0, 0.005], yaw, tol=0.005,
-                                 precise=True, max_steps=80, settle=0.15)
+            def above(off: np.ndarray = off, hover: float = hover) -> np.ndarray:
+                return self.site_pos(handle) + off + [0.0, 0.0, hover]
+
+            def on_handle(off: np.ndarray = off) -> np.ndarray:
+                return self.site_pos(handle) + off - [0.0, 0.0, 0.005]
+
+            yield from self.move("approach", above, yaw, GRIPPER_OPEN, tol=0.012, max_steps=120)
+            yield from self.move("descend", on_handle, yaw, tol=0.005, precise=True, max_steps=80, settle=0.15)
             yield from self.dwell("grasp", GRIPPER_CLOSED, yaw)
             start = self.eef_pos()
             yield from self.move("lift", start + [0, 0, 0.04], yaw, tol=0.01, max_steps=40)

@@ -49,11 +49,11 @@ class PickExpert(ScriptedExpert):
             grasp_z = self.grasp_offset()
             hover = self.style.hover
 
-            def above() -> np.ndarray:
+            def above(off: np.ndarray = off, hover: float = hover) -> np.ndarray:
                 return self.obj_pos() + off + _UP * (hover + self.half_height())
 
-            def grasp_point() -> np.ndarray:
-                return self.obj_pos() + off + _UP * grasp_z
+            def grasp_point(off: np.ndarray = off, dz: float = grasp_z) -> np.ndarray:
+                return self.obj_pos() + off + _UP * dz
 
             yield from self.move("approach", above, self.yaw, GRIPPER_OPEN, tol=0.015, max_steps=120)
             yield from self.move("descend", grasp_point, self.yaw, tol=0.006, precise=True, max_steps=80,

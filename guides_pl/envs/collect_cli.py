@@ -1,0 +1,66 @@
+"""`guides-pl collect`: scripted-expert demos into a robomimic HDF5 file.
+
+    guides-pl collect --task Lift --episodes 50 --out data/lift.hdf5
+    guides-pl collect --task NutAssemblySquare --episodes 200 --out data/square.hdf5 \\
+        --cameras agentview robot0_eye_in_hand --image-size 84 --workers 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from guides_pl.envs.experts import EXPERTS
+
+    p = argparse.ArgumentParser(prog="guides-pl collect", description=__doc__.split("\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--task", required=True, choices=sorted(EXPERTS), help="robosuite env with a scripted expert")
+    p.add_argument("--episodes", type=int, required=True, help="number of successful demos to write")
+    p.add_argument("--out", required=True, help="output .hdf5 path (written atomically)")
+    p.add_argument("--cameras", nargs="*", default=[], help="cameras to record as <camera>_image (space or comma separated)")
+    p.add_argument("--image-size", type=int, default=84, help="camera image height = width")
+    p.add_argument("--seed", type=int, default=0, help="run seed: same seed, same file content")
+    p.add_argument("--workers", type=int, default=1, help="parallel collection processes")
+    p.add_argument("--horizon", type=int, default=None, help="step limit per attempt (default: the expert's)")
+    p.add_argument("--valid-fraction", type=float, default=0.1, help="share of demos in mask/valid")
+    p.add_argument("--variety", type=float, default=1.0, help="per-episode style variation of the expert (0: none)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    cameras = tuple(c for item in args.cameras for c in item.split(",") if c)
+    from guides_pl.envs.collect import collect
+
+    start = time.perf_counter()
+    try:
+        path = collect(
+            task=args.task,
+            n_episodes=args.episodes,
+            out_path=args.out,
+            seed=args.seed,
+            workers=args.workers,
+            cameras=cameras,
+            image_size=args.image_size,
+            horizon=args.horizon,
+            valid_fraction=args.valid_fraction,
+            progress=not args.no_progress,
+            variety=args.variety,
+        )
+    except KeyboardInterrupt:
+        print(f"guides-pl collect: interrupted; {args.out} was not written", file=sys.stderr)
+        return 130
+    except (RuntimeError, ValueError) as err:
+        print(f"guides-pl collect: {err}", file=sys.stderr)
+        return 1
+    print(f"wrote {args.episodes} {args.task} demos to {path} in {time.perf_counter() - start:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,116 @@
+"""`make_env`: robomimic env_args in, robomimic observation keys out; images right side up."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from guides_pl.envs.factory import default_env_args, make_env
+from guides_pl.envs.tasks import task_description
+
+
+@pytest.fixture(scope="module")
+def lift_env():
+    env = make_env(default_env_args("Lift"), seed=0)
+    yield env
+    env.close()
+
+
+def test_observations_use_robomimic_keys(lift_env) -> None:
+    obs = lift_env.reset(seed=1)
+    assert obs["robot0_eef_pos"].shape == (3,) and obs["robot0_eef_quat"].shape == (4,)
+    assert obs["robot0_gripper_qpos"].shape == (2,) and obs["object"].shape == (10,)
+    assert not any(k.endswith("proprio-state") or k == "object-state" for k in obs)
+    # object-state starts with the cube position, the same as the sim's body position
+    cube = lift_env.env.sim.data.body_xpos[lift_env.env.cube_body_id]
+    np.testing.assert_allclose(obs["object"][:3], cube)
+    # eef quaternion is xyzw: robosuite's own conversion of the body quaternion (wxyz)
+    w, x, y, z = lift_env.env.sim.data.get_body_xquat(lift_env.env.robots[0].robot_model.eef_name["right"])
+    np.testing.assert_allclose(obs["robot0_eef_quat"], [x, y, z, w])
+    assert lift_env.action_dim == 7
+
+
+def test_reset_seed_is_reproducible_and_state_roundtrips(lift_env) -> None:
+    a = lift_env.reset(seed=7)["object"]
+    s = lift_env.get_state()
+    b = lift_env.reset(seed=8)["object"]
+    assert np.abs(a - b).max() > 1e-3
+    np.testing.assert_array_equal(lift_env.reset(seed=7)["object"], a)
+    other = make_env(lift_env.env_args, seed=123)
+    try:
+        np.testing.assert_array_equal(other.reset(seed=7)["object"], a)
+        obs = other.reset_to(s)
+        np.testing.assert_array_equal(other.get_state(), s)
+        np.testing.assert_allclose(obs["object"], a)
+    finally:
+        other.close()
+
+
+def test_step_contract_and_bad_input(lift_env) -> None:
+    lift_env.reset(seed=0)
+    obs, reward, done, info = lift_env.step(np.zeros(7))
+    assert isinstance(reward, float) and done is False and info["success"] is False
+    assert lift_env.is_success() is False
+    with pytest.raises(ValueError, match="6 dims"):
+        lift_env.step(np.zeros(6))
+    with pytest.raises(ValueError, match="state has 3 entries"):
+        lift_env.reset_to(np.zeros(3))
+    with pytest.raises(ValueError, match="unknown robosuite environment 'NoSuchTask'"):
+        make_env({"env_name": "NoSuchTask", "type": 1, "env_kwargs": {}})
+    with pytest.raises(ValueError, match="type"):
+        make_env({"env_name": "Lift", "type": 2, "env_kwargs": {}})
+
+
+def test_env_args_are_json_and_rebuild_the_env() -> None:
+    args = default_env_args("Door", cameras=("agentview",), image_size=32)
+    env = make_env(json.loads(json.dumps(args)))
+    try:
+        assert env.env_name == "Door" and env.camera_names == ["agentview"]
+        obs = env.reset(seed=0)
+        assert obs["agentview_image"].shape == (32, 32, 3) and obs["agentview_image"].dtype == np.uint8
+        assert json.loads(json.dumps(env.env_args))["env_kwargs"]["camera_heights"] == 32
+    finally:
+        env.close()
+
+
+def _table_is_below(img: np.ndarray) -> None:
+    """agentview looks down at a white table from its far side: the table fills the bottom of a
+    right-side-up frame, the robot base and the floor the top."""
+    gray = img.astype(np.float64).mean(axis=-1)
+    q = img.shape[0] // 4
+    assert gray[-q:].mean() > gray[:q].mean() + 40, (gray[:q].mean(), gray[-q:].mean())
+
+
+def test_images_right_side_up(lift_hdf5_images: Path) -> None:
+    with h5py.File(lift_hdf5_images, "r") as f:
+        for demo in f["data"]:
+            img = f[f"data/{demo}/obs/agentview_image"][0]
+            assert img.shape == (32, 32, 3) and img.dtype == np.uint8
+            _table_is_below(img)
+            # the red cube lies on the table, in the lower half of the image
+            red = (img[..., 0].astype(int) - img[..., 1:].max(-1)) > 60
+            assert red.any() and np.argwhere(red)[:, 0].mean() > 16
+
+
+def test_render_matches_camera_obs(lift_env) -> None:
+    env = make_env(default_env_args("Lift"), camera="agentview", image_size=48, seed=0)
+    try:
+        obs = env.reset(seed=2)
+        lift_env.reset(seed=2)
+        img = lift_env.render("agentview", 48, 48)  # env built without cameras renders on demand
+        np.testing.assert_array_equal(img, obs["agentview_image"])
+        _table_is_below(img)
+    finally:
+        env.close()
+
+
+def test_task_descriptions() -> None:
+    assert task_description("Lift") == "pick up the cube and lift it"
+    assert task_description("NutAssemblySquare") == "fit the square nut onto the square peg"
+    for name in ("Stack", "PickPlaceCan", "Door"):
+        assert len(task_description(name).split()) >= 4
+    assert task_description("PnPCounterToCab") == "pick and place counter to cab"  # unknown: split name
