@@ -24,22 +24,23 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
-def _time_loader(make: Callable[[], Iterable], batches: int, batch_size: int) -> tuple[float, float]:
+def _time_loader(make: Callable[[], Iterable], batches: int) -> tuple[float, float]:
     """(construction seconds, samples/s over `batches` batches after one warm-up batch)."""
     t0 = time.perf_counter()
     loader = make()
     setup_s = time.perf_counter() - t0
-    it, done = iter(loader), 0
+    it, done, samples = iter(loader), 0, 0
     next(it)
     t0 = time.perf_counter()
     while done < batches:
         try:
-            next(it)
+            batch = next(it)
         except StopIteration:
             it = iter(loader)
             continue
         done += 1
-    return setup_s, batches * batch_size / (time.perf_counter() - t0)
+        samples += len(batch["actions"])  # partial last batches count what they hold
+    return setup_s, samples / (time.perf_counter() - t0)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -111,8 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     results: dict[str, list[tuple[float, float]]] = {}
     for _ in range(args.rounds):
         for name_a, make_a, name_b, make_b in pairs:
-            results.setdefault(name_a, []).append(_time_loader(make_a, args.batches, args.batch_size))
-            results.setdefault(name_b, []).append(_time_loader(make_b, args.batches, args.batch_size))
+            results.setdefault(name_a, []).append(_time_loader(make_a, args.batches))
+            results.setdefault(name_b, []).append(_time_loader(make_b, args.batches))
 
     print(f"file: {args.data}  keys: {low_dim + list(args.rgb_keys)}  frame_stack={args.frame_stack} "
           f"seq_length={args.seq_length} batch={args.batch_size} workers={args.num_workers} "

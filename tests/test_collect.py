@@ -119,6 +119,7 @@ def test_states_replay_in_the_env(lift_hdf5: Path) -> None:
         env.close()
 
 
+@pytest.mark.slow
 def test_two_workers_write_the_same_file(lift_hdf5: Path, tmp_path: Path) -> None:
     """Same seed -> same content, whether collected inline or by two spawned workers."""
     from guides_pl.envs.collect import collect
@@ -178,14 +179,26 @@ def test_killed_collection_leaves_no_file(tmp_path: Path, sig: signal.Signals) -
         assert proc.returncode == 130 and list(tmp_path.iterdir()) == []
 
 
-def test_cli_writes_requested_demos(tmp_path: Path) -> None:
+def test_collection_modules_do_not_import_torch() -> None:
+    """Workers import these; torch (and triton with it) must stay out of them."""
+    code = ("import sys, guides_pl.envs.collect, guides_pl.envs.episode, guides_pl.envs.experts, "
+            "guides_pl.data.hdf5_writer; sys.exit('torch' in sys.modules)")
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_cli_same_seed_same_demos(lift_hdf5: Path, tmp_path: Path) -> None:
+    """A fresh process-local collection with the fixture's seed reproduces its first demo exactly."""
     from guides_pl.envs.collect_cli import main
 
     out = tmp_path / "d" / "lift.hdf5"
-    assert main(["--task", "Lift", "--episodes", "1", "--out", str(out), "--seed", "3", "--no-progress",
+    assert main(["--task", "Lift", "--episodes", "1", "--out", str(out), "--seed", "0", "--no-progress",
                  "--valid-fraction", "0"]) == 0
     with h5py.File(out, "r") as f:
         assert list(f["data"]) == ["demo_0"] and len(f["mask/valid"]) == 0
+    mine = {k: v for k, v in _contents(out).items() if k.startswith("data/demo_0")}
+    ref = {k: v for k, v in _contents(lift_hdf5).items() if k.startswith("data/demo_0")}
+    _assert_same(mine, ref)
+
     before = _contents(out)
     # every attempt fails within 5 steps: an error, and the existing file is left as it was
     assert main(["--task", "Lift", "--episodes", "1", "--out", str(out), "--horizon", "5", "--no-progress"]) == 1

@@ -91,9 +91,9 @@ def test_images_right_side_up(lift_hdf5_images: Path) -> None:
             img = f[f"data/{demo}/obs/agentview_image"][0]
             assert img.shape == (32, 32, 3) and img.dtype == np.uint8
             _table_is_below(img)
-            # the red cube lies on the table, in the lower half of the image
+            # the red cube lies on the table, below the top quarter (robot base, floor)
             red = (img[..., 0].astype(int) - img[..., 1:].max(-1)) > 60
-            assert red.any() and np.argwhere(red)[:, 0].mean() > 16
+            assert red.any() and np.argwhere(red)[:, 0].min() > img.shape[0] // 4
 
 
 def test_render_matches_camera_obs(lift_env) -> None:

@@ -69,8 +69,9 @@ def test_replaying_demos_succeeds(lift_hdf5: Path) -> None:
     spec = PolicySpec("replay", options={"dataset": str(lift_hdf5)})
     result = run_rollouts(spec, env_args_from_dataset(lift_hdf5), RolloutConfig(n_episodes=2, horizon=200, n_workers=0))
     assert [(e.success, e.reason) for e in result.episodes] == [(True, "success")] * 2
-    # Open-loop replay from the stored initial state succeeds at the demo's own last step.
-    assert [e.length for e in result.episodes] == lengths
+    # Open-loop replay from the stored initial state succeeds within the demo's own length
+    # (the expert may record a few steps past the first successful one).
+    assert all(0 < e.length <= n for e, n in zip(result.episodes, lengths, strict=True))
     e = result.episodes[0]
     assert e.time_env_s > 0 and e.time_policy_s >= 0 and e.time_instructor_s == 0 and e.guidance is None
     assert result.summary()["success_rate"] == 1.0

@@ -96,9 +96,9 @@ def test_oracle_guided_rollout_reports_gate_and_time(checkpoints, labeled, env) 
     assert set(policy.instructions) <= vocab
     # τ_sim = 1 queries every step; τ_sim = -1 only once.
     for tau, expected in ((1.0, 12), (-1.0, 1)):
-        p = from_spec(str(checkpoints["aem"]), source="oracle", dataset=str(labeled), tau_sim=tau, gate="phi")
-        _episode(p, env, 12)
-        assert p.episode_stats()["instructor_queries"] == expected
+        policy.gate.tau_sim = tau
+        _episode(policy, env, 12)
+        assert policy.episode_stats()["instructor_queries"] == expected
 
 
 def test_oracle_returns_the_label_of_the_matching_expert_frame(labeled) -> None:
@@ -141,3 +141,19 @@ def test_instructor_source_in_the_loop(checkpoints, env, tmp_path) -> None:
     stats = policy.episode_stats()
     assert stats["instructor_queries"] >= 1 and stats["instructor_time_s"] > 0
     assert all(isinstance(s, str) for s in policy.instructions)
+
+
+def test_analyze_tsne_writes_png_and_points(checkpoints, labeled, tmp_path) -> None:
+    import json
+
+    from guides_pl.guidance.analyze_cli import main as analyze
+
+    out = tmp_path / "tsne.png"
+    assert analyze(["tsne", "--ckpt", str(checkpoints["aem"]), "--data", str(labeled), "--out", str(out)]) == 0
+    assert out.stat().st_size > 10_000 and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    points = json.loads(out.with_suffix(".json").read_text())["points"]
+    vocab = read_label_vocabulary([labeled])
+    assert sorted(p["instruction"] for p in points) == sorted(v for v in vocab if v)
+    assert {p["verb"] for p in points} <= {"approach", "align", "descend", "grasp", "lift", "carry", "place",
+                                           "release", "push", "pull", "retreat", "hold", "other"}
+    assert analyze(["tsne", "--ckpt", str(checkpoints["none"]), "--data", str(labeled), "--out", str(out)]) == 2

@@ -100,15 +100,8 @@ def test_full_finetune_learns_and_generate_reports_confidence(labeled: Path, tmp
     np.testing.assert_allclose([o.confidence for o in outs2], [o.confidence for o in outs], atol=1e-5)
 
 
-def test_lora_path_trains_adapters_only_and_round_trips(labeled: Path, tmp_path: Path) -> None:
-    torch.manual_seed(0)
-    m = InstructorModule(finetune="lora", lora_r=4, lora_alpha=8, **TINY)
-    assert 0.0 < m.trainable_fraction < 0.2
-    names = [n for n, p in m.model.named_parameters() if p.requires_grad]
-    assert names and all("lora_" in n for n in names)
-    assert any("language_model" in n for n in names) and not any("vision_tower" in n for n in names)
+def _lora_steps(m: InstructorModule, b: dict) -> torch.Tensor:
     frozen = {n: p.detach().clone() for n, p in m.model.named_parameters() if not p.requires_grad}
-    b = _batch(labeled, [0, 20])
     opt = torch.optim.AdamW([p for p in m.model.parameters() if p.requires_grad], lr=1e-2)
     m.model.train()
     for _ in range(3):
@@ -118,10 +111,45 @@ def test_lora_path_trains_adapters_only_and_round_trips(labeled: Path, tmp_path:
     assert all(torch.equal(p, frozen[n]) for n, p in m.model.named_parameters() if n in frozen)
     m.model.eval()
     with torch.no_grad():
-        ref = m.model(**m._encode(b)).logits
-    # tiny base exists nowhere else: save merges it into full weights
-    out = m.instructor().save_pretrained(tmp_path / "lora")
+        return m.model(**m._encode(b)).logits
+
+
+def test_lora_on_a_local_hf_checkpoint_saves_and_loads_the_adapter(labeled: Path, tmp_path: Path) -> None:
+    """The real-VLM path, offline: a plain HF folder as `model_name_or_path`, LoRA on all Linear
+    layers of its language model, adapter-only save, base + adapter on load."""
+    from guides_pl.instructor.models import build_tiny_vlm
+
+    torch.manual_seed(0)
+    base, processor = build_tiny_vlm(image_size=16, vision_hidden=32, vision_layers=1, text_hidden=64, text_layers=1)
+    base.save_pretrained(tmp_path / "base")
+    processor.save_pretrained(tmp_path / "base")
+    plain = Instructor.from_pretrained(tmp_path / "base")  # a plain HF VLM folder works as is
+    assert plain.meta["finetune"] == "none" and plain.prompt_style == "full"
+
+    m = InstructorModule(model_name_or_path=str(tmp_path / "base"), finetune="lora", lora_r=4, lora_alpha=8,
+                         prompt_style="compact")
+    assert 0.0 < m.trainable_fraction < 0.2
+    names = [n for n, p in m.model.named_parameters() if p.requires_grad]
+    assert names and all("lora_" in n for n in names)
+    assert any("language_model" in n for n in names) and not any("vision_tower" in n for n in names)
+    b = _batch(labeled, [0, 20])
+    ref = _lora_steps(m, b)
+    out = m.instructor().save_pretrained(tmp_path / "adapter")
+    assert (out / "adapter_model.safetensors").exists() and not (out / "model.safetensors").exists()
     loaded = Instructor.from_pretrained(out)
+    assert loaded.meta["weights"] == "lora-adapter"
+    with torch.no_grad():
+        got = loaded.model(**m._encode(b)).logits
+    torch.testing.assert_close(got, ref, atol=1e-4, rtol=1e-4)
+
+
+def test_lora_on_the_tiny_model_is_merged_on_save(labeled: Path, tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    m = InstructorModule(finetune="lora", lora_r=4, lora_alpha=8, **TINY)
+    b = _batch(labeled, [0, 20])
+    ref = _lora_steps(m, b)
+    loaded = Instructor.from_pretrained(m.instructor().save_pretrained(tmp_path / "lora"))
+    # the random-init tiny base exists nowhere else, so the adapters are merged into full weights
     assert loaded.meta["weights"] == "full" and loaded.meta["finetune"] == "lora"
     with torch.no_grad():
         got = loaded.model(**m._encode(b)).logits

@@ -135,3 +135,26 @@ def test_config_validation_and_unknown_fields() -> None:
         BCTransformerModule(lr_scheduler="nope")
     with pytest.raises(RuntimeError, match="not built"):
         BCTransformerModule()(make_batch(1, 10, torch.Generator())["obs"])
+
+
+@pytest.mark.parametrize("supervise_all_steps", [False, True])
+def test_fast_attention_matches_robomimic_modules(supervise_all_steps: bool) -> None:
+    """SDPA + last-frame-only forward compute robomimic's loss and gradients, with its parameters."""
+    gen = torch.Generator().manual_seed(4)
+    batch = make_batch(5, 4, gen)
+    cfg = dict(emb_dropout=0.0, attn_dropout=0.0, block_output_dropout=0.0, num_layers=2,
+               supervise_all_steps=supervise_all_steps)
+    fast = build(tiny(fast_attention=True, **cfg), stats=stats_of(batch))
+    ref = build(tiny(fast_attention=False, **cfg), stats=stats_of(batch))
+    ref.load_state_dict(fast.state_dict())
+    assert type(ref.policy.net.nets["transformer"].nets["transformer"][0].nets["attention"]).__name__ == "CausalSelfAttention"
+    lf, lr = fast.policy.compute_loss(batch)["loss"], ref.policy.compute_loss(batch)["loss"]
+    torch.testing.assert_close(lf, lr, rtol=1e-5, atol=1e-5)
+    lf.backward()
+    lr.backward()
+    for (name, a), b in zip(fast.named_parameters(), ref.parameters(), strict=True):
+        if b.grad is not None:
+            torch.testing.assert_close(a.grad, b.grad, rtol=1e-4, atol=1e-6, msg=name)
+    fast.eval()
+    ref.eval()
+    torch.testing.assert_close(fast.policy.encode(batch["obs"]), ref.policy.encode(batch["obs"]), rtol=1e-5, atol=1e-5)

@@ -48,11 +48,15 @@ def apply_ablation(arm: dict[str, Any], reference: str = "guides") -> dict[str, 
     patch = copy.deepcopy(ABLATIONS[name])
     if patch.get("train_from") == "{reference}":
         patch["train_from"] = arm.get("reference", reference)
-    out = {k: v for k, v in arm.items() if k not in ("ablation", "reference")}
-    for k, v in patch.items():
-        if k not in out:
-            out[k] = v
-        elif isinstance(v, dict) and isinstance(out[k], dict):
-            out[k] = {**v, **out[k]}
+    own = {k: v for k, v in arm.items() if k not in ("ablation", "reference")}
+    out = _merge(patch, own)
     out.setdefault("description", "")
+    return out
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """Recursive dict merge; `over` wins."""
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
     return out

@@ -204,10 +204,24 @@ class Instructor:
 
     @classmethod
     def from_pretrained(cls, path_or_zoo_name: str | Path, device: str | None = None, **kwargs: Any) -> Instructor:
-        """Load a saved Instructor folder, an archive of one, or `zoo:NAME`."""
+        """Load a saved Instructor folder, an archive of one, `zoo:NAME`, or a plain HF VLM (a
+        folder with `config.json` or a hub name in the local cache) used as is, with the full
+        seed prompt."""
         from transformers import AutoModelForImageTextToText, AutoProcessor
 
-        directory = _resolve_dir(str(path_or_zoo_name))
+        ref = str(path_or_zoo_name)
+        plain = Path(ref)
+        if not ref.startswith("zoo:") and (
+            (plain.is_dir() and not (plain / META_FILE).exists() and (plain / "config.json").exists())
+            or (not plain.exists() and ref.count("/") == 1 and not ref.startswith((".", "/")))
+        ):
+            from guides_pl.instructor.models import load_vlm
+
+            model, processor = load_vlm(ref)
+            if device:
+                model = model.to(device)
+            return cls(model, processor, meta={"base_model": ref, "finetune": "none", "prompt_style": "full"}, **kwargs)
+        directory = _resolve_dir(ref)
         meta_path = directory / META_FILE
         if not meta_path.exists():
             raise FileNotFoundError(f"{directory}: no {META_FILE}; not a saved guides-pl Instructor")

@@ -28,6 +28,8 @@ class BCTransformerConfig:
             image (the template's 76 of 84).
         obs_normalization / action_normalization: Normalizer modes (robomimic 0.3 trains on raw
             obs and actions, i.e. "identity"; we z-score low-dim obs by default).
+        fast_attention: fused attention kernel and a last-frame-only training forward
+            (`guides_pl.policies.gpt_fast`); same parameters and outputs, less compute.
     """
 
     context_length: int = 10
@@ -62,6 +64,7 @@ class BCTransformerConfig:
 
     obs_normalization: str = "gaussian"
     action_normalization: str = "identity"
+    fast_attention: bool = True
 
     def __post_init__(self) -> None:
         if self.embed_dim % self.num_heads != 0:

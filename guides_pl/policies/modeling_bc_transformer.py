@@ -24,6 +24,7 @@ from torch import Tensor, nn
 
 from guides_pl.policies.base import GuidablePolicy, ObsDict, add_guidance
 from guides_pl.policies.configuration_bc_transformer import BCTransformerConfig
+from guides_pl.policies.gpt_fast import gpt_forward, use_sdpa
 from guides_pl.policies.module import BasePolicyModule
 from guides_pl.policies.normalizer import Normalizer
 from guides_pl.policies.obs_encoder import (
@@ -74,6 +75,8 @@ class BCTransformerPolicy(GuidablePolicy):
             low_noise_eval=config.gmm_low_noise_eval,
             encoder_kwargs=encoder_kwargs(config, [shapes[k] for k in self.rgb_keys]),
         )
+        if config.fast_attention:
+            use_sdpa(self.net)
         self.normalizer = normalizer
         self.latent_dim = config.embed_dim
         self.obs_horizon = config.context_length
@@ -105,14 +108,17 @@ class BCTransformerPolicy(GuidablePolicy):
         return out
 
     # ------------------------------------------------------------------ φ and D
-    def encode(self, obs: ObsDict) -> Tensor:
-        """φ: raw obs {key: (B, T, *shape)} → transformer output (B, T_ctx, D=embed_dim)."""
+    def encode(self, obs: ObsDict, last_only: bool = False) -> Tensor:
+        """φ: raw obs {key: (B, T, *shape)} → transformer output (B, T_ctx, D=embed_dim).
+
+        `last_only=True` returns only the current (last) frame's latent (B, 1, D), skipping the
+        work the other frames' outputs would need in the last block (see `gpt_fast`)."""
         import robomimic.utils.tensor_utils as TensorUtils
 
         x = self._prepare_obs(obs)
         feats = TensorUtils.time_distributed({"obs": x}, self.net.nets["encoder"], inputs_as_kwargs=True)
         emb = self.net.input_embedding(feats)
-        return self.net.nets["transformer"].forward(emb)
+        return gpt_forward(self.net.nets["transformer"], emb, last_only=last_only)
 
     def decode(self, latent: Tensor, low_noise: bool | None = None, **kwargs: Any) -> D.Distribution:
         """D: latent (B, T, D) → GMM over normalized actions, batch shape (B, T), event (A,).
@@ -147,22 +153,16 @@ class BCTransformerPolicy(GuidablePolicy):
                 f"module's frame_stack to {h})"
             )
         obs = {k: v[:, :h] for k, v in batch["obs"].items()}
-        dist = self.decode(add_guidance(self.encode(obs), guidance), low_noise=False)
         actions = self.normalizer.normalize_actions(batch["actions"][:, :h].float())
         if self.config.supervise_all_steps:
+            dist = self.decode(add_guidance(self.encode(obs), guidance), low_noise=False)
             log_probs = dist.log_prob(actions)
         else:
-            last = D.MixtureSameFamily(
-                D.Categorical(logits=dist.mixture_distribution.logits[:, -1]),
-                D.Independent(
-                    D.Normal(
-                        loc=dist.component_distribution.base_dist.loc[:, -1],
-                        scale=dist.component_distribution.base_dist.scale[:, -1],
-                    ),
-                    1,
-                ),
-            )
-            log_probs = last.log_prob(actions[:, -1])
+            # Only the current frame is supervised: φ and D evaluate it alone (same loss value).
+            if guidance is not None and guidance.dim() == 3:
+                guidance = guidance[:, -1:]
+            dist = self.decode(add_guidance(self.encode(obs, last_only=True), guidance), low_noise=False)
+            log_probs = dist.log_prob(actions[:, -1:])
         loss = -log_probs.mean()
         return {"loss": loss, "log_likelihood": -loss.detach()}
 

@@ -250,9 +250,12 @@ class BasePolicyModule(pl.LightningModule):
 
     def configure_optimizers(self) -> Any:
         hp = self.hparams
-        opt = torch.optim.AdamW(
-            list(self.trainable_parameters()), lr=hp["lr"], weight_decay=hp["weight_decay"], betas=tuple(hp["betas"])
-        )
+        params = list(self.trainable_parameters())
+        kwargs = dict(lr=hp["lr"], weight_decay=hp["weight_decay"], betas=tuple(hp["betas"]))
+        try:  # one fused kernel per step (CPU and CUDA); same update rule as the for-each version
+            opt = torch.optim.AdamW(params, fused=True, **kwargs)
+        except (RuntimeError, ValueError):
+            opt = torch.optim.AdamW(params, **kwargs)
         name = hp.get("lr_scheduler")
         if name is None or name == "constant":
             return opt

@@ -1,0 +1,62 @@
+# Control vs GUIDES on Door, plus the four ablations, from one base checkpoint (CPU scale).
+#
+# Prerequisites (each command writes what the next one reads):
+#   guides-pl collect --task Door --episodes 50 --out data/door_img.hdf5 --cameras agentview --image-size 32
+#   guides-pl label --data data/door_img.hdf5
+#   guides-pl fit --config configs/data/lift_lowdim.yaml --config configs/policy/bc_transformer_cpu.yaml \
+#                 --config configs/trainer/cpu.yaml --data.init_args.paths data/door_img.hdf5 \
+#                 --trainer.default_root_dir runs/door_bc_transformer
+#   guides-pl fit --config configs/instructor/tiny_lift.yaml --data.init_args.data_path data/door_img.hdf5 \
+#                 --model.init_args.save_dir runs/instructor/tiny_door
+# then
+#   guides-pl experiment --config configs/experiments/door_guides_vs_control.yaml
+# writes runs/experiments/door_guides_vs_control/results.{json,md,png}.
+#
+# Every training arm starts from base_ckpt with the same data, optimizer and seeds; the control
+# arm trains the GUIDES arm's E_η epochs. Every arm is rolled out on the same episode seeds
+# (rollout.seed + i). Arms with `ablation:` are expanded by guides_pl.guidance.ablations.
+name: door_guides_vs_control
+description: BC-Transformer (CPU preset) on Door; GUIDES vs control vs ablations
+base_ckpt: runs/door_bc_transformer/checkpoints/last.ckpt
+output_dir: runs/experiments
+data:
+  class_path: guides_pl.data.RobomimicDataModule
+  init_args:
+    paths: data/door_img.hdf5
+    obs_keys: [robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos, object]
+    frame_stack: 10
+    seq_length: 1
+    batch_size: 100
+    with_instructions: true
+finetune:                       # GuidanceFinetune arguments shared by every training arm
+  aem: {d_aem: 8, n_heads: 2}
+  lr: 1.0e-4
+  weight_decay: 0.01
+  min_epochs: 5
+  eta_budget: 0.05
+trainer:                        # pl.Trainer arguments (max_epochs comes from E_η)
+  accelerator: cpu
+  devices: 1
+  log_every_n_steps: 10
+  num_sanity_val_steps: 0
+seeds: [0]
+rollout:                        # guides_pl.evaluation.rollout.RolloutConfig
+  n_episodes: 20
+  horizon: 200
+  seed: 1000
+  n_workers: 1
+rollout_policy:                 # guides_pl.guidance.rollout_policy.from_spec options (all arms)
+  source: instructor
+  instructor: {checkpoint: runs/instructor/tiny_door, camera: agentview}
+  tau_sim: 0.95
+  gate: auto                    # CLIP when clip_model is set and loads, else frozen φ features
+  clip_model: null
+  image_size: 32
+arms:
+  - {name: base, kind: base, description: "base checkpoint, no fine-tune"}
+  - {name: control, guidance: none, description: "same fine-tune, no guidance"}
+  - {name: guides, description: "GUIDES: frozen φ, D + ψ_η on φ(x) + g"}
+  - {name: random_guidance, ablation: random_guidance}
+  - {name: no_task, ablation: no_task}
+  - {name: zero_shot_instructor, ablation: zero_shot_instructor, rollout: {instructor: {image_size: 32}}}
+  - {name: oracle, ablation: oracle}

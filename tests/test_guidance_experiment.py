@@ -1,0 +1,114 @@
+"""The experiment runner: shipped configs parse, ablations expand, the table is built and written;
+one slow end-to-end run (train control + GUIDES, roll out base/control/GUIDES/oracle)."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import pytest
+
+from guides_pl.guidance.experiment import ExperimentConfigError, load_experiment_config, parse_experiment_config
+from guides_pl.guidance.experiment_report import build_report, format_markdown, wilson_interval, write_report
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = sorted((ROOT / "configs" / "experiments").glob("*_guides_vs_control.yaml"))
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
+def test_shipped_configs_have_both_arms_and_every_ablation(path: Path) -> None:
+    cfg = load_experiment_config(path)
+    arms = {a.name: a for a in cfg.arms}
+    assert arms["control"].guidance == "none" and arms["guides"].guidance == "aem"
+    assert arms["random_guidance"].train_from == "guides" and arms["random_guidance"].rollout["source"] == "random"
+    assert arms["no_task"].finetune["aem"]["use_task"] is False and arms["no_task"].trains
+    zs = arms["zero_shot_instructor"].rollout
+    assert zs["instructor"]["zero_shot"] is True and zs["source"] == "instructor"
+    assert arms["oracle"].rollout == {"source": "oracle", "tau_sim": 1.0}
+    assert len(SHIPPED) >= 3
+
+
+def test_config_errors_name_the_file_and_field(tmp_path: Path) -> None:
+    base = {"base_ckpt": "b.ckpt", "data": {"class_path": "x.Y"}, "arms": [{"name": "guides"}]}
+    with pytest.raises(ExperimentConfigError, match="exp.yaml: unknown top-level fields \\['seed'\\]"):
+        parse_experiment_config({**base, "seed": 1}, "exp.yaml")
+    with pytest.raises(ExperimentConfigError, match="arms\\[1\\].train_from='nope'"):
+        parse_experiment_config({**base, "arms": [{"name": "guides"}, {"name": "r", "train_from": "nope"}]}, "exp.yaml")
+    with pytest.raises(ExperimentConfigError, match="arms\\[0\\].ablation"):
+        parse_experiment_config({**base, "arms": [{"name": "a", "ablation": "dropout"}]}, "exp.yaml")
+    with pytest.raises(ExperimentConfigError, match="missing field 'base_ckpt'"):
+        parse_experiment_config({"data": {}, "arms": []}, "exp.yaml")
+    with pytest.raises(FileNotFoundError):
+        load_experiment_config(tmp_path / "none.yaml")
+
+
+def test_report_pools_seeds_with_wilson_intervals(tmp_path: Path) -> None:
+    cfg = parse_experiment_config({"name": "t", "base_ckpt": "b.ckpt", "data": {"class_path": "x.Y"},
+                                   "seeds": [0, 1], "rollout": {"n_episodes": 10},
+                                   "arms": [{"name": "control", "guidance": "none"}, {"name": "guides"}]})
+
+    def rec(succ: int, qr: float | None) -> dict:
+        summary = {"successes": succ, "episodes": 10, "success_rate": succ / 10, "time_per_step_ms": {"instructor": 1.5}}
+        if qr is not None:
+            summary["guidance"] = {"query_rate": qr}
+        sched = {"epochs": 5, "rule": "pac"}
+        return {"rollouts": {"summary": summary}, "schedule": sched, "eta_params": 100, "theta_params": 10_000,
+                "train_time_s": 2.0}
+
+    records = {"control": {0: rec(3, None), 1: rec(5, None)}, "guides": {0: rec(6, 0.2), 1: rec(8, 0.4)}}
+    report = build_report(cfg, cfg.arms, records)
+    control, guides = report["rows"]
+    assert (control["successes"], control["episodes"], control["eta_params"]) == (8, 20, 0)
+    assert guides["success_rate"] == pytest.approx(0.7) and guides["query_rate"] == pytest.approx(0.3)
+    assert guides["success_ci95"] == pytest.approx(list(wilson_interval(14, 20)))
+    assert guides["eta_ratio"] == pytest.approx(0.01)
+    lo, hi = wilson_interval(14, 20)
+    assert 0.45 < lo < 0.7 < hi < 0.9 and wilson_interval(0, 0)[0] != wilson_interval(0, 0)[0]  # nan for n = 0
+    md = format_markdown(report)
+    assert "| guides | 20 | 70.0 |" in md and "| control | 20 | 40.0 |" in md
+    paths = write_report(report, tmp_path)
+    assert json.loads(paths["json"].read_text())["rows"][1]["successes"] == 14
+    assert paths["png"].read_bytes()[:4] == b"\x89PNG"
+    assert not math.isnan(report["rows"][0]["train_time_s"])
+
+
+@pytest.mark.slow
+def test_experiment_end_to_end(lift_hdf5: Path, tmp_path: Path) -> None:
+    import lightning.pytorch as pl
+
+    from guides_pl.data import RobomimicDataModule
+    from guides_pl.guidance.experiment import run_experiment
+    from guides_pl.instructor.label_cli import main as label_main
+    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+
+    data = tmp_path / "lift.hdf5"
+    shutil.copy(lift_hdf5, data)
+    assert label_main(["--data", str(data)]) == 0
+    base = BCTransformerModule(config={"embed_dim": 32, "num_layers": 1, "num_heads": 2, "context_length": 4},
+                               epoch_every_n_steps=2)
+    t = pl.Trainer(max_epochs=2, accelerator="cpu", logger=False, enable_checkpointing=False, enable_progress_bar=False)
+    t.fit(base, RobomimicDataModule(str(data), frame_stack=4, batch_size=16, train_filter_key=None, valid_filter_key=None))
+    t.save_checkpoint(str(tmp_path / "base.ckpt"))
+    cfg = parse_experiment_config({
+        "name": "e2e", "base_ckpt": str(tmp_path / "base.ckpt"), "output_dir": str(tmp_path / "runs"),
+        "data": {"class_path": "guides_pl.data.RobomimicDataModule",
+                 "init_args": {"paths": str(data), "frame_stack": 4, "batch_size": 16, "train_filter_key": None,
+                               "valid_filter_key": None}},
+        "finetune": {"aem": {"d_aem": 8}, "eta_budget": None, "min_epochs": 2},
+        "trainer": {"accelerator": "cpu", "enable_model_summary": False},
+        "rollout": {"n_episodes": 2, "horizon": 15, "seed": 100, "n_workers": 0},
+        "rollout_policy": {"source": "oracle", "gate": "phi"},
+        "arms": [{"name": "base", "kind": "base"}, {"name": "control", "guidance": "none"}, {"name": "guides"},
+                 {"name": "random_guidance", "ablation": "random_guidance"}],
+    })
+    report = run_experiment(cfg)
+    rows = {r["arm"]: r for r in report["rows"]}
+    assert all(r["episodes"] == 2 for r in rows.values())
+    assert rows["control"]["epochs"] == rows["guides"]["epochs"] == 2
+    assert rows["guides"]["query_rate"] > 0 and math.isnan(rows["control"]["query_rate"])
+    out = tmp_path / "runs" / "e2e"
+    assert (out / "results.md").is_file() and (out / "results.png").is_file()
+    assert (out / "guides" / "seed_0" / "final.ckpt").is_file()
+    assert not (out / "random_guidance" / "seed_0" / "final.ckpt").exists()  # reuses the GUIDES weights
