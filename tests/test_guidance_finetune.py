@@ -210,3 +210,20 @@ def test_bad_arguments_fail_clearly(base, tmp_path) -> None:
         GuidanceFinetune(str(ckpt), aem={"width": 3})
     with pytest.raises(FileNotFoundError, match="nope.ckpt"):
         GuidanceFinetune(str(tmp_path / "nope.ckpt"))
+
+
+def test_instructor_source_relabels_the_training_frames(tmp_path, request, tmp_path_factory) -> None:
+    # Train on the Instructor's own answers (here the VLM without motion fine-tune, every 10th frame).
+    _, ckpt = _base("diffusion_policy", request, tmp_path_factory)
+    data = ckpt.parent / "labeled.hdf5"
+    module = GuidanceFinetune(str(ckpt), aem=AEM, schedule_override=1, eta_budget=None, instruction_source="instructor",
+                              instructor={"zero_shot": True, "image_size": 32, "camera": "agentview", "every": 10})
+    dm = _dm(data, "diffusion_policy")
+    _trainer(tmp_path, max_steps=1).fit(module, dm)
+    store = dm.train_dataset.store
+    first = store.next_action[store.offsets[0] : store.offsets[0] + 10]
+    assert len(set(first.tolist())) == 1 and isinstance(first[0], str)  # held between queries
+    from guides_pl.instructor.demo_io import read_labels
+
+    kinematic = read_labels(data, store.demo_name[0])[1]
+    assert list(store.next_action[: len(kinematic)]) != kinematic

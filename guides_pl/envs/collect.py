@@ -49,12 +49,17 @@ def _build(task: str, cameras: tuple[str, ...], image_size: int, variety: float,
 def _worker_init(task: str, cameras: tuple[str, ...], image_size: int, variety: float, seed: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and terminates us
     os.environ.setdefault("MUJOCO_GL", "egl")
-    _WORKER.update(_build(task, cameras, image_size, variety, seed))
+    try:
+        _WORKER.update(_build(task, cameras, image_size, variety, seed))
+    except Exception as err:  # noqa: BLE001 - a raising initializer makes Pool respawn workers forever
+        _WORKER["error"] = err
 
 
 def _worker_run(args: tuple[int, int, int, bool]) -> tuple[int, Any]:
     from guides_pl.envs.episode import run_episode
 
+    if "error" in _WORKER:
+        raise RuntimeError(f"worker setup failed: {_WORKER['error']!r}")
     attempt, ep_seed, horizon, record = args
     return attempt, run_episode(_WORKER["env"], _WORKER["expert"], ep_seed, horizon, record=record)
 

@@ -140,6 +140,23 @@ def _preload_triton() -> None:
             pass
 
 
+def _register_extensions(robosuite: Any, env_name: str) -> None:
+    """Envs of robosuite-based packages register on import (RoboCasa's kitchens); import the
+    installed ones when `env_name` is not registered yet."""
+    if env_name in robosuite.ALL_ENVIRONMENTS:
+        return
+    import importlib.util
+
+    for package in ("robocasa", "mimicgen"):
+        if importlib.util.find_spec(package) is not None:
+            try:
+                importlib.import_module(package)
+            except Exception:  # noqa: BLE001 - a broken optional package must not hide the real error
+                continue
+        if env_name in robosuite.ALL_ENVIRONMENTS:
+            return
+
+
 class RobosuiteEnv:
     """A robosuite env speaking robomimic's observation / state conventions.
 
@@ -157,6 +174,7 @@ class RobosuiteEnv:
         cameras = _as_camera_list(camera)
         kwargs = _prepare_kwargs(env_args, cameras, image_size)
         self.env_name: str = env_args["env_name"]
+        _register_extensions(robosuite, self.env_name)
         self.env_args: dict[str, Any] = {"env_name": self.env_name, "type": ROBOSUITE_ENV_TYPE, "env_kwargs": kwargs}
         try:
             self.env = robosuite.make(self.env_name, seed=seed, **kwargs)

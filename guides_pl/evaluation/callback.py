@@ -32,7 +32,7 @@ from guides_pl.evaluation.metrics import SuccessRate
 from guides_pl.evaluation.report import write_json
 from guides_pl.evaluation.results import RolloutResult
 from guides_pl.evaluation.rollout import RolloutConfig, run_rollouts
-from guides_pl.evaluation.specs import PolicySpec
+from guides_pl.evaluation.specs import PolicySpec, read_checkpoint_metadata
 
 
 class RolloutEvaluation(Callback):
@@ -49,8 +49,9 @@ class RolloutEvaluation(Callback):
         seed: base seed.
         env_args: robomimic env_args; default: the module's `env_args` (from its data module).
         policy_entry / policy_options: `PolicySpec` entry and options that rebuild the policy
-            from the saved checkpoint ("checkpoint" for base policies; the guidance layer's
-            entry for a GUIDES fine-tune).
+            from the saved checkpoint; "auto": "guided" for a GUIDES fine-tune (its
+            `policy_options` name the instruction source, e.g. {"source": "oracle", "dataset":
+            ...}), "checkpoint" for a base policy.
         prefix: metric namespace.
         dirpath: where rollout checkpoints, videos and JSON go (default:
             `<trainer.default_root_dir>/rollouts`).
@@ -67,7 +68,7 @@ class RolloutEvaluation(Callback):
         video_episodes: int = 0,
         seed: int = 0,
         env_args: dict[str, Any] | None = None,
-        policy_entry: str = "checkpoint",
+        policy_entry: str = "auto",
         policy_options: dict[str, Any] | None = None,
         prefix: str = "eval",
         dirpath: str | None = None,
@@ -117,11 +118,10 @@ class RolloutEvaluation(Callback):
         root = self.dirpath or os.path.join(trainer.default_root_dir, "rollouts")
         return Path(trainer.strategy.broadcast(root, src=0))
 
-    def _env_args(self, pl_module: pl.LightningModule, trainer: pl.Trainer) -> dict[str, Any] | None:
-        for source in (self.env_args, getattr(pl_module, "env_args", None), getattr(trainer.datamodule, "env_args", None)):
-            if source:
-                return dict(source)
-        return None
+    def _env_args(self, pl_module: pl.LightningModule, trainer: pl.Trainer, meta: dict[str, Any]) -> dict[str, Any] | None:
+        sources = (self.env_args, getattr(pl_module, "env_args", None), meta.get("env_args"),
+                   getattr(trainer.datamodule, "env_args", None))
+        return next((dict(s) for s in sources if s), None)
 
     def on_train_epoch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         if trainer.sanity_checking or (trainer.current_epoch + 1) % self.every_n_epochs != 0:
@@ -143,8 +143,12 @@ class RolloutEvaluation(Callback):
             video_camera=self.video_camera, video_size=self.video_size, episode_timeout_s=self.episode_timeout_s,
             episode_indices=list(range(rank, self.n_episodes, world)),
         )
-        spec = PolicySpec(self.policy_entry, str(ckpt), self.policy_options)
-        result = run_rollouts(spec, self._env_args(pl_module, trainer), config)
+        meta = read_checkpoint_metadata(ckpt)
+        entry = self.policy_entry
+        if entry == "auto":  # a GUIDES fine-tune rolls out with its guidance, a base policy without
+            entry = "guided" if meta.get("kind") == "guidance" else "checkpoint"
+        spec = PolicySpec(entry, str(ckpt), self.policy_options)
+        result = run_rollouts(spec, self._env_args(pl_module, trainer, meta), config)
         self.last_result = result
 
         device = pl_module.device

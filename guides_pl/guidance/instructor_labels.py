@@ -30,7 +30,8 @@ def relabel_with_instructor(dm: Any, options: Mapping[str, Any], field: str = sc
     Args:
         dm: a set-up `RobomimicDataModule`.
         options: {"checkpoint" | "zero_shot", "camera" (default "agentview"), "tau_sim",
-            "clip_model"} (see :func:`guides_pl.guidance.instructions.load_instructor`).
+            "clip_model", "every" (query at most every k-th frame, holding the answer between;
+            default 1)} (see :func:`guides_pl.guidance.instructions.load_instructor`).
 
     Returns:
         {"frames", "queries", "query_rate"}.
@@ -57,11 +58,13 @@ def relabel_with_instructor(dm: Any, options: Mapping[str, Any], field: str = sc
             images = obs[image_key][()] if image_key else None
             states = {k: obs[k][()] for k in (schema.EEF_POS, schema.GRIPPER_QPOS)}
         n = len(states[schema.EEF_POS])
+        every = max(1, int(options.get("every", 1)))
         if gate is not None:
             gate.reset()
-            ask = [gate.step(gate.features(images[t])) for t in range(n)]
+            ask = [gate.step(gate.features(images[t])) and t % every == 0 for t in range(n)]
         else:
-            ask = [True] * n
+            ask = [t % every == 0 for t in range(n)]
+        ask[0] = True
         idx = [t for t in range(n) if ask[t]]
         outs = instructor.generate(
             [images[t] if images is not None else None for t in idx],

@@ -11,6 +11,7 @@ how often the generated Next Action has the label's phase verb.
 
 from __future__ import annotations
 
+import math
 from typing import Any, Literal
 
 import lightning.pytorch as pl
@@ -58,7 +59,8 @@ class InstructorModule(pl.LightningModule):
         image_size: tiny model's image side (images are resized by the processor).
         tiny_text_hidden, tiny_text_layers, tiny_vision_hidden, tiny_vision_layers: tiny sizes.
         vocab_from: labeled HDF5s whose label words join the tiny tokenizer's vocabulary.
-        lr, weight_decay, warmup_steps: AdamW with linear warmup.
+        lr, weight_decay, warmup_steps, lr_schedule: AdamW, linear warmup, then cosine decay to
+            10% over the run (or constant).
         max_length: truncate prompt+answer to this many tokens (None: no limit).
         prompt_style: "full" (the seed's prompt) or "compact" (no constant system text; cheaper).
         max_new_tokens: generation budget (validation decoding and the saved Instructor).
@@ -84,6 +86,7 @@ class InstructorModule(pl.LightningModule):
         lr: float = 1e-3,
         weight_decay: float = 0.01,
         warmup_steps: int = 20,
+        lr_schedule: Literal["cosine", "constant"] = "cosine",
         max_length: int | None = None,
         prompt_style: Literal["full", "compact"] = "full",
         max_new_tokens: int = 48,
@@ -152,7 +155,17 @@ class InstructorModule(pl.LightningModule):
         params = [p for p in self.model.parameters() if p.requires_grad]
         opt = torch.optim.AdamW(params, lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
         warm = max(1, self.hparams.warmup_steps)
-        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: min(1.0, (s + 1) / warm))
+        total = max(warm + 1, int(self.trainer.estimated_stepping_batches)) if self._trainer is not None else 0
+
+        def factor(step: int) -> float:  # linear warmup, then cosine decay to 10% (or constant)
+            if step < warm:
+                return (step + 1) / warm
+            if self.hparams.lr_schedule == "constant" or not total:
+                return 1.0
+            progress = min(1.0, (step - warm) / max(1, total - warm))
+            return 0.1 + 0.9 * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, factor)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
 
     # --- export ---------------------------------------------------------------------------------

@@ -180,14 +180,15 @@ class BasePolicyModule(pl.LightningModule):
         world = max(int(trainer.world_size), 1)
         dm = trainer.datamodule
         if dm is not None:
-            original = dm.train_dataloader
-            if getattr(original, "_guides_pl_steps", None) is None:
+            # Wrap the data module's own method (once; a reused data module is re-wrapped from
+            # its original method, so the latest module's epoch length wins).
+            original = getattr(dm.train_dataloader, "_guides_pl_original", dm.train_dataloader)
 
-                def train_dataloader() -> Any:
-                    return self._steps_loader(original(), n, world)
+            def train_dataloader() -> Any:
+                return self._steps_loader(original(), n, world)
 
-                train_dataloader._guides_pl_steps = n  # type: ignore[attr-defined]
-                dm.train_dataloader = train_dataloader  # type: ignore[method-assign]
+            train_dataloader._guides_pl_original = original  # type: ignore[attr-defined]
+            dm.train_dataloader = train_dataloader  # type: ignore[method-assign]
             return
         source = getattr(trainer.fit_loop, "_data_source", None)
         if source is not None and isinstance(source.instance, torch.utils.data.DataLoader):

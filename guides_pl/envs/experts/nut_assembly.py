@@ -9,10 +9,14 @@ on.
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from guides_pl.envs.experts.base import GRIPPER_CLOSED, GRIPPER_OPEN, ScriptedExpert, wrap_angle
+
+if TYPE_CHECKING:
+    from robosuite.models.objects import MujocoObject
 
 
 class NutAssemblySquareExpert(ScriptedExpert):
@@ -21,7 +25,7 @@ class NutAssemblySquareExpert(ScriptedExpert):
     nut_name = "SquareNut"
     peg_body = "peg1"
 
-    def nut(self):
+    def nut(self) -> MujocoObject:
         env = self.env.env
         return env.nuts[env.nut_to_id[self.nut_name.replace("Nut", "").lower()]]
 

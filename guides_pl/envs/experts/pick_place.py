@@ -9,10 +9,14 @@ by where the held object sits in the hand, so a grasp that slipped still lands o
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from guides_pl.envs.experts.base import GRIPPER_CLOSED, GRIPPER_OPEN, ScriptedExpert
+
+if TYPE_CHECKING:
+    from robosuite.models.objects import MujocoObject
 
 _UP = np.array([0.0, 0.0, 1.0])
 
@@ -24,7 +28,8 @@ class PickExpert(ScriptedExpert):
     #: object symmetry about z for choosing the grasp yaw (pi/2: box; 0: round, keep yaw)
     symmetry = np.pi / 2
 
-    def obj(self):  # the MujocoObject to pick
+    def obj(self) -> MujocoObject:
+        """The object to pick."""
         raise NotImplementedError
 
     def obj_pos(self) -> np.ndarray:
@@ -97,7 +102,7 @@ class LiftExpert(PickExpert):
     env_names = ("Lift",)
     horizon = 250
 
-    def obj(self):
+    def obj(self) -> MujocoObject:
         return self.env.env.cube
 
     def script(self) -> Iterator[np.ndarray]:
@@ -110,7 +115,7 @@ class StackExpert(PickExpert):
     env_names = ("Stack",)
     horizon = 400
 
-    def obj(self):
+    def obj(self) -> MujocoObject:
         return self.env.env.cubeA
 
     def script(self) -> Iterator[np.ndarray]:
@@ -136,7 +141,7 @@ class PickPlaceCanExpert(PickExpert):
     horizon = 400
     symmetry = 0.0  # a can is round: any yaw grasps it
 
-    def obj(self):
+    def obj(self) -> MujocoObject:
         env = self.env.env
         return env.objects[env.object_id]
 
