@@ -7,7 +7,9 @@
 Prints, per worker count: wall time, episodes/s over the whole run (worker start-up included)
 and in steady state (from the first episode handed out to the last result), the speedup of 2
 workers over 1 (goal >= 1.7x on 2 cores), and the per-step time split (env, policy, instructor).
-Both runs must give identical per-episode outcomes (checked).
+Both runs must give identical per-episode outcomes (checked). CPU s (this process plus its
+workers) shows whether the machine had free cores: on a saturated machine 2 workers cannot be
+faster, whatever the runner does.
 """
 
 from __future__ import annotations
@@ -44,21 +46,27 @@ def train_tiny_bc(dataset: Path, out: Path) -> Path:
 
 
 def measure(spec, env_args, n_workers: int, episodes: int, horizon: int, seed: int) -> dict:
+    import resource
+
     from guides_pl.evaluation.rollout import RolloutConfig, run_rollouts
 
+    usage = lambda: sum(  # noqa: E731 - CPU seconds of this process and its joined workers
+        u.ru_utime + u.ru_stime for u in (resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)))
+    cpu0 = usage()
     dispatched: list[float] = []
     finished: list[float] = []
     cfg = RolloutConfig(n_episodes=episodes, horizon=horizon, seed=seed, n_workers=n_workers,
                         terminate_on_success=False)  # fixed-length episodes: equal work per episode
     result = run_rollouts(spec, env_args, cfg, on_episode_start=lambda *_: dispatched.append(time.perf_counter()),
                           on_result=lambda _: finished.append(time.perf_counter()))
+    cpu_s = usage() - cpu0
     s = result.summary()
     steady = max(finished) - min(dispatched)
     return {
         "workers": n_workers, "wall_s": result.wall_time_s, "episodes_per_s": s["episodes_per_s"],
         "steady_s": steady, "steady_episodes_per_s": episodes / steady, "time_per_step_ms": s["time_per_step_ms"],
         "steps": s["steps"], "outcomes": [(e.success, e.length, round(e.episode_return, 9)) for e in result.episodes],
-        "restarts": len(result.worker_events), "errors": s["errors"],
+        "restarts": len(result.worker_events), "errors": s["errors"], "cpu_s": cpu_s,
     }
 
 
@@ -99,11 +107,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"policy: {what}; {args.episodes} episodes x {args.horizon} steps, seeds {args.seed}..{args.seed + args.episodes - 1}; "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}", flush=True)
     runs = [measure(spec, env_args, w, args.episodes, args.horizon, args.seed) for w in args.workers]
-    print("\n| workers | wall s | episodes/s | steady episodes/s | env ms/step | policy ms/step | instructor ms/step |")
-    print("|---|---|---|---|---|---|---|")
+    print("\n| workers | wall s | CPU s | episodes/s | steady episodes/s | env ms/step | policy ms/step | instructor ms/step |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in runs:
         t = r["time_per_step_ms"]
-        print(f"| {r['workers']} | {r['wall_s']:.1f} | {r['episodes_per_s']:.3f} | {r['steady_episodes_per_s']:.3f} "
+        print(f"| {r['workers']} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | {r['episodes_per_s']:.3f} | {r['steady_episodes_per_s']:.3f} "
               f"| {t['env']:.2f} | {t['policy']:.2f} | {t['instructor']:.2f} |")
     base = runs[0]
     for r in runs[1:]:

@@ -23,6 +23,7 @@ def test_modes_round_trip_and_images_pass_through() -> None:
     stats = _stats()
     norm = Normalizer.from_stats(stats, SHAPE_META, obs_mode="gaussian", action_mode="minmax")
     obs = torch.tensor(np.random.default_rng(1).normal(5.0, 2.0, (4, 10, 3)), dtype=torch.float32)
+    obs[..., 2] = 1.0
     img = torch.rand(4, 10, 3, 8, 8)
     out = norm.normalize_obs({"object": obs, "agentview_image": img})
     assert out["agentview_image"] is img

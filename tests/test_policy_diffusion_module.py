@@ -24,10 +24,8 @@ def _data(path: Path) -> RobomimicDataModule:
 
 
 def _module(**kw) -> DiffusionPolicyModule:
-    # An epoch is a (limited) pass over the data here: see test_checkpoint_resume.py for the
-    # robomimic epoch definition, which is BasePolicyModule's business, not the EMA's.
-    return DiffusionPolicyModule(TINY, lr=1e-3, lr_scheduler="cosine", lr_warmup_steps=2, epoch_every_n_steps=None,
-                                 **kw)
+    # robomimic's epoch definition: 3 gradient steps per epoch.
+    return DiffusionPolicyModule(TINY, lr=1e-3, lr_scheduler="cosine", lr_warmup_steps=2, epoch_every_n_steps=3, **kw)
 
 
 class _StopAfter(pl.Callback):
@@ -51,7 +49,7 @@ def _fit(path: Path, root: Path, max_epochs: int, ckpt_path: str | None = None, 
         callbacks.append(_StopAfter(stop_after))
     trainer = pl.Trainer(max_epochs=max_epochs, accelerator="cpu", logger=False, callbacks=callbacks,
                          enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
-                         default_root_dir=root, deterministic=True, limit_train_batches=3, limit_val_batches=2)
+                         default_root_dir=root, deterministic=True, limit_val_batches=2)
     trainer.fit(module, _data(path), ckpt_path=ckpt_path)
     return module
 

@@ -1,0 +1,119 @@
+"""`guides-pl quickstart`: the README's main job on the embedded default.
+
+collect (scripted expert, robosuite) → label (kinematic δM^t labels) → fit the base BC-Transformer
+→ fit the tiny Instructor → `experiment` (base, control, GUIDES from the same base checkpoint,
+rolled out on the same seeds) → printed table + PNG.
+
+Every step is the public `guides-pl` command a user would type; they are printed before they
+run, so the quickstart doubles as a tutorial. A step whose output already exists is skipped, so
+an interrupted quickstart resumes where it stopped (`--force` redoes everything).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "configs"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="guides-pl quickstart", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", default="runs/quickstart", help="folder for data, checkpoints and results")
+    p.add_argument("--task", default="Lift", help="robosuite task with a scripted expert")
+    p.add_argument("--demos", type=int, default=30, help="demos to collect")
+    p.add_argument("--base-epochs", type=int, default=20, help="E: base-policy epochs (robomimic epochs of 100 steps)")
+    p.add_argument("--instructor-epochs", type=int, default=4)
+    p.add_argument("--episodes", type=int, default=20, help="rollouts per arm (same seeds for every arm)")
+    p.add_argument("--horizon", type=int, default=200)
+    p.add_argument("--workers", type=int, default=2, help="rollout / collection worker processes")
+    p.add_argument("--image-size", type=int, default=32, help="Instructor camera size")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--force", action="store_true", help="redo steps whose outputs exist")
+    return p
+
+
+def _run(cmd: list[str], log: list[tuple[str, float]]) -> None:
+    """Run one `guides-pl` command in-process (same interpreter), failing loudly."""
+    from guides_pl.cli import main as cli_main
+
+    print(f"\n$ guides-pl {shlex.join(cmd)}", flush=True)
+    t0 = time.perf_counter()
+    rc = cli_main(cmd)
+    log.append((cmd[0], time.perf_counter() - t0))
+    if rc != 0:
+        raise SystemExit(f"guides-pl quickstart: step `guides-pl {cmd[0]}` failed with exit code {rc}")
+
+
+def _experiment_config(args: argparse.Namespace, out: Path, data: Path, base_ckpt: Path, instructor: Path) -> Path:
+    """The shipped Lift experiment, scaled to the quickstart and pointed at its files."""
+    cfg = yaml.safe_load((CONFIGS / "experiments" / "lift_guides_vs_control.yaml").read_text())
+    cfg["name"] = "quickstart"
+    cfg["base_ckpt"] = str(base_ckpt)
+    cfg["output_dir"] = str(out / "experiments")
+    cfg["data"]["init_args"]["paths"] = str(data)
+    cfg["rollout"].update(n_episodes=args.episodes, horizon=args.horizon, n_workers=args.workers)
+    cfg["rollout_policy"]["instructor"]["checkpoint"] = str(instructor)
+    cfg["rollout_policy"]["image_size"] = args.image_size
+    cfg["seeds"] = [args.seed]
+    cfg["arms"] = [a for a in cfg["arms"] if a["name"] in ("base", "control", "guides")]
+    path = out / "quickstart_experiment.yaml"
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    os.replace(tmp, path)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    os.environ.setdefault("WANDB_MODE", "offline")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    data = out / f"{args.task.lower()}.hdf5"
+    base_dir = out / "base"
+    base_ckpt = base_dir / "checkpoints" / "last.ckpt"
+    instructor = out / "instructor"
+    log: list[tuple[str, float]] = []
+    t_start = time.perf_counter()
+
+    if args.force or not data.exists():
+        _run(["collect", "--task", args.task, "--episodes", str(args.demos), "--out", str(data),
+              "--cameras", "agentview", "--image-size", str(args.image_size), "--seed", str(args.seed),
+              "--workers", str(args.workers)], log)
+        _run(["label", "--data", str(data), "--labeler", "kinematic"], log)
+    if args.force or not base_ckpt.exists():
+        _run(["fit", "--config", str(CONFIGS / "data" / "lift_lowdim.yaml"),
+              "--config", str(CONFIGS / "policy" / "bc_transformer_cpu.yaml"),
+              "--config", str(CONFIGS / "trainer" / "cpu.yaml"),
+              f"--data.init_args.paths={data}", f"--trainer.max_epochs={args.base_epochs}",
+              f"--trainer.default_root_dir={base_dir}", f"--seed_everything={args.seed}",
+              "--trainer.logger.init_args.save_dir", str(out / "logs"),
+              "--trainer.callbacks.0.init_args.dirpath", str(base_dir / "checkpoints"),
+              "--trainer.callbacks.1.init_args.dirpath", str(base_dir / "checkpoints")], log)
+    if args.force or not (instructor / "instructor.json").exists():
+        _run(["fit", "--config", str(CONFIGS / "instructor" / "tiny_lift.yaml"),
+              f"--data.init_args.data_path={data}", f"--model.init_args.save_dir={instructor}",
+              f"--trainer.max_epochs={args.instructor_epochs}", f"--trainer.default_root_dir={instructor}"], log)
+    exp_cfg = _experiment_config(args, out, data, base_ckpt, instructor)
+    _run(["experiment", "--config", str(exp_cfg)], log)
+
+    print("\nquickstart steps (wall clock):")
+    for name, secs in log:
+        print(f"  {name:<12}{secs:8.1f} s")
+    print(f"  {'total':<12}{time.perf_counter() - t_start:8.1f} s")
+    print(f"results: {out / 'experiments' / 'quickstart'}/results.{{json,md,png}}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
