@@ -10,7 +10,11 @@ from pathlib import Path
 
 import pytest
 
-from guides_pl.guidance.experiment import ExperimentConfigError, load_experiment_config, parse_experiment_config
+from guides_pl.guidance.experiment import (
+    ExperimentConfigError,
+    load_experiment_config,
+    parse_experiment_config,
+)
 from guides_pl.guidance.experiment_report import build_report, format_markdown, wilson_interval, write_report
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -57,12 +57,11 @@ def checkpoints(labeled: Path, tmp_path_factory: pytest.TempPathFactory) -> dict
 
 @pytest.fixture(scope="module")
 def env(labeled: Path):
-    from guides_pl.envs.factory import make_env
-    from guides_pl.guidance.loading import read_base_checkpoint  # noqa: F401 - torch before EGL (stack facts)
-
     import json
 
     import h5py
+
+    from guides_pl.envs.factory import make_env  # after torch (imported above): EGL + triton order
 
     with h5py.File(labeled, "r") as f:
         env_args = json.loads(f["data"].attrs["env_args"])

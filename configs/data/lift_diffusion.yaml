@@ -1,13 +1,13 @@
-# Lift, low-dim observations, windowed for Diffusion Policy: observation horizon 2
-# (frame_stack 2) and prediction horizon 16 starting at the current step (seq_length 16),
-# so a window has T = 17 steps; actions at the end of a demo are padded by repeating the last.
+# Lift, low-dim observations, windowed for Diffusion Policy (Chi et al.): observation horizon 2
+# (frame_stack 2) and a prediction horizon of 16 actions starting at the first observation frame
+# (seq_length 15), so a window has T = 16 steps; the end of a demo is padded with its last step.
 data:
   class_path: guides_pl.data.RobomimicDataModule
   init_args:
     paths: data/lift.hdf5
     obs_keys: [robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos, object]
     frame_stack: 2
-    seq_length: 16
+    seq_length: 15
     pad_frame_stack: true
     pad_seq_length: true
     cache_mode: all
