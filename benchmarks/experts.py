@@ -26,10 +26,12 @@ def measure(task: str, episodes: int, seed: int, workers: int, variety: float) -
 
     start = time.perf_counter()
     lengths, failures = [], []
-    for _, ep in iter_attempts(task, seed, episodes, workers=workers, variety=variety, record=False):
+    for k, ep in iter_attempts(task, seed, episodes, workers=workers, variety=variety, record=False):
         lengths.append(len(ep.dones))
         if not ep.success:
             failures.append(ep.seed)
+        if (k + 1) % 10 == 0 and k + 1 < episodes:
+            print(f"  {task}: {k + 1 - len(failures)}/{k + 1} so far", file=sys.stderr, flush=True)
     wall = time.perf_counter() - start
     return {
         "task": task,
