@@ -19,6 +19,7 @@ Checkpoint metadata (``checkpoint["guides_pl"]``): ``{"kind": "guidance", "forma
 
 from __future__ import annotations
 
+import contextvars
 import logging
 from collections.abc import Iterator, Mapping, Sequence
 from typing import Any, Literal
@@ -104,7 +105,9 @@ class GuidanceFinetune(pl.LightningModule):
         self.save_hyperparameters(ignore=["_base"])
         self.aem_config = {**AEM_DEFAULTS, **(aem or {})}
         self._encoder: TextEncoder | None = None
-        self.base = _base if _base is not None else read_base_checkpoint(base_ckpt)
+        # In a fresh context: LightningCLI hands its hyper-parameters to every LightningModule built
+        # while it instantiates this one (a ContextVar), and the base module must keep its own.
+        self.base = _base if _base is not None else contextvars.Context().run(read_base_checkpoint, base_ckpt)
         self.policy = self.base.module.policy
         self.text_dim = self._text_dim()
         self.aem: AuxiliaryEncodingModule | None = None

@@ -142,8 +142,11 @@ def load_guidance_module(ref: str, map_location: str | torch.device = "cpu") -> 
         raise ValueError(f"{path}: not a guidance checkpoint (checkpoint['guides_pl']['kind'] = {kind!r})")
     state_dict = ckpt["state_dict"]
     base = base_from_metadata(meta, state_dict)
-    hp = dict(ckpt.get("hyper_parameters") or {})
-    hp.pop("_base", None)
+    import inspect
+
+    known = set(inspect.signature(GuidanceFinetune.__init__).parameters) - {"self", "_base"}
+    # LightningCLI adds `_class_path` / `_instantiator`; only our own arguments are passed on.
+    hp = {k: v for k, v in (ckpt.get("hyper_parameters") or {}).items() if k in known}
     module = GuidanceFinetune(**{**hp, "base_ckpt": meta.get("base_ckpt") or ""}, _base=base)
     module.load_state_dict(state_dict, strict=True)
     module.schedule = GuidanceSchedule.from_dict(meta["schedule"])
