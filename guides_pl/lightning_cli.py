@@ -35,19 +35,43 @@ def _build_cli_class() -> type:
         """LightningCLI with guides-pl defaults: subclass mode for model and data, zoo names for
         checkpoints, wandb (offline without an account) or CSV logging."""
 
-        def add_arguments_to_parser(self, parser: Any) -> None:
-            parser.add_argument(
-                "--experiment_name", type=str, default="guides-pl", help="Name used for run folders and loggers."
-            )
-
         def before_instantiate_classes(self) -> None:
             cfg = self.config.get(self.subcommand, self.config) if self.subcommand else self.config
             trainer_cfg = cfg.get("trainer", {}) if hasattr(cfg, "get") else {}
             logger = trainer_cfg.get("logger") if hasattr(trainer_cfg, "get") else None
             if logger is not None and not _wandb_usable():
                 _swap_wandb_for_csv(trainer_cfg)
+            elif logger is not None and cfg.get("ckpt_path"):
+                _resume_wandb_run(trainer_cfg, cfg["ckpt_path"])
 
     return GuidesCLI
+
+
+def _wandb_loggers(trainer_cfg: Any) -> list[Any]:
+    loggers = trainer_cfg["logger"]
+    return [lg for lg in (loggers if isinstance(loggers, list) else [loggers])
+            if hasattr(lg, "get") and "WandbLogger" in str(lg.get("class_path", ""))]
+
+
+def _resume_wandb_run(trainer_cfg: Any, ckpt_path: str) -> None:
+    """On `--ckpt_path` resume, keep logging into the checkpoint's wandb run: Lightning creates
+    the logger's run before any checkpoint hook could tell it the id."""
+    from guides_pl.policies.checkpoint import wandb_run_id
+
+    try:
+        run_id = wandb_run_id(ckpt_path)
+    except Exception:  # a foreign / robomimic checkpoint: Lightning reports real load errors itself
+        return
+    if not run_id:
+        return
+    from jsonargparse import Namespace
+
+    for lg in _wandb_loggers(trainer_cfg):
+        init = lg.get("init_args") or Namespace()
+        if not init.get("id"):
+            init["id"] = run_id
+            init["resume"] = "allow"
+            lg["init_args"] = init
 
 
 def _swap_wandb_for_csv(trainer_cfg: Any) -> None:
@@ -145,9 +169,9 @@ def run_lightning_cli(argv: list[str]) -> int:
     except ConfigError as err:
         print(f"guides-pl: error: {err}", file=sys.stderr)
         return 2
-    import lightning.pytorch as pl
-
     import warnings
+
+    import lightning.pytorch as pl
 
     argv = resolve_checkpoint_arg(argv)
     cli_cls = _build_cli_class()
