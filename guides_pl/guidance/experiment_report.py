@@ -127,8 +127,8 @@ def plot_report(report: dict[str, Any], path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(max(4.0, 1.1 * len(rows) + 1.5), 3.2))
     colors = ["#999999" if r["guidance"] == "none" or r["kind"] == "base" else "#2a7ab9" for r in rows]
     ax.bar(names, rates, yerr=err, capsize=4, color=colors)
-    for i, r in enumerate(rows):
-        ax.text(i, 1, f"n={r['episodes']}", ha="center", va="bottom", fontsize=7, color="white")
+    for i, (r, v) in enumerate(zip(rows, rates, strict=True)):
+        ax.text(i, v + 1, f"{v:.0f}% (n={r['episodes']})", ha="center", va="bottom", fontsize=7)
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(0, 100)
     ax.set_title(report["name"])
