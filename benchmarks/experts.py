@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 import time
 from collections.abc import Sequence
@@ -55,6 +56,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--variety", type=float, default=1.0)
     p.add_argument("--json", default=None, help="also write the results to this JSON file")
     args = p.parse_args(argv)
+    # `kill` unwinds like Ctrl-C, so the worker pool is terminated with us
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
 
     rows = []
     print(f"{'task':<20}{'success':>12}{'rate':>8}{'steps/ep':>10}{'max':>6}{'wall s':>9}{'steps/s':>9}")

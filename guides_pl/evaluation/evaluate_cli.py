@@ -46,7 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--instruction", help="the text of the 'fixed' source")
     g.add_argument("--tau-sim", type=float, default=None, help="similarity-gate threshold τ_sim (paper: 0.95)")
     g.add_argument("--gate", choices=("auto", "phi", "clip"), default=None, help="similarity-gate features")
-    g.add_argument("--reflector", metavar="JSON", help="Reflector options (ReflectorConfig fields) as JSON or a .json file")
+    g.add_argument("--reflector", metavar="JSON", help="Reflector options: a configs/reflector/*.yaml file, an execution-log path, or inline JSON")
     e = p.add_argument_group("environment")
     e.add_argument("--dataset", metavar="HDF5", help="take env_args from this dataset (overrides the checkpoint's)")
     e.add_argument("--env-args", metavar="JSON", help="env_args as JSON (overrides checkpoint and dataset)")
@@ -104,8 +104,9 @@ def _guided_options(args: argparse.Namespace) -> dict[str, Any]:
         options["gate"] = args.gate
     options["seed"] = args.seed
     if args.reflector:
-        text = Path(args.reflector).read_text() if args.reflector.endswith(".json") else args.reflector
-        options["reflector"] = json.loads(text)
+        # a YAML/JSON file (configs/reflector/*.yaml), an execution-log path, or inline JSON
+        is_inline = args.reflector.lstrip().startswith("{")
+        options["reflector"] = json.loads(args.reflector) if is_inline else args.reflector
     return options
 
 
@@ -126,7 +127,7 @@ def _spec(args: argparse.Namespace, ckpt: str | None) -> PolicySpec:
     options["device"] = args.device
     if args.n_action_steps is not None:
         options["n_action_steps"] = args.n_action_steps
-    entry = args.policy_entry or ("guided" if guided else "checkpoint")
+    entry = args.policy_entry or ("reflective" if "reflector" in options else "guided" if guided else "checkpoint")
     params = inspect.signature(resolve_entry(entry)).parameters
     if not any(p.kind is p.VAR_KEYWORD for p in params.values()):
         unknown = sorted(set(options) - set(params))

@@ -24,6 +24,7 @@ POLICY_ENTRIES: dict[str, str] = {
     "checkpoint": "guides_pl.evaluation.rollout_policy:from_checkpoint",
     "replay": "guides_pl.evaluation.rollout_policy:from_demos",
     "guided": "guides_pl.guidance.rollout_policy:from_spec",
+    "reflective": "guides_pl.reflector.rollout:from_spec",
 }
 
 

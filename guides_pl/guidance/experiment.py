@@ -236,7 +236,9 @@ def evaluate_arm(cfg: ExperimentConfig, arm: ArmConfig, checkpoint: str, out_dir
         spec = specs.PolicySpec(entry="checkpoint", checkpoint=base, options={})
     else:
         opts = _deep_merge({"dataset": cfg.data_paths}, _deep_merge(cfg.rollout_policy, arm.rollout))
-        spec = specs.PolicySpec(entry="guided", checkpoint=checkpoint, options=opts)
+        # "reflector" options switch the arm to GUIDES + Reflector (entry in the evaluation layer)
+        entry = "reflective" if opts.get("reflector") else "guided"
+        spec = specs.PolicySpec(entry=entry, checkpoint=checkpoint, options=opts)
     rcfg = rollout.RolloutConfig(**{**cfg.rollout, "video_dir": str(out_dir / "videos")})
     result = _resolve(cfg.evaluator)(spec, env_args, rcfg, task=arm.name)
     data = result.to_dict()

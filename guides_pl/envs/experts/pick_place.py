@@ -75,7 +75,8 @@ class PickExpert(ScriptedExpert):
 
     def place(self, goal: np.ndarray, carry_z: float, drop: float) -> Iterator[np.ndarray]:
         """carry -> place -> release -> retreat: put the held object's bottom `drop` m above
-        `goal` (x, y, surface z)."""
+        `goal` (x, y, surface z). Returns early, object dropped, when the grasp slips while
+        carrying (the caller picks again)."""
         in_hand = self.eef_pos() - self.obj_pos()  # object's offset in the hand, re-read below
 
         def over_goal(z: float):
@@ -87,12 +88,22 @@ class PickExpert(ScriptedExpert):
 
             return f
 
+        def dropped() -> bool:
+            return not self.grasping(self.obj())
+
         place_z = goal[2] + self.half_height() + drop + in_hand[2]
-        yield from self.move("carry", over_goal(carry_z), self.yaw, tol=0.02, max_steps=200)
-        yield from self.move("carry", over_goal(carry_z), self.yaw, tol=0.006, max_steps=40, precise=True)
+        yield from self.move("carry", over_goal(carry_z), self.yaw, tol=0.02, max_steps=200, until=dropped)
+        yield from self.move("carry", over_goal(carry_z), self.yaw, tol=0.006, max_steps=40, precise=True,
+                             until=dropped)
+        if dropped():
+            yield from self.dwell("release", GRIPPER_OPEN, self.yaw, steps=4)
+            return
         yield from self.move("place", over_goal(place_z), self.yaw, tol=0.008, max_steps=100, precise=True,
                              settle=0.15)
         yield from self.dwell("release", GRIPPER_OPEN, self.yaw)
+        # slide the fingers off the object slowly before the fast retreat, so it is not dragged along
+        yield from self.move("retreat", self.eef_pos() + _UP * 0.03, self.yaw, tol=0.008, max_steps=30,
+                             precise=True, speed=0.5)
         top = self.eef_pos()
         top[2] = carry_z
         yield from self.move("retreat", top, self.yaw, tol=0.02, max_steps=60)
@@ -120,7 +131,7 @@ class StackExpert(PickExpert):
 
     def script(self) -> Iterator[np.ndarray]:
         cube_b = self.env.env.cubeB
-        for _ in range(2):
+        for _ in range(3):
             b = self.body_pos(cube_b.root_body)
             b_top = b[2] - cube_b.bottom_offset[2]
             carry_z = b_top + self.style.hover + 0.04
@@ -161,7 +172,7 @@ class PickPlaceCanExpert(PickExpert):
         env = self.env.env
         bin_z = float(env.bin2_pos[2])
         carry_z = bin_z + float(self.rng.uniform(0.15, 0.2))
-        for _ in range(2):
+        for _ in range(3):
             yield from self.pick(lift_z=carry_z)
             if not self.grasped:
                 return

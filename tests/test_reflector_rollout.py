@@ -1,0 +1,129 @@
+"""GUIDES + Reflector in a real Lift env: the Reflector wraps the Instructor of the guided rollout
+policy, stores the pairs of a successful episode, and a second run (new process state, same
+store) retrieves them."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+
+@pytest.fixture(scope="module")
+def guides_and_instructor(lift_hdf5: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """(a GUIDES checkpoint briefly fine-tuned from a tiny base, a saved tiny Instructor trained to
+    answer one parsed pair)."""
+    import lightning.pytorch as pl
+
+    from guides_pl.data import RobomimicDataModule
+    from guides_pl.guidance.finetune import GuidanceFinetune
+    from guides_pl.instructor.inference import Instructor
+    from guides_pl.instructor.label_cli import main as label_main
+    from guides_pl.instructor.models import build_tiny_tokenizer, build_tiny_vlm, default_corpus
+    from guides_pl.instructor.processing import encode_training
+    from guides_pl.instructor.prompt import build_messages, format_answer
+    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+
+    root = tmp_path_factory.mktemp("reflective")
+    labeled = root / "lift_labeled.hdf5"
+    shutil.copy(lift_hdf5, labeled)
+    assert label_main(["--data", str(labeled)]) == 0
+
+    def fit(module, **kw) -> pl.Trainer:
+        t = pl.Trainer(accelerator="cpu", logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                       enable_model_summary=False, default_root_dir=str(root), **kw)
+        t.fit(module, RobomimicDataModule(str(labeled), frame_stack=4, batch_size=16, train_filter_key=None,
+                                          valid_filter_key=None))
+        return t
+
+    torch.manual_seed(0)
+    base = BCTransformerModule(config={"embed_dim": 32, "num_layers": 1, "num_heads": 2, "context_length": 4},
+                               epoch_every_n_steps=3)
+    fit(base, max_epochs=1).save_checkpoint(str(root / "base.ckpt"))
+    guides = GuidanceFinetune(str(root / "base.ckpt"), guidance="aem", aem={"d_aem": 8}, schedule_override=1,
+                              eta_budget=None)
+    fit(guides, max_steps=2).save_checkpoint(str(root / "guides.ckpt"))
+
+    # A tiny Instructor that answers one well-formed pair on this env's frames, so the Reflector
+    # has parsed pairs to store: trained on the first frames of the rollout the test makes.
+    from guides_pl.envs.factory import make_env
+    from guides_pl.evaluation.specs import env_args_from_checkpoint
+
+    env = make_env(env_args_from_checkpoint(str(root / "base.ckpt")), camera="agentview", image_size=32, seed=0)
+    obs = env.reset(seed=0)
+    frames = []
+    for _ in range(6):
+        frames.append((obs["agentview_image"], {k: obs[k] for k in ("robot0_eef_pos", "robot0_gripper_qpos")}))
+        obs, *_ = env.step(np.zeros(env.action_dim))
+    env.close()
+    pair = ("The gripper is open above the cube.", "Lower the gripper to the cube.")
+    model, proc = build_tiny_vlm(build_tiny_tokenizer(default_corpus() + [" ".join(pair)]), text_hidden=64,
+                                 vision_hidden=32)
+    task = "pick up the cube and lift it"
+    msgs = [build_messages(task, state) for _, state in frames]
+    enc = encode_training(proc, msgs, [img for img, _ in frames], [format_answer(*pair)] * len(frames))
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    for _ in range(80):
+        loss = model(**enc).loss
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if loss.item() < 0.05:
+            break
+    Instructor(model, proc, max_new_tokens=24).save_pretrained(root / "instructor")
+    return root / "guides.ckpt", root / "instructor"
+
+
+def _run_steps(policy, n: int) -> None:
+    from guides_pl.envs.factory import make_env
+    from guides_pl.evaluation.specs import env_args_from_checkpoint
+
+    env = make_env(env_args_from_checkpoint(str(policy.guided.module.hparams["base_ckpt"])),
+                   camera=policy.cameras[0], image_size=policy.image_size, seed=0)
+    try:
+        obs = env.reset(seed=0)
+        policy.reset()
+        for _ in range(n):
+            obs, *_ = env.step(policy(obs))
+    finally:
+        env.close()
+
+
+def test_reflective_policy_stores_successes_and_second_run_retrieves(guides_and_instructor, tmp_path: Path):
+    from guides_pl.reflector.memory import ExecutionLog
+    from guides_pl.reflector.rollout import from_spec
+
+    ckpt, instructor = guides_and_instructor
+    store = tmp_path / "memory.sqlite"
+    refl = {"store": str(store), "tau": 1.0, "k": 2, "embedder": "hashing"}  # τ = 1: every query reflects
+    opts = {"source": "instructor", "instructor": {"checkpoint": str(instructor), "camera": "agentview"},
+            "gate": "phi", "tau_sim": 2.0, "image_size": 32}  # τ_sim > 1: query every step
+
+    run1 = from_spec(str(ckpt), reflector=refl, **opts)
+    _run_steps(run1, 4)
+    stats1 = run1.episode_stats()
+    assert stats1["reflector_steps"] == 4 and stats1["reflector_triggered"] == 4
+    assert stats1["reflector_no_examples"] == 4  # empty log: nothing to retrieve yet
+    run1.end_episode(True)
+    run1.reflector.memory.close()
+    n_stored = ExecutionLog(store, read_only=True, embedder=None).stats()["records"]
+    assert n_stored >= 1
+
+    run2 = from_spec(str(ckpt), reflector=refl, **opts)  # a fresh policy on the same persistent log
+    _run_steps(run2, 3)
+    stats2 = run2.episode_stats()
+    assert stats2["reflector_reprompted"] == 3 and stats2["reflector_no_examples"] == 0
+    assert 0.0 <= stats2["reflector_conf_after"] <= 1.0
+    run2.end_episode(False)  # a failed episode stores nothing
+    assert run2.reflector.memory.stats()["records"] == n_stored
+
+
+def test_reflector_needs_the_instructor_source(guides_and_instructor, tmp_path: Path):
+    from guides_pl.reflector.rollout import from_spec
+
+    ckpt, _ = guides_and_instructor
+    with pytest.raises(ValueError, match="source must be 'instructor'"):
+        from_spec(str(ckpt), reflector={"store": str(tmp_path / "m.sqlite")}, source="random")
