@@ -53,6 +53,25 @@ def _run(cmd: list[str], log: list[tuple[str, float]]) -> None:
         raise SystemExit(f"guides-pl quickstart: step `guides-pl {cmd[0]}` failed with exit code {rc}")
 
 
+def _write_yaml(path: Path, doc: dict) -> Path:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(yaml.safe_dump(doc, sort_keys=False))
+    os.replace(tmp, path)
+    return path
+
+
+def _trainer_config(out: Path, base_dir: Path) -> Path:
+    """The shipped CPU trainer with its checkpoints and logs under the quickstart folder."""
+    cfg = yaml.safe_load((CONFIGS / "trainer" / "cpu.yaml").read_text())
+    trainer = cfg["trainer"]
+    trainer["default_root_dir"] = str(base_dir)
+    trainer["logger"]["init_args"]["save_dir"] = str(out / "logs")
+    for cb in trainer["callbacks"]:
+        if cb["class_path"].endswith("ModelCheckpoint"):
+            cb["init_args"]["dirpath"] = str(base_dir / "checkpoints")
+    return _write_yaml(out / "quickstart_trainer.yaml", cfg)
+
+
 def _experiment_config(args: argparse.Namespace, out: Path, data: Path, base_ckpt: Path, instructor: Path) -> Path:
     """The shipped Lift experiment, scaled to the quickstart and pointed at its files."""
     cfg = yaml.safe_load((CONFIGS / "experiments" / "lift_guides_vs_control.yaml").read_text())
@@ -65,11 +84,7 @@ def _experiment_config(args: argparse.Namespace, out: Path, data: Path, base_ckp
     cfg["rollout_policy"]["image_size"] = args.image_size
     cfg["seeds"] = [args.seed]
     cfg["arms"] = [a for a in cfg["arms"] if a["name"] in ("base", "control", "guides")]
-    path = out / "quickstart_experiment.yaml"
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(yaml.safe_dump(cfg, sort_keys=False))
-    os.replace(tmp, path)
-    return path
+    return _write_yaml(out / "quickstart_experiment.yaml", cfg)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -94,12 +109,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.force or not base_ckpt.exists():
         _run(["fit", "--config", str(CONFIGS / "data" / "lift_lowdim.yaml"),
               "--config", str(CONFIGS / "policy" / "bc_transformer_cpu.yaml"),
-              "--config", str(CONFIGS / "trainer" / "cpu.yaml"),
+              "--config", str(_trainer_config(out, base_dir)),
               f"--data.init_args.paths={data}", f"--trainer.max_epochs={args.base_epochs}",
-              f"--trainer.default_root_dir={base_dir}", f"--seed_everything={args.seed}",
-              "--trainer.logger.init_args.save_dir", str(out / "logs"),
-              "--trainer.callbacks.0.init_args.dirpath", str(base_dir / "checkpoints"),
-              "--trainer.callbacks.1.init_args.dirpath", str(base_dir / "checkpoints")], log)
+              f"--seed_everything={args.seed}"], log)
     if args.force or not (instructor / "instructor.json").exists():
         _run(["fit", "--config", str(CONFIGS / "instructor" / "tiny_lift.yaml"),
               f"--data.init_args.data_path={data}", f"--model.init_args.save_dir={instructor}",

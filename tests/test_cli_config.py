@@ -73,16 +73,29 @@ def test_print_config_of_a_composed_config(in_tmp, capsys):
 
 SHIPPED = Path(__file__).resolve().parents[1] / "configs"
 
+# (data, model, trainer) triples a user composes with repeated --config, as in the README.
+COMPOSED = [
+    ("data/lift_lowdim.yaml", "policy/bc_transformer_cpu.yaml", "trainer/cpu.yaml"),
+    ("data/lift_lowdim.yaml", "policy/bc_transformer.yaml", "trainer/gpu.yaml"),
+    ("data/lift_diffusion.yaml", "policy/diffusion_cpu.yaml", "trainer/cpu.yaml"),
+    ("data/lift_diffusion.yaml", "policy/diffusion.yaml", "trainer/gpu.yaml"),
+    ("data/lift_image.yaml", "policy/bc_transformer_cpu.yaml", "trainer/cpu.yaml"),
+    ("data/lift_lowdim.yaml", "guidance/guides_bc_transformer_cpu.yaml", "trainer/cpu.yaml"),
+    ("data/lift_lowdim.yaml", "guidance/control_bc_transformer_cpu.yaml", "trainer/cpu.yaml"),
+    ("data/lift_lowdim.yaml", "guidance/no_task_bc_transformer_cpu.yaml", "trainer/cpu.yaml"),
+    ("data/lift_lowdim.yaml", "guidance/guides_bc_transformer.yaml", "trainer/gpu.yaml"),
+    ("data/lift_diffusion.yaml", "guidance/guides_diffusion_cpu.yaml", "trainer/cpu.yaml"),
+]
+SELF_CONTAINED = sorted(str(p.relative_to(SHIPPED)) for p in (SHIPPED / "instructor").glob("*.yaml"))
 
-def _shipped_fit_configs() -> list[list[Path]]:
-    exp = sorted((SHIPPED / "experiments").glob("*fit*.yaml"))
-    return [[p] for p in exp]
 
-
-@pytest.mark.parametrize("configs", _shipped_fit_configs(), ids=lambda c: c[0].name)
-def test_print_config_of_shipped_fit_configs(configs, capsys, in_tmp):
+@pytest.mark.parametrize("configs", COMPOSED + [(c,) for c in SELF_CONTAINED], ids=lambda c: "+".join(c))
+def test_print_config_of_shipped_configs(configs, capsys, in_tmp):
     args = ["fit"]
     for c in configs:
-        args += ["--config", str(c)]
+        args += ["--config", str(SHIPPED / c)]
     rc = main(args + ["--print_config"])
-    assert rc == 0, capsys.readouterr().err
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert "class_path" in captured.out
+    assert sorted(os.listdir(in_tmp)) == []  # printing the config writes nothing
