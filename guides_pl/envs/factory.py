@@ -101,7 +101,7 @@ def _as_camera_list(camera: str | Sequence[str] | None) -> list[str]:
     return list(camera)
 
 
-def _prepare_kwargs(env_args: dict[str, Any], cameras: list[str], image_size: int) -> dict[str, Any]:
+def _prepare_kwargs(env_args: dict[str, Any], cameras: list[str] | None, image_size: int) -> dict[str, Any]:
     if not isinstance(env_args, dict) or "env_name" not in env_args:
         raise ValueError(f"env_args must be robomimic's dict with 'env_name' and 'env_kwargs', got {env_args!r:.200}")
     env_type = env_args.get("type", ROBOSUITE_ENV_TYPE)
@@ -115,7 +115,11 @@ def _prepare_kwargs(env_args: dict[str, Any], cameras: list[str], image_size: in
     if "controller_configs" not in kwargs:
         kwargs["controller_configs"] = _import_robosuite().load_composite_controller_config(controller="BASIC")
     kwargs["has_renderer"] = False  # headless; rendering goes through the offscreen context
-    if cameras:
+    if cameras is not None and not cameras:
+        # An explicit "no cameras" (e.g. a low-dim policy's rollouts of an image dataset's env):
+        # no per-step rendering; the offscreen renderer stays for on-demand `render()` (videos).
+        kwargs.update(use_camera_obs=False, has_offscreen_renderer=True)
+    elif cameras:
         kwargs.update(
             use_camera_obs=True,
             has_offscreen_renderer=True,
@@ -171,7 +175,7 @@ class RobosuiteEnv:
     def __init__(self, env_args: dict[str, Any], camera: str | Sequence[str] | None = None, image_size: int = 84,
                  seed: int | None = None) -> None:
         robosuite = _import_robosuite()
-        cameras = _as_camera_list(camera)
+        cameras = None if camera is None else _as_camera_list(camera)
         kwargs = _prepare_kwargs(env_args, cameras, image_size)
         self.env_name: str = env_args["env_name"]
         _register_extensions(robosuite, self.env_name)
@@ -315,8 +319,9 @@ def make_env(env_args: dict[str, Any], camera: str | Sequence[str] | None = None
         env_args: {"env_name": str, "type": 1, "env_kwargs": {...}}; empty `env_kwargs` get our
             defaults (Panda, OSC via the BASIC composite controller, 20 Hz).
         camera: None keeps the cameras `env_kwargs` asks for (none for low-dim files); a name
-            (or names, list or comma-separated) adds `<camera>_image` (image_size, image_size, 3)
-            uint8 to observations.
+            (or names, list or comma-separated) gives exactly those `<camera>_image`
+            (image_size, image_size, 3) uint8 observations; an empty list or "" gives none (no
+            per-step rendering; `render()` still works).
         image_size: H = W of camera observations when `camera` is given.
         seed: seeds robosuite's RNG (object placement, initial joint noise).
     """

@@ -101,7 +101,9 @@ class EpisodeRunner:
 
         cameras = tuple(getattr(self.policy, "cameras", ()) or ())
         try:
-            self.env = make_env(self.env_args, camera=list(cameras) or None,
+            # exactly the cameras the policy reads: an image dataset's cameras are not rendered
+            # every step for a low-dim policy (rendering dominates CPU rollouts)
+            self.env = make_env(self.env_args, camera=list(cameras),
                                 image_size=int(getattr(self.policy, "image_size", 84)))
             self.env_error = None
         except Exception as err:  # noqa: BLE001 - unknown env name, bad kwargs: this episode fails
