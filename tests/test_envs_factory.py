@@ -114,3 +114,20 @@ def test_task_descriptions() -> None:
     for name in ("Stack", "PickPlaceCan", "Door"):
         assert len(task_description(name).split()) >= 4
     assert task_description("PnPCounterToCab") == "pick and place counter to cab"  # unknown: split name
+
+
+def test_empty_camera_list_drops_the_datasets_cameras() -> None:
+    """A low-dim policy rolled out in an image dataset's env: no camera observations are rendered
+    per step (camera=[]), yet `render()` still works for videos. Regression: the rollout worker
+    used to pass None, which kept the dataset's cameras and made every step render."""
+    env_args = default_env_args("Lift", cameras=("agentview",), image_size=32)
+    with_cams = make_env(env_args)
+    assert "agentview_image" in with_cams.reset(seed=0)
+    with_cams.close()
+    env = make_env(env_args, camera=[])
+    try:
+        obs = env.reset(seed=0)
+        assert not [k for k in obs if k.endswith("_image")] and env.camera_names == []
+        assert env.render("agentview", 16, 16).shape == (16, 16, 3)
+    finally:
+        env.close()
