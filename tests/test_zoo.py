@@ -27,6 +27,8 @@ class _Handler(http.server.BaseHTTPRequestHandler):
         pass
 
     def do_GET(self) -> None:
+        # recorded first: the client may finish reading before this handler returns
+        self.server.requests.append((self.path, self.headers.get("Range")))  # type: ignore[attr-defined]
         if self.path == "/missing":
             self.send_error(404)
             return
@@ -49,7 +51,6 @@ class _Handler(http.server.BaseHTTPRequestHandler):
             self.wfile.write(body)
         except BrokenPipeError:
             pass
-        self.server.requests.append((self.path, rng))  # type: ignore[attr-defined]
 
 
 @pytest.fixture
@@ -180,3 +181,50 @@ def test_safe_extract_rejects_escaping_members(tmp_path):
         safe_extract(_tar_with(tmp_path, "/abs.txt"), tmp_path / "out")
     good = safe_extract(_tar_with(tmp_path, "ok/inside.txt"), tmp_path / "out")
     assert good[0].read_bytes() == b"abc"
+
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_yaml_values = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=20),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
+    max_leaves=12,
+)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(doc=st.dictionaries(st.sampled_from(["schema_version", "entries", "x"]), _yaml_values, max_size=3)
+       | _yaml_values, raw=st.text(max_size=60))
+def test_manifest_loader_fuzz_only_raises_manifest_error(tmp_path_factory, doc, raw):
+    """Any document (structured or raw text) loads or fails with a ManifestError, nothing else."""
+    path = tmp_path_factory.mktemp("fuzz") / "m.yaml"
+    for text in (yaml.safe_dump(doc), raw):
+        path.write_text(text)
+        try:
+            load_manifest(path)
+        except ManifestError as err:
+            assert str(path.resolve()) in str(err)
+
+
+_good_file = {"name": "m.bin", "url": "files/m.bin", "size": 3, "sha256": "a" * 64}
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(overrides=st.dictionaries(
+    st.sampled_from(["name", "kind", "architecture", "tasks", "files", "epochs", "metrics", "card", "description"]),
+    _yaml_values, max_size=3))
+def test_manifest_entry_fuzz(tmp_path_factory, overrides):
+    """A nearly valid entry with random fields: a valid entry or a ManifestError naming the field."""
+    entry = {"name": "e", "kind": "guidance", "architecture": "aem", "tasks": ["Lift"], "files": [_good_file]}
+    entry.update(overrides)
+    path = tmp_path_factory.mktemp("fuzz") / "m.yaml"
+    path.write_text(yaml.safe_dump({"schema_version": 1, "entries": [entry]}))
+    try:
+        entries = load_manifest(path)
+    except ManifestError as err:
+        assert str(path.resolve()) in str(err)
+        return
+    e = next(iter(entries.values()))
+    assert isinstance(e.epochs, int | None) and isinstance(e.card, str | None)
+    e.card_text()

@@ -84,7 +84,10 @@ class ZooEntry:
         if not self.card:
             return None
         path = self.base_dir / self.card
-        return path.read_text() if path.is_file() else None
+        try:
+            return path.read_text() if path.is_file() else None
+        except (OSError, UnicodeDecodeError):
+            return None
 
 
 def _require(obj: dict, key: str, typ: type | tuple[type, ...], where: str) -> Any:
@@ -93,6 +96,15 @@ def _require(obj: dict, key: str, typ: type | tuple[type, ...], where: str) -> A
     value = obj[key]
     if not isinstance(value, typ) or (typ is int and isinstance(value, bool)):
         raise ManifestError(f"{where}: field {key!r} must be {getattr(typ, '__name__', typ)}, got {value!r}")
+    return value
+
+
+def _optional(obj: dict, key: str, typ: type | tuple[type, ...], where: str) -> Any:
+    value = obj.get(key)
+    if value is None:
+        return None
+    if not isinstance(value, typ) or (typ is int and isinstance(value, bool)):
+        raise ManifestError(f"{where}: field {key!r} must be {getattr(typ, '__name__', typ)} or absent, got {value!r}")
     return value
 
 
@@ -119,13 +131,17 @@ def _parse_metric(raw: Any, where: str) -> ZooMetric:
     ci = raw.get("ci95")
     if ci is not None and (not isinstance(ci, list | tuple) or len(ci) != 2):
         raise ManifestError(f"{where}: field 'ci95' must be [low, high]")
+    try:
+        ci95 = (float(ci[0]), float(ci[1])) if ci is not None else None
+    except (TypeError, ValueError) as err:
+        raise ManifestError(f"{where}: field 'ci95' must hold two numbers, got {ci!r}") from err
     return ZooMetric(
         name=_require(raw, "name", str, where),
         value=float(_require(raw, "value", (int, float), where)),
         command=_require(raw, "command", str, where),
-        episodes=raw.get("episodes"),
-        seed=raw.get("seed"),
-        ci95=(float(ci[0]), float(ci[1])) if ci is not None else None,
+        episodes=_optional(raw, "episodes", int, where),
+        seed=_optional(raw, "seed", int, where),
+        ci95=ci95,
     )
 
 
@@ -143,6 +159,7 @@ def _parse_entry(raw: Any, where: str, manifest_path: Path) -> ZooEntry:
     if not files:
         raise ManifestError(f"{where}: field 'files' is empty")
     tasks = _require(raw, "tasks", list, where)
+    metrics = _optional(raw, "metrics", list, where) or []
     known = {"name", "kind", "architecture", "tasks", "files", "epochs", "metrics", "card", "description"}
     return ZooEntry(
         name=name,
@@ -151,10 +168,10 @@ def _parse_entry(raw: Any, where: str, manifest_path: Path) -> ZooEntry:
         tasks=tuple(str(t) for t in tasks),
         files=tuple(_parse_file(f, f"{where}.files[{i}]") for i, f in enumerate(files)),
         manifest_path=manifest_path,
-        epochs=raw.get("epochs"),
-        metrics=tuple(_parse_metric(m, f"{where}.metrics[{i}]") for i, m in enumerate(raw.get("metrics") or [])),
-        card=raw.get("card"),
-        description=str(raw.get("description", "")),
+        epochs=_optional(raw, "epochs", int, where),
+        metrics=tuple(_parse_metric(m, f"{where}.metrics[{i}]") for i, m in enumerate(metrics)),
+        card=_optional(raw, "card", str, where),
+        description=str(raw.get("description") or ""),
         extra={k: v for k, v in raw.items() if k not in known},
     )
 
