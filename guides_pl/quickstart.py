@@ -42,12 +42,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _run(cmd: list[str], log: list[tuple[str, float]]) -> None:
-    """Run one `guides-pl` command in-process (same interpreter), failing loudly."""
-    from guides_pl.cli import main as cli_main
+    """Run one `guides-pl` command in its own process, failing loudly.
+
+    A process per step, as a user would run them: a MuJoCo EGL context left current by an
+    in-process collection makes a later `import torch` (triton) segfault (stack-facts.md)."""
+    import subprocess
 
     print(f"\n$ guides-pl {shlex.join(cmd)}", flush=True)
     t0 = time.perf_counter()
-    rc = cli_main(cmd)
+    rc = subprocess.call([sys.executable, "-m", "guides_pl.cli", *cmd])
     log.append((cmd[0], time.perf_counter() - t0))
     if rc != 0:
         raise SystemExit(f"guides-pl quickstart: step `guides-pl {cmd[0]}` failed with exit code {rc}")
