@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
               "--config", str(_trainer_config(out, base_dir)),
               f"--data.init_args.paths={data}", f"--trainer.max_epochs={args.base_epochs}",
               f"--seed_everything={args.seed}"], log)
-    if args.force or not (instructor / "instructor.json").exists():
+    if args.force or not (instructor / "guides_pl_instructor.json").exists():
         _run(["fit", "--config", str(CONFIGS / "instructor" / "tiny_lift.yaml"),
               f"--data.init_args.data_path={data}", f"--model.init_args.save_dir={instructor}",
               f"--trainer.max_epochs={args.instructor_epochs}", f"--trainer.default_root_dir={instructor}"], log)

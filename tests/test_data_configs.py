@@ -23,7 +23,7 @@ def test_data_config_builds_module(path: Path) -> None:
     assert isinstance(dm, RobomimicDataModule)
     assert dm.collect_if_missing and dm.collect_if_missing["task"] == "Lift"  # fresh machines collect first
     assert dm.hparams["frame_stack"] == dm.frame_stack
-    expected = {"lift_lowdim": (10, 1), "lift_image": (10, 1), "lift_diffusion": (2, 16)}  # (T_o, horizon)
+    expected = {"lift_lowdim": (10, 1), "lift_image": (10, 1), "lift_diffusion": (2, 15)}  # (frame_stack, seq_length): DP windows T = 16
     assert (dm.frame_stack, dm.seq_length) == expected[path.stem]
     assert bool(dm.rgb_keys) == (path.stem == "lift_image")
 
