@@ -84,3 +84,19 @@ def test_auto_falls_back_to_phi_and_clip_errors_are_clear(tmp_path: Path) -> Non
         build_gate(backend="auto", clip_model=str(tmp_path / "no-clip-here"))
     with pytest.raises(ValueError, match="backend"):
         build_gate(backend="pixels")
+
+
+def test_last_query_reference_catches_slow_drift() -> None:
+    """A smooth drift never drops consecutive-frame similarity below τ_sim; comparing with the
+    frame of the last query does, once the scene has moved far enough."""
+    import torch
+
+    from guides_pl.guidance.gate import SimilarityGate
+
+    angles = torch.linspace(0, 1.5, 100)  # features rotate slowly: cos between neighbours ≈ 0.9999
+    frames = [torch.stack([torch.cos(a), torch.sin(a)]) for a in angles]
+    prev = SimilarityGate(tau_sim=0.95, reference="previous")
+    drift = SimilarityGate(tau_sim=0.95, reference="last_query")
+    assert sum(prev.step(f) for f in frames) == 1  # only the first step
+    n = sum(drift.step(f) for f in frames)
+    assert 3 <= n <= 6  # every ~0.32 rad (cos 0.95) of drift: 1.5 rad -> first + 4

@@ -48,6 +48,7 @@ rollout_policy:                 # guides_pl.guidance.rollout_policy.from_spec op
   source: instructor
   instructor: {checkpoint: runs/instructor/tiny_lift, camera: agentview}
   tau_sim: 0.95
+  gate_reference: last_query    # compare with the frame of the last query: catches slow drift at 20 Hz
   gate: auto                    # CLIP when clip_model is set and loads, else frozen φ features
   clip_model: null
   image_size: 32

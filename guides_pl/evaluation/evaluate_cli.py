@@ -45,6 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--labels", nargs="+", metavar="HDF5", help="labeled demos (oracle source; random source's vocabulary)")
     g.add_argument("--instruction", help="the text of the 'fixed' source")
     g.add_argument("--tau-sim", type=float, default=None, help="similarity-gate threshold τ_sim (paper: 0.95)")
+    g.add_argument("--gate-reference", choices=["previous", "last_query"], default=None,
+                   help="compare each frame with the previous one (paper) or with the last queried one")
     g.add_argument("--gate", choices=("auto", "phi", "clip"), default=None, help="similarity-gate features")
     g.add_argument("--reflector", metavar="JSON", help="Reflector options: a configs/reflector/*.yaml file, an execution-log path, or inline JSON")
     e = p.add_argument_group("environment")
@@ -102,6 +104,8 @@ def _guided_options(args: argparse.Namespace) -> dict[str, Any]:
         options["tau_sim"] = args.tau_sim
     if args.gate:
         options["gate"] = args.gate
+    if args.gate_reference:
+        options["gate_reference"] = args.gate_reference
     options["seed"] = args.seed
     if args.reflector:
         # a YAML/JSON file (configs/reflector/*.yaml), an execution-log path, or inline JSON

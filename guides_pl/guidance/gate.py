@@ -102,13 +102,18 @@ class SimilarityGate:
     computed by the caller). The first step after :meth:`reset` always queries.
 
     Attributes:
-        tau_sim: query when cos(f_t, f_{t-1}) ≤ tau_sim. 1.0 queries every step; -1.0 only once.
+        tau_sim: query when cos(f_t, f_ref) ≤ tau_sim. 1.0 queries every step; -1.0 only once.
         backend: "clip" or "phi" (what f is), for logs.
+        reference: "previous" compares with the previous frame (the paper's s_t = sim(x_t, x_{t-1}));
+            "last_query" compares with the frame the current instruction was made for, so a slow
+            drift (a 20 Hz arm moving smoothly: consecutive frames are always ~identical) also
+            triggers a query once the scene has changed enough.
     """
 
     tau_sim: float = DEFAULT_TAU_SIM
     featurizer: FrameFeatures | None = None
     backend: str = "phi"
+    reference: str = "previous"
     n_steps: int = 0
     n_queries: int = 0
     last_similarity: float | None = None
@@ -146,8 +151,8 @@ class SimilarityGate:
             self.last_similarity = sim
             self.similarities.append(sim)
             query = sim <= self.tau_sim
-        # Compare with the previous frame, not the last queried one (the paper's s_t = sim(x_t, x_{t-1})).
-        self._prev = f
+        if self.reference == "previous" or query:
+            self._prev = f
         self.n_queries += int(query)
         return query
 
@@ -172,6 +177,7 @@ def build_gate(
     clip_model: str | None = None,
     policy: Any = None,
     device: str = "cpu",
+    reference: str = "previous",
 ) -> SimilarityGate:
     """A gate with the configured features.
 
@@ -183,9 +189,12 @@ def build_gate(
     """
     if backend not in ("auto", "clip", "phi"):
         raise ValueError(f"gate backend must be 'auto', 'clip' or 'phi', got {backend!r}")
+    if reference not in ("previous", "last_query"):
+        raise ValueError(f"gate reference must be 'previous' or 'last_query', got {reference!r}")
     if backend in ("auto", "clip") and clip_model:
         try:
-            return SimilarityGate(tau_sim=tau_sim, featurizer=ClipImageFeatures(clip_model, device), backend="clip")
+            return SimilarityGate(tau_sim=tau_sim, featurizer=ClipImageFeatures(clip_model, device), backend="clip",
+                                  reference=reference)
         except Exception as err:  # noqa: BLE001
             if backend == "clip":
                 raise ValueError(f"gate.clip_model={clip_model!r} could not be loaded: {err}") from err
@@ -194,4 +203,4 @@ def build_gate(
         raise ValueError("gate backend 'clip' needs gate.clip_model (a transformers CLIP name or local path)")
     if policy is None:
         raise ValueError("the phi gate backend needs the policy whose encoder gives the features")
-    return SimilarityGate(tau_sim=tau_sim, featurizer=PhiFeatures(policy), backend="phi")
+    return SimilarityGate(tau_sim=tau_sim, featurizer=PhiFeatures(policy), backend="phi", reference=reference)

@@ -212,6 +212,7 @@ def from_spec(
     gate: str = "auto",
     clip_model: str | None = None,
     gate_camera: str = "agentview",
+    gate_reference: str = "previous",
     n_action_steps: int | None = None,
     image_size: int = 84,
     seed: int = 0,
@@ -225,7 +226,8 @@ def from_spec(
         instructor: Instructor options ({"checkpoint": ..., "camera": "agentview"} or {"zero_shot": true}).
         dataset: labeled HDF5(s): the oracle's expert demos / the random source's vocabulary.
         instruction: the fixed source's text.
-        tau_sim, gate, clip_model, gate_camera: the similarity gate (see `guides_pl.guidance.gate.build_gate`).
+        tau_sim, gate, clip_model, gate_camera, gate_reference: the similarity gate (see
+            `guides_pl.guidance.gate.build_gate`).
     """
     if checkpoint is None:
         raise ValueError("PolicySpec(entry='guided') needs the guidance checkpoint path")
@@ -234,7 +236,8 @@ def from_spec(
     module = load_guidance_module(checkpoint, map_location=device)
     field = module.hparams["instruction_field"]
     src, cams = build_source(source, module, field, instructor, dataset, instruction, seed, device)
-    g = build_gate(tau_sim, backend=gate, clip_model=clip_model, policy=module.policy, device=device)
+    g = build_gate(tau_sim, backend=gate, clip_model=clip_model, policy=module.policy, device=device,
+                   reference=gate_reference)
     if g.backend == "clip":
         cams = (*cams, gate_camera)
     return GuidedRolloutPolicy(module, src, task=task, gate=g, gate_camera=gate_camera, n_action_steps=n_action_steps,
