@@ -29,11 +29,11 @@ def main(argv: list[str]) -> int:
     try:
         if args.action == "list":
             entries = load_zoo(args.manifest)
-            print(f"{'name':<28}{'kind':<14}{'architecture':<18}{'tasks':<22}{'epochs':>7}  metric")
+            print(f"{'name':<28}{'kind':<14}{'architecture':<20}{'tasks':<22}{'epochs':>7}  metric")
             for e in entries.values():
                 m = e.metrics[0] if e.metrics else None
                 metric = f"{m.name}={m.value:.2f} (n={m.episodes})" if m else "-"
-                print(f"{e.name:<28}{e.kind:<14}{e.architecture:<18}{','.join(e.tasks):<22}{e.epochs or '-':>7}  {metric}")
+                print(f"{e.name:<28}{e.kind:<14}{e.architecture:<20}{','.join(e.tasks):<22}{e.epochs or '-':>7}  {metric}")
         elif args.action == "info":
             e = get_entry(args.name, args.manifest)
             print(f"{e.name}: {e.kind}, {e.architecture}, tasks {', '.join(e.tasks)}, epochs {e.epochs}")
