@@ -1,0 +1,46 @@
+"""The models shipped in model_zoo/: files match their manifest, load, and reproduce their card."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from guides_pl.zoo.download import fetch
+from guides_pl.zoo.manifest import load_manifest
+
+MANIFEST = Path(__file__).resolve().parents[1] / "model_zoo" / "manifest.yaml"
+ENTRIES = load_manifest(MANIFEST)
+
+
+@pytest.mark.parametrize("name", sorted(ENTRIES))
+def test_shipped_entry_downloads_verified_and_has_a_card(name, tmp_path):
+    entry = ENTRIES[name]
+    path = fetch(name, [MANIFEST], root=tmp_path, progress=False)  # copies + sha256 check
+    assert path.stat().st_size == entry.files[0].size
+    assert entry.card_text(), f"{name}: model card {entry.card} missing"
+
+
+@pytest.mark.parametrize("name", [n for n, e in ENTRIES.items() if e.kind in ("base-policy", "guidance")])
+def test_shipped_policies_load_without_their_training_files(name, tmp_path):
+    from guides_pl.evaluation.specs import read_checkpoint_metadata
+
+    path = fetch(name, [MANIFEST], root=tmp_path, progress=False)
+    meta = read_checkpoint_metadata(str(path))
+    assert meta["kind"] == ENTRIES[name].kind and meta.get("env_args", {}).get("env_name") == "Lift"
+
+
+@pytest.mark.slow
+def test_evaluate_reproduces_the_base_card(tmp_path, monkeypatch, capsys):
+    """`guides-pl evaluate --ckpt zoo:lift-bct-base` on the card's seeds lands in its interval."""
+    from guides_pl.evaluation.evaluate_cli import main
+
+    monkeypatch.setenv("GUIDES_PL_CACHE", str(tmp_path / "cache"))
+    m = ENTRIES["lift-bct-base"].metrics[0]
+    out = tmp_path / "eval"
+    argv = ["--ckpt", "zoo:lift-bct-base", "--episodes", str(m.episodes), "--workers", "1", "--horizon", "200",
+            "--seed", str(m.seed), "--out", str(out), "--quiet"]
+    assert main(argv) == 0
+    rate = json.loads((out / "result.json").read_text())["runs"][0]["summary"]["success_rate"]
+    assert m.ci95[0] <= rate <= m.ci95[1]
