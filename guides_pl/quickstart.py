@@ -29,8 +29,9 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="runs/quickstart", help="folder for data, checkpoints and results")
     p.add_argument("--task", default="Lift", help="robosuite task with a scripted expert")
-    p.add_argument("--demos", type=int, default=30, help="demos to collect")
-    p.add_argument("--base-epochs", type=int, default=20, help="E: base-policy epochs (robomimic epochs of 100 steps)")
+    p.add_argument("--demos", type=int, default=20, help="demos to collect")
+    p.add_argument("--base-epochs", type=int, default=8,
+                   help="E: base-policy epochs (robomimic epochs of 100 steps); small so the base lands mid-range")
     p.add_argument("--instructor-epochs", type=int, default=4)
     p.add_argument("--episodes", type=int, default=20, help="rollouts per arm (same seeds for every arm)")
     p.add_argument("--horizon", type=int, default=200)
