@@ -38,3 +38,39 @@ def lift_hdf5_images(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
     out = tmp_path_factory.mktemp("data_img") / "lift_img.hdf5"
     return collect(task="Lift", n_episodes=2, out_path=out, seed=0, workers=1, cameras=("agentview",), image_size=32)
+
+
+@pytest.fixture(scope="session")
+def tiny_guides_ckpt(lift_hdf5: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """(a GUIDES checkpoint fine-tuned for 4 steps from a 3-step tiny BC-Transformer base, the
+    kinematically labeled copy of `lift_hdf5`). The base sits beside it as `base.ckpt`."""
+    import shutil
+
+    import lightning.pytorch as pl
+    import torch
+
+    from guides_pl.data import RobomimicDataModule
+    from guides_pl.guidance.finetune import GuidanceFinetune
+    from guides_pl.instructor.label_cli import main as label_main
+    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+
+    root = tmp_path_factory.mktemp("guided")
+    labeled = root / "lift_labeled.hdf5"
+    shutil.copy(lift_hdf5, labeled)
+    assert label_main(["--data", str(labeled)]) == 0
+
+    def fit(module: pl.LightningModule, **kw) -> pl.Trainer:
+        t = pl.Trainer(accelerator="cpu", logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                       enable_model_summary=False, default_root_dir=str(root), **kw)
+        t.fit(module, RobomimicDataModule(str(labeled), frame_stack=4, batch_size=16, train_filter_key=None,
+                                          valid_filter_key=None))
+        return t
+
+    torch.manual_seed(0)
+    base = BCTransformerModule(config={"embed_dim": 32, "num_layers": 1, "num_heads": 2, "context_length": 4},
+                               epoch_every_n_steps=3)
+    fit(base, max_epochs=1).save_checkpoint(str(root / "base.ckpt"))
+    guides = GuidanceFinetune(str(root / "base.ckpt"), guidance="aem", aem={"d_aem": 8}, schedule_override=1,
+                              eta_budget=None)
+    fit(guides, max_steps=4).save_checkpoint(str(root / "guides.ckpt"))
+    return root / "guides.ckpt", labeled

@@ -4,43 +4,14 @@ and the time spent in the instruction source."""
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import pytest
 
 
 @pytest.fixture(scope="module")
-def guided_ckpt(lift_hdf5: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """(GUIDES checkpoint fine-tuned for 4 steps from a 3-step base, the labeled demos)."""
-    import lightning.pytorch as pl
-    import torch
-
-    from guides_pl.data import RobomimicDataModule
-    from guides_pl.guidance.finetune import GuidanceFinetune
-    from guides_pl.instructor.label_cli import main as label_main
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
-
-    root = tmp_path_factory.mktemp("guided")
-    labeled = root / "lift_labeled.hdf5"
-    shutil.copy(lift_hdf5, labeled)
-    assert label_main(["--data", str(labeled)]) == 0
-
-    def fit(module, **kw) -> pl.Trainer:
-        t = pl.Trainer(accelerator="cpu", logger=False, enable_checkpointing=False, enable_progress_bar=False,
-                       enable_model_summary=False, default_root_dir=str(root), **kw)
-        t.fit(module, RobomimicDataModule(str(labeled), frame_stack=4, batch_size=16, train_filter_key=None,
-                                          valid_filter_key=None))
-        return t
-
-    torch.manual_seed(0)
-    base = BCTransformerModule(config={"embed_dim": 32, "num_layers": 1, "num_heads": 2, "context_length": 4},
-                               epoch_every_n_steps=3)
-    fit(base, max_epochs=1).save_checkpoint(str(root / "base.ckpt"))
-    guides = GuidanceFinetune(str(root / "base.ckpt"), guidance="aem", aem={"d_aem": 8}, schedule_override=1,
-                              eta_budget=None)
-    fit(guides, max_steps=4).save_checkpoint(str(root / "guides.ckpt"))
-    return root / "guides.ckpt", labeled
+def guided_ckpt(tiny_guides_ckpt: tuple[Path, Path]) -> tuple[Path, Path]:
+    return tiny_guides_ckpt
 
 
 @pytest.mark.slow

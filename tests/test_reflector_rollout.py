@@ -4,7 +4,6 @@ store) retrieves them."""
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -13,46 +12,23 @@ import torch
 
 
 @pytest.fixture(scope="module")
-def guides_and_instructor(lift_hdf5: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """(a GUIDES checkpoint briefly fine-tuned from a tiny base, a saved tiny Instructor trained to
-    answer one parsed pair)."""
-    import lightning.pytorch as pl
-
-    from guides_pl.data import RobomimicDataModule
-    from guides_pl.guidance.finetune import GuidanceFinetune
+def guides_and_instructor(tiny_guides_ckpt: tuple[Path, Path], tmp_path_factory: pytest.TempPathFactory
+                          ) -> tuple[Path, Path]:
+    """(the tiny GUIDES checkpoint, a saved tiny Instructor trained to answer one parsed pair)."""
     from guides_pl.instructor.inference import Instructor
-    from guides_pl.instructor.label_cli import main as label_main
     from guides_pl.instructor.models import build_tiny_tokenizer, build_tiny_vlm, default_corpus
     from guides_pl.instructor.processing import encode_training
     from guides_pl.instructor.prompt import build_messages, format_answer
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
 
+    ckpt, _ = tiny_guides_ckpt
     root = tmp_path_factory.mktemp("reflective")
-    labeled = root / "lift_labeled.hdf5"
-    shutil.copy(lift_hdf5, labeled)
-    assert label_main(["--data", str(labeled)]) == 0
-
-    def fit(module, **kw) -> pl.Trainer:
-        t = pl.Trainer(accelerator="cpu", logger=False, enable_checkpointing=False, enable_progress_bar=False,
-                       enable_model_summary=False, default_root_dir=str(root), **kw)
-        t.fit(module, RobomimicDataModule(str(labeled), frame_stack=4, batch_size=16, train_filter_key=None,
-                                          valid_filter_key=None))
-        return t
-
-    torch.manual_seed(0)
-    base = BCTransformerModule(config={"embed_dim": 32, "num_layers": 1, "num_heads": 2, "context_length": 4},
-                               epoch_every_n_steps=3)
-    fit(base, max_epochs=1).save_checkpoint(str(root / "base.ckpt"))
-    guides = GuidanceFinetune(str(root / "base.ckpt"), guidance="aem", aem={"d_aem": 8}, schedule_override=1,
-                              eta_budget=None)
-    fit(guides, max_steps=2).save_checkpoint(str(root / "guides.ckpt"))
-
     # A tiny Instructor that answers one well-formed pair on this env's frames, so the Reflector
     # has parsed pairs to store: trained on the first frames of the rollout the test makes.
     from guides_pl.envs.factory import make_env
     from guides_pl.evaluation.specs import env_args_from_checkpoint
 
-    env = make_env(env_args_from_checkpoint(str(root / "base.ckpt")), camera="agentview", image_size=32, seed=0)
+    env = make_env(env_args_from_checkpoint(str(ckpt.with_name("base.ckpt"))), camera="agentview", image_size=32,
+                   seed=0)
     obs = env.reset(seed=0)
     frames = []
     for _ in range(6):
@@ -74,7 +50,7 @@ def guides_and_instructor(lift_hdf5: Path, tmp_path_factory: pytest.TempPathFact
         if loss.item() < 0.05:
             break
     Instructor(model, proc, max_new_tokens=24).save_pretrained(root / "instructor")
-    return root / "guides.ckpt", root / "instructor"
+    return ckpt, root / "instructor"
 
 
 def _run_steps(policy, n: int) -> None:

@@ -23,7 +23,6 @@ end-to-end check of env rebuild, seeding and the runner.
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -31,6 +30,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from guides_pl.data import schema
+from guides_pl.policies.rollout import GuidablePolicyRollout
 
 
 @runtime_checkable
@@ -38,87 +38,6 @@ class RolloutPolicy(Protocol):
     def reset(self) -> None: ...
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray: ...
-
-
-def _image_size(shape: Sequence[int]) -> int:
-    # (3, H, W) as batches carry them; accept (H, W, 3) too.
-    return int(shape[1] if len(shape) == 3 and shape[0] in (1, 3) else shape[0])
-
-
-class GuidablePolicyRollout:
-    """A `GuidablePolicy` as a rollout policy (history + action chunks).
-
-    Args:
-        policy: the policy; `act({key: (1, T_o, *shape)}) -> (1, n_action_steps, A)` raw actions.
-        obs_shapes: {key: shape} the policy reads (its `shape_meta["obs"]`); images (3, H, W).
-        n_action_steps: how many actions of each chunk to execute before replanning (None: all).
-        device: torch device for the policy.
-    """
-
-    def __init__(
-        self,
-        policy: Any,
-        obs_shapes: dict[str, Sequence[int]],
-        n_action_steps: int | None = None,
-        device: str = "cpu",
-    ) -> None:
-        import torch
-
-        if not obs_shapes:
-            raise ValueError("GuidablePolicyRollout needs the policy's observation keys (shape_meta['obs'])")
-        if n_action_steps is not None and n_action_steps < 1:
-            raise ValueError(f"n_action_steps must be >= 1, got {n_action_steps}")
-        self.device = torch.device("cuda" if device == "auto" and torch.cuda.is_available() else
-                                   ("cpu" if device == "auto" else device))
-        self.policy = policy.to(self.device).eval()
-        self.obs_shapes = {k: tuple(int(d) for d in v) for k, v in obs_shapes.items()}
-        self.obs_horizon = int(getattr(policy, "obs_horizon", 1))
-        self.n_action_steps = n_action_steps
-        image_keys = [k for k in self.obs_shapes if schema.is_image_key(k)]
-        self.cameras: tuple[str, ...] = tuple(k[: -len(schema.IMAGE_SUFFIX)] for k in image_keys)
-        sizes = {_image_size(self.obs_shapes[k]) for k in image_keys}
-        if len(sizes) > 1:
-            raise ValueError(f"cameras of different sizes are not supported: {sizes}")
-        self.image_size: int = sizes.pop() if sizes else 84
-        self._history: deque[dict[str, Any]] = deque(maxlen=self.obs_horizon)
-        self._queue: deque[np.ndarray] = deque()
-
-    def reset(self) -> None:
-        self._history.clear()
-        self._queue.clear()
-
-    def _frame(self, obs: dict[str, np.ndarray]) -> dict[str, Any]:
-        import torch
-
-        frame = {}
-        for key in self.obs_shapes:
-            if key not in obs:
-                raise KeyError(f"the policy reads observation {key!r}; the env gives {sorted(obs)}")
-            value = torch.as_tensor(np.asarray(obs[key]))
-            if schema.is_image_key(key):  # (H, W, 3) uint8 -> (3, H, W) float in [0, 1]
-                value = value.permute(2, 0, 1).to(torch.float32) / 255.0
-            else:
-                value = value.to(torch.float32)
-            frame[key] = value
-        return frame
-
-    def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        import torch
-
-        frame = self._frame(obs)
-        if not self._history:  # pad the first window by repeating the first frame
-            self._history.extend([frame] * self.obs_horizon)
-        else:
-            self._history.append(frame)
-        if not self._queue:
-            batch = {k: torch.stack([f[k] for f in self._history])[None].to(self.device) for k in self.obs_shapes}
-            with torch.no_grad():
-                actions = self.policy.act(batch)
-            if actions.dim() != 3 or actions.shape[0] != 1:
-                raise ValueError(f"policy.act must return (1, n_action_steps, A), got {tuple(actions.shape)}")
-            n = actions.shape[1] if self.n_action_steps is None else min(self.n_action_steps, actions.shape[1])
-            self._queue.extend(actions[0, :n].detach().to("cpu", torch.float64).numpy())
-        return self._queue.popleft()
 
 
 def _obs_shapes_from(module: Any, checkpoint: str) -> dict[str, Sequence[int]]:

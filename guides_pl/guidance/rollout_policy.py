@@ -17,7 +17,6 @@ Time spent in the source is reported as `instructor_time_s`, so the runner books
 from __future__ import annotations
 
 import time
-from collections import deque
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -36,6 +35,7 @@ from guides_pl.guidance.instructions import (
     load_instructor,
     read_label_vocabulary,
 )
+from guides_pl.policies.rollout import GuidablePolicyRollout
 
 SOURCES = ("instructor", "oracle", "random", "fixed", "none")
 
@@ -80,25 +80,19 @@ class GuidedRolloutPolicy:
         self.obs_shapes = {k: tuple(int(d) for d in v) for k, v in (shape_meta.get("obs") or {}).items()}
         if not self.obs_shapes:
             raise ValueError("the checkpoint has no observation keys (checkpoint['guides_pl']['shape_meta']['obs'])")
-        self.obs_horizon = int(getattr(self.policy, "obs_horizon", 1))
-        self.n_action_steps = n_action_steps
-        image_keys = [k for k in self.obs_shapes if schema.is_image_key(k)]
-        cams = [k[: -len(schema.IMAGE_SUFFIX)] for k in image_keys]
-        self.cameras: tuple[str, ...] = tuple(dict.fromkeys([*cams, *extra_cameras]))
-        sizes = {int(self.obs_shapes[k][1]) for k in image_keys}
-        self.image_size: int = sizes.pop() if sizes else image_size
-        self._history: deque[dict[str, Tensor]] = deque(maxlen=self.obs_horizon)
-        self._queue: deque[np.ndarray] = deque()
+        # observation history + action chunks; ψ_η's guidance is computed at each planning step
+        self.stepper = GuidablePolicyRollout(self.policy, self.obs_shapes, n_action_steps=n_action_steps,
+                                             device=str(self.device), guidance_fn=self._guidance)
+        self.cameras: tuple[str, ...] = tuple(dict.fromkeys([*self.stepper.cameras, *extra_cameras]))
+        self.image_size: int = self.stepper.image_size if self.stepper.cameras else image_size
         self._g_cache: dict[str, Tensor] = {}
         self.instruction: str | None = None
         self.instructions: list[str] = []
         self._time_source = 0.0
-        self._n_plans = 0
 
     # ------------------------------------------------------------------ protocol
     def reset(self) -> None:
-        self._history.clear()
-        self._queue.clear()
+        self.stepper.reset()
         self.gate.reset()
         self.gate.reset_counts()
         if self.source is not None:
@@ -106,18 +100,6 @@ class GuidedRolloutPolicy:
         self.instruction = None
         self.instructions = []
         self._time_source = 0.0
-        self._n_plans = 0
-
-    def _frame(self, obs: Mapping[str, np.ndarray]) -> dict[str, Tensor]:
-        frame = {}
-        for key in self.obs_shapes:
-            if key not in obs:
-                raise KeyError(f"the policy reads observation {key!r}; the env gives {sorted(obs)}")
-            value = torch.as_tensor(np.asarray(obs[key]))
-            # (H, W, 3) uint8 → (3, H, W) float in [0, 1], as batches carry images
-            value = value.permute(2, 0, 1).float() / 255.0 if schema.is_image_key(key) else value.float()
-            frame[key] = value
-        return frame
 
     def _guidance(self, obs: Mapping[str, np.ndarray], history: dict[str, Tensor]) -> Tensor | None:
         if self.source is None:
@@ -142,26 +124,11 @@ class GuidedRolloutPolicy:
         return g
 
     def __call__(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
-        frame = self._frame(obs)
-        if not self._history:  # pad the first window by repeating the first frame
-            self._history.extend([frame] * self.obs_horizon)
-        else:
-            self._history.append(frame)
-        if not self._queue:
-            batch = {k: torch.stack([f[k] for f in self._history])[None].to(self.device) for k in self.obs_shapes}
-            with torch.no_grad():
-                g = self._guidance(obs, batch)
-                actions = self.policy.act(batch, guidance=g)
-            if actions.dim() != 3 or actions.shape[0] != 1:
-                raise ValueError(f"policy.act must return (1, n_action_steps, A), got {tuple(actions.shape)}")
-            n = actions.shape[1] if self.n_action_steps is None else min(self.n_action_steps, actions.shape[1])
-            self._queue.extend(actions[0, :n].detach().to("cpu", torch.float64).numpy())
-            self._n_plans += 1
-        return self._queue.popleft()
+        return self.stepper(dict(obs))
 
     def episode_stats(self) -> dict[str, float]:
         """Read by the runner after each episode."""
-        stats = {"instructor_time_s": self._time_source, "planning_steps": float(self._n_plans)}
+        stats = {"instructor_time_s": self._time_source, "planning_steps": float(self.stepper.n_plans)}
         if self.source is not None:
             g = self.gate.stats()
             stats.update({
