@@ -56,6 +56,12 @@ arms:
   - {name: base, kind: base, description: "base checkpoint, no fine-tune"}
   - {name: control, guidance: none, description: "same fine-tune, no guidance"}
   - {name: guides, description: "GUIDES: frozen φ, D + ψ_η on φ(x) + g"}
+  # the seed's third arm: the GUIDES checkpoint with the Reflector refining low-confidence
+  # Instructor answers from a persistent execution log (grows across runs; template LLM offline)
+  - name: guides_reflector
+    train_from: guides
+    description: "GUIDES + Reflector (τ 0.9, top-3 from the execution log)"
+    rollout: {reflector: {store: runs/memory/lift.sqlite, tau: 0.9, k: 3, llm: template, embedder: minilm}}
   - {name: random_guidance, ablation: random_guidance}
   - {name: no_task, ablation: no_task}
   - {name: zero_shot_instructor, ablation: zero_shot_instructor, rollout: {instructor: {image_size: 32}}}
