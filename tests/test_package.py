@@ -92,3 +92,12 @@ def test_ruff_clean():
 def test_console_script_help():
     proc = subprocess.run([sys.executable, "-m", "guides_pl.cli", "--help"], capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode == 0 and "collect" in proc.stdout
+
+
+def test_every_package_is_a_regular_package():
+    """Namespace packages (a folder without __init__.py) are left out of a wheel by setuptools'
+    find_packages; guides_pl itself once was one."""
+    missing = [str(d.relative_to(ROOT)) for d in [PKG, *PKG.rglob("*")]
+               if d.is_dir() and d.name != "__pycache__" and any(d.glob("*.py")) and not (d / "__init__.py").exists()]
+    assert not missing, f"folders without __init__.py: {missing}"
+    assert guides_pl.__file__ is not None
