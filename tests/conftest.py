@@ -74,3 +74,31 @@ def tiny_guides_ckpt(lift_hdf5: Path, tmp_path_factory: pytest.TempPathFactory) 
                               eta_budget=None)
     fit(guides, max_steps=4).save_checkpoint(str(root / "guides.ckpt"))
     return root / "guides.ckpt", labeled
+
+
+@pytest.fixture(scope="session")
+def fit_tiny_instructor():
+    """A function that trains a tiny offline Instructor (random-init LLaVA, word-level tokenizer)
+    to give `answers` for `messages` + `images`, until the loss is below `target_loss`."""
+
+    def fit(extra_corpus: list[str], messages: list, images: list, answers: list[str], target_loss: float = 0.1):
+        import torch
+
+        from guides_pl.instructor.inference import Instructor
+        from guides_pl.instructor.models import build_tiny_tokenizer, build_tiny_vlm, default_corpus
+        from guides_pl.instructor.processing import encode_training
+
+        model, proc = build_tiny_vlm(build_tiny_tokenizer(default_corpus() + extra_corpus), text_hidden=64,
+                                     vision_hidden=32)
+        enc = encode_training(proc, messages, images, answers)
+        opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+        for _ in range(80):
+            loss = model(**enc).loss
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            if loss.item() < target_loss:
+                break
+        return Instructor(model, proc, max_new_tokens=24)
+
+    return fit

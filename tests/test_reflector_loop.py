@@ -17,8 +17,6 @@ import pytest
 import torch
 
 from guides_pl.instructor.inference import Instructor
-from guides_pl.instructor.models import build_tiny_tokenizer, build_tiny_vlm, default_corpus
-from guides_pl.instructor.processing import encode_training
 from guides_pl.instructor.prompt import build_messages, format_answer
 from guides_pl.reflector.embed import SentenceEncoder
 from guides_pl.reflector.llm import OpenAICompatibleLLM, TemplateLLM
@@ -34,22 +32,11 @@ STATES = [{"robot0_eef_pos": np.array([0.0, 0.0, z]), "robot0_gripper_qpos": np.
 
 
 @pytest.fixture(scope="module")
-def instructor() -> Instructor:
+def instructor(fit_tiny_instructor) -> Instructor:
     torch.manual_seed(0)
-    model, proc = build_tiny_vlm(build_tiny_tokenizer(default_corpus() + [" ".join(A + B)]), text_hidden=64,
-                                 vision_hidden=32)
     ctx = format_examples([Record(0, TASK, *A, "instructor", None, None, None, 0.0, 0.0, 1)])
     msgs = [build_messages(TASK, s) for s in STATES] + [build_messages(TASK, s, extra_context=ctx) for s in STATES]
-    enc = encode_training(proc, msgs, [IMAGE] * 6, [format_answer(*A)] * 3 + [format_answer(*B)] * 3)
-    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
-    for _ in range(80):
-        loss = model(**enc).loss
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        if loss.item() < 0.1:
-            break
-    return Instructor(model, proc, max_new_tokens=24)
+    return fit_tiny_instructor([" ".join(A + B)], msgs, [IMAGE] * 6, [format_answer(*A)] * 3 + [format_answer(*B)] * 3)
 
 
 def _episode(reflector: Reflector) -> list:

@@ -8,16 +8,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 
 @pytest.fixture(scope="module")
-def guides_and_instructor(tiny_guides_ckpt: tuple[Path, Path], tmp_path_factory: pytest.TempPathFactory
-                          ) -> tuple[Path, Path]:
+def guides_and_instructor(tiny_guides_ckpt: tuple[Path, Path], tmp_path_factory: pytest.TempPathFactory,
+                          fit_tiny_instructor) -> tuple[Path, Path]:
     """(the tiny GUIDES checkpoint, a saved tiny Instructor trained to answer one parsed pair)."""
-    from guides_pl.instructor.inference import Instructor
-    from guides_pl.instructor.models import build_tiny_tokenizer, build_tiny_vlm, default_corpus
-    from guides_pl.instructor.processing import encode_training
     from guides_pl.instructor.prompt import build_messages, format_answer
 
     ckpt, _ = tiny_guides_ckpt
@@ -36,20 +32,11 @@ def guides_and_instructor(tiny_guides_ckpt: tuple[Path, Path], tmp_path_factory:
         obs, *_ = env.step(np.zeros(env.action_dim))
     env.close()
     pair = ("The gripper is open above the cube.", "Lower the gripper to the cube.")
-    model, proc = build_tiny_vlm(build_tiny_tokenizer(default_corpus() + [" ".join(pair)]), text_hidden=64,
-                                 vision_hidden=32)
     task = "pick up the cube and lift it"
     msgs = [build_messages(task, state) for _, state in frames]
-    enc = encode_training(proc, msgs, [img for img, _ in frames], [format_answer(*pair)] * len(frames))
-    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
-    for _ in range(80):
-        loss = model(**enc).loss
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        if loss.item() < 0.05:
-            break
-    Instructor(model, proc, max_new_tokens=24).save_pretrained(root / "instructor")
+    inst = fit_tiny_instructor([" ".join(pair)], msgs, [img for img, _ in frames], [format_answer(*pair)] * len(frames),
+                               target_loss=0.05)
+    inst.save_pretrained(root / "instructor")
     return ckpt, root / "instructor"
 
 
