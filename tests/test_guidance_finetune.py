@@ -116,6 +116,21 @@ def test_phi_is_frozen_and_decoder_and_aem_train(base, labeled_lift, tmp_path) -
     assert all(not m.training for m in module._phi_eval)
 
 
+def test_phi_is_deterministic_while_fine_tuning(base, labeled_lift) -> None:
+    """Parameter-free layers of φ are in eval too: the BC-Transformer's embedding dropout (0.1
+    here) sits beside the decoder, outside every φ-only module (it was left in train mode)."""
+    arch, ckpt = base
+    module = GuidanceFinetune(str(ckpt), aem={**AEM, "dropout": 0.5}, schedule_override=1, eta_budget=None).train()
+    dm = _dm(labeled_lift, arch)
+    dm.setup("fit")
+    batch = next(iter(dm.train_dataloader()))
+    h = module.policy.obs_horizon
+    obs = {k: v[:, -h:] if arch == "bc_transformer" else v[:, :h] for k, v in batch["obs"].items()}
+    with torch.no_grad():
+        assert torch.equal(module.policy.encode(obs), module.policy.encode(obs))
+    assert any(isinstance(m, torch.nn.Dropout) and m.training for m in module.aem.modules())  # ψ's own dropout trains
+
+
 def test_guides_at_step_zero_is_the_base_policy(base, labeled_lift) -> None:
     from guides_pl.policies.checkpoint import load_policy_module
 

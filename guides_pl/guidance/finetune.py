@@ -32,10 +32,12 @@ from guides_pl.guidance.aem import AuxiliaryEncodingModule, count_aem_parameters
 from guides_pl.guidance.loading import BaseCheckpoint, read_base_checkpoint
 from guides_pl.guidance.schedule import GuidanceSchedule, compute_schedule
 from guides_pl.guidance.text_encoder import DEFAULT_TEXT_ENCODER, TextEncoder, get_text_encoder
+from guides_pl.policies.rng import capture_training_rng, restore_training_rng
 
 log = logging.getLogger(__name__)
 
 METADATA_KEY = "guides_pl"
+RNG_KEY = "guides_pl_rng"  # as BasePolicyModule: exact resume needs the generators' states
 KIND = "guidance"
 FORMAT_VERSION = 1
 AEM_DEFAULTS: dict[str, Any] = {"d_aem": 64, "n_heads": 4, "ffn_hidden": None, "use_task": True, "task_tokens": True,
@@ -131,6 +133,7 @@ class GuidanceFinetune(pl.LightningModule):
                         100 * self.schedule.ratio, 100 * eta_budget, self.eta_params, self.theta_params)
         log.info("GuidanceFinetune(%s): %s", guidance, self.schedule.describe())
         self._resumed_schedule = False
+        self._pending_rng: dict[str, Any] | None = None
 
     # ------------------------------------------------------------------ construction helpers
     def _text_dim(self) -> int:
@@ -151,15 +154,19 @@ class GuidanceFinetune(pl.LightningModule):
 
     def _phi_modules(self) -> list[nn.Module]:
         """The largest submodules of the policy whose parameters all belong to φ (kept in eval
-        mode: dropout off, BatchNorm statistics frozen)."""
+        mode: dropout off, BatchNorm statistics frozen). Parameter-free layers directly inside a
+        module that mixes φ and D count as φ (the BC-Transformer's `embed_drop` sits beside its
+        decoder); modules holding only D parameters keep their own dropout."""
         phi = {id(p) for p in self.policy.encoder_parameters()}
         out: list[nn.Module] = []
 
         def visit(module: nn.Module) -> None:
             params = list(module.parameters())
-            if params and all(id(p) in phi for p in params):
+            if not params or all(id(p) in phi for p in params):
                 out.append(module)
                 return
+            if not any(id(p) in phi for p in params):
+                return  # D only: trains as a whole
             for child in module.children():
                 visit(child)
 
@@ -337,6 +344,7 @@ class GuidanceFinetune(pl.LightningModule):
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         checkpoint[METADATA_KEY] = self.metadata()
+        checkpoint[RNG_KEY] = capture_training_rng(self._trainer)
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         meta = checkpoint.get(METADATA_KEY) or {}
@@ -346,6 +354,14 @@ class GuidanceFinetune(pl.LightningModule):
             # Resume continues the stored schedule, whatever the base checkpoint or clamps say now.
             self.schedule = GuidanceSchedule.from_dict(meta["schedule"])
             self._resumed_schedule = True
+        # Restored when the next training epoch starts (dropout, diffusion noise and timesteps
+        # draw from it; sanity-check validation in between would consume random numbers).
+        self._pending_rng = checkpoint.get(RNG_KEY)
+
+    def on_train_epoch_start(self) -> None:
+        if self._pending_rng is not None:
+            restore_training_rng(self._trainer, self._pending_rng)
+            self._pending_rng = None
 
 
 class FollowGuidanceSchedule(pl.Callback):

@@ -30,7 +30,7 @@ from torch import nn
 from guides_pl.policies.base import GuidablePolicy
 from guides_pl.policies.epochs import find_steps_samplers, steps_per_epoch_loader
 from guides_pl.policies.normalizer import Normalizer
-from guides_pl.policies.rng import capture_rng_state, restore_rng_state
+from guides_pl.policies.rng import capture_training_rng, restore_training_rng
 
 METADATA_KEY = "guides_pl"
 RNG_KEY = "guides_pl_rng"
@@ -301,9 +301,7 @@ class BasePolicyModule(pl.LightningModule):
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         checkpoint[METADATA_KEY] = self.metadata()
-        rng = capture_rng_state()
-        rng["loader_generators"] = [g.get_state() for g in self._train_loader_generators()]
-        checkpoint[RNG_KEY] = rng
+        checkpoint[RNG_KEY] = capture_training_rng(self._trainer)
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         meta = checkpoint.get(METADATA_KEY) or {}
@@ -324,35 +322,8 @@ class BasePolicyModule(pl.LightningModule):
             for sampler in find_steps_samplers(self.trainer.train_dataloader):
                 sampler.set_epoch(self.current_epoch)
         if self._pending_rng is not None:
-            restore_rng_state(self._pending_rng)
-            gens = self._train_loader_generators()
-            for gen, state in zip(gens, self._pending_rng.get("loader_generators", []), strict=False):
-                gen.set_state(state)
+            restore_training_rng(self._trainer, self._pending_rng)
             self._pending_rng = None
-
-    def _train_loader_generators(self) -> list[torch.Generator]:
-        """Explicit generators of the training loaders (a seeded `DataLoader(generator=...)`
-        shuffles from its own generator, not the global RNG)."""
-        if self._trainer is None:
-            return []
-        try:
-            loaders = self.trainer.train_dataloader
-        except (AttributeError, RuntimeError):
-            return []
-        found: dict[int, torch.Generator] = {}
-        for dl in _flatten_loaders(loaders):
-            sampler = getattr(dl, "sampler", None)
-            batch_sampler = getattr(dl, "batch_sampler", None)
-            candidates = [
-                getattr(dl, "generator", None),
-                getattr(sampler, "generator", None),
-                getattr(getattr(sampler, "base", None), "generator", None),
-                getattr(getattr(batch_sampler, "sampler", None), "generator", None),
-            ]
-            for g in candidates:
-                if isinstance(g, torch.Generator):
-                    found.setdefault(id(g), g)
-        return list(found.values())
 
     @classmethod
     def from_checkpoint_dict(cls, checkpoint: Mapping[str, Any], strict: bool = True) -> BasePolicyModule:
@@ -387,13 +358,3 @@ def _init_arg_names(cls: type) -> set[str]:
         if "__init__" in vars(klass):
             names |= set(inspect.signature(klass.__init__).parameters) - {"self", "args", "kwargs"}
     return names
-
-
-def _flatten_loaders(obj: Any) -> list[Any]:
-    if obj is None:
-        return []
-    if isinstance(obj, Mapping):
-        return [x for v in obj.values() for x in _flatten_loaders(v)]
-    if isinstance(obj, list | tuple):
-        return [x for v in obj for x in _flatten_loaders(v)]
-    return [obj]
