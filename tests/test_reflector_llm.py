@@ -6,12 +6,14 @@ import json
 import logging
 import socket
 import threading
+import time
 from collections.abc import Iterator
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import pytest
 import torch
 
+from guides_pl.instructor.openai_client import OpenAIChatClient
 from guides_pl.reflector.confidence import ConfidenceTrigger, action_confidence, confidence_from_scores
 from guides_pl.reflector.llm import (
     DIAGNOSTIC_INSTRUCTION,
@@ -36,6 +38,9 @@ class _ChatServer(ThreadingHTTPServer):
         self.requests: list[dict] = []
         self.fail_first = 0  # answer this many requests with HTTP 503 first
         self.status = 200
+        self.delay_s = 0.0
+        self.in_flight = self.max_in_flight = 0
+        self.lock = threading.Lock()
 
 
 class _Handler(BaseHTTPRequestHandler):
@@ -43,7 +48,19 @@ class _Handler(BaseHTTPRequestHandler):
 
     def do_POST(self) -> None:  # noqa: N802 (http.server API)
         body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
-        self.server.requests.append({"path": self.path, "headers": dict(self.headers), "body": body})
+        srv = self.server
+        with srv.lock:
+            srv.requests.append({"path": self.path, "headers": dict(self.headers), "body": body})
+            srv.in_flight += 1
+            srv.max_in_flight = max(srv.max_in_flight, srv.in_flight)
+        try:
+            time.sleep(srv.delay_s)
+            self._answer()
+        finally:
+            with srv.lock:
+                srv.in_flight -= 1
+
+    def _answer(self) -> None:
         if self.server.fail_first > 0:
             self.server.fail_first -= 1
             self.send_response(503)
@@ -112,6 +129,54 @@ def test_openai_compatible_retries_5xx_not_4xx(server: _ChatServer) -> None:
     with pytest.raises(LLMError, match="HTTP 404"):
         OpenAICompatibleLLM(url, "m", max_retries=2, backoff_s=0.01).complete("hi")
     assert len(server.requests) == 4
+
+
+def test_merged_client_sends_no_credentials_unless_configured_and_never_logs_them(
+        server: _ChatServer, monkeypatch: pytest.MonkeyPatch, tmp_path, caplog: pytest.LogCaptureFixture) -> None:
+    """The Reflector's backend runs on the Instructor's client: no ~/.netrc credentials, no proxy
+    for a local server, the key neither in logs (retries and errors included) nor in exceptions."""
+    port = server.server_address[1]
+    url = f"http://127.0.0.1:{port}/v1"
+    netrc = tmp_path / "netrc"
+    netrc.write_text("machine 127.0.0.1 login someone password netrc-secret\nmachine localhost login x password netrc-secret\n")
+    netrc.chmod(0o600)
+    monkeypatch.setenv("NETRC", str(netrc))
+    monkeypatch.setenv("HTTP_PROXY", f"http://127.0.0.1:{_closed_port()}")  # a dead proxy: must not be used
+    monkeypatch.setenv("http_proxy", f"http://127.0.0.1:{_closed_port()}")
+    monkeypatch.delenv("NO_PROXY", raising=False)
+    monkeypatch.delenv("no_proxy", raising=False)
+    llm = OpenAICompatibleLLM(url, "m", timeout_s=5, max_retries=0)
+    assert isinstance(llm.client, OpenAIChatClient)
+    assert llm.diagnose(COT, TASK).endswith("?")
+    assert "Authorization" not in server.requests[-1]["headers"]
+
+    monkeypatch.setenv("GUIDES_TEST_KEY", "sk-secret-456")
+    with caplog.at_level(logging.DEBUG):
+        keyed = OpenAICompatibleLLM(f"http://localhost:{port}/v1", "m", api_key_env="GUIDES_TEST_KEY",
+                                    max_retries=1, backoff_s=0.01)
+        server.fail_first = 1  # one retry is logged
+        assert keyed.diagnose(COT, TASK).endswith("?")
+        server.status = 401
+        with pytest.raises(LLMError, match="HTTP 401") as err:
+            keyed.complete("hi")
+        server.status = 200
+        unset = OpenAICompatibleLLM(url, "m", api_key_env="GUIDES_UNSET_KEY", max_retries=0)
+        assert unset.diagnose(COT, TASK).endswith("?")
+    assert [r["headers"].get("Authorization") for r in server.requests[-4:]] == ["Bearer sk-secret-456"] * 3 + [None]
+    assert "retry 1/1" in caplog.text and "GUIDES_UNSET_KEY" in caplog.text
+    for text in (caplog.text, str(err.value), repr(keyed), keyed.name, repr(keyed.client)):
+        assert "sk-secret" not in text and "netrc-secret" not in text
+
+
+def test_merged_client_bounds_concurrency(server: _ChatServer) -> None:
+    server.delay_s = 0.05
+    client = OpenAIChatClient(f"http://127.0.0.1:{server.server_address[1]}/v1", "m", concurrency=2, timeout=5)
+    threads = [threading.Thread(target=client.chat, args=([{"role": "user", "content": "hi"}],)) for _ in range(6)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(server.requests) == 6 and server.max_in_flight == 2
 
 
 def test_closed_port_falls_back_to_template_and_says_so(caplog: pytest.LogCaptureFixture) -> None:

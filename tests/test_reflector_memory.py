@@ -245,12 +245,50 @@ def test_ann_index_is_resized_from_the_store_as_it_grows(tmp_path: Path) -> None
         assert hits == [i + 1 for i in range(0, 2000, 97)]
 
 
+def test_query_checks_staleness_with_one_pragma_and_sees_other_writers(tmp_path: Path) -> None:
+    """A query on an unchanged store runs `PRAGMA data_version` and the one row SELECT, nothing
+    that reads the table for staleness; a commit by another connection, or this handle's own
+    prune, is seen by the next query."""
+    store = tmp_path / "m.sqlite"
+    with _log(store) as reader, _log(store) as writer:
+        reader.add_episode(LIFT, PAIRS, True, {})
+        reader.search("cube", k=2, task=LIFT)  # first query after the write: one re-sync
+        sql: list[str] = []
+        reader.conn.set_trace_callback(sql.append)
+        assert len(reader.search("cube", k=2, task=LIFT)) == 2
+        assert len(sql) == 2 and sql[0] == "PRAGMA data_version" and sql[1].startswith("SELECT r.id")
+        rid = writer.add(LIFT, "The cube lies on its side.", "Rotate the gripper by ninety degrees.")
+        sql.clear()
+        assert reader.search(writer.embeddings([rid])[0], k=1, task=LIFT)[0].id == rid
+        assert any(q.startswith("SELECT id, task_id, embedding FROM records WHERE id >") for q in sql)  # re-sync
+        assert reader.prune(task=LIFT, max_records=1) == 3
+        assert [r.id for r in reader.search("cube", k=5, task=LIFT)] == [rid]
+
+
+def test_grown_ivf_is_rebuilt_after_the_write_commits(tmp_path: Path) -> None:
+    """The 8x-growth rebuild reads the store after COMMIT, so other writers are not held up by it."""
+    vecs = np.random.default_rng(6).normal(size=(1800, 384)).astype(np.float32)
+    with _log(tmp_path / "m.sqlite", ann_threshold=200, dedup_threshold=None) as log:
+        log.add_many(LIFT, [(f"c{i}", f"a{i}") for i in range(200)], embeddings=vecs[:200])
+        sql: list[str] = []
+        log.conn.set_trace_callback(sql.append)
+        log.add_many(LIFT, [(f"c{i}", f"a{i}") for i in range(200, 1800)], embeddings=vecs[200:])
+        assert log._index.groups[1]._n_planned == 1800
+        rebuild = next(i for i, q in enumerate(sql) if q.startswith("SELECT id FROM records WHERE task_id"))
+        assert "COMMIT" in sql[:rebuild]
+
+
 @pytest.mark.slow
 def test_benchmark_script_runs_small(tmp_path: Path) -> None:
     out = tmp_path / "bench.json"
-    subprocess.run([sys.executable, str(ROOT / "benchmarks/memory_topk.py"), "--n", "4000", "--ann-threshold", "1000",
-                    "--queries", "20", "--clusters", "40", "--mode", "both", "--workdir", str(tmp_path), "--out", str(out)],
-                   check=True, capture_output=True, timeout=300)
+    cmd = [sys.executable, str(ROOT / "benchmarks/memory_topk.py"), "--n", "4000", "--ann-threshold", "1000",
+           "--queries", "20", "--clusters", "40", "--nprobe", "16,2", "--workdir", str(tmp_path), "--out", str(out)]
+    done = subprocess.run([*cmd, "--mode", "both", "--keep"], check=True, capture_output=True, text=True, timeout=300)
     res = json.loads(out.read_text())
-    assert res["store"]["search"]["recall_at_k"] >= 0.9 and res["index"]["ivf"]["recall_at_k"] >= 0.8
-    assert res["store"]["reopen_saved_index_first_query_s"] > 0
+    assert res["store"]["search"]["nprobe=16"]["recall_at_k"] >= 0.9 and res["index"]["ivf"]["nprobe=16"]["recall_at_k"] >= 0.8
+    assert res["store"]["search"]["nprobe=2"]["cpu_mean_ms"] > 0 and res["store"]["reopen_rebuild_index_first_query_s"] > 0
+    assert "numpy brute force (baseline)" in done.stdout and "store.search, task, nprobe=2" in done.stdout
+    subprocess.run([*cmd, "--reuse", "--no-bruteforce"], check=True, capture_output=True, timeout=300)
+    again = json.loads(out.read_text())["store"]  # the kept store and its saved index are reused
+    assert again["reused_store"] and "insert_s" not in again and "reopen_rebuild_index_first_query_s" not in again
+    assert again["search"]["nprobe=16"]["recall_at_k"] == res["store"]["search"]["nprobe=16"]["recall_at_k"]

@@ -1,12 +1,15 @@
-"""A small client for OpenAI-compatible multimodal chat endpoints (vLLM, SGLang, TGI, OpenAI).
+"""A small client for OpenAI-compatible chat endpoints (vLLM, SGLang, TGI, llama.cpp, Ollama, OpenAI).
 
 `POST {base_url}/chat/completions` with `{"model", "messages", "max_tokens", "temperature"}`;
-images travel inline as `data:image/png;base64,...` URLs. Requests run on a bounded thread pool,
-retry with exponential backoff on connection errors, timeouts, 429 and 5xx, and give up with
-`None` for that request (the labeler counts it as unparsed) instead of failing a whole dataset.
+images travel inline as `data:image/png;base64,...` URLs. Requests retry with exponential backoff
+on connection errors, timeouts, 429 and 5xx; at most `concurrency` are in flight per client.
+:meth:`OpenAIChatClient.chat` raises :class:`ChatError` / :class:`ChatUnavailableError` (the
+Reflector's diagnosis backend falls back on the latter); :meth:`~OpenAIChatClient.complete`
+returns `None` instead (the labeler counts it as unparsed rather than failing a whole dataset).
 
-Credentials: none are sent unless `api_key` or `api_key_env` is given, and the key never appears
-in logs, reprs or exceptions.
+Credentials: none are sent unless `api_key` or `api_key_env` is given (no `~/.netrc` either), and
+the key never appears in logs, reprs or exceptions. Local servers (localhost, 127.0.0.1, ::1) are
+reached directly even when `HTTP(S)_PROXY` is set.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import logging
 import os
 import threading
 import time
+import urllib.parse
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
@@ -26,6 +30,21 @@ import requests
 
 log = logging.getLogger(__name__)
 _RETRY_STATUS = {408, 409, 425, 429, 500, 502, 503, 504}
+_LOCAL_HOSTS = ("localhost", "127.0.0.1", "::1")
+_NO_PROXY = {"http": None, "https": None}  # request-level None entries override the environment's proxies
+
+
+class ChatError(RuntimeError):
+    """The server answered, but not usefully (non-retryable HTTP status, malformed body)."""
+
+
+class ChatUnavailableError(ChatError):
+    """The server could not be reached (connection refused, timeouts, 429/5xx after the retries)."""
+
+
+def _no_auth(request: requests.PreparedRequest) -> requests.PreparedRequest:
+    # A (truthy) auth hook keeps requests from looking up ~/.netrc credentials for the host.
+    return request
 
 
 def image_data_url(image: np.ndarray) -> str:
@@ -60,10 +79,10 @@ class OpenAIChatClient:
     """Chat completions against an OpenAI-compatible server.
 
     Args:
-        base_url: e.g. "http://127.0.0.1:8000/v1" (the `/chat/completions` path is appended).
+        base_url: e.g. "http://127.0.0.1:8000/v1" (`/chat/completions` is appended unless present).
         model: the served model name.
         api_key: bearer token; `api_key_env` names an environment variable to read it from instead.
-        concurrency: most requests in flight at once.
+        concurrency: most requests in flight at once (across threads sharing this client).
         max_retries: retries per request after the first try.
         timeout: seconds per HTTP request.
         backoff: first retry delay in seconds (doubles every retry, capped at 30 s).
@@ -82,7 +101,8 @@ class OpenAIChatClient:
         max_tokens: int = 128,
         temperature: float = 0.0,
     ) -> None:
-        self.url = base_url.rstrip("/") + "/chat/completions"
+        base = base_url.rstrip("/")
+        self.url = base if base.endswith("/chat/completions") else base + "/chat/completions"
         self.model = model
         self._api_key = api_key if api_key else (os.environ.get(api_key_env) if api_key_env else None)
         if api_key_env and not self._api_key:
@@ -95,10 +115,17 @@ class OpenAIChatClient:
         self.temperature = temperature
         self.stats = {"requests": 0, "retries": 0, "failures": 0}
         self._lock = threading.Lock()
+        self._slots = threading.BoundedSemaphore(self.concurrency)
+        self._local = threading.local()  # one requests.Session (keep-alive pool) per thread
+        self._proxies = _NO_PROXY if urllib.parse.urlsplit(self.url).hostname in _LOCAL_HOSTS else None
 
     def _count(self, key: str) -> None:
         with self._lock:
             self.stats[key] += 1
+
+    @property
+    def has_api_key(self) -> bool:
+        return bool(self._api_key)
 
     def __repr__(self) -> str:  # never show the key
         auth = "set" if self._api_key else "none"
@@ -110,40 +137,70 @@ class OpenAIChatClient:
             h["Authorization"] = f"Bearer {self._api_key}"
         return h
 
-    def complete(self, messages: list[dict[str, Any]]) -> str | None:
-        """One chat completion (OpenAI-format messages) → the answer text, or None after the
-        retries are spent or on a non-retryable error."""
-        body = {"model": self.model, "messages": messages, "max_tokens": self.max_tokens, "temperature": self.temperature}
+    def _post(self, body: dict[str, Any]) -> requests.Response:
+        session = getattr(self._local, "session", None)
+        if session is None:
+            session = self._local.session = requests.Session()
+        with self._slots:
+            return session.post(self.url, json=body, headers=self._headers(), timeout=self.timeout,
+                                proxies=self._proxies, auth=_no_auth)
+
+    def chat(self, messages: list[dict[str, Any]], max_tokens: int | None = None) -> str:
+        """One chat completion (OpenAI-format messages) -> the answer text.
+
+        Raises:
+            ChatUnavailableError: unreachable, or a retryable status, after `max_retries` retries.
+            ChatError: a non-retryable HTTP status or a malformed response body.
+        """
+        body = {"model": self.model, "messages": messages,
+                "max_tokens": self.max_tokens if max_tokens is None else int(max_tokens), "temperature": self.temperature}
         delay = self.backoff
         for attempt in range(self.max_retries + 1):
             self._count("requests")
             try:
-                r = requests.post(self.url, json=body, headers=self._headers(), timeout=self.timeout)
-            except (requests.ConnectionError, requests.Timeout) as err:
-                why = type(err).__name__
+                r = self._post(body)
+            except (requests.ConnectionError, requests.Timeout, requests.exceptions.ChunkedEncodingError) as err:
+                why = type(err).__name__  # transport trouble: retry
+            except requests.RequestException as err:  # e.g. an invalid URL: retrying will not help
+                self._count("failures")
+                raise ChatError(f"{self.url}: {type(err).__name__}: {err}") from None
             else:
                 if r.status_code == 200:
-                    try:
-                        content = r.json()["choices"][0]["message"]["content"]
-                    except (ValueError, KeyError, IndexError, TypeError):
-                        log.warning("%s: malformed response body (status 200)", self.url)
-                        return None
-                    if isinstance(content, list):  # some servers return content parts
-                        content = "".join(p.get("text", "") for p in content if isinstance(p, dict))
-                    return content if isinstance(content, str) else None
+                    return self._content(r)
                 why = f"HTTP {r.status_code}"
                 if r.status_code not in _RETRY_STATUS:
-                    log.warning("%s: %s, not retrying", self.url, why)
                     self._count("failures")
-                    return None
+                    raise ChatError(f"{self.url}: {why}: {r.text[:200]}")
             if attempt < self.max_retries:
                 self._count("retries")
                 log.info("%s: %s, retry %d/%d in %.1fs", self.url, why, attempt + 1, self.max_retries, delay)
                 time.sleep(delay)
                 delay = min(delay * 2, 30.0)
         self._count("failures")
-        log.warning("%s: giving up after %d tries", self.url, self.max_retries + 1)
-        return None
+        raise ChatUnavailableError(f"{self.url}: unreachable after {self.max_retries + 1} tries (last: {why})")
+
+    def _content(self, r: requests.Response) -> str:
+        try:
+            content = r.json()["choices"][0]["message"]["content"]
+        except (ValueError, KeyError, IndexError, TypeError):
+            self._count("failures")
+            raise ChatError(f"{self.url}: malformed response body (status 200): {r.text[:200]}") from None
+        if isinstance(content, list):  # some servers return content parts
+            content = "".join(p.get("text", "") for p in content if isinstance(p, dict))
+        if content is None:  # e.g. a reasoning model that spent every token thinking
+            return ""
+        if not isinstance(content, str):
+            self._count("failures")
+            raise ChatError(f"{self.url}: choices[0].message.content is a {type(content).__name__}, not text")
+        return content
+
+    def complete(self, messages: list[dict[str, Any]]) -> str | None:
+        """Like :meth:`chat`, but logs the failure and returns None instead of raising."""
+        try:
+            return self.chat(messages)
+        except ChatError as err:
+            log.warning("%s", err)
+            return None
 
     def complete_many(
         self, messages: Sequence[list[dict[str, Any]]], images: Sequence[np.ndarray | None] | None = None

@@ -5,6 +5,8 @@ Reflector retrieves within the current task), grouped by :class:`GroupedIndex`, 
 per-task results for task-agnostic queries. Each index is exact numpy brute force while small
 and switches to a faiss IVF index with 8-bit scalar quantisation (`IVF{nlist},SQ8`, ~D bytes a
 vector) once it holds `ann_threshold` vectors; later vectors are added to it incrementally.
+(4-bit PQ fast-scan scans ~4x faster, but its scores are too coarse to rank the many
+near-equal neighbours of a paraphrase-heavy log, even re-ranking 4k candidates exactly.)
 The whole grouped index can be saved next to the store and loaded back, so a large log is not
 re-indexed at every start (see `ExecutionLog`).
 """
@@ -19,7 +21,10 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["GroupedIndex", "VectorIndex", "normalize"]
+__all__ = ["INDEX_FORMAT", "GroupedIndex", "VectorIndex", "normalize"]
+
+# Bump when the IVF layout rule (nlist, quantiser) changes: a saved index of another format is rebuilt.
+INDEX_FORMAT = 1  # IVF{sqrt(N)},SQ8
 
 
 def normalize(x: np.ndarray) -> np.ndarray:
@@ -46,7 +51,7 @@ class VectorIndex:
         nprobe: IVF lists scanned per query (recall/speed trade-off).
     """
 
-    def __init__(self, dim: int, ann_threshold: int = 50_000, nprobe: int = 16) -> None:
+    def __init__(self, dim: int, ann_threshold: int = 50_000, nprobe: int = 8) -> None:
         self.dim = int(dim)
         self.ann_threshold = int(ann_threshold)
         self.nprobe = int(nprobe)
@@ -95,6 +100,12 @@ class VectorIndex:
         self._n = need
         if self._n >= self.ann_threshold:
             self._build_ann()
+
+    def set_nprobe(self, nprobe: int) -> None:
+        """IVF lists scanned per query (recall vs. speed); also used by later (re)builds."""
+        self.nprobe = int(nprobe)
+        if self._ann is not None:
+            self._ann.nprobe = self.nprobe
 
     @staticmethod
     def nlist_for(n: int) -> int:
@@ -180,12 +191,17 @@ class VectorIndex:
 class GroupedIndex:
     """One :class:`VectorIndex` per group (task id); search within a group or across all."""
 
-    def __init__(self, dim: int, ann_threshold: int = 50_000, nprobe: int = 16) -> None:
+    def __init__(self, dim: int, ann_threshold: int = 50_000, nprobe: int = 8) -> None:
         self.dim, self.ann_threshold, self.nprobe = int(dim), int(ann_threshold), int(nprobe)
         self.groups: dict[int, VectorIndex] = {}
 
     def __len__(self) -> int:
         return sum(len(g) for g in self.groups.values())
+
+    def set_nprobe(self, nprobe: int) -> None:
+        self.nprobe = int(nprobe)
+        for g in self.groups.values():
+            g.set_nprobe(nprobe)
 
     def add(self, ids: np.ndarray, vecs: np.ndarray, groups: np.ndarray) -> None:
         """`(N,)` ids, `(N, D)` normalised vectors, `(N,)` int group ids."""

@@ -6,21 +6,18 @@ sentence is the retrieval query. Every backend implements :class:`LLMBackend`:
 
 * :class:`LocalLLM`: a transformers causal LM, loaded by name/path, or a tiny random one built
   offline from a config (`LocalLLM.tiny()`, for tests of the plumbing).
-* :class:`OpenAICompatibleLLM`: a `/v1/chat/completions` endpoint (vLLM, llama.cpp, Ollama).
+* :class:`OpenAICompatibleLLM`: a `/v1/chat/completions` endpoint (vLLM, llama.cpp, Ollama), through
+  the Instructor's HTTP client.
 * :class:`TemplateLLM`: a deterministic template, no language model; named as such in logs.
 * :class:`FallbackLLM`: wraps a primary backend and falls back (loudly) when it is unreachable.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import re
 import time
-import urllib.error
-import urllib.parse
-import urllib.request
 from typing import Any
 
 log = logging.getLogger(__name__)
@@ -125,12 +122,16 @@ def _lower_first(s: str) -> str:
 class OpenAICompatibleLLM(LLMBackend):
     """A chat endpoint speaking the OpenAI `/v1/chat/completions` protocol.
 
+    Built on the Instructor's :class:`~guides_pl.instructor.openai_client.OpenAIChatClient`
+    (retries with backoff on connection errors, timeouts, 429 and 5xx; bounded concurrency; local
+    servers reached without proxy; credentials only when configured, never logged).
+
     Args:
         base_url: e.g. `http://127.0.0.1:8000/v1` (vLLM), `http://127.0.0.1:11434/v1` (Ollama).
         model: the served model name.
         api_key: sent as a Bearer token only when given (or found in `api_key_env`); never logged.
-        api_key_env: name of an environment variable holding the key.
-        timeout_s: per-request socket timeout.
+        api_key_env: name of an environment variable holding the key (unset: a warning, no key).
+        timeout_s: per-request timeout.
         max_retries: extra attempts on connection errors, timeouts, 429 and 5xx.
         backoff_s: first retry delay, doubled each retry.
     """
@@ -147,62 +148,39 @@ class OpenAICompatibleLLM(LLMBackend):
         temperature: float = 0.0,
         system_prompt: str | None = "You are a careful assistant for a robot manipulation agent.",
     ) -> None:
+        from guides_pl.instructor.openai_client import OpenAIChatClient
+
+        if api_key_env and not api_key and not os.environ.get(api_key_env):
+            # A Reflector without its LLM still works (template fallback): warn instead of failing.
+            log.warning("environment variable %r (api_key_env) is not set; sending no credentials", api_key_env)
+            api_key_env = None
+        self.client = OpenAIChatClient(base_url, model, api_key=api_key, api_key_env=api_key_env, concurrency=1,
+                                       max_retries=max_retries, timeout=timeout_s, backoff=backoff_s,
+                                       temperature=temperature)
         self.base_url = base_url.rstrip("/")
         self.model = model
-        self._api_key = api_key or (os.environ.get(api_key_env) if api_key_env else None)
-        self.timeout_s = float(timeout_s)
-        self.max_retries = int(max_retries)
-        self.backoff_s = float(backoff_s)
-        self.temperature = float(temperature)
         self.system_prompt = system_prompt
         self.name = f"openai-compatible({self.base_url}, model={model})"
-        host = urllib.parse.urlsplit(self.base_url).hostname or ""
-        # A local server is reached directly even when HTTP(S)_PROXY is set without NO_PROXY.
-        local = host in ("localhost", "127.0.0.1", "::1")
-        self._opener = urllib.request.build_opener(urllib.request.ProxyHandler({})) if local else urllib.request.build_opener()
 
     @property
     def url(self) -> str:
-        return self.base_url if self.base_url.endswith("/chat/completions") else f"{self.base_url}/chat/completions"
+        return self.client.url
 
     def complete(self, prompt: str, max_new_tokens: int = 64) -> str:
+        from guides_pl.instructor.openai_client import ChatError, ChatUnavailableError
+
         messages = [{"role": "user", "content": prompt}]
         if self.system_prompt:
             messages.insert(0, {"role": "system", "content": self.system_prompt})
-        body = json.dumps(
-            {"model": self.model, "messages": messages, "max_tokens": max_new_tokens, "temperature": self.temperature}
-        ).encode()
-        headers = {"Content-Type": "application/json"}
-        if self._api_key:
-            headers["Authorization"] = f"Bearer {self._api_key}"
-        last: Exception | None = None
-        for attempt in range(self.max_retries + 1):
-            if attempt:
-                time.sleep(self.backoff_s * 2 ** (attempt - 1))
-            req = urllib.request.Request(self.url, data=body, headers=headers, method="POST")
-            try:
-                with self._opener.open(req, timeout=self.timeout_s) as resp:
-                    payload = json.loads(resp.read().decode("utf-8"))
-            except urllib.error.HTTPError as err:
-                if err.code == 429 or err.code >= 500:
-                    last = err
-                    continue
-                detail = err.read().decode("utf-8", "replace")[:200]
-                raise LLMError(f"{self.name}: HTTP {err.code}: {detail}") from None
-            except (urllib.error.URLError, TimeoutError, ConnectionError, OSError) as err:
-                last = err
-                continue
-            except json.JSONDecodeError as err:
-                raise LLMError(f"{self.name}: response is not JSON ({err})") from None
-            try:
-                return str(payload["choices"][0]["message"]["content"] or "")
-            except (KeyError, IndexError, TypeError):
-                raise LLMError(f"{self.name}: response has no choices[0].message.content: {str(payload)[:200]}") from None
-        reason = getattr(last, "reason", last)
-        raise LLMUnavailableError(f"{self.name} unreachable after {self.max_retries + 1} attempts: {reason}")
+        try:
+            return self.client.chat(messages, max_tokens=max_new_tokens)
+        except ChatUnavailableError as err:
+            raise LLMUnavailableError(f"{self.name} unreachable: {err}") from None
+        except ChatError as err:
+            raise LLMError(f"{self.name}: {err}") from None
 
     def __repr__(self) -> str:  # the key stays out of reprs and logs
-        return f"OpenAICompatibleLLM(base_url={self.base_url!r}, model={self.model!r}, api_key={'***' if self._api_key else None})"
+        return f"OpenAICompatibleLLM(base_url={self.base_url!r}, model={self.model!r}, api_key={'***' if self.client.has_api_key else None})"
 
 
 class LocalLLM(LLMBackend):

@@ -6,7 +6,8 @@ flight and concurrent writers never lose each other's records. Each record holds
 pair, its embedding (float32 blob) and provenance (run id, episode, step, time, source).
 
 Near-identical pairs are stored once (their `count` grows): first an exact hash of the normalised
-text within the task, then cosine >= `dedup_threshold` against the task's stored pairs. Retrieval
+text within the task, then cosine >= `dedup_threshold` against the task's stored pairs
+(:mod:`~guides_pl.reflector.memory_dedup`). Retrieval
 is top-k cosine through :class:`~guides_pl.reflector.index.GroupedIndex` (exact while small, faiss
 IVF when large), kept in sync incrementally from the store and saved beside it
 (`<store>.index.npz`) so a large log is not re-indexed at every start.
@@ -15,9 +16,7 @@ IVF when large), kept in sync incrementally from the store and saved beside it
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import os
-import re
 import sqlite3
 import threading
 import time
@@ -30,6 +29,7 @@ import numpy as np
 
 from guides_pl.reflector.embed import SentenceEncoder, embedder_name, pair_text
 from guides_pl.reflector.index import GroupedIndex, normalize
+from guides_pl.reflector.memory_dedup import plan_merges, text_hash
 from guides_pl.reflector.memory_index import IndexSyncMixin
 from guides_pl.reflector.memory_schema import (
     SOURCES,
@@ -40,7 +40,7 @@ from guides_pl.reflector.memory_schema import (
     validate_store,
 )
 
-__all__ = ["AddReport", "ExecutionLog", "ExecutionLogError", "Record", "SOURCES"]
+__all__ = ["AddReport", "ExecutionLog", "ExecutionLogError", "Record", "SOURCES", "text_hash"]
 
 _COLS = "r.id, t.name, r.condition, r.action, r.source, r.run_id, r.episode, r.step, r.created_at, r.last_seen, r.count"
 
@@ -70,15 +70,6 @@ class AddReport:
     ids: list[int] = field(default_factory=list)
 
 
-def _normalize_text(s: str) -> str:
-    return re.sub(r"\s+", " ", s.lower()).strip().rstrip(".!?;, ")
-
-
-def text_hash(condition: str, action: str) -> str:
-    """Exact-duplicate key: sha1 of the normalised (case, whitespace, end punctuation) pair."""
-    return hashlib.sha1(f"{_normalize_text(condition)}\x1f{_normalize_text(action)}".encode()).hexdigest()
-
-
 class ExecutionLog(IndexSyncMixin):
     """A persistent, process-safe store of (condition, action) pairs with top-k retrieval.
 
@@ -89,6 +80,9 @@ class ExecutionLog(IndexSyncMixin):
         dedup_threshold: cosine at or above which a pair of the same task is a duplicate
             (None: exact-text dedup only).
         ann_threshold: per-task size at which search switches from numpy to faiss IVF.
+        nprobe: IVF lists (of ~sqrt(N)) scanned per query. 8 keeps recall@5 at 1.0 on the
+            clustered 1M benchmark (benchmarks/memory_topk.py) at ~half the CPU of 16; raise it
+            (or call :meth:`set_nprobe`) for embeddings with less cluster structure.
         busy_timeout_s: how long a writer waits for another's transaction.
         read_only: open without creating or writing anything (CLI `stats`/`export`).
     """
@@ -99,7 +93,7 @@ class ExecutionLog(IndexSyncMixin):
         embedder: Callable[[Sequence[str]], np.ndarray] | None = None,
         dedup_threshold: float | None = 0.95,
         ann_threshold: int = 50_000,
-        nprobe: int = 16,
+        nprobe: int = 8,
         busy_timeout_s: float = 60.0,
         read_only: bool = False,
         synchronous: str = "NORMAL",
@@ -116,6 +110,7 @@ class ExecutionLog(IndexSyncMixin):
         self._lock = threading.RLock()
         self._index: GroupedIndex | None = None
         self._synced_id, self._synced_gen, self._saved_id = 0, -1, 0
+        self._synced_version: int | None = None  # PRAGMA data_version at the last sync (None: re-sync)
         self._tasks: dict[str, int] = {}
         self._conn = self._open()
 
@@ -169,6 +164,13 @@ class ExecutionLog(IndexSyncMixin):
                     self.save_index()
             self._conn.close()
 
+    def set_nprobe(self, nprobe: int) -> None:
+        """IVF lists scanned per query by large tasks' indexes (recall vs. speed), from now on."""
+        with self._lock:
+            self.nprobe = int(nprobe)
+            if self._index is not None:
+                self._index.set_nprobe(nprobe)
+
     def __enter__(self) -> ExecutionLog:
         return self
 
@@ -187,6 +189,7 @@ class ExecutionLog(IndexSyncMixin):
             try:
                 yield conn
                 conn.execute("COMMIT")
+                self._synced_version = None  # our own commits leave data_version as is: re-sync once
             except BaseException:
                 conn.execute("ROLLBACK")
                 self._index = None  # it may hold rows of the rolled-back transaction
@@ -277,45 +280,26 @@ class ExecutionLog(IndexSyncMixin):
                                              f"({','.join('?' * len(part))})", [tid, *part]).fetchall())
             near_s, near_i = (group.search(vecs, 1) if group is not None and self.dedup_threshold is not None
                               else (np.full((len(pairs), 1), -np.inf), np.full((len(pairs), 1), -1)))
-            # Decide per pair: merge into a stored record, into an earlier new pair of this call, or insert.
-            new: list[int] = []  # positions in `pairs` that become new rows
-            target: list[tuple[str, int]] = []  # per pair: ("old", record id) or ("new", new-row position)
-            seen_hash: dict[str, int] = {}
-            for j, h in enumerate(hashes):
-                if h in existing:
-                    target.append(("old", existing[h]))
-                elif h in seen_hash:
-                    target.append(("new", seen_hash[h]))
-                elif self.dedup_threshold is not None and near_s[j, 0] >= self.dedup_threshold:
-                    target.append(("old", int(near_i[j, 0])))
-                else:
-                    if self.dedup_threshold is not None and new:
-                        sims = vecs[new] @ vecs[j]
-                        best = int(np.argmax(sims))
-                        if sims[best] >= self.dedup_threshold:
-                            target.append(("new", new[best]))
-                            continue
-                    seen_hash[h] = j
-                    new.append(j)
-                    target.append(("new", j))
-            counts: dict[tuple[str, int], int] = {}  # occurrences per target (a new row counts itself)
-            for t in target:
-                counts[t] = counts.get(t, 0) + 1
-            olds = {ref: c for (kind, ref), c in counts.items() if kind == "old"}
+            plan = plan_merges(hashes, vecs, existing, near_s, near_i, self.dedup_threshold)
+            new, target = plan.new, plan.target
             conn.executemany("UPDATE records SET count = count + ?, last_seen = ? WHERE id = ?",
-                             [(c, now, rid) for rid, c in olds.items()])
+                             [(c, now, rid) for rid, c in plan.old_counts.items()])
             first = int(conn.execute("SELECT COALESCE(MAX(id), 0) FROM records").fetchone()[0])
             conn.executemany(
                 "INSERT INTO records(task_id, condition, action, text_hash, embedding, source, run_id, episode, step,"
                 " created_at, last_seen, count) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 [(tid, pairs[j][0], pairs[j][1], hashes[j], vecs[j].tobytes(), sources[j], run_id, episode, steps[j],
-                  now, now, counts[("new", j)]) for j in new])
+                  now, now, plan.counts[("new", j)]) for j in new])
             # We hold the write lock, so the rows above `first` are exactly ours, in insertion order.
             ids = [int(r[0]) for r in conn.execute("SELECT id FROM records WHERE id > ? ORDER BY id", (first,))]
             row_id = dict(zip(new, ids, strict=True))
             if new:
                 self._index.add(np.array(ids), vecs[new], np.full(len(new), tid))
                 self._synced_id = max(self._synced_id, ids[-1])
+        grown = self._index is not None and any(g.needs_retrain for g in self._index.groups.values())
+        if grown and not self.conn.in_transaction:
+            with self._lock, self._errors():  # outside the write lock: other writers go on meanwhile
+                self._retrain_grown(self.conn)
         report = AddReport(added=len(new), merged=len(pairs) - len(new))
         report.ids = [ref if kind == "old" else row_id[ref] for kind, ref in target]
         return report
@@ -335,22 +319,23 @@ class ExecutionLog(IndexSyncMixin):
                 tid = self._task_id(conn, task, create=False)
                 if tid is None:
                     return []
-            index = self._sync(conn)
+            index = self._current_index(conn)
             approx = any(g.is_ann for t, g in index.groups.items() if tid is None or t == tid)
-            # An approximate index over-fetches; the exact cosines below pick the final k.
-            _, ids = index.search(q, max(4 * k, k + 16) if approx else k, group=tid)
+            # An approximate (8-bit) index over-fetches 2k; the exact cosines below pick the final k.
+            _, ids = index.search(q, max(2 * k, k + 5) if approx else k, group=tid)
             if not len(ids):
                 return []
-            marks = ",".join("?" * len(ids))
             rows = conn.execute(f"SELECT {_COLS}, r.embedding FROM records r JOIN tasks t ON t.id = r.task_id "
-                                f"WHERE r.id IN ({marks})", [int(i) for i in ids]).fetchall()
+                                f"WHERE r.id IN ({','.join('?' * len(ids))})", ids.tolist()).fetchall()
+        if not rows:
+            return []
+        scores = np.frombuffer(b"".join(r[-1] for r in rows), np.float32).reshape(len(rows), -1) @ q
         out = []
-        for row in rows:
-            rec = Record(*row[:-1])
-            rec.score = float(np.frombuffer(row[-1], np.float32) @ q)
-            if min_score is None or rec.score >= min_score:
-                out.append(rec)
-        return sorted(out, key=lambda r: -r.score)[:k]
+        for j in np.argsort(-scores, kind="stable")[:k]:
+            if min_score is not None and scores[j] < min_score:
+                break
+            out.append(Record(*rows[j][:-1], score=float(scores[j])))
+        return out
 
     def records(self, task: str | None = None) -> Iterator[Record]:
         """All records (optionally of one task), oldest first; read in chunks, lock released between."""
