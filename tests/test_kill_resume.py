@@ -179,8 +179,13 @@ def test_guidance_finetune_killed_resumes_its_schedule_bit_exact(tiny_guides_ckp
 
 
 def _visible(folder: Path) -> list[str]:
-    """Files a user sees (a killed run's hidden temporary file may remain beside them)."""
+    """Files a user sees."""
     return sorted(p.name for p in folder.iterdir() if not p.name.startswith("."))
+
+
+def _hidden(folder: Path) -> list[str]:
+    """Hidden files: temp files of writers (a killed one's must be gone after a rerun)."""
+    return sorted(p.name for p in folder.iterdir() if p.name.startswith("."))
 
 
 def _sha256(path: Path) -> str:
@@ -208,6 +213,7 @@ def test_collect_killed_keeps_the_old_file_and_a_rerun_finishes(lift_hdf5: Path,
     _valid_collection(out, 5)
     assert _sha256(out) != before
     assert _visible(tmp_path) == ["killed.log", "lift.hdf5", "rerun.log"]
+    assert _hidden(tmp_path) == []  # the rerun removed the killed writer's temp file
 
 
 def _many_demos(src: Path, dst: Path, copies: int) -> Path:
@@ -245,3 +251,4 @@ def test_label_killed_while_writing_keeps_the_file_and_a_rerun_finishes(lift_hdf
     labels = read_labels(data, "demo_399")
     assert labels is not None and labels[2].all()
     assert _visible(tmp_path) == ["killed.log", "lift.hdf5", "rerun.log"]
+    assert _hidden(tmp_path) == []  # the rerun removed the killed writer's temp file

@@ -3,8 +3,9 @@
 Everything goes to a hidden temporary file next to the target; `close()` after a successful run
 writes the `data` attributes and `mask/` filter keys, then renames it into place
 (`os.replace`, atomic on POSIX). Leaving the `with` block by an exception (Ctrl-C included)
-deletes the temporary file, and a killed process leaves at most a `.<name>.partial-<pid>` file,
-never a half-written dataset under the target name.
+deletes the temporary file; a killed process leaves at most a `.<name>.partial-<host>-<pid>.tmp`
+file, never a half-written dataset under the target name, and the next writer of the same
+target removes it (`guides_pl.data.tempfiles`).
 
 Layout (see docs/architecture.md, "HDF5"):
 ```
@@ -31,6 +32,7 @@ import h5py
 import numpy as np
 
 from guides_pl.data import schema
+from guides_pl.data.tempfiles import remove_stale_temps, temp_path
 
 _STR = h5py.string_dtype(encoding="utf-8")
 
@@ -65,7 +67,8 @@ class RobomimicWriter:
                  attrs: Mapping[str, Any] | None = None) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp_path = self.path.with_name(f".{self.path.name}.partial-{os.getpid()}")
+        remove_stale_temps(self.path, "partial")  # left by a killed earlier writer
+        self.tmp_path = temp_path(self.path, "partial")
         self._env_args = dict(env_args)
         self._task = task_description
         self._attrs = dict(attrs or {})

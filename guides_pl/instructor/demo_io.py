@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import tempfile
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +18,7 @@ import h5py
 import numpy as np
 
 from guides_pl.data import schema
+from guides_pl.data.tempfiles import remove_stale_temps, temp_path
 from guides_pl.instructor.motion import MotionDeltas, motion_deltas
 from guides_pl.instructor.parser import ParsedInstruction
 
@@ -143,8 +143,8 @@ def write_labels_atomic(
     steps are stored as empty strings with `parsed = False`, never as real labels.
     """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    remove_stale_temps(path, "labels")  # left by a killed earlier labeling run
+    tmp = temp_path(path, "labels")
     try:
         shutil.copy2(path, tmp)
         str_dt = h5py.string_dtype(encoding="utf-8")
