@@ -131,3 +131,26 @@ def test_empty_camera_list_drops_the_datasets_cameras() -> None:
         assert env.render("agentview", 16, 16).shape == (16, 16, 3)
     finally:
         env.close()
+
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * 4096 / 2**20
+
+
+def test_hard_resets_do_not_grow_memory() -> None:
+    """Each hard reset rebuilds the MuJoCo model and its offscreen render context; the old ones
+    sit in reference cycles that the cyclic GC rarely visits, so rollout workers (offscreen
+    renderer on, for videos or the Instructor's camera) grew ~320 MB per episode until the OOM
+    killer came."""
+    env = make_env(default_env_args("Lift"), camera=[], seed=0)  # a low-dim rollout worker's env
+    try:
+        assert env.env.hard_reset and env.env.has_offscreen_renderer
+        env.reset(seed=0)
+        before = _rss_mb()
+        for seed in range(1, 5):
+            env.reset(seed=seed)
+        assert _rss_mb() - before < 150, f"RSS grew {_rss_mb() - before:.0f} MB over 4 resets"
+    finally:
+        env.close()

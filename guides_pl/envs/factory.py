@@ -16,6 +16,7 @@ module re-implements the part of it we need on top of robosuite directly:
 from __future__ import annotations
 
 import copy
+import gc
 import logging
 import sys
 from collections.abc import Sequence
@@ -233,7 +234,13 @@ class RobosuiteEnv:
         Returns the observation dict {key: (D,) float64 | (H, W, 3) uint8}."""
         if seed is not None:
             self.reseed(seed)
+        hard = getattr(self.env, "hard_reset", False) and not getattr(self.env, "deterministic_reset", False)
         self._last_obs = self._convert(self.env.reset())
+        if hard:
+            # A hard reset rebuilds the MjSim and its offscreen render context; the old ones sit
+            # in reference cycles that the cyclic GC rarely visits (~320 MB of C allocations it
+            # does not count), so rollout workers grew that much per episode until OOM-killed.
+            gc.collect()
         return self._last_obs
 
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, dict[str, Any]]:
