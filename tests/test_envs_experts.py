@@ -65,3 +65,37 @@ def test_expert_solves_its_task(task: str) -> None:
         assert ep.success, f"{task} failed on episode seed {ep.seed}"
         firsts = [ep.phases.index(p) for p in expected]
         assert firsts == sorted(firsts), ep.phases
+
+
+def test_pick_place_can_is_carried_over_the_bin_walls() -> None:
+    """An episode seed that failed before the carry height came from the walls (issue 3): the
+    can, carried with its bottom below the walls' top, stalled against the divider between the
+    bins until the horizon (other seeds had it knocked out of the hand there or at bin 2's
+    quadrant divider). Now: no contact between can and bin while carried, one grasp, success."""
+    from guides_pl.envs.factory import default_env_args, make_env
+
+    env = make_env(default_env_args("PickPlaceCan"), camera=None, seed=0)
+    expert = get_expert("PickPlaceCan")
+    sim = env.env.sim
+    bins = {i for i in range(sim.model.nbody) if (sim.model.body_id2name(i) or "").startswith("bin")}
+    for seed in (1532486437,):  # 1973794035 (knocked out of the hand) fails the same way before
+        env.reset(seed=seed)
+        expert.reset(env, seed)
+        can = sim.model.body_name2id(expert.obj().root_body)
+        phases, hits = [], 0
+        for _ in range(expert.horizon):
+            env.step(expert.act())
+            phases.append(expert.phase)
+            if expert.phase == "carry":
+                pairs = [(sim.model.geom_bodyid[c.geom1], sim.model.geom_bodyid[c.geom2])
+                         for c in sim.data.contact[: sim.data.ncon]]
+                hits += any({a, b} & bins and can in (a, b) for a, b in pairs)
+            if expert.finished:
+                break
+        assert expert.finished and env.is_success(), f"seed {seed} failed in phase {expert.phase}"
+        assert hits == 0, f"seed {seed}: the can touched a bin on {hits} carry steps"
+        assert phases.count("grasp") == expert.style.dwell, f"seed {seed} grasped more than once"
+    # wall distances behind the grasp yaw: bin 1 next to the divider between the bins; bin 2
+    # next to both of its quadrant dividers (x = 0.1, y = 0.28)
+    np.testing.assert_allclose(expert.wall_gaps(np.array([0.1, -0.02, 0.86])), (0.195, 0.015), atol=1e-6)
+    np.testing.assert_allclose(expert.wall_gaps(np.array([0.12, 0.30, 0.86])), (0.02, 0.02), atol=1e-6)

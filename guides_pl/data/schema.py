@@ -69,7 +69,7 @@ def is_image_key(key: str) -> bool:
 def demo_sort_key(name: str) -> tuple[int, int | str]:
     """robomimic's demo order (numeric: demo_2 < demo_10); names without a number sort last."""
     suffix = name[len(DEMO_PREFIX) :] if name.startswith(DEMO_PREFIX) else name
-    return (0, int(suffix)) if suffix.isdigit() else (1, name)
+    return (0, int(suffix)) if suffix.isdecimal() else (1, name)  # isdigit() admits '²', int() does not
 
 
 def obs_path(demo: str, key: str) -> str:

@@ -67,8 +67,40 @@ class FileMeta:
     has_instructions: bool = False
 
 
-def _decode(x: Any) -> str:
-    return x.decode("utf-8") if isinstance(x, bytes | np.bytes_) else str(x)
+def _decode(x: Any, path: str | Path, what: str, key: str | None = None) -> str:
+    """Text of an attribute or string-array element; undecodable bytes raise `DatasetError`."""
+    if not isinstance(x, bytes | np.bytes_):
+        return str(x)
+    try:
+        return x.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise DatasetError(f"{what} is not UTF-8 text ({err.reason} at byte {err.start})", file=path,
+                           key=key) from err
+
+
+def _is_real(dtype: np.dtype, allow_bool: bool = False) -> bool:
+    """Integer or floating point (complex, strings, compound types are not training data)."""
+    return (np.issubdtype(dtype, np.integer) or np.issubdtype(dtype, np.floating)
+            or (allow_bool and dtype == np.bool_))
+
+
+def _count(raw: Any) -> int | None:
+    """A non-negative integer attribute (int or integral float, possibly a 1-element array), else None."""
+    value = np.asarray(raw)
+    if value.size != 1 or not _is_real(value.dtype):
+        return None
+    x = value.reshape(()).item()
+    return int(x) if np.isfinite(x) and x >= 0 and x == int(x) else None
+
+
+def _dataset(grp: h5py.Group, key: str, path: str | Path, demo: str, where: str | None = None) -> h5py.Dataset:
+    """`grp[key]`, which must exist and be a dataset (not a group), else `DatasetError`."""
+    if key not in grp:
+        raise DatasetError("missing dataset", file=path, demo=demo, key=where or key)
+    ds = grp[key]
+    if not isinstance(ds, h5py.Dataset):
+        raise DatasetError(f"expected a dataset, got {type(ds).__name__}", file=path, demo=demo, key=where or key)
+    return ds
 
 
 def describe_task(env_name: str) -> str:
@@ -91,33 +123,44 @@ def read_file_meta(f: h5py.File, path: str | Path) -> FileMeta:
     if schema.ATTR_ENV_ARGS not in data.attrs:
         raise DatasetError(f"missing attribute {schema.DATA_GROUP}.attrs['{schema.ATTR_ENV_ARGS}']", file=path)
     try:
-        env_args = json.loads(_decode(data.attrs[schema.ATTR_ENV_ARGS]))
+        env_args = json.loads(_decode(data.attrs[schema.ATTR_ENV_ARGS], path, f"attribute '{schema.ATTR_ENV_ARGS}'"))
     except json.JSONDecodeError as err:
         raise DatasetError(f"attribute '{schema.ATTR_ENV_ARGS}' is not valid JSON ({err})", file=path) from err
     if not isinstance(env_args, dict) or not isinstance(env_args.get(schema.ENV_NAME), str):
         raise DatasetError(f"attribute '{schema.ATTR_ENV_ARGS}' has no '{schema.ENV_NAME}' string", file=path)
     env_name = env_args[schema.ENV_NAME]
     if schema.ATTR_TASK_DESCRIPTION in data.attrs:
-        task = _decode(data.attrs[schema.ATTR_TASK_DESCRIPTION])
+        task = _decode(data.attrs[schema.ATTR_TASK_DESCRIPTION], path, f"attribute '{schema.ATTR_TASK_DESCRIPTION}'")
     else:  # robomimic-written files carry no description
         task = describe_task(env_name)
 
-    demos = sorted((k for k in data if isinstance(data[k], h5py.Group)), key=schema.demo_sort_key)
+    demos = []
+    for k in data:
+        obj = data.get(k)
+        if obj is None:  # a soft or external link to nothing
+            link = data.get(k, getlink=True)
+            raise DatasetError(f"broken link to {getattr(link, 'path', link)!r}", file=path, demo=k)
+        if isinstance(obj, h5py.Group):
+            demos.append(k)
+    demos.sort(key=schema.demo_sort_key)
     if not demos:
         raise DatasetError(f"group '{schema.DATA_GROUP}' holds no demos", file=path)
 
     masks: dict[str, list[str]] = {}
     if schema.MASK_GROUP in f:
+        if not isinstance(f[schema.MASK_GROUP], h5py.Group):
+            raise DatasetError("must be a group of filter keys", file=path, key=schema.MASK_GROUP)
         known = set(demos)
         for name, ds in f[schema.MASK_GROUP].items():
-            names = [_decode(x) for x in np.asarray(ds[()]).reshape(-1)]
+            where = f"{schema.MASK_GROUP}/{name}"
+            if not isinstance(ds, h5py.Dataset):
+                raise DatasetError("filter key must be a dataset of demo names", file=path, key=where)
+            names = [_decode(x, path, "demo name", where) for x in np.asarray(ds[()]).reshape(-1)]
             unknown = [n for n in names if n not in known]
             if unknown:
-                raise DatasetError(
-                    f"filter key lists demos that do not exist: {unknown[:5]}", file=path, key=f"mask/{name}"
-                )
+                raise DatasetError(f"filter key lists demos that do not exist: {unknown[:5]}", file=path, key=where)
             masks[name] = sorted(names, key=schema.demo_sort_key)
-    has_instr = all(schema.INSTRUCTIONS_GROUP in data[d] for d in demos)
+    has_instr = all(isinstance(data[d].get(schema.INSTRUCTIONS_GROUP), h5py.Group) for d in demos)
     return FileMeta(Path(path), env_args, env_name, task, demos, masks, has_instr)
 
 
@@ -131,10 +174,8 @@ def check_demo(
 ) -> int:
     """Check one demo's layout, dtypes and lengths from metadata only; return its length N."""
     grp = f[schema.DATA_GROUP][demo]
-    if schema.KEY_ACTIONS not in grp:
-        raise DatasetError("missing dataset", file=path, demo=demo, key=schema.KEY_ACTIONS)
-    actions = grp[schema.KEY_ACTIONS]
-    if actions.ndim != 2 or not np.issubdtype(actions.dtype, np.number):
+    actions = _dataset(grp, schema.KEY_ACTIONS, path, demo)
+    if actions.ndim != 2 or not _is_real(actions.dtype):
         raise DatasetError(
             f"expected numeric (N, A) actions, got {actions.dtype} {actions.shape}",
             file=path,
@@ -144,13 +185,15 @@ def check_demo(
     n = actions.shape[0]
     if n == 0:
         raise DatasetError("demo has zero steps", file=path, demo=demo, key=schema.KEY_ACTIONS)
-    if schema.ATTR_NUM_SAMPLES in grp.attrs and int(grp.attrs[schema.ATTR_NUM_SAMPLES]) != n:
-        raise DatasetError(
-            f"attribute num_samples={int(grp.attrs[schema.ATTR_NUM_SAMPLES])} but actions has {n} steps",
-            file=path,
-            demo=demo,
-            key=schema.KEY_ACTIONS,
-        )
+    if schema.ATTR_NUM_SAMPLES in grp.attrs:
+        count = _count(grp.attrs[schema.ATTR_NUM_SAMPLES])
+        if count is None:
+            shown = " ".join(repr(grp.attrs[schema.ATTR_NUM_SAMPLES]).split())[:60]  # one line
+            raise DatasetError(f"attribute is not a step count: {shown}", file=path, demo=demo,
+                               key=schema.ATTR_NUM_SAMPLES)
+        if count != n:
+            raise DatasetError(f"attribute num_samples={count} but actions has {n} steps", file=path, demo=demo,
+                               key=schema.KEY_ACTIONS)
     if schema.KEY_OBS not in grp or not isinstance(grp[schema.KEY_OBS], h5py.Group):
         raise DatasetError("missing group", file=path, demo=demo, key=schema.KEY_OBS)
     obs = grp[schema.KEY_OBS]
@@ -158,8 +201,8 @@ def check_demo(
         where = f"{schema.KEY_OBS}/{key}"
         if key not in obs:
             raise DatasetError(f"missing observation key (file has {sorted(obs)})", file=path, demo=demo, key=where)
-        ds = obs[key]
-        if ds.shape[:1] != (n,):
+        ds = _dataset(obs, key, path, demo, where)
+        if ds.shape is None or ds.shape[:1] != (n,):  # shape None: an empty (null) dataspace
             raise DatasetError(
                 f"has {ds.shape[0] if ds.ndim else 0} steps but actions has {n}", file=path, demo=demo, key=where
             )
@@ -170,22 +213,18 @@ def check_demo(
                 raise DatasetError(
                     f"image must be (N, H, W, 3), got {ds.shape}", file=path, demo=demo, key=where
                 )
-        elif not np.issubdtype(ds.dtype, np.number) and ds.dtype != np.bool_:
-            raise DatasetError(f"low-dim key must be numeric, got {ds.dtype}", file=path, demo=demo, key=where)
+        elif not _is_real(ds.dtype, allow_bool=True):
+            raise DatasetError(f"low-dim key must be real numbers, got {ds.dtype}", file=path, demo=demo, key=where)
     if with_instructions:
-        if schema.INSTRUCTIONS_GROUP not in grp:
-            raise DatasetError("missing group", file=path, demo=demo, key=schema.INSTRUCTIONS_GROUP)
+        labels = grp.get(schema.INSTRUCTIONS_GROUP)
+        if not isinstance(labels, h5py.Group):
+            what = "missing group" if labels is None else f"expected a group, got {type(labels).__name__}"
+            raise DatasetError(what, file=path, demo=demo, key=schema.INSTRUCTIONS_GROUP)
         for key in (schema.KEY_CONDITION, schema.KEY_NEXT_ACTION):
             where = f"{schema.INSTRUCTIONS_GROUP}/{key}"
-            if key not in grp[schema.INSTRUCTIONS_GROUP]:
-                raise DatasetError("missing dataset", file=path, demo=demo, key=where)
-            if grp[schema.INSTRUCTIONS_GROUP][key].shape != (n,):
-                raise DatasetError(
-                    f"has shape {grp[schema.INSTRUCTIONS_GROUP][key].shape}, expected ({n},)",
-                    file=path,
-                    demo=demo,
-                    key=where,
-                )
+            ds = _dataset(labels, key, path, demo, where)
+            if ds.shape != (n,):
+                raise DatasetError(f"has shape {ds.shape}, expected ({n},)", file=path, demo=demo, key=where)
     return n
 
 

@@ -27,6 +27,9 @@ class PickExpert(ScriptedExpert):
     grasp_attempts = 3
     #: object symmetry about z for choosing the grasp yaw (pi/2: box; 0: round, keep yaw)
     symmetry = np.pi / 2
+    #: consecutive steps without a grasp before a carried object counts as dropped (1: at once);
+    #: more tolerates the one-step contact flicker of a swinging object
+    drop_after = 1
 
     def obj(self) -> MujocoObject:
         """The object to pick."""
@@ -42,14 +45,17 @@ class PickExpert(ScriptedExpert):
         """Height of the grasp point above the object's centre (m): a little below for boxes."""
         return -min(self.half_height(), 0.03) * float(self.rng.uniform(0.0, 0.3)) * self.variety
 
+    def pick_yaw(self) -> float:
+        """Gripper yaw for the next grasp attempt: across a face, or (round objects) about the current one."""
+        if self.symmetry:
+            return self.grasp_yaw(self.body_yaw(self.obj().root_body), self.symmetry)
+        return self.grasp_yaw(0.0, 2 * np.pi) + float(self.rng.uniform(-0.3, 0.3)) * self.variety
+
     def pick(self, lift_z: float) -> Iterator[np.ndarray]:
         """approach -> descend -> grasp -> lift (to height `lift_z`); sets `self.grasped`, `self.yaw`."""
         self.grasped = False
         for _ in range(self.grasp_attempts):
-            if self.symmetry:
-                self.yaw = self.grasp_yaw(self.body_yaw(self.obj().root_body), self.symmetry)
-            else:
-                self.yaw = self.grasp_yaw(0.0, 2 * np.pi) + float(self.rng.uniform(-0.3, 0.3)) * self.variety
+            self.yaw = self.pick_yaw()
             off = self.jitter(0.004)
             grasp_z = self.grasp_offset()
             hover = self.style.hover
@@ -88,8 +94,12 @@ class PickExpert(ScriptedExpert):
 
             return f
 
+        misses = 0  # consecutive checks without a grasp
+
         def dropped() -> bool:
-            return not self.grasping(self.obj())
+            nonlocal misses
+            misses = 0 if self.grasping(self.obj()) else misses + 1
+            return misses >= self.drop_after
 
         place_z = goal[2] + self.half_height() + drop + in_hand[2]
         yield from self.move("carry", over_goal(carry_z), self.yaw, tol=0.02, max_steps=200, until=dropped)
@@ -146,19 +156,57 @@ class StackExpert(PickExpert):
 
 
 class PickPlaceCanExpert(PickExpert):
-    """Move the can from the left bin into its quadrant of the right bin."""
+    """Move the can from the left bin into its quadrant of the right bin.
+
+    The bins' walls and bin 2's dividers stand 8 cm above their floors; a can carried with its
+    bottom below their top is knocked out of the hand, so the carry height is derived from the
+    walls, not from the floor. A can next to a wall is grasped with the fingers closing along the
+    wall, so neither finger lands on it.
+    """
 
     env_names = ("PickPlaceCan",)
     horizon = 400
     symmetry = 0.0  # a can is round: any yaw grasps it
+    drop_after = 4
+    #: a wall closer than this to the can's axis (m) turns the fingers parallel to it
+    wall_margin = 0.07
 
     def obj(self) -> MujocoObject:
         env = self.env.env
         return env.objects[env.object_id]
 
     def grasp_offset(self) -> float:
-        # above the centre: the fingertips would otherwise touch the bin floor
-        return float(self.rng.uniform(0.005, 0.02))
+        # at the can's middle (its body frame, 4 cm below its top): grasped 2-3 cm below the top,
+        # the can swung in the hand while carried and once stayed stuck in the opened fingers
+        return float(self.rng.uniform(-0.005, 0.005))
+
+    def wall_top(self) -> float:
+        """Height of the highest bin wall or divider top (m)."""
+        m, d = self.sim.model, self.sim.data
+        tops = [d.geom_xpos[g][2] + m.geom_size[g][2] for g in range(m.ngeom)
+                if (m.body_id2name(m.geom_bodyid[g]) or "").startswith("bin") and m.geom_contype[g]]
+        return float(max(tops))
+
+    def wall_gaps(self, pos: np.ndarray) -> tuple[float, float]:
+        """Distances (m) from `pos` to the nearest wall of constant x and of constant y of its bin
+        (bin 2's dividers included)."""
+        env = self.env.env
+        in_bin2 = pos[1] > (env.bin1_pos[1] + env.bin2_pos[1]) / 2
+        centre = env.bin2_pos if in_bin2 else env.bin1_pos
+        half = np.asarray(env.bin_size[:2]) / 2
+        gaps = []
+        for axis in (0, 1):
+            walls = [centre[axis] - half[axis], centre[axis] + half[axis]] + ([centre[axis]] if in_bin2 else [])
+            gaps.append(min(abs(pos[axis] - w) for w in walls))
+        return gaps[0], gaps[1]
+
+    def pick_yaw(self) -> float:
+        yaw = super().pick_yaw()
+        gap_x, gap_y = self.wall_gaps(self.obj_pos())
+        if min(gap_x, gap_y) > self.wall_margin:
+            return yaw
+        # yaw 0 closes the fingers along world y: parallel to a wall of constant x
+        return self.grasp_yaw(0.0 if gap_x < gap_y else np.pi / 2, np.pi)
 
     def goal(self) -> np.ndarray:
         """A point in the can's quadrant of bin 2, on the side near the robot (the far corner is
@@ -168,15 +216,26 @@ class PickPlaceCanExpert(PickExpert):
         y_low = env.target_bin_placements[env.object_id][1] - env.bin_size[1] / 4
         return np.array([x_low + 0.06, y_low + 0.065, env.bin2_pos[2]]) + self.jitter(0.015)
 
+    def wait_settled(self, max_steps: int = 30) -> Iterator[np.ndarray]:
+        """Hold still, gripper open, until the can stops moving: a dropped or released can is
+        only in (or out of) its quadrant once it has landed."""
+        hold, prev, still = self.eef_pos(), self.obj_pos(), 0
+        for _ in range(max_steps):
+            if still >= 3:
+                return
+            yield self._pose_action(hold, self.yaw, GRIPPER_OPEN, precise=True)
+            pos = self.obj_pos()
+            still = still + 1 if np.linalg.norm(pos - prev) < 5e-4 else 0
+            prev = pos
+
     def script(self) -> Iterator[np.ndarray]:
-        env = self.env.env
-        bin_z = float(env.bin2_pos[2])
-        carry_z = bin_z + float(self.rng.uniform(0.15, 0.2))
+        carry_z = self.wall_top() + self.half_height() + float(self.rng.uniform(0.04, 0.08))
         for _ in range(3):
             yield from self.pick(lift_z=carry_z)
             if not self.grasped:
                 return
             goal = self.goal()
             yield from self.place(goal, carry_z=carry_z, drop=float(self.rng.uniform(0.02, 0.05)))
+            yield from self.wait_settled()
             if self.env.is_success():
                 return
