@@ -12,7 +12,13 @@
 # so `trainer.max_epochs` counts robomimic epochs. `null`: one pass over the training set.
 #
 # Data: frame_stack 2 and seq_length >= 15 (T >= 16 frames; the first 2 are the observation,
-# the first 16 actions the target), e.g. configs/data/lift_diffusion.yaml.
+# the first 16 actions the target), e.g. configs/data/lift_diffusion.yaml (batch 64).
+#
+# Measured on Lift (30 scripted demos, low-dim obs, batch 64, lr 1e-3, max_epochs 25 = 2,500
+# steps, one thread on a shared, overloaded 2-core machine), EMA checkpoints rolled out with
+# `guides-pl evaluate --ckpt ... --workers 1 --horizon 200 --seed 1000`: after 500 steps 0/6
+# episodes (val loss 0.115); after 1,000 steps 20/20 (val loss 0.079; 19 min wall). A run of a
+# few hundred steps (what 5 minutes gave before) does not learn Lift yet.
 model:
   class_path: guides_pl.policies.modeling_diffusion.DiffusionPolicyModule
   init_args:
