@@ -1,21 +1,6 @@
 # guides-pl model zoo. Schema: model_zoo/README.md; validated by guides_pl.zoo.manifest.
 schema_version: 1
 entries:
-- name: lift-instructor-tiny
-  kind: instructor
-  architecture: tiny-llava
-  tasks:
-  - Lift
-  epochs: 4
-  description: Tiny LLaVA (random init, trained fully) on kinematic labels of the
-    30 Lift demos, 32x32 agentview
-  card: cards/lift-instructor-tiny.md
-  metrics: []
-  files:
-  - name: lift-instructor-tiny.tar.gz
-    url: files/lift-instructor-tiny.tar.gz
-    size: 2803272
-    sha256: 7e0b0af21470cb81928b930f0d98312a14974e8117eb0558dfd746588bdf03ee
 - name: lift-bct-base
   kind: base-policy
   architecture: bc_transformer
@@ -88,3 +73,89 @@ entries:
     url: files/lift-bct-guides.ckpt
     size: 573405
     sha256: 3076b1073f85f56320712be3d05bc0f4e295075c81fd9b9a02be9a640e3d36a9
+- name: lift-instructor-tiny
+  kind: instructor
+  architecture: tiny-llava
+  tasks:
+  - Lift
+  epochs: 8
+  description: Tiny LLaVA (random init, trained fully, configs/instructor/tiny_lift.yaml)
+    on kinematic labels of 35 scripted Lift demos, 32x32 agentview; 5 more demos held
+    out
+  card: cards/lift-instructor-tiny.md
+  metrics:
+  - name: verb_accuracy
+    value: 0.8997
+    episodes: 5
+    seed: 0
+    command: python3 benchmarks/instructor_quality.py --data lift40_img.hdf5 --test-demos
+      5 --save-dir lift_L1
+    held_out_demos: 5
+    held_out_steps: 369
+    train_demos: 35
+    data_command: guides-pl collect --task Lift --episodes 40 --out lift40_img.hdf5
+      --cameras agentview --image-size 32 --workers 1
+  - name: confidence_right_mean
+    value: 0.9846
+    episodes: 5
+    seed: 0
+    command: python3 benchmarks/instructor_quality.py --data lift40_img.hdf5 --test-demos
+      5 --save-dir lift_L1
+    data_command: guides-pl collect --task Lift --episodes 40 --out lift40_img.hdf5
+      --cameras agentview --image-size 32 --workers 1
+  - name: confidence_wrong_mean
+    value: 0.9465
+    episodes: 5
+    seed: 0
+    command: python3 benchmarks/instructor_quality.py --data lift40_img.hdf5 --test-demos
+      5 --save-dir lift_L1
+    data_command: guides-pl collect --task Lift --episodes 40 --out lift40_img.hdf5
+      --cameras agentview --image-size 32 --workers 1
+  files:
+  - name: lift-instructor-tiny.tar.gz
+    url: files/lift-instructor-tiny.tar.gz
+    size: 2803293
+    sha256: caa2cb08c108b5c2e59268c54ab3787db0b0b57c0e84ae3272f9507b414c52bb
+- name: can-instructor-tiny
+  kind: instructor
+  architecture: tiny-llava
+  tasks:
+  - PickPlaceCan
+  epochs: 8
+  description: Tiny LLaVA (random init, trained fully, configs/instructor/tiny_can.yaml)
+    on kinematic labels of 25 scripted PickPlaceCan demos, 32x32 agentview; 5 more
+    demos held out
+  card: cards/can-instructor-tiny.md
+  metrics:
+  - name: verb_accuracy
+    value: 0.8008
+    episodes: 5
+    seed: 0
+    command: python3 benchmarks/instructor_quality.py --data can30_img.hdf5 --config
+      configs/instructor/tiny_can.yaml --test-demos 5 --save-dir can_C1
+    data_command: guides-pl collect --task PickPlaceCan --episodes 30 --out can30_img.hdf5
+      --cameras agentview --image-size 32 --workers 1
+    held_out_demos: 5
+    held_out_steps: 999
+    train_demos: 25
+  - name: confidence_right_mean
+    value: 0.9767
+    episodes: 5
+    seed: 0
+    command: python3 benchmarks/instructor_quality.py --data can30_img.hdf5 --config
+      configs/instructor/tiny_can.yaml --test-demos 5 --save-dir can_C1
+    data_command: guides-pl collect --task PickPlaceCan --episodes 30 --out can30_img.hdf5
+      --cameras agentview --image-size 32 --workers 1
+  - name: confidence_wrong_mean
+    value: 0.9557
+    episodes: 5
+    seed: 0
+    command: python3 benchmarks/instructor_quality.py --data can30_img.hdf5 --config
+      configs/instructor/tiny_can.yaml --test-demos 5 --save-dir can_C1
+    data_command: guides-pl collect --task PickPlaceCan --episodes 30 --out can30_img.hdf5
+      --cameras agentview --image-size 32 --workers 1
+  files:
+  - name: can-instructor-tiny.tar.gz
+    url: files/can-instructor-tiny.tar.gz
+    size: 2803832
+    sha256: 24f497cbf9804638c56215784f8a016241a66bf7eb53fea011814653e0c99bab

@@ -170,3 +170,18 @@ def test_fit_from_config_via_guides_pl_cli(labeled: Path, tmp_path: Path) -> Non
     assert rc == 0
     ins = Instructor.from_pretrained(save)
     assert ins.generate([None], [{"robot0_eef_pos": np.zeros(3), "robot0_gripper_qpos": np.zeros(2)}], ["Lift"])[0].raw is not None
+
+
+def test_updated_archive_is_not_served_from_the_old_extraction(tmp_path: Path) -> None:
+    """A zoo update downloads a new archive over the old one; loading must re-extract it."""
+    import tarfile
+
+    m = InstructorModule(**TINY)
+    archive = tmp_path / "cache" / "instr.tar.gz"
+    archive.parent.mkdir()
+    for n_tokens in (7, 9):
+        folder = Instructor(m.model, m.processor, max_new_tokens=n_tokens).save_pretrained(tmp_path / f"v{n_tokens}")
+        with tarfile.open(archive, "w:gz") as tf:
+            for p in sorted(folder.iterdir()):
+                tf.add(p, arcname=p.name)
+        assert Instructor.from_pretrained(archive).max_new_tokens == n_tokens

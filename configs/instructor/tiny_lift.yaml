@@ -3,6 +3,9 @@
 #   guides-pl fit --config configs/instructor/tiny_lift.yaml --data.init_args.data_path data/lift_img.hdf5
 # The tiny VLM has random weights: LoRA cannot adapt it, so it is trained fully (finetune: full).
 # "compact" drops the constant system-instruction text from the prompt (same fields otherwise).
+# Measured with this recipe: 90.0% Next-Action verb accuracy on 5 held-out Lift demos (369 steps),
+# trained on 35 (zoo:lift-instructor-tiny; model_zoo/cards/lift-instructor-tiny.md):
+#   python3 benchmarks/instructor_quality.py --data lift40_img.hdf5 --test-demos 5
 model:
   class_path: guides_pl.instructor.module.InstructorModule
   init_args:

@@ -28,6 +28,7 @@ from guides_pl.instructor.processing import encode_prompts
 from guides_pl.instructor.prompt import build_messages
 
 META_FILE = "guides_pl_instructor.json"
+ARCHIVE_STAMP = ".archive_sha256"  # in a folder extracted from an archive: that archive's sha256
 FORMAT_VERSION = 1
 
 
@@ -254,7 +255,11 @@ def _resolve_dir(ref: str) -> Path:
     if not p.exists():
         raise FileNotFoundError(f"Instructor not found: {ref}")
     out = p.with_name(p.name.split(".")[0] + "_extracted")
-    if not (out / META_FILE).exists():
+    # The extraction is keyed on the archive's content: an updated archive (a new zoo release
+    # downloaded over the old file) must not be served from the old extraction.
+    digest = hashlib.sha256(p.read_bytes()).hexdigest()
+    stamp = out / ARCHIVE_STAMP
+    if not (out / META_FILE).exists() or not stamp.is_file() or stamp.read_text().strip() != digest:
         tmp = out.with_name(out.name + ".tmp")
         shutil.rmtree(tmp, ignore_errors=True)
         if zipfile.is_zipfile(p):
@@ -268,6 +273,7 @@ def _resolve_dir(ref: str) -> Path:
         inner = next((d.parent for d in tmp.rglob(META_FILE)), None)
         if inner is None:
             raise ValueError(f"{p}: archive holds no {META_FILE}")
+        (inner / ARCHIVE_STAMP).write_text(digest)
         shutil.rmtree(out, ignore_errors=True)
         inner.rename(out)
         shutil.rmtree(tmp, ignore_errors=True)
