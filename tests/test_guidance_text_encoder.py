@@ -81,3 +81,13 @@ def test_plain_hf_folder_mean_pools_like_sentence_transformers(tmp_path: Path, e
 def test_unknown_encoder_fails_with_its_name(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="no-such-encoder"):
         TextEncoder(str(tmp_path / "no-such-encoder"))
+
+
+def test_embedding_does_not_depend_on_what_it_was_encoded_with() -> None:
+    """A padded batch changed the shorter text's last bits (7e-8), so a rollout worker's g_t
+    depended on which episodes it had run before and the same seeds gave other rollouts."""
+    short = "Lower the end-effector vertically toward the cube."
+    alone = TextEncoder(DEFAULT_TEXT_ENCODER).encode([short])[0]
+    with_longer = TextEncoder(DEFAULT_TEXT_ENCODER).encode(
+        [short, "The gripper is open above the cube and far from the table surface today.", "Close the gripper."])[0]
+    assert torch.equal(alone, with_longer)

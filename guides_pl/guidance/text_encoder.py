@@ -168,14 +168,31 @@ class TextEncoder:
         tokens = tok(texts, padding=True, truncation=True, return_tensors="pt").to(self.device)
         return tokens, model(**tokens).last_hidden_state
 
+    def _same_length_groups(self, texts: list[str]) -> list[list[str]]:
+        """`texts` grouped by token count. A padded batch changes the last bits of the shorter
+        texts' embeddings, so a text's embedding would depend on what it happened to be encoded
+        with (in a rollout worker: on which episodes ran before) and the same seeds would not
+        give the same rollouts; batches without padding give the bits of encoding it alone."""
+        if not texts:
+            return []
+        tok = self._st.tokenizer if self._st is not None else self._hf[0] if self._hf is not None else None
+        if tok is None:
+            return [[t] for t in texts]
+        lengths = [len(ids) for ids in tok(texts, truncation=True)["input_ids"]]
+        groups: dict[int, list[str]] = {}
+        for text, n in zip(texts, lengths, strict=True):
+            groups.setdefault(n, []).append(text)
+        return list(groups.values())
+
     # ------------------------------------------------------------------ cached API
     def encode(self, texts: Sequence[str]) -> Tensor:
-        """Sentence embeddings (N, E) for `texts` (CPU, float32); cache misses are encoded in one batch."""
+        """Sentence embeddings (N, E) for `texts` (CPU, float32); cache misses are encoded in
+        batches of equal token count, so an embedding does not depend on its batch."""
         texts = [str(t) for t in texts]
         with self._lock:
             missing = list(dict.fromkeys(t for t in texts if t not in self._cache))
-            if missing:
-                for text, emb in zip(missing, self._encode_raw(missing), strict=True):
+            for group in self._same_length_groups(missing):
+                for text, emb in zip(group, self._encode_raw(group), strict=True):
                     self._cache.put(text, emb)
             self.stats.misses += len(missing)
             self.stats.hits += len(texts) - len(missing)
