@@ -116,3 +116,60 @@ def test_experiment_end_to_end(lift_hdf5: Path, tmp_path: Path) -> None:
     assert (out / "results.md").is_file() and (out / "results.png").is_file()
     assert (out / "guides" / "seed_0" / "final.ckpt").is_file()
     assert not (out / "random_guidance" / "seed_0" / "final.ckpt").exists()  # reuses the GUIDES weights
+
+
+def test_control_arm_alone_trains_the_epochs_of_its_guides_arm(tiny_guides_ckpt: tuple[Path, Path],
+                                                               tmp_path: Path) -> None:
+    """`--arms control` (e.g. run in its own process) still matches GUIDES' E_η: it used to get
+    its own schedule (|η| = 0 -> min_epochs) because the GUIDES arm was not in the plan."""
+    from guides_pl.guidance.experiment import run_experiment
+
+    guides_ckpt, labeled = tiny_guides_ckpt
+    cfg = parse_experiment_config({
+        "name": "alone", "base_ckpt": str(guides_ckpt.parent / "base.ckpt"), "output_dir": str(tmp_path / "runs"),
+        "data": {"class_path": "guides_pl.data.RobomimicDataModule",
+                 "init_args": {"paths": str(labeled), "frame_stack": 4, "batch_size": 16, "train_filter_key": None,
+                               "valid_filter_key": None}},
+        "finetune": {"aem": {"d_aem": 8}, "eta_budget": None, "min_epochs": 1},
+        "trainer": {"accelerator": "cpu", "enable_model_summary": False},
+        "arms": [{"name": "control", "guidance": "none"}, {"name": "guides", "finetune": {"min_epochs": 2}}],
+    })
+    report = run_experiment(cfg, arms=["control"], skip_rollouts=True)
+    assert [r["arm"] for r in report["rows"]] == ["control"]
+    assert report["rows"][0]["epochs"] == 2 and report["rows"][0]["schedule_rule"] == "override"
+    out = tmp_path / "runs" / "alone"
+    train = json.loads((out / "control" / "seed_0" / "train.json").read_text())
+    assert train["epochs_trained"] == 2
+    assert (out / "guides" / "seed_0" / "final.ckpt").is_file()
+
+
+def test_report_shows_errored_episodes(tmp_path: Path) -> None:
+    cfg = parse_experiment_config({"name": "t", "base_ckpt": "b.ckpt", "data": {"class_path": "x.Y"},
+                                   "arms": [{"name": "guides"}]})
+    summary = {"successes": 0, "episodes": 4, "success_rate": 0.0, "errors": 3}
+    report = build_report(cfg, cfg.arms, {"guides": {0: {"rollouts": {"summary": summary}}}})
+    assert report["rows"][0]["errors"] == 3
+    assert "| guides | 4 (3 errored) | 0.0 |" in format_markdown(report)
+
+
+def test_cached_rollouts_with_errored_episodes_are_rolled_out_again(tiny_guides_ckpt: tuple[Path, Path],
+                                                                   tmp_path: Path) -> None:
+    """An arm whose workers all timed out at startup (a loaded machine) was cached and reported
+    as 0% success on every later run of the experiment."""
+    from guides_pl.guidance.experiment import evaluate_arm
+
+    guides_ckpt, labeled = tiny_guides_ckpt
+    cfg = parse_experiment_config({
+        "name": "again", "base_ckpt": str(guides_ckpt.parent / "base.ckpt"),
+        "data": {"class_path": "guides_pl.data.RobomimicDataModule", "init_args": {"paths": str(labeled)}},
+        "rollout": {"n_episodes": 1, "horizon": 3, "seed": 7, "n_workers": 0},
+        "arms": [{"name": "base", "kind": "base"}],
+    })
+    out = tmp_path / "base" / "seed_0"
+    out.mkdir(parents=True)
+    crashed = {"summary": {"episodes": 1, "successes": 0, "errors": 1, "reasons": {"worker_crashed": 1}}}
+    (out / "rollouts.json").write_text(json.dumps(crashed))
+    result = evaluate_arm(cfg, cfg.arms[0], cfg.base_ckpt, out)
+    assert result["summary"]["errors"] == 0 and result["summary"]["steps"] == 3
+    assert json.loads((out / "rollouts.json").read_text())["summary"]["errors"] == 0
+    assert evaluate_arm(cfg, cfg.arms[0], cfg.base_ckpt, out) == result  # a clean result is reused

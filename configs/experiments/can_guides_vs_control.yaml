@@ -5,10 +5,13 @@
 #   guides-pl label --data data/can_img.hdf5
 #   guides-pl fit --config configs/data/lift_lowdim.yaml --config configs/policy/bc_transformer_cpu.yaml \
 #                 --config configs/trainer/cpu.yaml --data.init_args.paths data/can_img.hdf5 \
-#                 --trainer.default_root_dir runs/can_bc_transformer
+#                 --trainer.max_epochs 6 --trainer.logger=CSVLogger --trainer.logger.save_dir=runs \
+#                 --trainer.logger.name=can_bc_transformer --trainer.logger.version=base
 #   guides-pl fit --config configs/instructor/tiny_lift.yaml --data.init_args.data_path data/can_img.hdf5 \
-#                 --model.init_args.save_dir runs/instructor/tiny_can
-# then
+#                 --model.init_args.save_dir runs/instructor/tiny_can --trainer.max_epochs 4
+# (E = 6 is Lift's mid-range setting, not yet measured on this task: pick E so the base lands
+# at ~30-70%; the named CSV logger puts the checkpoints at base_ckpt below), then
+#
 #   guides-pl experiment --config configs/experiments/can_guides_vs_control.yaml
 # writes runs/experiments/can_guides_vs_control/results.{json,md,png}.
 #
@@ -17,7 +20,7 @@
 # (rollout.seed + i). Arms with `ablation:` are expanded by guides_pl.guidance.ablations.
 name: can_guides_vs_control
 description: BC-Transformer (CPU preset) on PickPlaceCan; GUIDES vs control vs ablations
-base_ckpt: runs/can_bc_transformer/checkpoints/last.ckpt
+base_ckpt: runs/can_bc_transformer/base/checkpoints/last.ckpt
 output_dir: runs/experiments
 data:
   class_path: guides_pl.data.RobomimicDataModule
@@ -41,10 +44,12 @@ trainer:                        # pl.Trainer arguments (max_epochs comes from E_
   num_sanity_val_steps: 0
 seeds: [0]
 rollout:                        # guides_pl.evaluation.rollout.RolloutConfig
-  n_episodes: 20
-  horizon: 200
+  n_episodes: 50
+  horizon: 400                  # robomimic's Can horizon; the expert's limit too
   seed: 1000
-  n_workers: 1
+  n_workers: 2
+  startup_timeout_s: 1800          # generous: on a loaded machine a slow worker is not a failed
+  episode_timeout_s: 1800          # episode (300 s startup killed every Reflector worker at load 14)
 rollout_policy:                 # guides_pl.guidance.rollout_policy.from_spec options (all arms)
   source: instructor
   instructor: {checkpoint: runs/instructor/tiny_can, camera: agentview}
@@ -57,6 +62,11 @@ arms:
   - {name: base, kind: base, description: "base checkpoint, no fine-tune"}
   - {name: control, guidance: none, description: "same fine-tune, no guidance"}
   - {name: guides, description: "GUIDES: frozen φ, D + ψ_η on φ(x) + g"}
+  # the hardest task gets the seed's third arm: GUIDES + Reflector
+  - name: guides_reflector
+    train_from: guides
+    description: "GUIDES + Reflector (τ 0.9, top-3 from the execution log)"
+    rollout: {reflector: {store: runs/memory/can.sqlite, tau: 0.9, k: 3, llm: template, embedder: minilm}}
   - {name: random_guidance, ablation: random_guidance}
   - {name: no_task, ablation: no_task}
   - {name: zero_shot_instructor, ablation: zero_shot_instructor, rollout: {instructor: {image_size: 32}}}

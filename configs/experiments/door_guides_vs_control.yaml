@@ -5,10 +5,13 @@
 #   guides-pl label --data data/door_img.hdf5
 #   guides-pl fit --config configs/data/lift_lowdim.yaml --config configs/policy/bc_transformer_cpu.yaml \
 #                 --config configs/trainer/cpu.yaml --data.init_args.paths data/door_img.hdf5 \
-#                 --trainer.default_root_dir runs/door_bc_transformer
+#                 --trainer.max_epochs 6 --trainer.logger=CSVLogger --trainer.logger.save_dir=runs \
+#                 --trainer.logger.name=door_bc_transformer --trainer.logger.version=base
 #   guides-pl fit --config configs/instructor/tiny_lift.yaml --data.init_args.data_path data/door_img.hdf5 \
-#                 --model.init_args.save_dir runs/instructor/tiny_door
-# then
+#                 --model.init_args.save_dir runs/instructor/tiny_door --trainer.max_epochs 4
+# (E = 6 is Lift's mid-range setting, not yet measured on this task: pick E so the base lands
+# at ~30-70%; the named CSV logger puts the checkpoints at base_ckpt below), then
+#
 #   guides-pl experiment --config configs/experiments/door_guides_vs_control.yaml
 # writes runs/experiments/door_guides_vs_control/results.{json,md,png}.
 #
@@ -17,7 +20,7 @@
 # (rollout.seed + i). Arms with `ablation:` are expanded by guides_pl.guidance.ablations.
 name: door_guides_vs_control
 description: BC-Transformer (CPU preset) on Door; GUIDES vs control vs ablations
-base_ckpt: runs/door_bc_transformer/checkpoints/last.ckpt
+base_ckpt: runs/door_bc_transformer/base/checkpoints/last.ckpt
 output_dir: runs/experiments
 data:
   class_path: guides_pl.data.RobomimicDataModule
@@ -41,10 +44,12 @@ trainer:                        # pl.Trainer arguments (max_epochs comes from E_
   num_sanity_val_steps: 0
 seeds: [0]
 rollout:                        # guides_pl.evaluation.rollout.RolloutConfig
-  n_episodes: 20
-  horizon: 200
+  n_episodes: 50
+  horizon: 300                  # the Door expert's step limit (its demos fit in it)
   seed: 1000
-  n_workers: 1
+  n_workers: 2
+  startup_timeout_s: 1800          # generous: on a loaded machine a slow worker is not a failed
+  episode_timeout_s: 1800          # episode (300 s startup killed every Reflector worker at load 14)
 rollout_policy:                 # guides_pl.guidance.rollout_policy.from_spec options (all arms)
   source: instructor
   instructor: {checkpoint: runs/instructor/tiny_door, camera: agentview}

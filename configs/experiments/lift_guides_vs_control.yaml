@@ -1,13 +1,18 @@
 # Control vs GUIDES on Lift, plus the four ablations, from one base checkpoint (CPU scale).
 #
 # Prerequisites (each command writes what the next one reads):
-#   guides-pl collect --task Lift --episodes 50 --out data/lift_img.hdf5 --cameras agentview --image-size 32
+#   guides-pl collect --task Lift --episodes 30 --out data/lift_img.hdf5 --cameras agentview --image-size 32 --workers 2
 #   guides-pl label --data data/lift_img.hdf5
 #   guides-pl fit --config configs/data/lift_lowdim.yaml --config configs/policy/bc_transformer_cpu.yaml \
 #                 --config configs/trainer/cpu.yaml --data.init_args.paths data/lift_img.hdf5 \
-#                 --trainer.default_root_dir runs/lift_bc_transformer
-#   guides-pl fit --config configs/instructor/tiny_lift.yaml --data.init_args.data_path data/lift_img.hdf5
-# then
+#                 --trainer.max_epochs 6 --trainer.logger=CSVLogger --trainer.logger.save_dir=runs \
+#                 --trainer.logger.name=lift_bc_transformer --trainer.logger.version=base
+#   guides-pl fit --config configs/instructor/tiny_lift.yaml --data.init_args.data_path data/lift_img.hdf5 \
+#                 --trainer.max_epochs 4
+# (30 demos, E = 6 put the base at 36% of 50 rollouts: mid-range, so the arms can differ;
+# the named CSV logger puts the checkpoints at base_ckpt below: cpu.yaml's wandb logger would
+# put them under runs/guides-pl/<run id>/), then
+#
 #   guides-pl experiment --config configs/experiments/lift_guides_vs_control.yaml
 # writes runs/experiments/lift_guides_vs_control/results.{json,md,png}.
 #
@@ -16,7 +21,7 @@
 # (rollout.seed + i). Arms with `ablation:` are expanded by guides_pl.guidance.ablations.
 name: lift_guides_vs_control
 description: BC-Transformer (CPU preset) on Lift; GUIDES vs control vs ablations
-base_ckpt: runs/lift_bc_transformer/checkpoints/last.ckpt
+base_ckpt: runs/lift_bc_transformer/base/checkpoints/last.ckpt
 output_dir: runs/experiments
 data:
   class_path: guides_pl.data.RobomimicDataModule
@@ -40,10 +45,12 @@ trainer:                        # pl.Trainer arguments (max_epochs comes from E_
   num_sanity_val_steps: 0
 seeds: [0]
 rollout:                        # guides_pl.evaluation.rollout.RolloutConfig
-  n_episodes: 20
+  n_episodes: 50
   horizon: 200
   seed: 1000
-  n_workers: 1
+  n_workers: 2
+  startup_timeout_s: 1800          # generous: on a loaded machine a slow worker is not a failed
+  episode_timeout_s: 1800          # episode (300 s startup killed every Reflector worker at load 14)
 rollout_policy:                 # guides_pl.guidance.rollout_policy.from_spec options (all arms)
   source: instructor
   instructor: {checkpoint: runs/instructor/tiny_lift, camera: agentview}

@@ -225,7 +225,12 @@ def evaluate_arm(cfg: ExperimentConfig, arm: ArmConfig, checkpoint: str, out_dir
     """Roll out one arm's checkpoint on the experiment's episode seeds; returns the result dict."""
     result_path = out_dir / "rollouts.json"
     if result_path.is_file():
-        return json.loads(result_path.read_text())
+        cached = json.loads(result_path.read_text())
+        errors = int((cached.get("summary") or {}).get("errors", 0))
+        if not errors:
+            return cached
+        # crashed / timed-out episodes are not failures of the policy: roll the arm out again
+        log.warning("%s: %d of its cached episodes errored; rolling the arm out again", result_path, errors)
     specs = importlib.import_module(_SPECS_MODULE)
     rollout = importlib.import_module(_ROLLOUT_MODULE)
     from guides_pl.zoo.resolve import resolve_path
@@ -255,10 +260,12 @@ def run_experiment(cfg: ExperimentConfig, arms: list[str] | None = None, skip_ro
     from guides_pl.guidance.experiment_report import build_report, write_report
 
     selected = [a for a in cfg.arms if arms is None or a.name in arms]
-    needed = {a.name for a in selected} | {a.train_from for a in selected if a.train_from} | {
-        a.match_epochs for a in selected if a.match_epochs}
-    root = Path(cfg.output_dir) / cfg.name
     first_aem = next((a.name for a in cfg.arms if a.trains and a.guidance == "aem"), None)
+    # a control arm run alone (`--arms control`) still needs its GUIDES arm's E_η (loaded, not
+    # retrained, when that arm's checkpoint exists): without it control got its own schedule
+    matched = {a.match_epochs or (first_aem if a.guidance == "none" else None) for a in selected if a.trains}
+    needed = {a.name for a in selected} | {a.train_from for a in selected if a.train_from} | (matched - {None})
+    root = Path(cfg.output_dir) / cfg.name
     records: dict[str, dict[int, dict[str, Any]]] = {}
     for seed in cfg.seeds:
         trained: dict[str, dict[str, Any]] = {}

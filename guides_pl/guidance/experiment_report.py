@@ -38,13 +38,14 @@ def build_report(cfg: Any, arms: Sequence[Any], records: dict[str, dict[int, dic
     rows = []
     for arm in arms:
         per_seed = records.get(arm.name, {})
-        succ = n = 0
+        succ = n = errors = 0
         seed_rates, query_rates, instr_ms, train_s, epochs = [], [], [], [], []
         for rec in per_seed.values():
             summary = (rec.get("rollouts") or {}).get("summary") or {}
             if summary:
                 succ += int(summary.get("successes", 0))
                 n += int(summary.get("episodes", 0))
+                errors += int(summary.get("errors", 0))
                 seed_rates.append(summary.get("success_rate", math.nan))
                 query_rates.append((summary.get("guidance") or {}).get("query_rate", math.nan))
                 instr_ms.append((summary.get("time_per_step_ms") or {}).get("instructor", math.nan))
@@ -57,7 +58,8 @@ def build_report(cfg: Any, arms: Sequence[Any], records: dict[str, dict[int, dic
         rows.append({
             "arm": arm.name, "description": arm.description, "kind": arm.kind, "guidance": arm.guidance,
             "train_from": arm.train_from, "rollout": arm.rollout,
-            "episodes": n, "successes": succ, "success_rate": succ / n if n else math.nan, "success_ci95": [lo, hi],
+            "episodes": n, "errors": errors,  # crashed / timed-out episodes, counted as failures
+            "successes": succ, "success_rate": succ / n if n else math.nan, "success_ci95": [lo, hi],
             "success_per_seed": seed_rates, "seeds": sorted(per_seed),
             "epochs": epochs[0] if epochs else None, "schedule_rule": sched.get("rule"),
             "eta_params": first.get("eta_params") if arm.guidance == "aem" and arm.kind != "base" else 0,
@@ -85,8 +87,9 @@ def format_markdown(report: dict[str, Any]) -> str:
         ep = "—" if r["epochs"] is None else f"{r['epochs']} ({r['schedule_rule']})"
         qr = "—" if math.isnan(r["query_rate"]) else f"{r['query_rate']:.2f}"
         ims = "—" if math.isnan(r["instructor_ms_per_step"]) else f"{r['instructor_ms_per_step']:.2f}"
+        episodes = str(r["episodes"]) + (f" ({r['errors']} errored)" if r.get("errors") else "")
         lines.append("| " + " | ".join([
-            r["arm"], str(r["episodes"]), _pct(r["success_rate"]), f"[{_pct(lo)}, {_pct(hi)}]", per, ep,
+            r["arm"], episodes, _pct(r["success_rate"]), f"[{_pct(lo)}, {_pct(hi)}]", per, ep,
             f"{r['eta_params']:,}" if r["eta_params"] else "0", f"{100 * r['eta_ratio']:.2f}", qr, ims,
         ]) + " |")
     lines += ["", f"Base checkpoint `{report['base_ckpt']}`, seeds {report['seeds']}, rollouts "
