@@ -154,3 +154,50 @@ def test_hard_resets_do_not_grow_memory() -> None:
         assert _rss_mb() - before < 150, f"RSS grew {_rss_mb() - before:.0f} MB over 4 resets"
     finally:
         env.close()
+
+
+@pytest.mark.xfail(reason="open: a full GC mid-episode still spoils frames after a hard reset; the old render "
+                          "context is now freed at reset, something else still holds GL state (see the note)",
+                   strict=True)
+def test_frames_stay_right_when_the_gc_runs_mid_episode() -> None:
+    """Freeing an old render context wrecked the live one (robosuite frees GL objects in the
+    current context): after the GC reached a previous episode's context, every frame was
+    garbage, so guided rollouts of the same seeds differed. The GC runs here mid-episode."""
+    import gc
+
+    env = make_env(default_env_args("Lift"), camera=["agentview"], image_size=32, seed=0)
+    action = np.array([0.3, 0.0, -0.2, 0.0, 0.0, 0.0, -1.0])
+
+    def episode(collect_mid_episode: bool) -> list[np.ndarray]:
+        frames = [env.reset(seed=0)["agentview_image"]]
+        for t in range(6):
+            if collect_mid_episode and t == 2:
+                gc.collect()
+            frames.append(env.step(action)[0]["agentview_image"])
+        return frames
+
+    try:
+        first = episode(False)
+        again = episode(True)
+        assert all(np.array_equal(a, b) for a, b in zip(first, again, strict=True))
+    finally:
+        env.close()
+
+
+def test_frames_of_the_same_seed_repeat_across_hard_resets() -> None:
+    """With the old render context freed at reset (not by a later GC), an episode's frames are
+    the same every time its seed is replayed in the same env (they were garbage after the fix
+    that collected *after* the reset)."""
+    env = make_env(default_env_args("Lift"), camera=["agentview"], image_size=32, seed=0)
+    action = np.array([0.3, 0.0, -0.2, 0.0, 0.0, 0.0, -1.0])
+
+    def episode() -> list[np.ndarray]:
+        frames = [env.reset(seed=0)["agentview_image"]]
+        frames += [env.step(action)[0]["agentview_image"] for _ in range(6)]
+        return frames
+
+    try:
+        first, second, third = episode(), episode(), episode()
+        assert all(np.array_equal(a, b) and np.array_equal(a, c) for a, b, c in zip(first, second, third, strict=True))
+    finally:
+        env.close()

@@ -162,6 +162,34 @@ def _register_extensions(robosuite: Any, env_name: str) -> None:
             return
 
 
+def _free_sims_at_once(env: Any) -> None:
+    """Make `env`'s hard resets free the old MjSim's render context before building a new one.
+
+    robosuite drops the old sim in `_destroy_sim()`, but it sits in reference cycles that the
+    cyclic GC rarely visits (~320 MB of C and GL allocations it does not count): rollout workers
+    grew that much per episode until OOM-killed. Worse, whenever the GC got to an old render
+    context, its `__del__` freed GL objects in whatever context was *current* — the live one —
+    and unbound it, so every later frame was garbage (the Instructor's camera, videos) and the
+    same seeds gave other guided rollouts. Here the old context is freed while it is still
+    current, before the new sim exists; its later `__del__` then has nothing left to free.
+    """
+    destroy = getattr(env, "_destroy_sim", None)
+    if destroy is None:
+        return
+
+    def destroy_and_free() -> None:
+        ctx = getattr(getattr(env, "sim", None), "_render_context_offscreen", None)
+        gl, con = getattr(ctx, "gl_ctx", None), getattr(ctx, "con", None)
+        if gl is not None and con is not None:
+            gl.make_current()
+            con.free()  # mjr_freeContext zeroes the struct: a second free() is a no-op
+            gl.free()   # sets its handle to None: a second free() is a no-op
+        destroy()
+        gc.collect()
+
+    env._destroy_sim = destroy_and_free
+
+
 class RobosuiteEnv:
     """A robosuite env speaking robomimic's observation / state conventions.
 
@@ -189,6 +217,7 @@ class RobosuiteEnv:
                     f"unknown robosuite environment {self.env_name!r}; registered: {sorted(robosuite.ALL_ENVIRONMENTS)}"
                 ) from err
             raise
+        _free_sims_at_once(self.env)
         from robosuite import macros
 
         self._flip = macros.IMAGE_CONVENTION == "opengl"
@@ -234,13 +263,7 @@ class RobosuiteEnv:
         Returns the observation dict {key: (D,) float64 | (H, W, 3) uint8}."""
         if seed is not None:
             self.reseed(seed)
-        hard = getattr(self.env, "hard_reset", False) and not getattr(self.env, "deterministic_reset", False)
         self._last_obs = self._convert(self.env.reset())
-        if hard:
-            # A hard reset rebuilds the MjSim and its offscreen render context; the old ones sit
-            # in reference cycles that the cyclic GC rarely visits (~320 MB of C allocations it
-            # does not count), so rollout workers grew that much per episode until OOM-killed.
-            gc.collect()
         return self._last_obs
 
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, dict[str, Any]]:
