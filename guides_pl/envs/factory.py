@@ -166,8 +166,9 @@ def _free_sims_at_once(env: Any) -> None:
     """Make `env`'s hard resets free the old MjSim's render context before building a new one.
 
     robosuite drops the old sim in `_destroy_sim()`, but it sits in reference cycles that the
-    cyclic GC rarely visits (~320 MB of C and GL allocations it does not count): rollout workers
-    grew that much per episode until OOM-killed. Worse, whenever the GC got to an old render
+    cyclic GC rarely visits (~320 MB it does not count). Still open: that memory is not freed
+    here (a worker grows ~320 MB per episode; a full `gc.collect()` after the reset frees it but
+    spoils later frames, tests/test_envs_factory.py). Whenever the GC got to an old render
     context, its `__del__` freed GL objects in whatever context was *current* — the live one —
     and unbound it, so every later frame was garbage (the Instructor's camera, videos) and the
     same seeds gave other guided rollouts. Here the old context is freed while it is still
