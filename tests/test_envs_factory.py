@@ -139,14 +139,12 @@ def _rss_mb() -> float:
         return int(f.read().split()[1]) * 4096 / 2**20
 
 
-@pytest.mark.xfail(reason="open: hard resets still leak ~320 MB each in some runs (1,312 MB over 4 in one, "
-                          "< 150 in others); collecting after the reset spoils later frames (_free_sims_at_once)",
-                   strict=False)
 def test_hard_resets_do_not_grow_memory() -> None:
     """Each hard reset rebuilds the MuJoCo model and its offscreen render context; the old ones
     sit in reference cycles that the cyclic GC rarely visits, so rollout workers (offscreen
     renderer on, for videos or the Instructor's camera) grew ~320 MB per episode until the OOM
-    killer came."""
+    killer came. robosuite's default renderer ("mjviewer") never called `_destroy_sim()` on a hard
+    reset, so the old context was left to the GC; now it is freed and collected at the reset."""
     env = make_env(default_env_args("Lift"), camera=[], seed=0)  # a low-dim rollout worker's env
     try:
         assert env.env.hard_reset and env.env.has_offscreen_renderer
@@ -162,9 +160,6 @@ def test_hard_resets_do_not_grow_memory() -> None:
         env.close()
 
 
-@pytest.mark.xfail(reason="open: a full GC mid-episode still spoils frames after a hard reset; the old render "
-                          "context is now freed at reset, something else still holds GL state (see the note)",
-                   strict=True)
 def test_frames_stay_right_when_the_gc_runs_mid_episode() -> None:
     """Freeing an old render context wrecked the live one (robosuite frees GL objects in the
     current context): after the GC reached a previous episode's context, every frame was
@@ -186,6 +181,29 @@ def test_frames_stay_right_when_the_gc_runs_mid_episode() -> None:
         first = episode(False)
         again = episode(True)
         assert all(np.array_equal(a, b) for a, b in zip(first, again, strict=True))
+    finally:
+        env.close()
+
+
+def test_hard_resets_leave_no_live_render_context_behind() -> None:
+    """After any number of hard resets the only render context still holding GL objects is the
+    live one (before the fix every old one did, until the GC freed it in the wrong context)."""
+    import gc
+
+    from robosuite.utils.binding_utils import MjRenderContext
+
+    def contexts_with_gl_objects() -> list[MjRenderContext]:
+        return [o for o in gc.get_objects()
+                if isinstance(o, MjRenderContext) and getattr(getattr(o, "con", None), "offFBO", 0)]
+
+    others = contexts_with_gl_objects()  # other tests' envs that are still open
+    env = make_env(default_env_args("Lift"), camera=["agentview"], image_size=32, seed=0)
+    try:
+        for seed in range(3):
+            env.reset(seed=seed)
+        live = env.env.sim._render_context_offscreen
+        stale = [o for o in contexts_with_gl_objects() if o is not live and not any(o is x for x in others)]
+        assert not stale, f"{len(stale)} old render contexts still hold GL objects"
     finally:
         env.close()
 

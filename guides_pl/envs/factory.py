@@ -16,7 +16,6 @@ module re-implements the part of it we need on top of robosuite directly:
 from __future__ import annotations
 
 import copy
-import gc
 import logging
 import sys
 from collections.abc import Sequence
@@ -25,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from guides_pl.data.schema import IMAGE_SUFFIX, OBJECT
+from guides_pl.envs.render_contexts import free_old_sims_on_hard_reset
 
 ROBOSUITE_ENV_TYPE = 1  # robomimic's EnvType.ROBOSUITE_TYPE
 
@@ -131,12 +131,13 @@ def _prepare_kwargs(env_args: dict[str, Any], cameras: list[str] | None, image_s
         )
     if kwargs.get("use_camera_obs"):
         kwargs["has_offscreen_renderer"] = True
-        _preload_triton()
+    if kwargs.get("has_offscreen_renderer"):
+        _preload_triton()  # any render context counts, also a freed one (low-dim env, then images)
     return kwargs
 
 
 def _preload_triton() -> None:
-    # Importing triton after a MuJoCo EGL context is current segfaults (stack-facts.md). In a
+    # Importing triton after a MuJoCo EGL context has existed segfaults (stack-facts.md). In a
     # process that already uses torch, load it now, before the first context exists.
     if "torch" in sys.modules and "triton" not in sys.modules:
         try:
@@ -160,35 +161,6 @@ def _register_extensions(robosuite: Any, env_name: str) -> None:
                 continue
         if env_name in robosuite.ALL_ENVIRONMENTS:
             return
-
-
-def _free_sims_at_once(env: Any) -> None:
-    """Make `env`'s hard resets free the old MjSim's render context before building a new one.
-
-    robosuite drops the old sim in `_destroy_sim()`, but it sits in reference cycles that the
-    cyclic GC rarely visits (~320 MB it does not count). Still open: that memory is not freed
-    here (a worker grows ~320 MB per episode; a full `gc.collect()` after the reset frees it but
-    spoils later frames, tests/test_envs_factory.py). Whenever the GC got to an old render
-    context, its `__del__` freed GL objects in whatever context was *current* — the live one —
-    and unbound it, so every later frame was garbage (the Instructor's camera, videos) and the
-    same seeds gave other guided rollouts. Here the old context is freed while it is still
-    current, before the new sim exists; its later `__del__` then has nothing left to free.
-    """
-    destroy = getattr(env, "_destroy_sim", None)
-    if destroy is None:
-        return
-
-    def destroy_and_free() -> None:
-        ctx = getattr(getattr(env, "sim", None), "_render_context_offscreen", None)
-        gl, con = getattr(ctx, "gl_ctx", None), getattr(ctx, "con", None)
-        if gl is not None and con is not None:
-            gl.make_current()
-            con.free()  # mjr_freeContext zeroes the struct: a second free() is a no-op
-            gl.free()   # sets its handle to None: a second free() is a no-op
-        destroy()
-        gc.collect()
-
-    env._destroy_sim = destroy_and_free
 
 
 class RobosuiteEnv:
@@ -218,7 +190,7 @@ class RobosuiteEnv:
                     f"unknown robosuite environment {self.env_name!r}; registered: {sorted(robosuite.ALL_ENVIRONMENTS)}"
                 ) from err
             raise
-        _free_sims_at_once(self.env)
+        free_old_sims_on_hard_reset(self.env)
         from robosuite import macros
 
         self._flip = macros.IMAGE_CONVENTION == "opengl"
