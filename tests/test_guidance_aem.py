@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -63,3 +65,25 @@ def test_budget_helper_respects_one_percent_for_the_full_bc_transformer() -> Non
     assert largest_d_aem(384, 512, budget=1_000) is None
     with pytest.raises(ValueError, match="divisible"):
         AuxiliaryEncodingModule(24, 8, d_aem=10, n_heads=3)
+
+
+def test_shipped_full_preset_keeps_eta_within_one_percent_of_theta() -> None:
+    """The shipped GUIDES config on the shipped full-size BC-Transformer (robomimic's preset):
+    |η| ≤ 1% of |θ|, as the issue and the paper (~0.8%) ask; counted on the built modules."""
+    import yaml
+
+    from guides_pl.policies.configuration_bc_transformer import BCTransformerConfig
+    from guides_pl.policies.modeling_bc_transformer import BCTransformerPolicy
+    from guides_pl.policies.normalizer import Normalizer
+
+    configs = Path(__file__).resolve().parents[1] / "configs"
+    policy_cfg = yaml.safe_load((configs / "policy/bc_transformer.yaml").read_text())["model"]["init_args"]["config"]
+    aem_cfg = yaml.safe_load((configs / "guidance/guides_bc_transformer.yaml").read_text())["model"]["init_args"]["aem"]
+    low_dim = {"robot0_eef_pos": [3], "robot0_eef_quat": [4], "robot0_gripper_qpos": [2], "object": [10]}  # Lift
+    shape_meta = {"obs": low_dim, "action_dim": 7, "obs_modalities": {"low_dim": list(low_dim), "rgb": []}}
+    policy = BCTransformerPolicy(BCTransformerConfig(**policy_cfg), shape_meta, Normalizer())
+    aem = AuxiliaryEncodingModule(384, policy.latent_dim, **aem_cfg)
+    theta = sum(p.numel() for p in policy.parameters())
+    eta = sum(p.numel() for p in aem.parameters())
+    assert eta == count_aem_parameters(384, policy.latent_dim, aem_cfg["d_aem"])
+    assert eta / theta <= 0.01, f"|eta| {eta} is {100 * eta / theta:.2f}% of |theta| {theta}"

@@ -1,4 +1,5 @@
-"""`guides-pl analyze tsne --ckpt guided.ckpt --data lift.hdf5 [--data can.hdf5 ...] --out tsne.png`."""
+"""`guides-pl analyze tsne --ckpt guided.ckpt --data lift.hdf5 [--data can.hdf5 ...] --out tsne.png`;
+`guides-pl analyze headline runs/experiments/*/results.json --out docs/results/headline`."""
 
 from __future__ import annotations
 
@@ -16,6 +17,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", default="tsne_guidance.png", help="output PNG (a .json of the points is written beside it)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--perplexity", type=float, default=None, help="default min(30, (N-1)/3)")
+    h = sub.add_parser("headline", help="GUIDES vs control across experiments: table with mean gains (JSON, MD, PNG)")
+    h.add_argument("results", nargs="+", help="results.json of `guides-pl experiment` runs")
+    h.add_argument("--out", default="headline", help="output prefix (writes .json, .md, .png)")
     return p
 
 
@@ -31,6 +35,17 @@ def main(argv: list[str] | None = None) -> int:
             print(f"guides-pl analyze tsne: {err}", file=sys.stderr)
             return 2
         print(f"wrote {rec['png']} ({len(rec['points'])} (task, instruction) pairs)")
+    elif args.analysis == "headline":
+        from guides_pl.guidance.headline import format_markdown, load_reports, summarize, write_summary
+
+        try:
+            summary = summarize(load_reports(args.results))
+        except ValueError as err:
+            print(f"guides-pl analyze headline: {err}", file=sys.stderr)
+            return 2
+        paths = write_summary(summary, args.out)
+        print(format_markdown(summary))
+        print("written: " + ", ".join(str(p) for p in paths.values()))
     return 0
 
 

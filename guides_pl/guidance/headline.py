@@ -1,0 +1,151 @@
+"""The headline table across experiments (issue 10): GUIDES vs control per task, and the mean gain.
+
+Input: the `results.json` of several `guides-pl experiment` runs (one per task or architecture).
+Per experiment: base, control, GUIDES and (when the experiment has it) the Reflector arm, each
+pooled over training seeds with its Wilson 95% interval; GUIDES − control with a 95% interval
+(normal approximation for two independent proportions, as the seed reports its gains); then the
+mean absolute gain (points) and the mean relative gain (GUIDES / control − 1) over experiments.
+An experiment without a control or GUIDES arm is listed but left out of the means.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from guides_pl.guidance.experiment_report import Z_95, _atomic_write, _clean
+
+
+def difference_interval(s1: int, n1: int, s2: int, n2: int, z: float = Z_95) -> tuple[float, float, float]:
+    """p1 − p2 and its normal-approximation 95% interval (nan for an empty arm)."""
+    if n1 <= 0 or n2 <= 0:
+        return math.nan, math.nan, math.nan
+    p1, p2 = s1 / n1, s2 / n2
+    half = z * math.sqrt(p1 * (1 - p1) / n1 + p2 * (1 - p2) / n2)
+    return p1 - p2, p1 - p2 - half, p1 - p2 + half
+
+
+def _arm(report: dict[str, Any], name: str) -> dict[str, Any] | None:
+    return next((r for r in report.get("rows", []) if r.get("arm") == name and r.get("episodes")), None)
+
+
+def load_reports(paths: Sequence[str | Path]) -> list[dict[str, Any]]:
+    """Read experiment `results.json` files; a missing or malformed file is a ValueError naming it."""
+    out = []
+    for p in paths:
+        path = Path(p)
+        try:
+            report = json.loads(path.read_text())
+        except FileNotFoundError as err:
+            raise ValueError(f"{path}: no such results file") from err
+        except json.JSONDecodeError as err:
+            raise ValueError(f"{path}: not JSON ({err})") from err
+        if not isinstance(report, dict) or not isinstance(report.get("rows"), list):
+            raise ValueError(f"{path}: field 'rows' missing; expected an experiment results.json")
+        report["_path"] = str(path)
+        out.append(report)
+    return out
+
+
+def summarize(reports: Sequence[dict[str, Any]], guides: str = "guides", control: str = "control",
+              base: str = "base", reflector: str = "guides_reflector") -> dict[str, Any]:
+    """One row per experiment and the mean gains (see the module docstring)."""
+    rows, gains, rel = [], [], []
+    for rep in reports:
+        arms = {k: _arm(rep, name) for k, name in
+                (("base", base), ("control", control), ("guides", guides), ("reflector", reflector))}
+        row: dict[str, Any] = {"experiment": rep.get("name"), "description": rep.get("description"),
+                               "seeds": rep.get("seeds"), "source": rep.get("_path")}
+        for key, arm in arms.items():
+            row[key] = None if arm is None else {
+                "successes": arm["successes"], "episodes": arm["episodes"], "success_rate": arm["success_rate"],
+                "ci95": arm["success_ci95"], "epochs": arm.get("epochs")}
+        g, c = arms["guides"], arms["control"]
+        if g is not None and c is not None:
+            d, lo, hi = difference_interval(g["successes"], g["episodes"], c["successes"], c["episodes"])
+            row["gain"] = {"absolute": d, "ci95": [lo, hi],
+                           "relative": (g["success_rate"] / c["success_rate"] - 1) if c["success_rate"] else math.nan}
+            gains.append(d)
+            if c["success_rate"]:
+                rel.append(row["gain"]["relative"])
+        else:
+            row["gain"] = None
+        rows.append(row)
+    return {"rows": rows,
+            "mean_absolute_gain": sum(gains) / len(gains) if gains else math.nan,
+            "mean_relative_gain": sum(rel) / len(rel) if rel else math.nan,
+            "n_experiments_in_mean": len(gains)}
+
+
+def _cell(arm: dict[str, Any] | None) -> str:
+    if arm is None:
+        return "—"
+    lo, hi = arm["ci95"]
+    return f"{100 * arm['success_rate']:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}] (n={arm['episodes']})"
+
+
+def format_markdown(summary: dict[str, Any]) -> str:
+    """The headline table in GitHub Markdown."""
+    lines = ["| experiment | base | control | GUIDES | GUIDES − control | GUIDES + Reflector |", "|---|---|---|---|---|---|"]
+    for r in summary["rows"]:
+        gain = r["gain"]
+        g = "—" if gain is None else (f"{100 * gain['absolute']:+.0f} pts [{100 * gain['ci95'][0]:+.0f}, "
+                                      f"{100 * gain['ci95'][1]:+.0f}] ({100 * gain['relative']:+.0f}% rel.)")
+        lines.append(f"| {r['experiment']} | {_cell(r['base'])} | {_cell(r['control'])} | {_cell(r['guides'])} | {g} | "
+                     f"{_cell(r['reflector'])} |")
+    m = summary
+    if m["n_experiments_in_mean"]:
+        lines += ["", f"Mean over {m['n_experiments_in_mean']} experiments: GUIDES − control = "
+                      f"{100 * m['mean_absolute_gain']:+.1f} points absolute, {100 * m['mean_relative_gain']:+.1f}% relative."]
+    return "\n".join(lines) + "\n"
+
+
+def plot_summary(summary: dict[str, Any], path: Path) -> Path:
+    """Grouped bars (base, control, GUIDES, Reflector) per experiment, Wilson 95% error bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = [("base", "#bbbbbb"), ("control", "#777777"), ("guides", "#2a7ab9"), ("reflector", "#7fb3e0")]
+    rows = summary["rows"]
+    fig, ax = plt.subplots(figsize=(max(4.5, 2.2 * len(rows) + 1.0), 3.4))
+    width = 0.2
+    for j, (key, color) in enumerate(keys):
+        xs, ys, err = [], [], [[], []]
+        for i, r in enumerate(rows):
+            arm = r[key]
+            if arm is None:
+                continue
+            v = 100 * arm["success_rate"]
+            xs.append(i + (j - 1.5) * width)
+            ys.append(v)
+            err[0].append(max(0.0, v - 100 * arm["ci95"][0]))
+            err[1].append(max(0.0, 100 * arm["ci95"][1] - v))
+        if xs:
+            ax.bar(xs, ys, width, yerr=err, capsize=3, color=color, label=key)
+    ax.set_xticks(range(len(rows)), [str(r["experiment"]).replace("_guides_vs_control", "") for r in rows])
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=7, ncol=4, loc="upper center")
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def write_summary(summary: dict[str, Any], out_prefix: str | Path) -> dict[str, Path]:
+    """`<out_prefix>.json`, `.md` and `.png`, each written atomically."""
+    prefix = Path(out_prefix)
+    prefix.parent.mkdir(parents=True, exist_ok=True)
+    return {
+        "json": _atomic_write(prefix.with_suffix(".json"), json.dumps(_clean(summary), indent=2).encode()),
+        "markdown": _atomic_write(prefix.with_suffix(".md"), format_markdown(summary).encode()),
+        "png": plot_summary(summary, prefix.with_suffix(".png")),
+    }
