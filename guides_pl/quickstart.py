@@ -20,6 +20,8 @@ from pathlib import Path
 
 import yaml
 
+from guides_pl.data.tempfiles import atomic_write_bytes
+
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 
@@ -58,10 +60,7 @@ def _run(cmd: list[str], log: list[tuple[str, float]]) -> None:
 
 
 def _write_yaml(path: Path, doc: dict) -> Path:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(yaml.safe_dump(doc, sort_keys=False))
-    os.replace(tmp, path)
-    return path
+    return atomic_write_bytes(path, yaml.safe_dump(doc, sort_keys=False).encode())
 
 
 def _trainer_config(out: Path, base_dir: Path) -> Path:

@@ -47,3 +47,23 @@ def test_writer_cleans_what_a_killed_writer_left(tmp_path: Path) -> None:
         w.close(valid_fraction=0.0)
     assert target.is_file() and not stale.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["lift.hdf5"]
+
+
+def test_atomic_output_replaces_on_success_keeps_the_old_file_on_error(tmp_path: Path) -> None:
+    import pytest
+
+    from guides_pl.data.tempfiles import atomic_output, atomic_write_bytes
+
+    target = tmp_path / "results.png"
+    atomic_write_bytes(target, b"old")
+    stale = tmp_path / f".results.png.write-{_host()}-{_dead_pid()}.tmp.png"  # a killed savefig
+    stale.write_bytes(b"half")
+    with pytest.raises(RuntimeError), atomic_output(target, suffix=".png") as tmp:
+        assert tmp.name.endswith(".tmp.png")  # writers that pick the format from the name
+        tmp.write_bytes(b"partial")
+        raise RuntimeError("writer failed")
+    assert target.read_bytes() == b"old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results.png"]  # partial and stale gone
+    with atomic_output(target, suffix=".png") as tmp:
+        tmp.write_bytes(b"new")
+    assert target.read_bytes() == b"new" and sorted(p.name for p in tmp_path.iterdir()) == ["results.png"]

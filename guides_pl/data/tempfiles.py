@@ -3,6 +3,8 @@
 A writer creates `.<name>.<tag>-<host>-<pid>.tmp` next to its target and renames it over the
 target when done, so a reader never sees a half-written file. A SIGKILLed writer cannot delete
 its temp file; the next writer of the same target removes the temp files whose writer is gone.
+`atomic_output` (any library writes the temp path) and `atomic_write_bytes` are the one way
+guides-pl writes a file that others read: results, reports, videos, manifests, indexes.
 "Gone" is decided only for writers on this host (`os.kill(pid, 0)`): on a shared filesystem a
 temp file of another host may belong to a live process, so it is left alone.
 """
@@ -13,6 +15,8 @@ import logging
 import os
 import re
 import socket
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 log = logging.getLogger(__name__)
@@ -22,10 +26,11 @@ def _host() -> str:
     return re.sub(r"[^A-Za-z0-9_.]", "_", socket.gethostname()) or "host"
 
 
-def temp_path(target: str | Path, tag: str) -> Path:
-    """The temp file this process writes `target` through: `.<name>.<tag>-<host>-<pid>.tmp`."""
+def temp_path(target: str | Path, tag: str, suffix: str = "") -> Path:
+    """The temp file this process writes `target` through: `.<name>.<tag>-<host>-<pid>.tmp<suffix>`
+    (`suffix`, e.g. ".png", for writers that pick the format from the file name)."""
     target = Path(target)
-    return target.with_name(f".{target.name}.{tag}-{_host()}-{os.getpid()}.tmp")
+    return target.with_name(f".{target.name}.{tag}-{_host()}-{os.getpid()}.tmp{suffix}")
 
 
 def _alive(pid: int) -> bool:
@@ -44,7 +49,7 @@ def remove_stale_temps(target: str | Path, tag: str) -> list[Path]:
     Returns the removed paths. The current process's own temp file is never touched.
     """
     target = Path(target)
-    pattern = re.compile(rf"^\.{re.escape(target.name)}\.{re.escape(tag)}-(?P<host>.+)-(?P<pid>\d+)\.tmp$")
+    pattern = re.compile(rf"^\.{re.escape(target.name)}\.{re.escape(tag)}-(?P<host>.+)-(?P<pid>\d+)\.tmp(\.[A-Za-z0-9]+)?$")
     removed: list[Path] = []
     if not target.parent.is_dir():
         return removed
@@ -63,3 +68,32 @@ def remove_stale_temps(target: str | Path, tag: str) -> list[Path]:
         removed.append(p)
         log.warning("removed %s, left by writer pid %d that no longer runs", p, pid)
     return removed
+
+
+@contextmanager
+def atomic_output(target: str | Path, tag: str = "write", suffix: str = "") -> Iterator[Path]:
+    """Yield the temp path to write `target` through; renamed over `target` when the block ends
+    normally, deleted when it raises. Temp files of dead writers of `target` are removed first.
+
+        with atomic_output("results.png", suffix=".png") as tmp:
+            fig.savefig(tmp)
+    """
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temps(target, tag)
+    tmp = temp_path(target, tag, suffix)
+    try:
+        yield tmp
+        os.replace(tmp, target)
+    finally:
+        tmp.unlink(missing_ok=True)  # gone after a successful replace; removes a partial write
+
+
+def atomic_write_bytes(target: str | Path, data: bytes, tag: str = "write") -> Path:
+    """Write `data` to `target` through a synced temp file and a rename; returns `target`."""
+    with atomic_output(target, tag) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+    return Path(target)

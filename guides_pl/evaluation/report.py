@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from guides_pl.data.tempfiles import atomic_output, atomic_write_bytes
 from guides_pl.evaluation.results import RolloutResult
 
 
@@ -60,11 +60,7 @@ def format_details(result: RolloutResult) -> str:
 
 
 def _atomic_write(path: Path, data: bytes) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-    return path
+    return atomic_write_bytes(path, data)
 
 
 def write_json(results: Sequence[RolloutResult], path: str | Path, extra: dict[str, Any] | None = None) -> Path:
@@ -107,9 +103,7 @@ def plot_success(results: Sequence[RolloutResult], path: str | Path, names: Sequ
     ax.set_title(title)
     fig.tight_layout()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    fig.savefig(tmp, format="png")
+    with atomic_output(path, suffix=".png") as tmp:
+        fig.savefig(tmp, format="png")
     plt.close(fig)
-    os.replace(tmp, path)
     return path

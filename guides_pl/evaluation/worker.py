@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from guides_pl.data.tempfiles import atomic_output
 from guides_pl.evaluation import results as R
 from guides_pl.evaluation.results import EpisodeResult
 from guides_pl.evaluation.specs import PolicySpec, build_policy
@@ -58,11 +59,9 @@ def write_video(frames: list[np.ndarray], path: Path, fps: int) -> Path:
     """Write (H, W, 3) uint8 frames to an H.264 mp4 through imageio-ffmpeg (temp file, then rename)."""
     import imageio.v2 as imageio
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.mp4")
-    # macro_block_size=1 keeps odd sizes as they are instead of resizing with a warning.
-    imageio.mimwrite(tmp, frames, fps=fps, codec="libx264", macro_block_size=1, quality=7)
-    os.replace(tmp, path)
+    with atomic_output(path, suffix=".mp4") as tmp:
+        # macro_block_size=1 keeps odd sizes as they are instead of resizing with a warning.
+        imageio.mimwrite(tmp, frames, fps=fps, codec="libx264", macro_block_size=1, quality=7)
     return path
 
 

@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from guides_pl.guidance.experiment_report import Z_95, _atomic_write, _clean
+from guides_pl.data.tempfiles import atomic_output, atomic_write_bytes
+from guides_pl.guidance.experiment_report import Z_95, _clean
 
 
 def difference_interval(s1: int, n1: int, s2: int, n2: int, z: float = Z_95) -> tuple[float, float, float]:
@@ -133,10 +133,9 @@ def plot_summary(summary: dict[str, Any], path: Path) -> Path:
     ax.set_ylim(0, 100)
     ax.legend(fontsize=7, ncol=4, loc="upper center")
     fig.tight_layout()
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    fig.savefig(tmp, dpi=120)
+    with atomic_output(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
-    os.replace(tmp, path)
     return path
 
 
@@ -145,7 +144,7 @@ def write_summary(summary: dict[str, Any], out_prefix: str | Path) -> dict[str, 
     prefix = Path(out_prefix)
     prefix.parent.mkdir(parents=True, exist_ok=True)
     return {
-        "json": _atomic_write(prefix.with_suffix(".json"), json.dumps(_clean(summary), indent=2).encode()),
-        "markdown": _atomic_write(prefix.with_suffix(".md"), format_markdown(summary).encode()),
+        "json": atomic_write_bytes(prefix.with_suffix(".json"), json.dumps(_clean(summary), indent=2).encode()),
+        "markdown": atomic_write_bytes(prefix.with_suffix(".md"), format_markdown(summary).encode()),
         "png": plot_summary(summary, prefix.with_suffix(".png")),
     }

@@ -16,10 +16,11 @@ from __future__ import annotations
 import io
 import json
 import os
-from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from guides_pl.data.tempfiles import atomic_output
 
 __all__ = ["INDEX_FORMAT", "GroupedIndex", "VectorIndex", "normalize"]
 
@@ -234,13 +235,10 @@ class GroupedIndex:
         for g, index in self.groups.items():
             for key, value in index.state().items():
                 arrays[f"{g}/{key}"] = np.asarray(value)
-        path = Path(path)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        with open(tmp, "wb") as f:
+        with atomic_output(path) as tmp, open(tmp, "wb") as f:
             np.savez(f, **arrays)
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str], ann_threshold: int, nprobe: int) -> tuple[GroupedIndex, dict[str, Any]]:

@@ -16,6 +16,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from guides_pl.data.tempfiles import atomic_output
+
 if TYPE_CHECKING:
     from guides_pl.reflector.memory import AddReport, ExecutionLog
 
@@ -26,12 +28,9 @@ _REQUIRED = ("task", "condition", "action")
 
 def export_jsonl(log: ExecutionLog, path: str | os.PathLike[str], task: str | None = None, embeddings: bool = True) -> int:
     """Write the log (or one task) to `path` (temp file + rename); returns the record count."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     n = 0
     model = log.stats()["embedding_model"]  # the vectors' own embedder, whatever this handle was opened with
-    try:
+    with atomic_output(path) as tmp:
         with open(tmp, "w", encoding="utf-8") as f:
             batch: list = []
 
@@ -55,9 +54,6 @@ def export_jsonl(log: ExecutionLog, path: str | os.PathLike[str], task: str | No
             flush()
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return n
 
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import sys
 import tarfile
@@ -20,17 +19,16 @@ from pathlib import Path
 
 import yaml
 
+from guides_pl.data.tempfiles import atomic_output
 from guides_pl.zoo.download import sha256_of
 from guides_pl.zoo.manifest import KINDS, load_manifest
 
 
 def _pack(folder: Path, dest: Path) -> Path:
-    tmp = dest.with_suffix(".tmp")
-    with tarfile.open(tmp, "w:gz") as tf:
+    with atomic_output(dest) as tmp, tarfile.open(tmp, "w:gz") as tf:
         for p in sorted(folder.rglob("*")):
             if p.is_file() and "lightning_logs" not in p.parts:
                 tf.add(p, arcname=str(p.relative_to(folder)))
-    os.replace(tmp, dest)
     return dest
 
 
@@ -56,11 +54,10 @@ def add_entry(manifest: Path, name: str, kind: str, architecture: str, tasks: li
     doc = yaml.safe_load(manifest.read_text()) if manifest.is_file() else None
     doc = doc or {"schema_version": 1, "entries": []}
     doc["entries"] = [e for e in doc.get("entries") or [] if e.get("name") != name] + [entry]
-    tmp = manifest.with_suffix(".tmp.yaml")
-    tmp.write_text("# guides-pl model zoo. Schema: model_zoo/README.md; validated by guides_pl.zoo.manifest.\n"
-                   + yaml.safe_dump(doc, sort_keys=False))
-    load_manifest(tmp)  # never replace a valid manifest by an invalid one
-    os.replace(tmp, manifest)
+    with atomic_output(manifest, suffix=".yaml") as tmp:
+        tmp.write_text("# guides-pl model zoo. Schema: model_zoo/README.md; validated by guides_pl.zoo.manifest.\n"
+                       + yaml.safe_dump(doc, sort_keys=False))
+        load_manifest(tmp)  # never replace a valid manifest by an invalid one
     return entry
 
 
