@@ -1,17 +1,18 @@
 # Control vs GUIDES on Lift for the Diffusion Policy (CPU preset), from one base checkpoint.
 #
-# Prerequisites (each command writes what the next one reads):
-#   guides-pl collect --task Lift --episodes 30 --out data/lift30.hdf5
-#   guides-pl label --data data/lift30.hdf5
+# Prerequisites (each command writes what the next one reads; the same 30 labeled Lift demos with a
+# 32x32 agentview camera as configs/experiments/lift_guides_vs_control.yaml):
+#   guides-pl collect --task Lift --episodes 30 --out data/lift_img.hdf5 --cameras agentview --image-size 32
+#   guides-pl label --data data/lift_img.hdf5
 #   guides-pl fit --config configs/data/lift_diffusion.yaml --config configs/policy/diffusion_cpu.yaml \
-#                 --config configs/trainer/cpu.yaml --data.init_args.paths data/lift30.hdf5 \
-#                 --trainer.default_root_dir runs/lift_diffusion
+#                 --config configs/trainer/cpu.yaml --config configs/trainer/cpu_every_epoch.yaml \
+#                 --data.init_args.paths data/lift_img.hdf5 --trainer.max_epochs 9 \
+#                 --trainer.logger.init_args.name lift_diffusion
 # The base is meant to be mid-range (neither 0% nor 100% success), so the comparison can show a
-# difference: pick an intermediate checkpoint (`epoch=N.ckpt`; add a ModelCheckpoint with
-# every_n_epochs: 1) whose success is ~30-70%. Measured with this recipe (batch 64, lr 1e-3,
-# max_epochs 25): 0/6 after 500 steps, 20/20 after 1,000, so the mid-range base lies in between
-# (not measured yet). This experiment has not been run yet (no results under docs/results/).
-# The Instructor is the shipped tiny one (32x32 agentview, trained on 30 Lift demos).
+# difference. Measured with this recipe (9 robomimic epochs = 900 steps, cosine lr to 0), 12
+# rollouts each (`guides-pl evaluate --ckpt <ckpt> --episodes 12 --workers 1 --horizon 200
+# --seed 1000`): epoch=5 0/12, epoch=7 3/12, epoch=8 (the last) 5/12 -> base_ckpt below.
+# The Instructor is the shipped tiny one (32x32 agentview, trained on 35 other Lift demos).
 # then
 #   guides-pl experiment --config configs/experiments/lift_dp_guides_vs_control.yaml --arms base control guides
 # (the headline comparison; without --arms the four ablations below run too)
@@ -22,12 +23,12 @@
 # Every arm is rolled out on the same episode seeds (rollout.seed + i).
 name: lift_dp_guides_vs_control
 description: Diffusion Policy (CPU preset) on Lift; GUIDES vs control
-base_ckpt: runs/lift_diffusion/checkpoints/epoch=7.ckpt   # 800 steps: choose by measured success
+base_ckpt: runs/lift_diffusion/base/checkpoints/epoch=8.ckpt   # 900 steps, 5/12 measured (header)
 output_dir: runs/experiments
 data:
   class_path: guides_pl.data.RobomimicDataModule
   init_args:
-    paths: data/lift30.hdf5
+    paths: data/lift_img.hdf5
     obs_keys: [robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos, object]
     frame_stack: 2
     seq_length: 15
@@ -49,10 +50,12 @@ trainer:                        # pl.Trainer arguments (max_epochs comes from E_
   num_sanity_val_steps: 0
 seeds: [0]
 rollout:                        # guides_pl.evaluation.rollout.RolloutConfig
-  n_episodes: 20
+  n_episodes: 50
   horizon: 200
   seed: 1000
-  n_workers: 1
+  n_workers: 2
+  startup_timeout_s: 1800
+  episode_timeout_s: 1800
 rollout_policy:                 # guides_pl.guidance.rollout_policy.from_spec options (all arms)
   source: instructor
   instructor: {checkpoint: "zoo:lift-instructor-tiny", camera: agentview}
