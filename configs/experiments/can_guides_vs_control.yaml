@@ -5,12 +5,14 @@
 #   guides-pl label --data data/can_img.hdf5
 #   guides-pl fit --config configs/data/lift_lowdim.yaml --config configs/policy/bc_transformer_cpu.yaml \
 #                 --config configs/trainer/cpu.yaml --data.init_args.paths data/can_img.hdf5 \
-#                 --trainer.max_epochs 6 --trainer.logger=CSVLogger --trainer.logger.save_dir=runs \
+#                 --trainer.max_epochs 40 --trainer.logger=CSVLogger --trainer.logger.save_dir=runs \
 #                 --trainer.logger.name=can_bc_transformer --trainer.logger.version=base
-#   guides-pl fit --config configs/instructor/tiny_lift.yaml --data.init_args.data_path data/can_img.hdf5 \
-#                 --model.init_args.save_dir runs/instructor/tiny_can --trainer.max_epochs 4
-# (E = 6 is Lift's mid-range setting, not yet measured on this task: pick E so the base lands
-# at ~30-70%; the named CSV logger puts the checkpoints at base_ckpt below), then
+#   guides-pl fit --config configs/instructor/tiny_can.yaml --data.init_args.data_path data/can_img.hdf5 \
+#                 --trainer.max_epochs 4
+# Base success measured on this data (20 rollouts each, `guides-pl evaluate --ckpt <ckpt> --episodes 20
+# --workers 2 --horizon 400 --seed 1000`): E = 6 0/20, 16 3/20, 30 5/20, 40 14/20. The base below
+# is `epoch=29.ckpt` (E = 30, 25%): mid-range with room above it (the 40-epoch run keeps
+# epoch=9/19/29/39 checkpoints); the Instructor scored 0.750 validation verb accuracy.
 #
 #   guides-pl experiment --config configs/experiments/can_guides_vs_control.yaml
 # writes runs/experiments/can_guides_vs_control/results.{json,md,png}.
@@ -20,7 +22,7 @@
 # (rollout.seed + i). Arms with `ablation:` are expanded by guides_pl.guidance.ablations.
 name: can_guides_vs_control
 description: BC-Transformer (CPU preset) on PickPlaceCan; GUIDES vs control vs ablations
-base_ckpt: runs/can_bc_transformer/base/checkpoints/last.ckpt
+base_ckpt: runs/can_bc_transformer/base/checkpoints/epoch=29.ckpt
 output_dir: runs/experiments
 data:
   class_path: guides_pl.data.RobomimicDataModule
