@@ -36,6 +36,7 @@ from typing import Any
 
 import yaml
 
+from guides_pl.data.tempfiles import atomic_output, atomic_write_bytes
 from guides_pl.guidance.ablations import apply_ablation
 
 log = logging.getLogger(__name__)
@@ -213,10 +214,9 @@ def train_arm(cfg: ExperimentConfig, arm: ArmConfig, seed: int, out_dir: Path,
     trainer.fit(module, dm)
     record["train_time_s"] = time.perf_counter() - t0
     record["epochs_trained"] = module.epochs_trained()
-    tmp = ckpt.with_suffix(".tmp")
-    trainer.save_checkpoint(str(tmp))
-    tmp.replace(ckpt)
-    (out_dir / "train.json").write_text(json.dumps(record, indent=2))
+    with atomic_output(ckpt) as tmp:
+        trainer.save_checkpoint(str(tmp))
+    atomic_write_bytes(out_dir / "train.json", json.dumps(record, indent=2).encode())
     return record
 
 
@@ -247,10 +247,7 @@ def evaluate_arm(cfg: ExperimentConfig, arm: ArmConfig, checkpoint: str, out_dir
     rcfg = rollout.RolloutConfig(**{**cfg.rollout, "video_dir": str(out_dir / "videos")})
     result = _resolve(cfg.evaluator)(spec, env_args, rcfg, task=arm.name)
     data = result.to_dict()
-    out_dir.mkdir(parents=True, exist_ok=True)
-    tmp = result_path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str))
-    tmp.replace(result_path)
+    atomic_write_bytes(result_path, json.dumps(data, indent=2, default=str).encode())
     return data
 
 
