@@ -59,10 +59,6 @@ def format_details(result: RolloutResult) -> str:
     return "\n".join(parts)
 
 
-def _atomic_write(path: Path, data: bytes) -> Path:
-    return atomic_write_bytes(path, data)
-
-
 def write_json(results: Sequence[RolloutResult], path: str | Path, extra: dict[str, Any] | None = None) -> Path:
     """All runs (summary + per-episode records) as JSON; NaN becomes null."""
 
@@ -76,7 +72,7 @@ def write_json(results: Sequence[RolloutResult], path: str | Path, extra: dict[s
         return x
 
     doc = {"runs": [r.to_dict() for r in results], **(extra or {})}
-    return _atomic_write(Path(path), json.dumps(clean(doc), indent=2).encode())
+    return atomic_write_bytes(Path(path), json.dumps(clean(doc), indent=2).encode())
 
 
 def plot_success(results: Sequence[RolloutResult], path: str | Path, names: Sequence[str] | None = None,

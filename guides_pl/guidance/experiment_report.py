@@ -98,10 +98,6 @@ def format_markdown(report: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _atomic_write(path: Path, data: bytes) -> Path:
-    return atomic_write_bytes(path, data)
-
-
 def _clean(x: Any) -> Any:
     if isinstance(x, float) and math.isnan(x):
         return None
@@ -133,9 +129,16 @@ def plot_report(report: dict[str, Any], path: Path) -> Path:
     ax.set_ylim(0, 100)
     ax.set_title(report["name"])
     plt.setp(ax.get_xticklabels(), rotation=20, ha="right")
+    return save_figure(fig, path)
+
+
+def save_figure(fig: Any, path: Path, dpi: int = 120) -> Path:
+    """Lay out, write atomically as PNG, and close a matplotlib figure."""
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     with atomic_output(path, suffix=".png") as tmp:
-        fig.savefig(tmp, dpi=120)
+        fig.savefig(tmp, dpi=dpi)
     plt.close(fig)
     return path
 
@@ -144,8 +147,8 @@ def write_report(report: dict[str, Any], out_dir: str | Path) -> dict[str, Path]
     """results.json, results.md and results.png under `out_dir`."""
     out_dir = Path(out_dir)
     paths = {
-        "json": _atomic_write(out_dir / "results.json", json.dumps(_clean(report), indent=2).encode()),
-        "markdown": _atomic_write(out_dir / "results.md", format_markdown(report).encode()),
+        "json": atomic_write_bytes(out_dir / "results.json", json.dumps(_clean(report), indent=2).encode()),
+        "markdown": atomic_write_bytes(out_dir / "results.md", format_markdown(report).encode()),
     }
     paths["png"] = plot_report(report, out_dir / "results.png")
     return paths

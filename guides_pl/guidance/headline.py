@@ -16,8 +16,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from guides_pl.data.tempfiles import atomic_output, atomic_write_bytes
-from guides_pl.guidance.experiment_report import Z_95, _clean
+from guides_pl.data.tempfiles import atomic_write_bytes
+from guides_pl.guidance.experiment_report import Z_95, _clean, save_figure
 
 
 def difference_interval(s1: int, n1: int, s2: int, n2: int, z: float = Z_95) -> tuple[float, float, float]:
@@ -132,11 +132,7 @@ def plot_summary(summary: dict[str, Any], path: Path) -> Path:
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(0, 100)
     ax.legend(fontsize=7, ncol=4, loc="upper center")
-    fig.tight_layout()
-    with atomic_output(path, suffix=".png") as tmp:
-        fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def write_summary(summary: dict[str, Any], out_prefix: str | Path) -> dict[str, Path]:
