@@ -126,3 +126,15 @@ def test_table_json_and_chart(tmp_path) -> None:
 
     png = plot_success([a, b], tmp_path / "out" / "success.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
+
+
+def test_recording_rollout_results_does_not_import_torchmetrics() -> None:
+    # A rollout worker imports the results module in every process it starts; torchmetrics
+    # (and through it transformers and torchvision) added ~8 s to each worker's start.
+    import subprocess
+    import sys
+
+    code = ("import sys, guides_pl.evaluation.worker, guides_pl.guidance.experiment_report; "
+            "print('torchmetrics' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

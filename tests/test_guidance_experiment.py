@@ -69,7 +69,10 @@ def test_report_pools_seeds_with_wilson_intervals(tmp_path: Path) -> None:
     assert guides["success_ci95"] == pytest.approx(list(wilson_interval(14, 20)))
     assert guides["eta_ratio"] == pytest.approx(0.01)
     lo, hi = wilson_interval(14, 20)
-    assert 0.45 < lo < 0.7 < hi < 0.9 and wilson_interval(0, 0)[0] != wilson_interval(0, 0)[0]  # nan for n = 0
+    assert 0.45 < lo < 0.7 < hi < 0.9
+    # An arm with no rollouts yet has no interval (nan), not the uninformative [0, 1].
+    empty = build_report(cfg, cfg.arms, {"control": {}, "guides": records["guides"]})["rows"][0]
+    assert empty["episodes"] == 0 and all(math.isnan(x) for x in empty["success_ci95"])
     md = format_markdown(report)
     assert "| guides | 20 | 70.0 |" in md and "| control | 20 | 40.0 |" in md
     paths = write_report(report, tmp_path)

@@ -7,37 +7,15 @@ is the pooled rate over all episodes, not a mean of per-rank rates.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import torch
 from torch import Tensor
 from torchmetrics import Metric
 
-# z for a two-sided 95% interval.
-Z_95 = 1.959963984540054
+from guides_pl.stats import Z_95, wilson_interval
 
-
-def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
-    """Wilson score interval for a binomial proportion.
-
-    Unlike the normal approximation it stays inside [0, 1] and is informative at 0/n and n/n,
-    which is common for success rates over 20-50 episodes.
-
-    Returns:
-        (low, high); (0.0, 1.0) when n == 0.
-    """
-    if n < 0 or successes < 0 or successes > n:
-        raise ValueError(f"wilson_interval needs 0 <= successes <= n, got successes={successes}, n={n}")
-    if n == 0:
-        return 0.0, 1.0
-    p = successes / n
-    z2 = z * z
-    denom = 1.0 + z2 / n
-    center = (p + z2 / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / denom
-    return max(0.0, center - half), min(1.0, center + half)
-
+__all__ = ["SuccessRate", "Z_95", "wilson_interval"]
 
 class SuccessRate(Metric):
     """Fraction of successful episodes, pooled over all processes.

@@ -9,7 +9,7 @@ import math
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from guides_pl.evaluation.metrics import wilson_interval
+from guides_pl.stats import wilson_interval
 
 # Episode end reasons. Anything else is "<kind>: <message>" for errors, e.g. "env_error: ...".
 REASON_SUCCESS = "success"

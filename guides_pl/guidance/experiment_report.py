@@ -14,20 +14,9 @@ from pathlib import Path
 from typing import Any
 
 from guides_pl.data.tempfiles import atomic_output, atomic_write_bytes
+from guides_pl.stats import wilson_interval
 
-Z_95 = 1.959963984540054
-
-
-def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion (nan, nan) for n = 0."""
-    if n <= 0:
-        return math.nan, math.nan
-    p = successes / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
-
+__all__ = ["build_report", "format_markdown", "wilson_interval", "write_report"]
 
 def _mean(xs: Sequence[float]) -> float:
     xs = [x for x in xs if x is not None and not (isinstance(x, float) and math.isnan(x))]
@@ -53,7 +42,7 @@ def build_report(cfg: Any, arms: Sequence[Any], records: dict[str, dict[int, dic
             train_s.append(rec.get("train_time_s"))
             if rec.get("schedule"):
                 epochs.append(rec["schedule"]["epochs"])
-        lo, hi = wilson_interval(succ, n)
+        lo, hi = wilson_interval(succ, n) if n else (math.nan, math.nan)  # no rollouts: no interval
         first = next(iter(per_seed.values()), {})
         sched = first.get("schedule") or {}
         rows.append({

@@ -17,7 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from guides_pl.data.tempfiles import atomic_write_bytes
-from guides_pl.guidance.experiment_report import Z_95, _clean, save_figure
+from guides_pl.guidance.experiment_report import _clean, save_figure
+from guides_pl.stats import Z_95
 
 
 def difference_interval(s1: int, n1: int, s2: int, n2: int, z: float = Z_95) -> tuple[float, float, float]:
