@@ -176,3 +176,24 @@ def test_cached_rollouts_with_errored_episodes_are_rolled_out_again(tiny_guides_
     assert result["summary"]["errors"] == 0 and result["summary"]["steps"] == 3
     assert json.loads((out / "rollouts.json").read_text())["summary"]["errors"] == 0
     assert evaluate_arm(cfg, cfg.arms[0], cfg.base_ckpt, out) == result  # a clean result is reused
+
+
+def test_base_arm_is_rolled_out_once_whatever_the_number_of_seeds(tiny_guides_ckpt: tuple[Path, Path],
+                                                                 tmp_path: Path) -> None:
+    """With `seeds: [0, 1]` the base arm was rolled out per seed: the same checkpoint on the
+    same episode seeds, so the pooled table counted every base episode twice (n doubled, the
+    interval too narrow)."""
+    from guides_pl.guidance.experiment import run_experiment
+
+    guides_ckpt, labeled = tiny_guides_ckpt
+    cfg = parse_experiment_config({
+        "name": "twoseeds", "base_ckpt": str(guides_ckpt.parent / "base.ckpt"), "output_dir": str(tmp_path / "runs"),
+        "seeds": [0, 1],
+        "data": {"class_path": "guides_pl.data.RobomimicDataModule", "init_args": {"paths": str(labeled)}},
+        "rollout": {"n_episodes": 2, "horizon": 3, "seed": 7, "n_workers": 0},
+        "arms": [{"name": "base", "kind": "base"}],
+    })
+    row = run_experiment(cfg)["rows"][0]
+    assert (row["episodes"], row["seeds"]) == (2, [0])
+    out = tmp_path / "runs" / "twoseeds" / "base"
+    assert (out / "rollouts.json").is_file() and not list(out.glob("seed_*"))

@@ -9,7 +9,8 @@ side-by-side table is printed and written as JSON, Markdown and PNG
 
 Arms (`arms:` list entries):
     name: row name.
-    kind: "finetune" (default) or "base" (the base checkpoint rolled out as it is).
+    kind: "finetune" (default) or "base" (the base checkpoint rolled out as it is, once: it does
+        not depend on the training seed; its result lives in `<output_dir>/<name>/base/`).
     guidance: "aem" (default) or "none" (the control arm).
     finetune: GuidanceFinetune arguments overriding the shared ones (e.g. `aem: {use_task: false}`).
     train_from: reuse the checkpoint another arm trained (inference-only ablations).
@@ -273,11 +274,19 @@ def run_experiment(cfg: ExperimentConfig, arms: list[str] | None = None, skip_ro
             override = trained[match]["schedule"]["epochs"] if match and match in trained else None
             trained[arm.name] = train_arm(cfg, arm, seed, root / arm.name / f"seed_{seed}", schedule_override=override)
         for arm in selected:
-            rec = dict(trained.get(arm.train_from or arm.name, {}))
             if arm.kind == "base":
+                # The base checkpoint does not depend on the training seed and its episodes are
+                # seeded by episode index: rolling it out per seed would repeat the same episodes
+                # and count them again in the pooled n. One rollout, under the first seed.
+                if seed != cfg.seeds[0]:
+                    continue
                 rec = {"checkpoint": cfg.base_ckpt, "seed": seed}
+                arm_dir = root / arm.name
+            else:
+                rec = dict(trained.get(arm.train_from or arm.name, {}))
+                arm_dir = root / arm.name / f"seed_{seed}"
             if not skip_rollouts:
-                rec["rollouts"] = evaluate_arm(cfg, arm, rec["checkpoint"], root / arm.name / f"seed_{seed}")
+                rec["rollouts"] = evaluate_arm(cfg, arm, rec["checkpoint"], arm_dir)
             records.setdefault(arm.name, {})[seed] = rec
     report = build_report(cfg, selected, records)
     write_report(report, root)
