@@ -197,3 +197,32 @@ def test_base_arm_is_rolled_out_once_whatever_the_number_of_seeds(tiny_guides_ck
     assert (row["episodes"], row["seeds"]) == (2, [0])
     out = tmp_path / "runs" / "twoseeds" / "base"
     assert (out / "rollouts.json").is_file() and not list(out.glob("seed_*"))
+
+
+def test_training_seeds_change_the_batches_the_arms_see(tiny_guides_ckpt: tuple[Path, Path], tmp_path: Path) -> None:
+    """The data module's shuffle seed was the same for every training seed, so two seeds of the
+    control arm trained on the same batches and came out bit-identical (measured on Door:
+    weight difference 0.0, the same outcome on all 50 episodes)."""
+    import torch
+
+    from guides_pl.guidance.experiment import data_spec_for_seed, run_experiment
+
+    guides_ckpt, labeled = tiny_guides_ckpt
+    data = {"class_path": "guides_pl.data.RobomimicDataModule",
+            "init_args": {"paths": str(labeled), "frame_stack": 4, "batch_size": 16, "train_filter_key": None,
+                          "valid_filter_key": None}}
+    assert data_spec_for_seed(data, 0)["init_args"]["seed"] == 0  # seed 0 keeps the configured order
+    assert data_spec_for_seed({**data, "init_args": {**data["init_args"], "seed": 5}}, 2)["init_args"]["seed"] == 7
+    cfg = parse_experiment_config({
+        "name": "seeds", "base_ckpt": str(guides_ckpt.parent / "base.ckpt"), "output_dir": str(tmp_path / "runs"),
+        "seeds": [0, 1], "data": data,
+        "finetune": {"aem": {"d_aem": 8}, "eta_budget": None, "min_epochs": 1},
+        "trainer": {"accelerator": "cpu", "enable_model_summary": False},
+        "arms": [{"name": "control", "guidance": "none"}, {"name": "guides"}],
+    })
+    run_experiment(cfg, arms=["control"], skip_rollouts=True)
+    out = tmp_path / "runs" / "seeds" / "control"
+    sd = [torch.load(out / f"seed_{s}" / "final.ckpt", map_location="cpu", weights_only=False)["state_dict"]
+          for s in (0, 1)]
+    diff = max((sd[0][k].float() - sd[1][k].float()).abs().max().item() for k in sd[0] if sd[0][k].is_floating_point())
+    assert diff > 0

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import copy
 import importlib
+import inspect
 import json
 import logging
 import time
@@ -182,6 +183,24 @@ def _resolve(target: str) -> Any:
 
 
 # ---------------------------------------------------------------------------------------------- training
+def data_spec_for_seed(spec: dict[str, Any], seed: int) -> dict[str, Any]:
+    """The data module spec with its shuffle seed offset by the training seed.
+
+    `pl.seed_everything` does not reach the data module's sampler, which draws its order from
+    its own `seed` argument: without this every training seed saw the same batches, and a
+    control arm (no freshly initialised parameters, no dropout in the CPU preset) came out
+    bit-identical for every seed. Seed 0 keeps the configured order (`init_args.seed`, default 0).
+    A data module without a `seed` argument is left as it is.
+    """
+    module_name, cls_name = spec["class_path"].rsplit(".", 1)
+    cls = getattr(importlib.import_module(module_name), cls_name)
+    if "seed" not in inspect.signature(cls.__init__).parameters:
+        return spec
+    init_args = dict(spec.get("init_args") or {})
+    init_args["seed"] = int(init_args.get("seed", 0)) + int(seed)
+    return {**spec, "init_args": init_args}
+
+
 def train_arm(cfg: ExperimentConfig, arm: ArmConfig, seed: int, out_dir: Path,
               schedule_override: int | None = None) -> dict[str, Any]:
     """Fine-tune one arm; returns its record (checkpoint path, schedule, counts, train time)."""
@@ -210,7 +229,7 @@ def train_arm(cfg: ExperimentConfig, arm: ArmConfig, seed: int, out_dir: Path,
     trainer_kwargs.pop("max_epochs", None)  # E_η decides (the module's FollowGuidanceSchedule)
     trainer = pl.Trainer(**trainer_kwargs, default_root_dir=str(out_dir), logger=CSVLogger(str(out_dir), name="logs"),
                          max_epochs=module.schedule.epochs)
-    dm = _instantiate(cfg.data)
+    dm = _instantiate(data_spec_for_seed(cfg.data, seed))
     t0 = time.perf_counter()
     trainer.fit(module, dm)
     record["train_time_s"] = time.perf_counter() - t0
