@@ -56,7 +56,9 @@ class RobomimicDataModule(pl.LightningDataModule):
             LightningModule still sees float images in [0, 1].
         collect_if_missing: kwargs for `guides_pl.envs.collect.collect` (e.g. {"task": "Lift",
             "n_episodes": 50}); `prepare_data()` then creates a missing file instead of failing.
-        seed: seed of the training shuffle.
+        seed: seed of the training shuffle. The order depends only on (seed, epoch), so resume
+            needs no sampler state; `seed_everything` does not change it: set both to vary a run
+            (`guides-pl experiment` adds each training seed to it).
     """
 
     def __init__(
