@@ -17,6 +17,7 @@ from guides_pl.stats import Z_95, wilson_interval
 
 __all__ = ["SuccessRate", "Z_95", "wilson_interval"]
 
+
 class SuccessRate(Metric):
     """Fraction of successful episodes, pooled over all processes.
 

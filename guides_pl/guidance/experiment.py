@@ -10,7 +10,8 @@ side-by-side table is printed and written as JSON, Markdown and PNG
 Arms (`arms:` list entries):
     name: row name.
     kind: "finetune" (default) or "base" (the base checkpoint rolled out as it is, once: it does
-        not depend on the training seed; its result lives in `<output_dir>/<name>/base/`).
+        not depend on the training seed; its `rollouts.json` lies in `<output_dir>/<experiment>/<arm>/`,
+        with no `seed_*` folder).
     guidance: "aem" (default) or "none" (the control arm).
     finetune: GuidanceFinetune arguments overriding the shared ones (e.g. `aem: {use_task: false}`).
     train_from: reuse the checkpoint another arm trained (inference-only ablations).
@@ -188,8 +189,7 @@ def data_spec_for_seed(spec: dict[str, Any], seed: int) -> dict[str, Any]:
 
     `pl.seed_everything` does not reach the data module's sampler, which draws its order from
     its own `seed` argument: without this every training seed saw the same batches, and a
-    control arm (no freshly initialised parameters, no dropout in the CPU preset) came out
-    bit-identical for every seed. Seed 0 keeps the configured order (`init_args.seed`, default 0).
+    control arm (no freshly initialised parameters) came out bit-identical for every seed. Seed 0 keeps the configured order (`init_args.seed`, default 0).
     A data module without a `seed` argument is left as it is.
     """
     module_name, cls_name = spec["class_path"].rsplit(".", 1)
