@@ -173,9 +173,13 @@ def _deep_merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _instantiate(spec: dict[str, Any]) -> Any:
+def _class_of(spec: dict[str, Any]) -> type:
     module_name, cls_name = spec["class_path"].rsplit(".", 1)
-    return getattr(importlib.import_module(module_name), cls_name)(**(spec.get("init_args") or {}))
+    return getattr(importlib.import_module(module_name), cls_name)
+
+
+def _instantiate(spec: dict[str, Any]) -> Any:
+    return _class_of(spec)(**(spec.get("init_args") or {}))
 
 
 def _resolve(target: str) -> Any:
@@ -192,9 +196,7 @@ def data_spec_for_seed(spec: dict[str, Any], seed: int) -> dict[str, Any]:
     control arm (no freshly initialised parameters) came out bit-identical for every seed. Seed 0 keeps the configured order (`init_args.seed`, default 0).
     A data module without a `seed` argument is left as it is.
     """
-    module_name, cls_name = spec["class_path"].rsplit(".", 1)
-    cls = getattr(importlib.import_module(module_name), cls_name)
-    if "seed" not in inspect.signature(cls.__init__).parameters:
+    if "seed" not in inspect.signature(_class_of(spec).__init__).parameters:
         return spec
     init_args = dict(spec.get("init_args") or {})
     init_args["seed"] = int(init_args.get("seed", 0)) + int(seed)

@@ -18,6 +18,7 @@ from guides_pl.stats import wilson_interval
 
 __all__ = ["build_report", "format_markdown", "wilson_interval", "write_report"]
 
+
 def _mean(xs: Sequence[float]) -> float:
     xs = [x for x in xs if x is not None and not (isinstance(x, float) and math.isnan(x))]
     return float(sum(xs) / len(xs)) if xs else math.nan
