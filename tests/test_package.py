@@ -1,11 +1,12 @@
-"""Spine checks: every module imports and compiles, layers only import downwards, the CLI lists
-its commands, and the code passes ruff."""
+"""Spine checks: every module imports, layers only import downwards (also through string imports
+and at import time), declared dependencies match the imports, the CLI lists its commands, and
+the code passes ruff."""
 
 from __future__ import annotations
 
 import ast
-import compileall
 import importlib
+import json
 import pkgutil
 import shutil
 import subprocess
@@ -28,16 +29,8 @@ def _modules() -> list[str]:
     return [m.name for m in pkgutil.walk_packages(guides_pl.__path__, "guides_pl.")]
 
 
-def test_package_compiles():
-    assert compileall.compile_dir(str(PKG), quiet=1, force=True)
-
-
-@pytest.mark.parametrize("name", _modules())
-def test_module_imports(name):
-    importlib.import_module(name)
-
-
 def _imported_layers(path: Path) -> set[str]:
+    """The top-level guides_pl modules that `path` imports (import statements, lazy ones too)."""
     tree = ast.parse(path.read_text())
     found: set[str] = set()
     for node in ast.walk(tree):
@@ -51,6 +44,34 @@ def _imported_layers(path: Path) -> set[str]:
             if parts[0] == "guides_pl" and len(parts) > 1:
                 found.add(parts[1])
     return found
+
+
+@pytest.mark.parametrize("name", _modules())
+def test_module_imports(name):
+    module = importlib.import_module(name)
+    assert module.__name__ == name and module.__spec__ is not None
+
+
+def test_importing_a_layer_loads_no_upper_layer():
+    """Import the layers bottom-up in one fresh interpreter: after every module of a layer is
+    imported, no module of a layer above it may be in sys.modules (an import hidden behind a
+    helper function or a registry would pass the AST check)."""
+    code = (
+        "import importlib, json, pkgutil, sys\n"
+        f"layers = {LAYERS!r}\n"
+        "leaks = {}\n"
+        "for i, layer in enumerate(layers):\n"
+        "    pkg = importlib.import_module('guides_pl.' + layer)\n"
+        "    for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + '.'): importlib.import_module(m.name)\n"
+        "    upper = set(layers[i + 1:]) | {'cli', 'lightning_cli', 'quickstart'}\n"
+        "    bad = sorted(m for m in sys.modules if m.startswith('guides_pl.') and m.split('.')[1] in upper)\n"
+        "    if bad: leaks[layer] = bad\n"
+        "print(json.dumps(leaks))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    leaks = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert not leaks, f"importing a layer loaded upper layers: {leaks}"
 
 
 @pytest.mark.parametrize("layer", LAYERS)
@@ -100,4 +121,3 @@ def test_every_package_is_a_regular_package():
     missing = [str(d.relative_to(ROOT)) for d in [PKG, *PKG.rglob("*")]
                if d.is_dir() and d.name != "__pycache__" and any(d.glob("*.py")) and not (d / "__init__.py").exists()]
     assert not missing, f"folders without __init__.py: {missing}"
-    assert guides_pl.__file__ is not None

@@ -59,6 +59,10 @@ def write_video(frames: list[np.ndarray], path: Path, fps: int) -> Path:
     """Write (H, W, 3) uint8 frames to an H.264 mp4 through imageio-ffmpeg (temp file, then rename)."""
     import imageio.v2 as imageio
 
+    from guides_pl.extras import require
+
+    require("imageio_ffmpeg")  # imageio's mp4 writer; an extra, named when missing
+
     with atomic_output(path, suffix=".mp4") as tmp:
         # macro_block_size=1 keeps odd sizes as they are instead of resizing with a warning.
         imageio.mimwrite(tmp, frames, fps=fps, codec="libx264", macro_block_size=1, quality=7)

@@ -53,6 +53,9 @@ def guidance_embeddings(module: Any, pairs: Sequence[tuple[str, str]], batch_siz
 
 def tsne_2d(x: np.ndarray, seed: int = 0, perplexity: float | None = None) -> np.ndarray:
     """(N, 2) t-SNE coordinates (sklearn); perplexity defaults to min(30, (N - 1) / 3)."""
+    from guides_pl.extras import require
+
+    require("sklearn")
     from sklearn.manifold import TSNE
 
     n = len(x)

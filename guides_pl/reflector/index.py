@@ -36,11 +36,9 @@ def normalize(x: np.ndarray) -> np.ndarray:
 
 
 def _faiss() -> Any:
-    try:
-        import faiss
-    except ImportError as err:  # pragma: no cover - faiss-cpu is a dependency
-        raise ImportError("the execution log's ANN index needs faiss-cpu (`pip install faiss-cpu`)") from err
-    return faiss
+    from guides_pl.extras import require
+
+    return require("faiss")
 
 
 class VectorIndex:
