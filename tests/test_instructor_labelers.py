@@ -14,7 +14,7 @@ import pytest
 from guides_pl.data import schema
 from guides_pl.instructor.demo_io import iter_demos, read_labels
 from guides_pl.instructor.label_cli import main as label_main
-from guides_pl.instructor.labelers import KinematicLabeler, action_verb
+from guides_pl.instructor.labelers import KinematicLabeler, action_verb, kinematic_labeler_from_name
 
 
 def _scripted_lift(n_approach: int = 20, n_descend: int = 15, n_grasp: int = 8, n_lift: int = 20):
@@ -131,3 +131,25 @@ def test_kinematic_labels_on_collected_lift_demos(lift_hdf5: Path, tmp_path: Pat
         assert verbs[0] in ("approach", "align", "hold") and verbs[-1] in ("lift", "hold")
         assert "grasp" in verbs and "descend" in verbs
     assert {"approach", "descend", "grasp", "lift"} <= set(counts)
+
+
+def test_directional_labels_name_where_the_object_is(tmp_path: Path) -> None:
+    """The scripted approach starts at (-0.10, +0.05) from the cube: the object is forward and to
+    the right until the gripper is within 1 cm on each axis; other phases keep their text."""
+    obs, phases = _scripted_lift()
+    (demo,) = list(iter_demos(_write_hdf5(tmp_path / "s.hdf5", [obs])))
+    plain = KinematicLabeler().label_demo(demo)
+    directed = KinematicLabeler(directions=True).label_demo(demo)
+    assert KinematicLabeler(directions=True).name == "kinematic-v1-dir" != KinematicLabeler().name
+    assert directed[0].next_action == "Approach the cube with the gripper open, moving forward and right."
+    for t, (p, d) in enumerate(zip(plain, directed, strict=True)):
+        rel = obs[schema.OBJECT][t, :3] - obs[schema.EEF_POS][t]
+        assert action_verb(d.next_action) == action_verb(p.next_action)  # the phase is unchanged
+        if action_verb(p.next_action) not in ("approach", "align") or np.all(np.abs(rel[:2]) <= 0.01):
+            assert d.next_action == p.next_action, t
+        else:
+            assert ("forward" in d.next_action) == (rel[0] > 0.01) and ("right" in d.next_action) == (rel[1] < -0.01)
+    assert kinematic_labeler_from_name("kinematic-v1-dir").label_demo(demo) == directed
+    assert kinematic_labeler_from_name("kinematic-v1").label_demo(demo) == plain
+    with pytest.raises(ValueError, match="not a kinematic labeler"):
+        kinematic_labeler_from_name("vlm:qwen")

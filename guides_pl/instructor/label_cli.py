@@ -34,6 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--demos", nargs="*", default=None, help="only these demos (default: all)")
     p.add_argument("--overwrite", action="store_true", help="relabel demos this labeler already labeled")
     p.add_argument("--window", type=int, default=5, help="kinematic: look-ahead smoothing steps")
+    p.add_argument("--directions", action="store_true",
+                   help="kinematic: name the direction to the object in approach/align instructions")
     g = p.add_argument_group("vlm labeler")
     g.add_argument("--endpoint", default=None, help="OpenAI-compatible base URL, e.g. http://127.0.0.1:8000/v1")
     g.add_argument("--model", default=None, help="model name served by --endpoint")
@@ -50,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def make_labeler(args: argparse.Namespace) -> Labeler:
     if args.labeler == "kinematic":
-        return KinematicLabeler(window=args.window)
+        return KinematicLabeler(window=args.window, directions=args.directions)
     from guides_pl.instructor.vlm_labeler import VLMLabeler
 
     if args.endpoint:

@@ -115,6 +115,11 @@ class KinematicLabeler(Labeler):
         grip_eps: finger-width change per step (m) that counts as closing/opening.
         near: EEF-object distance (m) within which the object is "at" the gripper.
         xy_aligned: horizontal distance (m) within which the gripper is "above" the object.
+        directions: name the horizontal direction from the gripper to the object in the approach
+            and align instructions ("..., moving forward and left."), robot-centred (world +x is
+            forward, away from the base; +y is left). With a policy that does not observe the
+            object's pose, this is what the instruction knows and the policy does not.
+        direction_eps: per-axis offset (m) below which that axis is not named.
     """
 
     name = "kinematic-v1"
@@ -127,7 +132,13 @@ class KinematicLabeler(Labeler):
         grip_eps: float = 0.0006,
         near: float = 0.03,
         xy_aligned: float = 0.015,
+        directions: bool = False,
+        direction_eps: float = 0.01,
     ) -> None:
+        self.directions = directions
+        self.direction_eps = direction_eps
+        if directions:
+            self.name = f"{KinematicLabeler.name}-dir"
         self.window = window
         self.move_eps = move_eps
         self.rot_eps = rot_eps
@@ -153,6 +164,8 @@ class KinematicLabeler(Labeler):
             grasped |= phase in ("lift", "carry", "place", "pull", "push", "hold_object")
             released |= grasped and phase in ("release", "retreat")
             action = self._action_text(phase, spec)
+            if self.directions and phase in ("approach", "align") and obj_pos is not None:
+                action = self._with_direction(action, obj_pos[t] - eef[t])
             out.append(ParsedInstruction(cond, action, cond, True, format_answer(cond, action)))
         return out
 
@@ -231,6 +244,15 @@ class KinematicLabeler(Labeler):
             return "align", cond
         return "approach", cond
 
+    def _with_direction(self, action: str, rel: np.ndarray) -> str:
+        """`action` plus the horizontal direction of `rel` (object − EEF, world frame, m)."""
+        words = []
+        if abs(rel[0]) > self.direction_eps:
+            words.append("forward" if rel[0] > 0 else "back")
+        if abs(rel[1]) > self.direction_eps:
+            words.append("left" if rel[1] > 0 else "right")
+        return f"{action[:-1]}, moving {' and '.join(words)}." if words else action
+
     @staticmethod
     def _action_text(phase: str, spec: ObjectSpec) -> str:
         name, target = spec.name, spec.target
@@ -259,3 +281,14 @@ class KinematicLabeler(Labeler):
         if phase == "hold_object":
             return f"Hold the {name} steady."
         return "Hold the gripper still."
+
+
+def kinematic_labeler_from_name(name: str, window: int = 5) -> KinematicLabeler:
+    """The kinematic labeler whose `name` an HDF5's `instructions.attrs["labeler"]` records, so a
+    later labeling (an expert oracle at rollout) says exactly what the training labels say."""
+    if name == KinematicLabeler.name:
+        return KinematicLabeler(window=window)
+    if name == f"{KinematicLabeler.name}-dir":
+        return KinematicLabeler(window=window, directions=True)
+    raise ValueError(f"not a kinematic labeler: {name!r} (known: {KinematicLabeler.name!r}, "
+                     f"{KinematicLabeler.name + '-dir'!r})")
