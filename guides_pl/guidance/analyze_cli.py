@@ -20,7 +20,16 @@ def build_parser() -> argparse.ArgumentParser:
     h = sub.add_parser("headline", help="GUIDES vs control across experiments: table with mean gains (JSON, MD, PNG)")
     h.add_argument("results", nargs="+", help="results.json of `guides-pl experiment` runs")
     h.add_argument("--out", default="headline", help="output prefix (writes .json, .md, .png)")
+    h.add_argument("--pair", action="append", default=None, metavar="A:B",
+                   help="arms to compare paired (A − B; repeat). Default: every arm vs control and vs guides")
     return p
+
+
+def _pair(text: str) -> tuple[str, str]:
+    a, sep, b = text.partition(":")
+    if not sep or not a or not b:
+        raise ValueError(f"--pair {text!r}: expected ARM_A:ARM_B")
+    return a, b
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -39,7 +48,8 @@ def main(argv: list[str] | None = None) -> int:
         from guides_pl.guidance.headline import format_markdown, load_reports, summarize, write_summary
 
         try:
-            summary = summarize(load_reports(args.results))
+            pairs = None if args.pair is None else [_pair(x) for x in args.pair]
+            summary = summarize(load_reports(args.results), pairs=pairs)
         except ValueError as err:
             print(f"guides-pl analyze headline: {err}", file=sys.stderr)
             return 2

@@ -1,7 +1,9 @@
 """The side-by-side table of an experiment: JSON, Markdown and a PNG bar chart.
 
 Success is pooled over seeds (successes / episodes, Wilson 95% interval) and also given per seed,
-so a reader sees both the estimate and its spread. Training columns say how long each arm
+so a reader sees both the estimate and its spread. Each row keeps its per-episode outcomes
+(`outcomes`: {training seed: {episode seed: 0/1}}) for the paired statistics of
+`guides-pl analyze headline`. Training columns say how long each arm
 trained (E_η and the rule behind it) and how big ψ_η is.
 """
 
@@ -31,7 +33,12 @@ def build_report(cfg: Any, arms: Sequence[Any], records: dict[str, dict[int, dic
         per_seed = records.get(arm.name, {})
         succ = n = errors = 0
         seed_rates, query_rates, instr_ms, train_s, epochs = [], [], [], [], []
-        for rec in per_seed.values():
+        # per-episode outcomes, for paired statistics across arms (guides_pl.guidance.paired)
+        outcomes: dict[str, dict[str, int]] = {}
+        for seed, rec in per_seed.items():
+            eps = (rec.get("rollouts") or {}).get("episodes") or []
+            if eps:
+                outcomes[str(seed)] = {str(int(e["seed"])): int(bool(e.get("success"))) for e in eps}
             summary = (rec.get("rollouts") or {}).get("summary") or {}
             if summary:
                 succ += int(summary.get("successes", 0))
@@ -58,6 +65,7 @@ def build_report(cfg: Any, arms: Sequence[Any], records: dict[str, dict[int, dic
             "eta_ratio": (first["eta_params"] / first["theta_params"]) if arm.guidance == "aem" and first.get("theta_params")
             else 0.0,
             "query_rate": _mean(query_rates), "instructor_ms_per_step": _mean(instr_ms), "train_time_s": _mean(train_s),
+            "outcomes": outcomes,
         })
     return {"name": cfg.name, "description": cfg.description, "config": cfg.source, "base_ckpt": cfg.base_ckpt,
             "seeds": cfg.seeds, "rollout": cfg.rollout, "rows": rows}

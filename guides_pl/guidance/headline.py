@@ -6,6 +6,10 @@ pooled over training seeds with its Wilson 95% interval; GUIDES − control with
 (normal approximation for two independent proportions, as the seed reports its gains); then the
 mean absolute gain (points) and the mean relative gain (GUIDES / control − 1) over experiments.
 An experiment without a control or GUIDES arm is listed but left out of the means.
+
+Because all arms share episode seeds, each experiment also gets paired comparisons
+(:mod:`guides_pl.guidance.paired`: McNemar's exact test, a paired bootstrap over episode seeds
+and the design's minimum detectable difference), printed beside the table.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from typing import Any
 
 from guides_pl.data.tempfiles import atomic_write_bytes
 from guides_pl.guidance.experiment_report import _clean, save_figure
+from guides_pl.guidance.paired import PAIRED_HEADER, format_paired, paired_comparisons
 from guides_pl.stats import Z_95
 
 
@@ -53,8 +58,13 @@ def load_reports(paths: Sequence[str | Path]) -> list[dict[str, Any]]:
 
 
 def summarize(reports: Sequence[dict[str, Any]], guides: str = "guides", control: str = "control",
-              base: str = "base", reflector: str = "guides_reflector") -> dict[str, Any]:
-    """One row per experiment and the mean gains (see the module docstring)."""
+              base: str = "base", reflector: str = "guides_reflector",
+              pairs: Sequence[tuple[str, str]] | None = None) -> dict[str, Any]:
+    """One row per experiment and the mean gains (see the module docstring).
+
+    pairs: (A, B) arm pairs for the paired comparisons (default: every arm against control and
+        against GUIDES, :func:`guides_pl.guidance.paired.default_pairs`).
+    """
     rows, gains, rel = [], [], []
     for rep in reports:
         arms = {k: _arm(rep, name) for k, name in
@@ -75,6 +85,7 @@ def summarize(reports: Sequence[dict[str, Any]], guides: str = "guides", control
                 rel.append(row["gain"]["relative"])
         else:
             row["gain"] = None
+        row["paired"] = paired_comparisons(rep, pairs)
         rows.append(row)
     return {"rows": rows,
             "mean_absolute_gain": sum(gains) / len(gains) if gains else math.nan,
@@ -102,7 +113,25 @@ def format_markdown(summary: dict[str, Any]) -> str:
     if m["n_experiments_in_mean"]:
         lines += ["", f"Mean over {m['n_experiments_in_mean']} experiments: GUIDES − control = "
                       f"{100 * m['mean_absolute_gain']:+.1f} points absolute, {100 * m['mean_relative_gain']:+.1f}% relative."]
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines + format_paired_section(summary)) + "\n"
+
+
+def format_paired_section(summary: dict[str, Any]) -> list[str]:
+    """The paired comparisons of every experiment, and which arms had no per-episode outcomes."""
+    body, notes = [], []
+    for r in summary["rows"]:
+        paired = r.get("paired") or {"comparisons": [], "missing": []}
+        body += format_paired(str(r["experiment"]), paired)
+        if paired["missing"]:
+            notes.append(f"{r['experiment']}: no per-episode outcomes for {', '.join(paired['missing'])} (a results.json "
+                         "written before they were recorded, without its rollouts.json beside it; rerunning "
+                         "`guides-pl experiment` reuses the cached rollouts and adds them)")
+    if not body and not notes:
+        return []
+    lines = ["", "Paired comparisons (same episode seeds; pairs = training seeds × episode seeds both arms have; "
+                 "MDD = the smallest difference this many pairs detects at the observed discordance):", ""]
+    lines += (PAIRED_HEADER + body) if body else []
+    return lines + [f"- {n}" for n in notes]
 
 
 def plot_summary(summary: dict[str, Any], path: Path) -> Path:
