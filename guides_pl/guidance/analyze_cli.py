@@ -1,5 +1,6 @@
 """`guides-pl analyze tsne --ckpt guided.ckpt --data lift.hdf5 [--data can.hdf5 ...] --out tsne.png`;
-`guides-pl analyze headline runs/experiments/*/results.json --out docs/results/headline`."""
+`guides-pl analyze headline runs/experiments/*/results.json --out docs/results/headline [--pair guides:control]`;
+`guides-pl analyze sweep runs/experiments/<name>/results.json --out docs/results/<name>_sweep`."""
 
 from __future__ import annotations
 
@@ -22,6 +23,11 @@ def build_parser() -> argparse.ArgumentParser:
     h.add_argument("--out", default="headline", help="output prefix (writes .json, .md, .png)")
     h.add_argument("--pair", action="append", default=None, metavar="A:B",
                    help="arms to compare paired (A − B; repeat). Default: every arm vs control and vs guides")
+    w = sub.add_parser("sweep", help="success vs instruction accuracy (the corrupt_p arms) with Wilson intervals (PNG, JSON, MD)")
+    w.add_argument("results", help="results.json of a `guides-pl experiment` run with corrupt_p arms")
+    w.add_argument("--source", default="expert_oracle", help="the rollout source of the sweep's arms")
+    w.add_argument("--reference", default="control", help="arm drawn as a horizontal band")
+    w.add_argument("--out", default="sweep", help="output prefix (writes .png, .json, .md)")
     return p
 
 
@@ -55,6 +61,18 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         paths = write_summary(summary, args.out)
         print(format_markdown(summary))
+        print("written: " + ", ".join(str(p) for p in paths.values()))
+    elif args.analysis == "sweep":
+        from guides_pl.guidance.headline import load_reports
+        from guides_pl.guidance.sweep_figure import build_sweep, format_sweep, write_sweep
+
+        try:
+            sweep = build_sweep(load_reports([args.results])[0], source=args.source, reference=args.reference)
+        except ValueError as err:
+            print(f"guides-pl analyze sweep: {err}", file=sys.stderr)
+            return 2
+        paths = write_sweep(sweep, args.out)
+        print(format_sweep(sweep))
         print("written: " + ", ".join(str(p) for p in paths.values()))
     return 0
 

@@ -35,6 +35,7 @@ def build_report(cfg: Any, arms: Sequence[Any], records: dict[str, dict[int, dic
         seed_rates, query_rates, instr_ms, train_s, epochs = [], [], [], [], []
         # per-episode outcomes, for paired statistics across arms (guides_pl.guidance.paired)
         outcomes: dict[str, dict[str, int]] = {}
+        guidance_stats: dict[str, list[float]] = {}  # the rollouts' guidance means, per seed
         for seed, rec in per_seed.items():
             eps = (rec.get("rollouts") or {}).get("episodes") or []
             if eps:
@@ -46,6 +47,8 @@ def build_report(cfg: Any, arms: Sequence[Any], records: dict[str, dict[int, dic
                 errors += int(summary.get("errors", 0))
                 seed_rates.append(summary.get("success_rate", math.nan))
                 query_rates.append((summary.get("guidance") or {}).get("query_rate", math.nan))
+                for k, v in (summary.get("guidance") or {}).items():
+                    guidance_stats.setdefault(k, []).append(v)
                 instr_ms.append((summary.get("time_per_step_ms") or {}).get("instructor", math.nan))
             train_s.append(rec.get("train_time_s"))
             if rec.get("schedule"):
@@ -65,7 +68,7 @@ def build_report(cfg: Any, arms: Sequence[Any], records: dict[str, dict[int, dic
             "eta_ratio": (first["eta_params"] / first["theta_params"]) if arm.guidance == "aem" and first.get("theta_params")
             else 0.0,
             "query_rate": _mean(query_rates), "instructor_ms_per_step": _mean(instr_ms), "train_time_s": _mean(train_s),
-            "outcomes": outcomes,
+            "outcomes": outcomes, "guidance_stats": {k: _mean(v) for k, v in guidance_stats.items()},
         })
     return {"name": cfg.name, "description": cfg.description, "config": cfg.source, "base_ckpt": cfg.base_ckpt,
             "seeds": cfg.seeds, "rollout": cfg.rollout, "rows": rows}

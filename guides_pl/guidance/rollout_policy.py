@@ -126,6 +126,12 @@ class GuidedRolloutPolicy:
     def __call__(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
         return self.stepper(dict(obs))
 
+    def start_episode(self, index: int, seed: int) -> None:
+        """Lets a source seed itself per episode (e.g. `guidance.corrupt`); the env resets as usual."""
+        hook = getattr(self.source, "start_episode", None)
+        if hook is not None:
+            hook(index, seed)
+
     def episode_stats(self) -> dict[str, float]:
         """Read by the runner after each episode."""
         stats = {"instructor_time_s": self._time_source, "planning_steps": float(self.stepper.n_plans)}
@@ -136,6 +142,7 @@ class GuidedRolloutPolicy:
                 "mean_similarity": g["gate/mean_similarity"],
                 "distinct_instructions": float(len(set(self.instructions))),
             })
+            stats.update(getattr(self.source, "episode_stats", dict)() or {})  # a source's own counts
         return stats
 
 
@@ -184,6 +191,7 @@ def from_spec(
     image_size: int = 84,
     seed: int = 0,
     device: str = "cpu",
+    corrupt_p: float = 0.0,
 ) -> GuidedRolloutPolicy:
     """Builder for `PolicySpec(entry="guided", checkpoint=..., options={...})`.
 
@@ -193,6 +201,8 @@ def from_spec(
         instructor: Instructor options ({"checkpoint": ..., "camera": "agentview"} or {"zero_shot": true}).
         dataset: labeled HDF5(s): the oracle's expert demos / the random source's vocabulary.
         instruction: the fixed source's text.
+        corrupt_p: replace each instruction by a wrong label with this probability
+            (`guides_pl.guidance.corrupt`, the instruction-accuracy sweep).
         tau_sim, gate, clip_model, gate_camera, gate_reference: the similarity gate (see
             `guides_pl.guidance.gate.build_gate`).
     """
@@ -203,6 +213,10 @@ def from_spec(
     module = load_guidance_module(checkpoint, map_location=device)
     field = module.hparams["instruction_field"]
     src, cams = build_source(source, module, field, instructor, dataset, instruction, seed, device)
+    if corrupt_p:
+        from guides_pl.guidance.corrupt import corrupt_source
+
+        src = corrupt_source(src, corrupt_p, dataset, seed)
     g = build_gate(tau_sim, backend=gate, clip_model=clip_model, policy=module.policy, device=device,
                    reference=gate_reference)
     if g.backend == "clip":
