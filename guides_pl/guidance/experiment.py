@@ -293,7 +293,9 @@ def run_experiment(cfg: ExperimentConfig, arms: list[str] | None = None, skip_ro
         for arm in order:
             match = arm.match_epochs or (first_aem if arm.guidance == "none" else None)
             override = trained[match]["schedule"]["epochs"] if match and match in trained else None
+            t0 = time.perf_counter()
             trained[arm.name] = train_arm(cfg, arm, seed, root / arm.name / f"seed_{seed}", schedule_override=override)
+            trained[arm.name]["train_wall_s"] = time.perf_counter() - t0  # this run's stage time (cost report)
         for arm in selected:
             if arm.kind == "base":
                 # The base checkpoint does not depend on the training seed and its episodes are
@@ -307,7 +309,9 @@ def run_experiment(cfg: ExperimentConfig, arms: list[str] | None = None, skip_ro
                 rec = dict(trained.get(arm.train_from or arm.name, {}))
                 arm_dir = root / arm.name / f"seed_{seed}"
             if not skip_rollouts:
+                t0 = time.perf_counter()
                 rec["rollouts"] = evaluate_arm(cfg, arm, rec["checkpoint"], arm_dir)
+                rec["rollout_wall_s"] = time.perf_counter() - t0
             records.setdefault(arm.name, {})[seed] = rec
     report = build_report(cfg, selected, records)
     write_report(report, root)

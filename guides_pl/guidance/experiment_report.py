@@ -1,7 +1,8 @@
 """The side-by-side table of an experiment: JSON, Markdown and a PNG bar chart.
 
 Success is pooled over seeds (successes / episodes, Wilson 95% interval) and also given per seed,
-so a reader sees both the estimate and its spread. Each row keeps its per-episode outcomes
+so a reader sees both the estimate and its spread. The cost columns give each arm's wall time
+per stage (train, rollout), summed over seeds. Each row keeps its per-episode outcomes
 (`outcomes`: {training seed: {episode seed: 0/1}}) for the paired statistics of
 `guides-pl analyze headline`. Training columns say how long each arm
 trained (E_η and the rule behind it) and how big ψ_η is.
@@ -36,6 +37,9 @@ def build_report(cfg: Any, arms: Sequence[Any], records: dict[str, dict[int, dic
         # per-episode outcomes, for paired statistics across arms (guides_pl.guidance.paired)
         outcomes: dict[str, dict[str, int]] = {}
         guidance_stats: dict[str, list[float]] = {}  # the rollouts' guidance means, per seed
+        # cost per stage, summed over seeds: as measured when the stage ran (fit time from
+        # train.json, the rollouts' wall time) and this run's wall time (≈ 0 when cached)
+        cost = {"train_s": 0.0, "rollout_s": 0.0, "train_wall_s": 0.0, "rollout_wall_s": 0.0}
         for seed, rec in per_seed.items():
             eps = (rec.get("rollouts") or {}).get("episodes") or []
             if eps:
@@ -51,6 +55,11 @@ def build_report(cfg: Any, arms: Sequence[Any], records: dict[str, dict[int, dic
                     guidance_stats.setdefault(k, []).append(v)
                 instr_ms.append((summary.get("time_per_step_ms") or {}).get("instructor", math.nan))
             train_s.append(rec.get("train_time_s"))
+            if getattr(arm, "trains", True):  # an inference-only arm reuses another arm's training
+                cost["train_s"] += float(rec.get("train_time_s") or 0.0)
+                cost["train_wall_s"] += float(rec.get("train_wall_s") or 0.0)
+            cost["rollout_s"] += float(summary.get("wall_time_s") or 0.0)
+            cost["rollout_wall_s"] += float(rec.get("rollout_wall_s") or 0.0)
             if rec.get("schedule"):
                 epochs.append(rec["schedule"]["epochs"])
         lo, hi = wilson_interval(succ, n) if n else (math.nan, math.nan)  # no rollouts: no interval
@@ -68,10 +77,11 @@ def build_report(cfg: Any, arms: Sequence[Any], records: dict[str, dict[int, dic
             "eta_ratio": (first["eta_params"] / first["theta_params"]) if arm.guidance == "aem" and first.get("theta_params")
             else 0.0,
             "query_rate": _mean(query_rates), "instructor_ms_per_step": _mean(instr_ms), "train_time_s": _mean(train_s),
-            "outcomes": outcomes, "guidance_stats": {k: _mean(v) for k, v in guidance_stats.items()},
+            "outcomes": outcomes, "guidance_stats": {k: _mean(v) for k, v in guidance_stats.items()}, "cost": cost,
         })
+    total = {k: sum(r["cost"][k] for r in rows) for k in ("train_s", "rollout_s", "train_wall_s", "rollout_wall_s")}
     return {"name": cfg.name, "description": cfg.description, "config": cfg.source, "base_ckpt": cfg.base_ckpt,
-            "seeds": cfg.seeds, "rollout": cfg.rollout, "rows": rows}
+            "seeds": cfg.seeds, "rollout": cfg.rollout, "rows": rows, "cost": total}
 
 
 def _pct(x: float | None) -> str:
@@ -81,7 +91,7 @@ def _pct(x: float | None) -> str:
 def format_markdown(report: dict[str, Any]) -> str:
     """A GitHub Markdown table, one row per arm."""
     head = ["arm", "episodes", "success %", "95% CI", "per seed %", "epochs (rule)", "|eta|", "|eta|/|theta| %",
-            "query rate", "instructor ms/step"]
+            "query rate", "instructor ms/step", "train s", "rollout s"]
     lines = [f"### {report['name']}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in report["rows"]:
         lo, hi = r["success_ci95"]
@@ -93,10 +103,23 @@ def format_markdown(report: dict[str, Any]) -> str:
         lines.append("| " + " | ".join([
             r["arm"], episodes, _pct(r["success_rate"]), f"[{_pct(lo)}, {_pct(hi)}]", per, ep,
             f"{r['eta_params']:,}" if r["eta_params"] else "0", f"{100 * r['eta_ratio']:.2f}", qr, ims,
+            *_cost_cells(r.get("cost")),
         ]) + " |")
     lines += ["", f"Base checkpoint `{report['base_ckpt']}`, seeds {report['seeds']}, rollouts "
               f"{ {k: report['rollout'][k] for k in ('n_episodes', 'horizon', 'seed') if k in report['rollout']} }."]
+    c = report.get("cost")
+    if c:
+        lines += ["", f"Cost (wall seconds, summed over seeds; train = the fit, rollout = all episodes of the arm, as "
+                      f"measured when each stage ran): train {c['train_s']:.0f} s, rollout {c['rollout_s']:.0f} s, "
+                      f"total {c['train_s'] + c['rollout_s']:.0f} s. This run (cached stages reused): train stage "
+                      f"{c['train_wall_s']:.0f} s, rollout stage {c['rollout_wall_s']:.0f} s."]
     return "\n".join(lines) + "\n"
+
+
+def _cost_cells(cost: dict[str, float] | None) -> list[str]:
+    if not cost:
+        return ["—", "—"]
+    return [f"{cost['train_s']:.0f}" if cost["train_s"] else "—", f"{cost['rollout_s']:.0f}" if cost["rollout_s"] else "—"]
 
 
 def _clean(x: Any) -> Any:
