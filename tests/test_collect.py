@@ -192,7 +192,7 @@ def test_cli_same_seed_same_demos(lift_hdf5: Path, tmp_path: Path) -> None:
 
     out = tmp_path / "d" / "lift.hdf5"
     assert main(["--task", "Lift", "--episodes", "1", "--out", str(out), "--seed", "0", "--no-progress",
-                 "--valid-fraction", "0"]) == 0
+                 "--valid-fraction", "0", "--no-cache"]) == 0
     with h5py.File(out, "r") as f:
         assert list(f["data"]) == ["demo_0"] and len(f["mask/valid"]) == 0
     mine = {k: v for k, v in _contents(out).items() if k.startswith("data/demo_0")}

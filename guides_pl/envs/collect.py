@@ -169,7 +169,8 @@ def _attempts_parallel(task: str, cameras: tuple[str, ...], image_size: int, var
 
 def collect(task: str, n_episodes: int, out_path: str | Path, seed: int = 0, workers: int = 1,
             cameras: tuple[str, ...] = (), image_size: int = 84, horizon: int | None = None,
-            valid_fraction: float = 0.1, progress: bool = True, variety: float = 1.0) -> Path:
+            valid_fraction: float = 0.1, progress: bool = True, variety: float = 1.0,
+            extra_attrs: dict[str, Any] | None = None) -> Path:
     """Collect `n_episodes` successful demos of `task` with its scripted expert into `out_path`.
 
     Failed attempts are dropped and retried with the next episode seed (up to
@@ -185,6 +186,7 @@ def collect(task: str, n_episodes: int, out_path: str | Path, seed: int = 0, wor
         horizon: step limit per attempt (default: the expert's own).
         variety: scale of per-episode style variation (0: nominal expert).
         progress: show a progress bar (demos written, success rate so far).
+        extra_attrs: more `data` attributes (the collect cache's key, `guides_pl.envs.collect_cache`).
 
     Returns:
         `out_path`, which exists only once the whole collection succeeded.
@@ -208,7 +210,8 @@ def collect(task: str, n_episodes: int, out_path: str | Path, seed: int = 0, wor
     bar = _Progress(task, n_episodes, progress)
     attempts = 0
     with _sigterm_as_interrupt(), RobomimicWriter(
-        out_path, env_args, task_description(task), attrs={schema.ATTR_COLLECTOR: f"scripted:{expert_name}"}
+        out_path, env_args, task_description(task),
+        attrs={schema.ATTR_COLLECTOR: f"scripted:{expert_name}", **(extra_attrs or {})},
     ) as writer:
         try:
             stream = iter_attempts(task, seed, max_attempts, workers, cameras, image_size, horizon, variety)

@@ -3,6 +3,10 @@
     guides-pl collect --task Lift --episodes 50 --out data/lift.hdf5
     guides-pl collect --task NutAssemblySquare --episodes 200 --out data/square.hdf5 \\
         --cameras agentview robot0_eye_in_hand --image-size 84 --workers 2
+
+A collection with the same arguments and the same expert code as an earlier one is copied from
+the collect cache instead of collected again (`guides_pl.envs.collect_cache`; `--no-cache` to
+always collect).
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ import argparse
 import sys
 import time
 from collections.abc import Sequence
+from typing import Any
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,6 +34,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--valid-fraction", type=float, default=0.1, help="share of demos in mask/valid")
     p.add_argument("--variety", type=float, default=1.0, help="per-episode style variation of the expert (0: none)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--cache-dir", default=None,
+                   help="collect cache (default: $GUIDES_PL_CACHE/collect or the user cache folder + /collect)")
+    p.add_argument("--no-cache", action="store_true",
+                   help="always collect; neither reuse nor store a cached file (same arguments, same code: same file)")
     return p
 
 
@@ -36,30 +45,35 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     cameras = tuple(c for item in args.cameras for c in item.split(",") if c)
     from guides_pl.envs.collect import collect
+    from guides_pl.envs.collect_cache import cached_collect
 
     start = time.perf_counter()
+    kwargs = _collect_kwargs(args, cameras)
     try:
-        path = collect(
-            task=args.task,
-            n_episodes=args.episodes,
-            out_path=args.out,
-            seed=args.seed,
-            workers=args.workers,
-            cameras=cameras,
-            image_size=args.image_size,
-            horizon=args.horizon,
-            valid_fraction=args.valid_fraction,
-            progress=not args.no_progress,
-            variety=args.variety,
-        )
+        if args.no_cache:
+            path, how = collect(**kwargs), "collected"
+        else:
+            path, how = cached_collect(**kwargs, cache_dir=args.cache_dir)
     except KeyboardInterrupt:
         print(f"guides-pl collect: interrupted; {args.out} was not written", file=sys.stderr)
         return 130
     except (RuntimeError, ValueError) as err:
         print(f"guides-pl collect: {err}", file=sys.stderr)
         return 1
-    print(f"wrote {args.episodes} {args.task} demos to {path} in {time.perf_counter() - start:.0f} s")
+    if how == "exists":
+        print(f"{path} already holds these {args.episodes} {args.task} demos (same arguments and code): nothing collected")
+    elif how == "cache":
+        print(f"reused the cached collection of {args.episodes} {args.task} demos (same arguments and code): "
+              f"copied to {path} in {time.perf_counter() - start:.0f} s, nothing collected")
+    else:
+        print(f"wrote {args.episodes} {args.task} demos to {path} in {time.perf_counter() - start:.0f} s")
     return 0
+
+
+def _collect_kwargs(args: argparse.Namespace, cameras: tuple[str, ...]) -> dict[str, Any]:
+    return dict(task=args.task, n_episodes=args.episodes, out_path=args.out, seed=args.seed, workers=args.workers,
+                cameras=cameras, image_size=args.image_size, horizon=args.horizon,
+                valid_fraction=args.valid_fraction, progress=not args.no_progress, variety=args.variety)
 
 
 if __name__ == "__main__":  # pragma: no cover
