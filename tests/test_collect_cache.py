@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from guides_pl.envs.collect_cache import (
-    ATTR_COLLECT_KEY,
     _CODE,
+    ATTR_COLLECT_KEY,
     code_version,
     collect_args,
     collect_key,
