@@ -26,6 +26,11 @@ def test_shipped_configs_have_both_arms_and_every_ablation(path: Path) -> None:
     cfg = load_experiment_config(path)
     arms = {a.name: a for a in cfg.arms}
     assert arms["control"].guidance == "none" and arms["guides"].guidance == "aem"
+    # the seed's control continues the base run; control_frozen has GUIDES' trainable parameters
+    assert arms["control"].finetune == {"trainable": "all", "optimizer": "base"}
+    assert arms["control_frozen"].guidance == "none" and arms["control_frozen"].finetune == {} and arms["control_frozen"].trains
+    other = {a.finetune.get("inject_at") for a in cfg.arms if a.guidance == "aem" and a.trains} - {None}
+    assert other in ({"tokens"}, {"film"})
     assert arms["random_guidance"].train_from == "guides" and arms["random_guidance"].rollout["source"] == "random"
     assert arms["no_task"].finetune["aem"]["use_task"] is False and arms["no_task"].trains
     zs = arms["zero_shot_instructor"].rollout

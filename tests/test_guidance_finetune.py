@@ -131,12 +131,17 @@ def test_phi_is_deterministic_while_fine_tuning(base, labeled_lift) -> None:
     assert any(isinstance(m, torch.nn.Dropout) and m.training for m in module.aem.modules())  # ψ's own dropout trains
 
 
-def test_guides_at_step_zero_is_the_base_policy(base, labeled_lift) -> None:
+@pytest.mark.parametrize("second_point", [False, True], ids=["default_point", "other_point"])
+def test_guides_at_step_zero_is_the_base_policy(base, labeled_lift, second_point) -> None:
+    """At every injection point (BC: transformer_output, tokens; DP: obs_latent, film) the
+    zero-initialised AEM output gives the base policy's actions exactly."""
     from guides_pl.policies.checkpoint import load_policy_module
 
     arch, ckpt = base
     ref = load_policy_module(str(ckpt)).policy.eval()
-    module = GuidanceFinetune(str(ckpt), aem=AEM, schedule_override=1, eta_budget=None).eval()
+    point = ref.injection_points[int(second_point)]
+    module = GuidanceFinetune(str(ckpt), aem=AEM, schedule_override=1, eta_budget=None, inject_at=point).eval()
+    assert module.policy.inject_at == point and module.metadata()["inject_at"] == point
     dm = _dm(labeled_lift, arch)
     dm.setup("fit")
     batch = next(iter(dm.train_dataloader()))
@@ -196,6 +201,63 @@ def test_control_arm_has_no_psi_and_the_same_schedule(bc_base, labeled_lift, tmp
     t.save_checkpoint(str(path))
     loaded = load_guidance_module(str(path))
     assert loaded.aem is None and loaded.guidance_for(["t"], ["i"]) is None
+
+
+def _optimizer_spy(held: list[set[int]]) -> pl.Callback:
+    class Spy(pl.Callback):
+        def on_before_optimizer_step(self, trainer, pl_module, optimizer) -> None:
+            held.append({id(p) for g in optimizer.param_groups for p in g["params"]})
+            held.append({id(m) for m in pl_module.modules() if not m.training})  # modules in eval
+
+    return Spy()
+
+
+def test_control_trains_everything_with_dropout_and_control_frozen_only_d(bc_base, labeled_lift, tmp_path) -> None:
+    arch, ckpt = bc_base
+    control = GuidanceFinetune(str(ckpt), guidance="none", trainable="all", optimizer="base", lr=5e-3, aem=AEM,
+                               schedule_override=1, eta_budget=None)
+    frozen = GuidanceFinetune(str(ckpt), guidance="none", aem=AEM, schedule_override=1, eta_budget=None)
+    for module, expect_all in ((control, True), (frozen, False)):
+        held: list[set[int]] = []
+        before = {n: p.detach().clone() for n, p in module.policy.named_parameters()}
+        _trainer(tmp_path, max_steps=2, callbacks=[_optimizer_spy(held)]).fit(module, _dm(labeled_lift, arch))
+        params, in_eval = held[0], held[1]
+        every = {id(p) for p in module.policy.parameters()}
+        decoder = {id(p) for p in module.policy.decoder_parameters()}
+        changed = {n for n, p in module.policy.named_parameters() if not torch.equal(before[n], p)}
+        phi_names = {n for n, p in module.policy.named_parameters() if id(p) not in decoder}
+        if expect_all:
+            assert params == every and not in_eval  # every parameter, every module in train mode (dropout on)
+            assert changed & phi_names
+        else:
+            assert params == decoder and in_eval and not changed & phi_names
+    # the seed's control continues with the base run's optimizer settings, not the fine-tune's
+    opt = control.configure_optimizers()
+    assert opt.param_groups[0]["lr"] == 1e-4 and opt.param_groups[0]["weight_decay"] == 0.01
+    h = control.policy.obs_horizon
+    obs = {k: torch.randn(2, h, *v) for k, v in control.base.metadata["shape_meta"]["obs"].items()}
+    control.train()
+    with torch.no_grad():  # dropout on in φ too
+        assert not torch.equal(control.policy.encode(obs), control.policy.encode(obs))
+
+
+def test_base_optimizer_continues_the_base_schedule() -> None:
+    from guides_pl.guidance.optim import base_optimizer
+
+    p = [torch.nn.Parameter(torch.zeros(2))]
+    multi = base_optimizer(p, {"lr": 1.0, "lr_scheduler": "multistep", "lr_milestones": [5, 20], "lr_decay_factor": 0.1},
+                           base_epochs=10, base_steps=1000, run_steps=500)
+    opt, sched = multi["optimizer"], multi["lr_scheduler"]["scheduler"]
+    assert opt.param_groups[0]["lr"] == pytest.approx(0.1)  # milestone 5 passed in the base run
+    for _ in range(10):
+        sched.step()
+    assert opt.param_groups[0]["lr"] == pytest.approx(0.01)  # milestone 20 = 10 epochs into the fine-tune
+    cos = base_optimizer(p, {"lr": 2.0, "lr_scheduler": "cosine", "lr_warmup_steps": 0}, 10, base_steps=300, run_steps=100)
+    import math
+
+    assert cos["optimizer"].param_groups[0]["lr"] == pytest.approx(2.0 * 0.5 * (1 + math.cos(math.pi * 300 / 400)))
+    const = base_optimizer(p, {"lr": 3e-4, "weight_decay": 0.0, "betas": [0.95, 0.999]}, 10, 1000, 100)
+    assert const.param_groups[0]["lr"] == 3e-4 and const.param_groups[0]["betas"] == (0.95, 0.999)
 
 
 def test_guidance_checkpoint_loads_without_the_base_file(base, labeled_lift, tmp_path) -> None:

@@ -62,8 +62,23 @@ rollout_policy:                 # guides_pl.guidance.rollout_policy.from_spec op
   image_size: 32
 arms:
   - {name: base, kind: base, description: "base checkpoint, no fine-tune"}
-  - {name: control, guidance: none, description: "same fine-tune, no guidance"}
+  # The seed's control (Methods: a base of 900 epochs "continued training for an additional 100
+  # epochs ... with and without GUIDES"): the base run goes on, every parameter trains, dropout
+  # on, with the base run's optimizer and LR schedule (constant lr 1e-4, weight decay 0.01: the
+  # base preset's). Here the base has E = 30 epochs and every fine-tune arm E_η epochs (the
+  # GUIDES arm's: PAC rule, clamped to min_epochs), so this arm is a base run of 30 + E_η
+  # epochs; the seed's ratio E_η / E is 100 / 900, ours is larger because min_epochs clamps E_η
+  # up (a base this short is far from converged).
+  - name: control
+    guidance: none
+    finetune: {trainable: all, optimizer: base}
+    description: "seed's control: the base continues training (all parameters, base optimizer)"
+  # Attribution: exactly the GUIDES arm's trainable parameters (φ frozen, D trains), optimizer and
+  # epochs, and g = None: GUIDES - control_frozen is what ψ_η and g add.
+  - {name: control_frozen, guidance: none, description: "GUIDES' trainable parameters (φ frozen), no guidance"}
   - {name: guides, description: "GUIDES: frozen φ, D + ψ_η on φ(x) + g"}
+  # g at the other injection point (policies/: inject_at); same data, epochs and |η|
+  - {name: guides_tokens, finetune: {inject_at: tokens}, description: "GUIDES, g added to every frame's token before the GPT; D = GPT + GMM head"}
   # the hardest task gets the seed's third arm: GUIDES + Reflector
   - name: guides_reflector
     train_from: guides

@@ -1,6 +1,10 @@
-# The control arm: the same base checkpoint, data, optimizer and schedule as
-# guides_bc_transformer_cpu.yaml, with no guidance (g = None, no ψ_η). Its E_η is computed from
-# the |η| of the AEM it would have had (same `aem:`), so both arms train equally long.
+# The seed's control arm: the base run continues (Methods: a base of 900 epochs "continued
+# training for an additional 100 epochs ... with and without GUIDES"). Every parameter trains with
+# dropout on (trainable: all), with the base run's AdamW settings and LR schedule continued where
+# it stopped (optimizer: base: the fine-tune's lr / weight_decay below are not used), no guidance
+# (g = None, no ψ_η). Its E_η is computed from the |η| of the AEM it would have had (same `aem:`),
+# so it trains as long as the GUIDES arm. For the attribution arm with GUIDES' trainable
+# parameters (φ frozen) see control_frozen_bc_transformer_cpu.yaml.
 #   guides-pl fit --config configs/data/lift_lowdim.yaml --config configs/guidance/control_bc_transformer_cpu.yaml \
 #                 --config configs/trainer/cpu.yaml --model.base_ckpt runs/.../last.ckpt
 model:
@@ -8,9 +12,9 @@ model:
   init_args:
     base_ckpt: runs/lift_bc_transformer/checkpoints/last.ckpt
     guidance: none
+    trainable: all
+    optimizer: base
     aem: {d_aem: 8, n_heads: 2}     # only counted, for the schedule
-    lr: 1.0e-4
-    weight_decay: 0.01
     min_epochs: 5
     eta_budget: 0.05
     epoch_every_n_steps: base

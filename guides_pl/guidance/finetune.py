@@ -2,8 +2,15 @@
 
 From a base checkpoint (ours, robomimic's `model_epoch_*.pth` or `zoo:NAME`) it freezes φ and
 trains the decoder D together with ψ_η on the policy's own loss, `policy.compute_loss(batch,
-guidance=g)` with g = ψ_η(task, instruction) — `decode(phi(x) + g)`. With `guidance="none"` it is
-the control arm: the same checkpoint, optimizer, data and schedule, and g = None.
+guidance=g)` with g = ψ_η(task, instruction) — `decode(phi(x) + g)`. Where φ ends is the policy's
+`inject_at` (`policies/`: the BC-Transformer's "transformer_output" or "tokens", the Diffusion
+Policy's "obs_latent" or "film"). The arms without guidance (`guidance="none"`, g = None):
+
+* `control_frozen`: `trainable="decoder"`, the fine-tune's optimizer: exactly the GUIDES arm's
+  trainable parameters, optimizer, data and schedule, minus ψ_η (attributes a gain to g).
+* `control` (the seed's): `trainable="all"`, `optimizer="base"`: every parameter trains, dropout
+  on, with the base run's AdamW settings and LR schedule continued (:mod:`guides_pl.guidance.optim`)
+  — the base "continues training" for the GUIDES arm's E_η epochs.
 
 The schedule is E_η = |η|/|θ| · E (:mod:`guides_pl.guidance.schedule`), E read from the base
 checkpoint's `epochs_trained`. It is computed once, logged, stored in every checkpoint, and
@@ -30,6 +37,7 @@ from torch import Tensor, nn
 
 from guides_pl.guidance.aem import AuxiliaryEncodingModule, count_aem_parameters
 from guides_pl.guidance.loading import BaseCheckpoint, read_base_checkpoint
+from guides_pl.guidance.optim import base_optimizer, param_groups
 from guides_pl.guidance.schedule import GuidanceSchedule, compute_schedule
 from guides_pl.guidance.text_encoder import DEFAULT_TEXT_ENCODER, TextEncoder, get_text_encoder
 from guides_pl.policies.rng import capture_training_rng, restore_training_rng
@@ -50,14 +58,23 @@ class GuidanceFinetune(pl.LightningModule):
     Args:
         base_ckpt: the base policy: our .ckpt, robomimic `model_epoch_*.pth`, or `zoo:NAME`.
         guidance: "aem" (GUIDES) or "none" (the control arm: no ψ, same everything else).
-        instruction_source: "labels" (the dataset's stored labels) or "instructor" (the trained
-            Instructor relabels every training frame at `setup`, gated like at rollout time).
+        inject_at: the policy's injection point (None: its default, as every older checkpoint).
+        trainable: "decoder" (φ frozen and in eval mode; D, and ψ_η, train) or "all" (every policy
+            parameter trains, dropout on everywhere: the seed's control arm).
+        optimizer: "finetune" (`lr`, `weight_decay`, `betas` below, constant rate) or "base"
+            (the base run's optimizer settings and LR schedule, continued; ψ_η, if any, joins
+            D's group).
+        instruction_source: "labels" (the dataset's stored labels), "instructor" (the trained
+            Instructor relabels every training frame at `setup` through the rollout's gate,
+            cached in the HDF5; :mod:`guides_pl.guidance.instructor_labels`) or "mixed" (each
+            window draws the label or the Instructor's answer, `mixed_p` the Instructor's share).
         instruction_field: which label the AEM reads: "next_action" (the paper's I_str^t) or "condition".
         instructor: options of the Instructor when `instruction_source="instructor"`:
             {"checkpoint": path, "camera": "agentview", "tau_sim": 0.95, "gate": "auto", "clip_model": None}.
         text_encoder: frozen text encoder name (see :class:`~guides_pl.guidance.text_encoder.TextEncoder`).
         aem: AEM options (`d_aem`, `n_heads`, `ffn_hidden`, `use_task`, `task_tokens`, `dropout`).
-        lr, aem_lr, weight_decay, betas: AdamW; ψ uses `aem_lr` (default `lr`).
+        lr, aem_lr, weight_decay, aem_weight_decay, betas: AdamW; ψ uses `aem_lr` (default `lr`)
+            and `aem_weight_decay` (default `weight_decay`).
         base_epochs: E; default the base checkpoint's `epochs_trained`.
         schedule_override: fixed E_η (e.g. the seed's 100), bypassing the PAC rule.
         schedule_fraction: E_η = fraction · E instead of the PAC rule (e.g. 0.1).
@@ -74,7 +91,11 @@ class GuidanceFinetune(pl.LightningModule):
         self,
         base_ckpt: str,
         guidance: Literal["aem", "none"] = "aem",
-        instruction_source: Literal["labels", "instructor"] = "labels",
+        inject_at: str | None = None,
+        trainable: Literal["decoder", "all"] = "decoder",
+        optimizer: Literal["finetune", "base"] = "finetune",
+        instruction_source: Literal["labels", "instructor", "mixed"] = "labels",
+        mixed_p: float = 0.5,
         instruction_field: str = "next_action",
         instructor: dict[str, Any] | None = None,
         text_encoder: str = DEFAULT_TEXT_ENCODER,
@@ -82,6 +103,7 @@ class GuidanceFinetune(pl.LightningModule):
         lr: float = 1e-4,
         aem_lr: float | None = None,
         weight_decay: float = 0.01,
+        aem_weight_decay: float | None = None,
         betas: Sequence[float] = (0.9, 0.999),
         base_epochs: int | None = None,
         schedule_override: int | None = None,
@@ -97,8 +119,14 @@ class GuidanceFinetune(pl.LightningModule):
         super().__init__()
         if guidance not in ("aem", "none"):
             raise ValueError(f"guidance must be 'aem' or 'none', got {guidance!r}")
-        if instruction_source not in ("labels", "instructor"):
-            raise ValueError(f"instruction_source must be 'labels' or 'instructor', got {instruction_source!r}")
+        if instruction_source not in ("labels", "instructor", "mixed"):
+            raise ValueError(f"instruction_source must be 'labels', 'instructor' or 'mixed', got {instruction_source!r}")
+        if trainable not in ("decoder", "all"):
+            raise ValueError(f"trainable must be 'decoder' or 'all', got {trainable!r}")
+        if optimizer not in ("finetune", "base"):
+            raise ValueError(f"optimizer must be 'finetune' or 'base', got {optimizer!r}")
+        if not 0.0 <= mixed_p <= 1.0:
+            raise ValueError(f"mixed_p must lie in [0, 1], got {mixed_p}")
         if instruction_field not in ("next_action", "condition"):
             raise ValueError(f"instruction_field must be 'next_action' or 'condition', got {instruction_field!r}")
         unknown = sorted(set(aem or {}) - set(AEM_DEFAULTS))
@@ -111,13 +139,17 @@ class GuidanceFinetune(pl.LightningModule):
         # while it instantiates this one (a ContextVar), and the base module must keep its own.
         self.base = _base if _base is not None else contextvars.Context().run(read_base_checkpoint, base_ckpt)
         self.policy = self.base.module.policy
+        # Before φ is frozen: the point decides which parameters are φ (and may add D's own).
+        self.policy.set_inject_at(inject_at)
         self.text_dim = self._text_dim()
         self.aem: AuxiliaryEncodingModule | None = None
         if guidance == "aem":
             self.aem = AuxiliaryEncodingModule(self.text_dim, self.policy.latent_dim, **self.aem_config)
-        self._freeze_phi()
+        self._phi_eval: list[nn.Module] = []
+        if trainable == "decoder":
+            self._freeze_phi()
         # Base checkpoints load in eval mode and Lightning keeps a module's mode: D and ψ train,
-        # φ stays in eval (see train()).
+        # φ stays in eval when frozen (see train()).
         self.train()
         self.eta_params = self.aem.num_parameters() if self.aem is not None else count_aem_parameters(
             self.text_dim, self.policy.latent_dim, self.aem_config["d_aem"], self.aem_config["ffn_hidden"],
@@ -287,7 +319,18 @@ class GuidanceFinetune(pl.LightningModule):
         self.log("train/loss", out["loss"], prog_bar=True, batch_size=bs)
         if g is not None:
             self.log("guidance/g_norm", g.detach().norm(dim=-1).mean(), batch_size=bs)
+            if batch_idx == 0:  # once per epoch: φ(x) costs a second forward through φ
+                self.log("guidance/g_phi_ratio", self.g_phi_ratio(batch, g), on_step=False, on_epoch=True,
+                         batch_size=bs)
         return out["loss"]
+
+    @torch.no_grad()
+    def g_phi_ratio(self, batch: Mapping[str, Any], g: Tensor) -> Tensor:
+        """mean |g| / mean |φ(x)| at the current frame of the batch's windows (a scalar)."""
+        h = self.policy.obs_horizon
+        latent = self.policy.encode({k: v[:, :h] for k, v in batch["obs"].items()})[:, -1]
+        g_now = g[:, -1] if g.dim() == 3 else g
+        return g_now.detach().norm(dim=-1).mean() / latent.norm(dim=-1).mean().clamp_min(1e-12)
 
     def validation_step(self, batch: dict[str, Any], batch_idx: int) -> Tensor:
         out = self.policy.compute_loss(batch, guidance=self._batch_guidance(batch))
@@ -301,9 +344,15 @@ class GuidanceFinetune(pl.LightningModule):
     def configure_optimizers(self) -> Any:
         hp = self.hparams
         decoder = [p for p in self.policy.parameters() if p.requires_grad]
-        groups = [{"params": decoder, "lr": hp["lr"]}]
-        if self.aem is not None:
-            groups.append({"params": list(self.aem.parameters()), "lr": hp["aem_lr"] or hp["lr"]})
+        aem = list(self.aem.parameters()) if self.aem is not None else []
+        if hp["optimizer"] == "base":
+            base_steps = int(self.base.metadata.get("global_step") or 0)
+            # FollowGuidanceSchedule sets max_epochs only after this: count E_η's steps ourselves.
+            n = self.steps_per_epoch()
+            run_steps = self.schedule.epochs * n if n else int(self.trainer.estimated_stepping_batches)
+            return base_optimizer(decoder + aem, self.base.hparams, int(self.base.epochs_trained or 0), base_steps,
+                                  run_steps)
+        groups = param_groups(decoder, aem, hp["lr"], hp["weight_decay"], hp["aem_lr"], hp["aem_weight_decay"])
         return torch.optim.AdamW(groups, lr=hp["lr"], weight_decay=hp["weight_decay"], betas=tuple(hp["betas"]))
 
     def configure_callbacks(self) -> list[pl.Callback]:
@@ -333,6 +382,7 @@ class GuidanceFinetune(pl.LightningModule):
         base = self.base.metadata
         return {
             "kind": KIND, "format_version": FORMAT_VERSION, "guidance": hp["guidance"],
+            "inject_at": self.policy.inject_at, "trainable": hp["trainable"], "optimizer": hp["optimizer"],
             "base": base, "base_hparams": self.base.hparams, "base_ckpt": self.base.path,
             "schedule": self.schedule.to_dict(), "aem": dict(self.aem_config), "text_encoder": hp["text_encoder"],
             "text_dim": self.text_dim, "instruction_source": hp["instruction_source"],

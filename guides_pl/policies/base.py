@@ -5,13 +5,19 @@ Every base policy splits into an encoder φ (`phi`, observation → latent) and 
 output; no tensor shape changes, so a policy trained without guidance is upgraded without any
 change to its architecture. Nothing in `guides_pl.policies` imports `guides_pl.guidance`: the
 guidance layer wraps a policy from outside.
+
+Where φ ends is a choice, `inject_at` (:meth:`GuidablePolicy.set_inject_at`): each policy lists
+its `injection_points`, the first being the default (what every checkpoint made before the option
+existed uses). Moving the point moves parameters between φ (frozen by the GUIDES fine-tune) and
+D (trained), so `encoder_parameters()` follows it; with g = 0 every point gives the base policy's
+output exactly.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Iterator
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from torch import Tensor, nn
@@ -46,10 +52,33 @@ class GuidablePolicy(nn.Module, ABC):
     Attributes:
         latent_dim: D, the width of φ's output and of any guidance added to it.
         obs_horizon: T_o, the number of observation frames `act` needs (history + current).
+        injection_points: where g may enter (the φ/D split), default first.
+        inject_at: the current one.
     """
 
     latent_dim: int
     obs_horizon: int
+    injection_points: ClassVar[tuple[str, ...]] = ("latent",)
+
+    @property
+    def inject_at(self) -> str:
+        return getattr(self, "_inject_at", self.injection_points[0])
+
+    def set_inject_at(self, point: str | None) -> None:
+        """Move the φ/D split to `point` (None: the default). Subclasses that need extra
+        parameters for a point add them in :meth:`_prepare_injection` (zero-initialised, so that
+        the policy acts as before)."""
+        point = self.injection_points[0] if point is None else point
+        if point not in self.injection_points:
+            raise ValueError(
+                f"inject_at={point!r} is not an injection point of {type(self).__name__}; "
+                f"choose from {list(self.injection_points)}"
+            )
+        self._prepare_injection(point)
+        self._inject_at = point
+
+    def _prepare_injection(self, point: str) -> None:
+        """Hook: build what `point` needs (nothing by default)."""
 
     @abstractmethod
     def encode(self, obs: ObsDict) -> Tensor:

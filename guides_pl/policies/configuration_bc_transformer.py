@@ -16,8 +16,10 @@ class BCTransformerConfig:
     """BC-Transformer-GMM (robomimic's `TransformerGMMActorNetwork`).
 
     The defaults are the full template: context 10, embed 512, 6 layers, 8 heads, dropout 0.1,
-    GMM with 5 modes. φ is the observation encoder + GPT backbone (output (B, T, embed_dim)); D is
-    the GMM head (robomimic's `ObservationDecoder` + mixture).
+    GMM with 5 modes. The φ/D split is not a hyper-parameter of the network but of the guidance
+    (`BCTransformerPolicy.set_inject_at`): by default φ is the observation encoder + GPT backbone
+    (output (B, T, embed_dim)) and D the GMM head (robomimic's `ObservationDecoder` + mixture);
+    at "tokens" φ ends at the token embeddings and D is GPT + head.
 
     Attributes:
         context_length: frames the transformer sees (robomimic's `train.frame_stack`).

@@ -39,7 +39,8 @@ class DiffusionConfig:
             to D = latent_dim; if None, D is the concatenated width (paper: identity for low-dim).
 
     Denoiser D (`ConditionalUnet1D`): down_dims, kernel_size, n_groups, diffusion_step_embed_dim,
-    film_scale. Its conditioning is the flattened (φ(x) + g), of width T_o · D.
+    film_scale. Its conditioning is the flattened (φ(x) + g), of width T_o · D (and, at the
+    guidance's `inject_at="film"`, g itself through zero-initialised FiLM inputs of its own).
 
     Noise schedule (diffusers): num_train_timesteps, beta_schedule, beta_start/end, clip_sample
     (clip x₀ to [-1, 1] while sampling), prediction_type ("epsilon" or "sample").

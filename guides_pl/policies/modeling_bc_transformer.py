@@ -2,14 +2,18 @@
 
 The network *is* robomimic's `TransformerGMMActorNetwork` (held as `self.net`), so a robomimic
 checkpoint's `nets.policy.*` parameters load onto `net.*` unchanged. We only split its forward
-pass at the seam GUIDES needs:
+pass at the seam GUIDES needs. Where the split lies is `inject_at`:
 
-* φ (`encode`): ObservationEncoder per frame → `embed_encoder` + timestep embedding + LayerNorm
-  + dropout → GPT backbone. Output (B, T, D) with D = `embed_dim`, the transformer's width.
-* D (`decode`): robomimic's ObservationDecoder (linear heads for GMM means, scales, logits) per
-  frame → tanh on means, softplus scales + min_std → `MixtureSameFamily` over (B, T).
-
-Guidance g is added to the transformer output, i.e. to what the GMM head reads.
+* `"transformer_output"` (default; every checkpoint made before the option acts as it did):
+  φ (`encode`) = ObservationEncoder per frame → `embed_encoder` + timestep embedding + LayerNorm
+  + dropout → GPT backbone, output (B, T, D), D = `embed_dim`; D (`decode`) = robomimic's
+  ObservationDecoder (linear heads for GMM means, scales, logits) per frame → tanh on means,
+  softplus scales + min_std → `MixtureSameFamily` over (B, T). g is added to what the GMM head
+  reads, so D(φ + g) = Dφ + (a state-independent offset per instruction, up to the tanh).
+* `"tokens"`: φ = ObservationEncoder + input embedding (`embed_encoder`, timestep embedding,
+  LayerNorm, dropout): every frame's token embedding (B, T, D); D = GPT backbone + GMM head. g is
+  added to every frame's token before the GPT, so the transformer can mix it with the state. This
+  is the seed's split ("freeze the large visual encoder, train the policy head after it").
 """
 
 from __future__ import annotations
@@ -34,17 +38,24 @@ from guides_pl.policies.obs_encoder import (
     split_modalities,
 )
 
-_PHI_NETS = ("encoder", "embed_encoder", "embed_timestep", "embed_ln", "embed_drop", "transformer")
+_TOKEN_NETS = ("encoder", "embed_encoder", "embed_timestep", "embed_ln", "embed_drop")
+# φ's robomimic sub-networks for each injection point (`net.params` holds the learned timestep
+# embedding, part of the input embedding: φ for both).
+_PHI_NETS = {"transformer_output": (*_TOKEN_NETS, "transformer"), "tokens": _TOKEN_NETS}
 
 
 class BCTransformerPolicy(GuidablePolicy):
     """Transformer-GMM policy over a window of `context_length` frames.
+
+    `inject_at` ("transformer_output" | "tokens", see the module docstring) sets the φ/D split.
 
     Args:
         config: architecture hyper-parameters.
         shape_meta: ``{"obs": {key: shape}, "action_dim": A}`` (images (3, H, W)).
         normalizer: maps raw low-dim obs / actions to the network's space and back.
     """
+
+    injection_points: ClassVar[tuple[str, ...]] = ("transformer_output", "tokens")
 
     def __init__(self, config: BCTransformerConfig, shape_meta: dict[str, Any], normalizer: Normalizer) -> None:
         super().__init__()
@@ -108,25 +119,38 @@ class BCTransformerPolicy(GuidablePolicy):
         return out
 
     # ------------------------------------------------------------------ φ and D
-    def encode(self, obs: ObsDict, last_only: bool = False) -> Tensor:
-        """φ: raw obs {key: (B, T, *shape)} → transformer output (B, T_ctx, D=embed_dim).
-
-        `last_only=True` returns only the current (last) frame's latent (B, 1, D), skipping the
-        work the other frames' outputs would need in the last block (see `gpt_fast`)."""
+    def _tokens(self, obs: ObsDict) -> Tensor:
+        """Raw obs → every frame's token embedding (B, T_ctx, D), the GPT's input."""
         import robomimic.utils.tensor_utils as TensorUtils
 
         x = self._prepare_obs(obs)
         feats = TensorUtils.time_distributed({"obs": x}, self.net.nets["encoder"], inputs_as_kwargs=True)
-        emb = self.net.input_embedding(feats)
-        return gpt_forward(self.net.nets["transformer"], emb, last_only=last_only)
+        return self.net.input_embedding(feats)
 
-    def decode(self, latent: Tensor, low_noise: bool | None = None, **kwargs: Any) -> D.Distribution:
-        """D: latent (B, T, D) → GMM over normalized actions, batch shape (B, T), event (A,).
+    def encode(self, obs: ObsDict, last_only: bool = False) -> Tensor:
+        """φ: raw obs {key: (B, T, *shape)} → latent (B, T_ctx, D=embed_dim): the transformer output
+        (`inject_at="transformer_output"`) or the token embeddings (`"tokens"`).
 
+        `last_only=True` (transformer output only) returns the current (last) frame's latent
+        (B, 1, D), skipping the work the other frames' outputs would need in the last block (see
+        `gpt_fast`); the tokens are always returned for every frame, the GPT needs them all."""
+        tokens = self._tokens(obs)
+        if self.inject_at == "tokens":
+            return tokens
+        return gpt_forward(self.net.nets["transformer"], tokens, last_only=last_only)
+
+    def decode(self, latent: Tensor, low_noise: bool | None = None, last_only: bool = False,
+               **kwargs: Any) -> D.Distribution:
+        """D: latent (B, T, D) → GMM over normalized actions, batch shape (B, T) (or (B, 1) with
+        `last_only` at `inject_at="tokens"`), event (A,).
+
+        At `inject_at="tokens"` the latent is the token sequence and D runs the GPT first.
         `low_noise` (default: robomimic's rule, low-noise in eval mode) shrinks every component
         to std 1e-4 so that sampling picks (approximately) a mode."""
         import robomimic.utils.tensor_utils as TensorUtils
 
+        if self.inject_at == "tokens":
+            latent = gpt_forward(self.net.nets["transformer"], latent, last_only=last_only)
         out = TensorUtils.time_distributed(latent, self.net.nets["decoder"])
         means = torch.tanh(out["mean"])
         if low_noise is None:
@@ -159,9 +183,10 @@ class BCTransformerPolicy(GuidablePolicy):
             log_probs = dist.log_prob(actions)
         else:
             # Only the current frame is supervised: φ and D evaluate it alone (same loss value).
-            if guidance is not None and guidance.dim() == 3:
+            latent = self.encode(obs, last_only=True)
+            if guidance is not None and guidance.dim() == 3 and latent.shape[1] == 1:
                 guidance = guidance[:, -1:]
-            dist = self.decode(add_guidance(self.encode(obs, last_only=True), guidance), low_noise=False)
+            dist = self.decode(add_guidance(latent, guidance), low_noise=False, last_only=True)
             log_probs = dist.log_prob(actions[:, -1:])
         loss = -log_probs.mean()
         return {"loss": loss, "log_likelihood": -loss.detach()}
@@ -177,8 +202,9 @@ class BCTransformerPolicy(GuidablePolicy):
         return self.normalizer.unnormalize_actions(action)
 
     def encoder_parameters(self) -> Iterator[nn.Parameter]:
-        """φ: observation encoder, input embedding and GPT backbone."""
-        for name in _PHI_NETS:
+        """φ: observation encoder and input embedding, plus the GPT backbone at
+        `inject_at="transformer_output"`."""
+        for name in _PHI_NETS[self.inject_at]:
             if name in self.net.nets:
                 yield from self.net.nets[name].parameters()
         yield from self.net.params.parameters()

@@ -4,6 +4,14 @@
 ((B, D) or (B, T_o, D)) is added there. D is the conditional 1-D UNet denoiser, conditioned on the
 flattened (φ(x) + g) of width T_o · D. Training uses diffusers' `DDPMScheduler` (ε-prediction on
 actions normalized to [-1, 1]); sampling uses `DDIMScheduler` (10 steps by default) or DDPM.
+
+The φ/D split is the same for both injection points (`inject_at`); what changes is how D reads g:
+
+* `"obs_latent"` (default; every checkpoint made before the option): g only through φ(x) + g,
+  i.e. through the global conditioning every FiLM layer reads.
+* `"film"`: as above, and g (the current frame's, (B, D)) also enters every residual block's FiLM
+  generator through its own zero-initialised Mish → Linear (`ConditionalUnet1D.add_guidance_film`,
+  part of D), so D has weights that read g alone, whatever the observation latent is.
 """
 
 from __future__ import annotations
@@ -141,6 +149,8 @@ class DiffusionPolicy(GuidablePolicy):
     Shapes: T_o = config.obs_horizon, H = config.horizon, A = action_dim, D = latent_dim.
     """
 
+    injection_points: ClassVar[tuple[str, ...]] = ("obs_latent", "film")
+
     def __init__(
         self,
         config: DiffusionConfig,
@@ -173,6 +183,16 @@ class DiffusionPolicy(GuidablePolicy):
             film_scale=config.film_scale,
         )
         self.noise_scheduler = self.make_scheduler("DDPM")
+
+    def _prepare_injection(self, point: str) -> None:
+        if point == "film":
+            self.unet.add_guidance_film(self.latent_dim)
+
+    def _film_guidance(self, guidance: Tensor | None) -> Tensor | None:
+        """g for the FiLM inputs: the current frame's (B, D), only at `inject_at="film"`."""
+        if guidance is None or self.inject_at != "film":
+            return None
+        return guidance[:, -1] if guidance.dim() == 3 else guidance
 
     # ----------------------------------------------------------------------------- schedulers
     def make_scheduler(self, kind: str) -> DDPMScheduler | DDIMScheduler:
@@ -213,13 +233,14 @@ class DiffusionPolicy(GuidablePolicy):
         return self.phi(self._prepare_obs(obs))
 
     def decode(self, latent: Tensor, sample: Tensor | None = None, timestep: Tensor | int | None = None,
-               **kwargs: Any) -> Tensor:
-        """D: the denoiser ε_θ(a_k, k | φ(x) + g).
+               guidance: Tensor | None = None, **kwargs: Any) -> Tensor:
+        """D: the denoiser ε_θ(a_k, k | φ(x) + g) (and g itself at `inject_at="film"`).
 
         Args:
             latent: (B, T_o, D), φ(x) + g.
             sample: noisy normalized actions a_k, (B, H, A).
             timestep: k, (B,) or an int.
+            guidance: g (B, D) or (B, T_o, D), read by the FiLM inputs at `inject_at="film"` only.
 
         Returns:
             predicted noise (or clean actions for prediction_type="sample"), (B, H, A).
@@ -230,7 +251,7 @@ class DiffusionPolicy(GuidablePolicy):
             raise ValueError(
                 f"latent must be (B, {self.obs_horizon}, {self.latent_dim}), got {tuple(latent.shape)}"
             )
-        return self.unet(sample, timestep, latent.flatten(1))
+        return self.unet(sample, timestep, latent.flatten(1), guidance=self._film_guidance(guidance))
 
     # ----------------------------------------------------------------------------- training
     def compute_loss(self, batch: dict[str, Any], guidance: Tensor | None = None) -> dict[str, Tensor]:
@@ -254,7 +275,7 @@ class DiffusionPolicy(GuidablePolicy):
         noise = torch.randn_like(trajectory)
         steps = torch.randint(0, self.config.num_train_timesteps, (trajectory.shape[0],), device=trajectory.device)
         noisy = self.noise_scheduler.add_noise(trajectory, noise, steps)
-        pred = self.decode(latent, noisy, steps)
+        pred = self.decode(latent, noisy, steps, guidance=guidance)
         target = noise if self.config.prediction_type == "epsilon" else trajectory
         err = F.mse_loss(pred, target, reduction="none")
         if self.config.mask_padding and "pad_mask" in batch:
@@ -273,6 +294,7 @@ class DiffusionPolicy(GuidablePolicy):
         scheduler: str | None = None,
         num_inference_steps: int | None = None,
         noise: Tensor | None = None,
+        guidance: Tensor | None = None,
     ) -> Tensor:
         """Reverse diffusion from Gaussian noise: latent (B, T_o, D) → normalized actions (B, H, A).
 
@@ -281,6 +303,7 @@ class DiffusionPolicy(GuidablePolicy):
             scheduler: "DDIM" or "DDPM" (default: config.inference_scheduler).
             num_inference_steps: default config.num_inference_steps (None: num_train_timesteps).
             noise: explicit initial sample (B, H, A) instead of drawing one.
+            guidance: g for the FiLM inputs at `inject_at="film"` ((B, D) or (B, T_o, D)).
         """
         sched = self.make_scheduler(scheduler or self.config.inference_scheduler)
         steps = num_inference_steps or self.config.num_inference_steps or self.config.num_train_timesteps
@@ -292,8 +315,9 @@ class DiffusionPolicy(GuidablePolicy):
         x = noise.to(latent.device, latent.dtype)
         if latent.shape[1:] != (self.obs_horizon, self.latent_dim):
             raise ValueError(f"latent must be (B, {self.obs_horizon}, {self.latent_dim}), got {tuple(latent.shape)}")
+        film = self._film_guidance(guidance)
         for t in sched.timesteps:
-            model_out = self.unet(x, t, cond)
+            model_out = self.unet(x, t, cond, guidance=film)
             x = sched.step(model_out, t, x, generator=generator).prev_sample
         return x
 
@@ -317,7 +341,7 @@ class DiffusionPolicy(GuidablePolicy):
             raise ValueError(f"act needs {self.obs_horizon} observation frames per key, got shapes {short}")
         obs = {k: v[:, -self.obs_horizon:] for k, v in obs_history.items() if k in self.phi.shapes}
         latent = add_guidance(self.encode(obs), guidance)
-        naction = self.sample_actions(latent, generator, scheduler, num_inference_steps)
+        naction = self.sample_actions(latent, generator, scheduler, num_inference_steps, guidance=guidance)
         actions = self.normalizer.unnormalize_actions(naction)
         start = self.obs_horizon - 1
         return actions[:, start : start + self.n_action_steps]

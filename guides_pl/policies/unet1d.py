@@ -5,6 +5,13 @@ sequence (channels = action dims, length = prediction horizon) whose residual bl
 (FiLM, per-channel scale and bias) by one global conditioning vector, the diffusion-step embedding
 concatenated with the flattened observation latent. diffusers' `UNet1DModel` takes no such
 conditioning, hence this module; the sinusoidal step embedding is diffusers' `Timesteps`.
+
+:meth:`ConditionalUnet1D.add_guidance_film` gives every residual block a second FiLM input, the
+guidance vector g itself (GUIDES' `inject_at="film"`): its own Mish → Linear, zero-initialised,
+added to the block's FiLM output. That is the same as concatenating g to the global conditioning
+with zero weights on the new columns, but leaves the base parameters' names and shapes as they
+were, so a base checkpoint still loads and the UNet computes exactly what it did until training
+moves the new weights.
 """
 
 from __future__ import annotations
@@ -53,10 +60,19 @@ class ConditionalResidualBlock1D(nn.Module):
         self.conv2 = Conv1dBlock(out_channels, out_channels, kernel_size, n_groups)
         self.residual = nn.Conv1d(in_channels, out_channels, 1) if in_channels != out_channels else nn.Identity()
 
-    def forward(self, x: Tensor, cond: Tensor) -> Tensor:
-        """x (B, C_in, L), cond (B, cond_dim) → (B, C_out, L)."""
+    @property
+    def film_dim(self) -> int:
+        """Width of the FiLM output (scale and bias, or bias only)."""
+        return self.out_channels * 2 if self.film_scale else self.out_channels
+
+    def forward(self, x: Tensor, cond: Tensor, film_extra: Tensor | None = None) -> Tensor:
+        """x (B, C_in, L), cond (B, cond_dim), film_extra (B, film_dim) added to the FiLM output
+        → (B, C_out, L)."""
         h = self.conv1(x)
-        film = self.cond_encoder(cond).unsqueeze(-1)
+        film = self.cond_encoder(cond)
+        if film_extra is not None:
+            film = film + film_extra
+        film = film.unsqueeze(-1)
         if self.film_scale:
             scale, bias = film.split(self.out_channels, dim=1)
             h = scale * h + bias
@@ -136,14 +152,38 @@ class ConditionalUnet1D(nn.Module):
             Conv1dBlock(down_dims[0], down_dims[0], kernel_size, n_groups),
             nn.Conv1d(down_dims[0], action_dim, 1),
         )
+        self.guidance_film: nn.ModuleList | None = None
 
-    def forward(self, sample: Tensor, timestep: Tensor | int, global_cond: Tensor) -> Tensor:
+    def residual_blocks(self) -> list[ConditionalResidualBlock1D]:
+        """Every FiLM-conditioned block, in the order `forward` runs them."""
+        blocks = [b for res1, res2, _ in self.down_modules for b in (res1, res2)]
+        blocks += list(self.mid_modules)
+        return blocks + [b for res1, res2, _ in self.up_modules for b in (res1, res2)]
+
+    def add_guidance_film(self, guidance_dim: int) -> None:
+        """Give each residual block a zero-initialised FiLM input for g (B, guidance_dim); idempotent."""
+        if self.guidance_film is not None:
+            if self.guidance_film[0][1].in_features != guidance_dim:
+                raise ValueError(f"guidance FiLM already built for width {self.guidance_film[0][1].in_features}")
+            return
+        layers = []
+        for block in self.residual_blocks():
+            lin = nn.Linear(guidance_dim, block.film_dim)
+            nn.init.zeros_(lin.weight)
+            nn.init.zeros_(lin.bias)
+            layers.append(nn.Sequential(nn.Mish(), lin))
+        device = self.final_conv[1].weight.device
+        self.guidance_film = nn.ModuleList(layers).to(device)
+
+    def forward(self, sample: Tensor, timestep: Tensor | int, global_cond: Tensor,
+                guidance: Tensor | None = None) -> Tensor:
         """Predict the noise (or clean sample) of a noisy action sequence.
 
         Args:
             sample: noisy actions a_k, (B, H, A).
             timestep: diffusion step k, (B,) or a scalar.
             global_cond: conditioning c, (B, global_cond_dim).
+            guidance: g (B, guidance_dim) for the guidance FiLM inputs (ignored without them).
 
         Returns:
             (B, H, A).
@@ -166,15 +206,21 @@ class ConditionalUnet1D(nn.Module):
         step_emb = self.diffusion_step_encoder(timestep).to(sample.dtype)
         cond = torch.cat([step_emb, global_cond], dim=-1)
 
+        if guidance is not None and self.guidance_film is not None:
+            g = guidance.to(sample.dtype)
+            extra = iter([f(g) for f in self.guidance_film])
+        else:
+            extra = iter([None] * len(self.residual_blocks()))
+
         x = sample.transpose(1, 2)  # (B, A, H): channels first for Conv1d
         skips: list[Tensor] = []
         for res1, res2, down in self.down_modules:
-            x = res2(res1(x, cond), cond)
+            x = res2(res1(x, cond, next(extra)), cond, next(extra))
             skips.append(x)
             x = down(x)
         for res in self.mid_modules:
-            x = res(x, cond)
+            x = res(x, cond, next(extra))
         for res1, res2, up in self.up_modules:
             x = torch.cat([x, skips.pop()], dim=1)
-            x = up(res2(res1(x, cond), cond))
+            x = up(res2(res1(x, cond, next(extra)), cond, next(extra)))
         return self.final_conv(x).transpose(1, 2)

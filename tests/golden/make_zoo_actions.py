@@ -23,6 +23,7 @@ def fixed_obs(shape_meta: dict, batch: int = 3, frames: int = 10) -> dict[str, t
 
 
 def actions(name: str) -> dict[str, torch.Tensor]:
+    torch.set_num_threads(1)  # as tests/conftest.py: the text encoder's sums depend on the split
     path = FILES / f"{name}.ckpt"
     if name.endswith("base"):
         module = load_policy_module(str(path)).eval()
