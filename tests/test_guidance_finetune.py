@@ -292,7 +292,7 @@ def test_bad_arguments_fail_clearly(base, tmp_path) -> None:
 def test_instructor_source_relabels_the_training_frames(tmp_path, request, tmp_path_factory) -> None:
     # Train on the Instructor's own answers (here the VLM without motion fine-tune, every 10th frame).
     _, ckpt = _base("diffusion_policy", request, tmp_path_factory)
-    data = ckpt.parent / "labeled.hdf5"
+    data = Path(shutil.copy(ckpt.parent / "labeled.hdf5", tmp_path / "data.hdf5"))  # the cache is written into it
     module = GuidanceFinetune(str(ckpt), aem=AEM, schedule_override=1, eta_budget=None, instruction_source="instructor",
                               instructor={"zero_shot": True, "image_size": 32, "camera": "agentview", "every": 10})
     dm = _dm(data, "diffusion_policy")
@@ -304,3 +304,104 @@ def test_instructor_source_relabels_the_training_frames(tmp_path, request, tmp_p
 
     kinematic = read_labels(data, store.demo_name[0])[1]
     assert list(store.next_action[: len(kinematic)]) != kinematic
+
+
+def test_instructor_labels_follow_the_rollout_gate_and_are_cached_by_instructor_hash(tmp_path, request,
+                                                                                     tmp_path_factory) -> None:
+    """The relabeled training frames are queried exactly where a guided rollout over the demo
+    queries; the answers are cached in the HDF5 under the Instructor's hash: the same Instructor
+    reads them back, another one recomputes."""
+    import h5py
+    import numpy as np
+
+    from guides_pl.guidance.gate import build_gate
+    from guides_pl.guidance.instructor_labels import CACHE_GROUP, instructor_hash, relabel_with_instructor
+    from guides_pl.guidance.rollout_policy import GuidedRolloutPolicy
+
+    _, ckpt = _base("diffusion_policy", request, tmp_path_factory)
+    data = shutil.copy(ckpt.parent / "labeled.hdf5", tmp_path / "data.hdf5")
+    module = GuidanceFinetune(str(ckpt), aem=AEM, schedule_override=1, eta_budget=None)
+    gate_opts = {"tau_sim": 0.999, "gate": "phi", "gate_reference": "last_query"}
+    opts = {"zero_shot": True, "image_size": 32, "camera": "agentview", **gate_opts}
+    dm = _dm(Path(data), "diffusion_policy")
+    dm.setup("fit")
+    first = relabel_with_instructor(dm, opts, policy=module.policy)
+    n_demos = len(dm.train_dataset.store.demo_name)
+    assert (first["computed_demos"], first["cached_demos"]) == (n_demos, 0) and 0 < first["queries"] < first["frames"]
+    labels = dm.train_dataset.store.next_action.copy()
+    with h5py.File(data, "r") as f:
+        demo = dm.train_dataset.store.demo_name[0]
+        (key,) = f[f"data/{demo}/{CACHE_GROUP}"]
+        group = f[f"data/{demo}/{CACHE_GROUP}/{key}"]
+        assert group.attrs["instructor_hash"] == instructor_hash(opts)
+        queried = np.flatnonzero(group["queried"][()])
+        obs = {k: f[f"data/{demo}/obs/{k}"][()] for k in f[f"data/{demo}/obs"]}
+
+    class Recorder:
+        field = "next_action"
+
+        def __init__(self) -> None:
+            self.asked: list[int] = []
+
+        def reset(self) -> None:
+            pass
+
+        def __call__(self, o, task) -> str:
+            self.asked.append(int(o["t"]))
+            return "Move the gripper down."
+
+    source = Recorder()
+    gate = build_gate(0.999, backend="phi", policy=module.policy, reference="last_query")
+    rollout = GuidedRolloutPolicy(module, source, gate=gate)
+    rollout.reset()
+    for t in range(len(obs["robot0_eef_pos"])):
+        rollout({**{k: v[t] for k, v in obs.items()}, "t": t})
+    assert source.asked == queried.tolist()  # the same frames as a rollout through the demo
+
+    dm2 = _dm(Path(data), "diffusion_policy")
+    dm2.setup("fit")
+    again = relabel_with_instructor(dm2, opts, policy=module.policy)
+    assert (again["computed_demos"], again["cached_demos"]) == (0, n_demos) and again["queries"] == first["queries"]
+    assert list(dm2.train_dataset.store.next_action) == list(labels)
+    other = {**opts, "seed": 7}  # another Instructor: another hash, computed, kept beside the first
+    assert instructor_hash(other) != instructor_hash(opts)
+    dm3 = _dm(Path(data), "diffusion_policy")
+    dm3.setup("fit")
+    assert relabel_with_instructor(dm3, other, policy=module.policy)["computed_demos"] == n_demos
+    with h5py.File(data, "r") as f:
+        assert len(f[f"data/{demo}/{CACHE_GROUP}"]) == 2
+    # `mixed` trains on both: read from the cache, each window draws one
+    from guides_pl.guidance.instructor_labels import MixedLabels
+
+    mixed = GuidanceFinetune(str(ckpt), aem=AEM, schedule_override=1, eta_budget=None, instruction_source="mixed",
+                             instructor=opts)
+    dm4 = _dm(Path(data), "diffusion_policy")
+    _trainer(tmp_path, max_steps=1).fit(mixed, dm4)
+    assert isinstance(dm4.train_dataset.store.next_action, MixedLabels) and mixed.relabel_stats["computed_demos"] == 0
+
+
+def test_instructor_hash_is_the_checkpoint_content(tmp_path) -> None:
+    from guides_pl.guidance.instructor_labels import instructor_hash
+
+    folder = tmp_path / "instructor"
+    (folder / "sub").mkdir(parents=True)
+    (folder / "model.safetensors").write_bytes(b"weights-1")
+    (folder / "sub" / "vocab.json").write_text("{}")
+    h1 = instructor_hash({"checkpoint": str(folder)})
+    moved = shutil.copytree(folder, tmp_path / "elsewhere")
+    assert instructor_hash({"checkpoint": str(moved)}) == h1  # content, not the path
+    (folder / "model.safetensors").write_bytes(b"weights-2")
+    assert instructor_hash({"checkpoint": str(folder)}) != h1
+
+
+def test_mixed_source_draws_label_or_instructor_per_window() -> None:
+    import numpy as np
+
+    from guides_pl.guidance.instructor_labels import MixedLabels
+
+    torch.manual_seed(0)
+    mixed = MixedLabels(np.array(["label"] * 4, dtype=object), np.array(["instructor"] * 4, dtype=object), 0.5)
+    draws = np.concatenate([mixed[np.array([0, 1, 2, 3])] for _ in range(200)])
+    share = float((draws == "instructor").mean())
+    assert 0.4 < share < 0.6 and set(mixed.tolist()) == {"label", "instructor"}
+    assert set(MixedLabels(mixed.labels, mixed.instructor, 0.0)[np.arange(4)]) == {"label"}

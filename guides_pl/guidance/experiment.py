@@ -203,6 +203,18 @@ def data_spec_for_seed(spec: dict[str, Any], seed: int) -> dict[str, Any]:
     return {**spec, "init_args": init_args}
 
 
+GATE_KEYS = ("tau_sim", "gate", "clip_model", "gate_camera", "gate_reference", "n_action_steps")
+
+
+def instructor_options_for_training(own: dict[str, Any] | None, rollout: dict[str, Any]) -> dict[str, Any]:
+    """The fine-tune's Instructor options with what it leaves unset taken from the arm's rollout
+    options (its Instructor and gate), so training frames are labelled as rollouts will be."""
+    out = dict(rollout.get("instructor") or {})
+    out.update({k: rollout[k] for k in GATE_KEYS if k in rollout})
+    out.update(own or {})
+    return out
+
+
 def train_arm(cfg: ExperimentConfig, arm: ArmConfig, seed: int, out_dir: Path,
               schedule_override: int | None = None) -> dict[str, Any]:
     """Fine-tune one arm; returns its record (checkpoint path, schedule, counts, train time)."""
@@ -214,6 +226,8 @@ def train_arm(cfg: ExperimentConfig, arm: ArmConfig, seed: int, out_dir: Path,
     ckpt = out_dir / "final.ckpt"
     args = _deep_merge(cfg.finetune, arm.finetune)
     args["guidance"] = arm.guidance
+    if args.get("instruction_source") in ("instructor", "mixed"):
+        args["instructor"] = instructor_options_for_training(args.get("instructor"), _deep_merge(cfg.rollout_policy, arm.rollout))
     if schedule_override is not None:
         args["schedule_override"] = schedule_override
     pl.seed_everything(seed, workers=True)

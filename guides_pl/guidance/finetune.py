@@ -69,8 +69,9 @@ class GuidanceFinetune(pl.LightningModule):
             cached in the HDF5; :mod:`guides_pl.guidance.instructor_labels`) or "mixed" (each
             window draws the label or the Instructor's answer, `mixed_p` the Instructor's share).
         instruction_field: which label the AEM reads: "next_action" (the paper's I_str^t) or "condition".
-        instructor: options of the Instructor when `instruction_source="instructor"`:
-            {"checkpoint": path, "camera": "agentview", "tau_sim": 0.95, "gate": "auto", "clip_model": None}.
+        instructor: options of the Instructor and its gate when `instruction_source` is "instructor"
+            or "mixed": {"checkpoint": path, "camera": "agentview", "tau_sim": 0.95, "gate": "auto",
+            "clip_model": None, "gate_camera", "gate_reference", "n_action_steps"}, as at rollout.
         text_encoder: frozen text encoder name (see :class:`~guides_pl.guidance.text_encoder.TextEncoder`).
         aem: AEM options (`d_aem`, `n_heads`, `ffn_hidden`, `use_task`, `task_tokens`, `dropout`).
         lr, aem_lr, weight_decay, aem_weight_decay, betas: AdamW; ψ uses `aem_lr` (default `lr`)
@@ -164,6 +165,7 @@ class GuidanceFinetune(pl.LightningModule):
             log.warning("|eta|/|theta| = %.2f%% exceeds the %.2f%% budget (|eta|=%d, |theta|=%d); lower aem.d_aem",
                         100 * self.schedule.ratio, 100 * eta_budget, self.eta_params, self.theta_params)
         log.info("GuidanceFinetune(%s): %s", guidance, self.schedule.describe())
+        self.relabel_stats: dict[str, float] | None = None  # set by setup() for the Instructor's labels
         self._resumed_schedule = False
         self._pending_rng: dict[str, Any] | None = None
 
@@ -248,10 +250,12 @@ class GuidanceFinetune(pl.LightningModule):
     def setup(self, stage: str) -> None:
         dm = self.trainer.datamodule if self._trainer is not None else None
         if dm is not None and self.aem is not None and stage in ("fit", "validate"):
-            if self.hparams["instruction_source"] == "instructor":
+            if self.hparams["instruction_source"] in ("instructor", "mixed"):
                 from guides_pl.guidance.instructor_labels import relabel_with_instructor
 
-                relabel_with_instructor(dm, self.hparams["instructor"] or {}, field=self.hparams["instruction_field"])
+                self.relabel_stats = relabel_with_instructor(
+                    dm, self.hparams["instructor"] or {}, field=self.hparams["instruction_field"], policy=self.policy,
+                    mode=self.hparams["instruction_source"], mixed_p=self.hparams["mixed_p"])
             self._precompute_embeddings(dm)
         if stage == "fit":
             self._wrap_epoch_definition(dm)
