@@ -131,12 +131,17 @@ def test_phi_is_deterministic_while_fine_tuning(base, labeled_lift) -> None:
     assert any(isinstance(m, torch.nn.Dropout) and m.training for m in module.aem.modules())  # ψ's own dropout trains
 
 
-def test_guides_at_step_zero_is_the_base_policy(base, labeled_lift) -> None:
+@pytest.mark.parametrize("second_point", [False, True], ids=["default_point", "other_point"])
+def test_guides_at_step_zero_is_the_base_policy(base, labeled_lift, second_point) -> None:
+    """At every injection point (BC: transformer_output, tokens; DP: obs_latent, film) the
+    zero-initialised AEM output gives the base policy's actions exactly."""
     from guides_pl.policies.checkpoint import load_policy_module
 
     arch, ckpt = base
     ref = load_policy_module(str(ckpt)).policy.eval()
-    module = GuidanceFinetune(str(ckpt), aem=AEM, schedule_override=1, eta_budget=None).eval()
+    point = ref.injection_points[int(second_point)]
+    module = GuidanceFinetune(str(ckpt), aem=AEM, schedule_override=1, eta_budget=None, inject_at=point).eval()
+    assert module.policy.inject_at == point and module.metadata()["inject_at"] == point
     dm = _dm(labeled_lift, arch)
     dm.setup("fit")
     batch = next(iter(dm.train_dataloader()))
@@ -198,6 +203,63 @@ def test_control_arm_has_no_psi_and_the_same_schedule(bc_base, labeled_lift, tmp
     assert loaded.aem is None and loaded.guidance_for(["t"], ["i"]) is None
 
 
+def _optimizer_spy(held: list[set[int]]) -> pl.Callback:
+    class Spy(pl.Callback):
+        def on_before_optimizer_step(self, trainer, pl_module, optimizer) -> None:
+            held.append({id(p) for g in optimizer.param_groups for p in g["params"]})
+            held.append({id(m) for m in pl_module.modules() if not m.training})  # modules in eval
+
+    return Spy()
+
+
+def test_control_trains_everything_with_dropout_and_control_frozen_only_d(bc_base, labeled_lift, tmp_path) -> None:
+    arch, ckpt = bc_base
+    control = GuidanceFinetune(str(ckpt), guidance="none", trainable="all", optimizer="base", lr=5e-3, aem=AEM,
+                               schedule_override=1, eta_budget=None)
+    frozen = GuidanceFinetune(str(ckpt), guidance="none", aem=AEM, schedule_override=1, eta_budget=None)
+    for module, expect_all in ((control, True), (frozen, False)):
+        held: list[set[int]] = []
+        before = {n: p.detach().clone() for n, p in module.policy.named_parameters()}
+        _trainer(tmp_path, max_steps=2, callbacks=[_optimizer_spy(held)]).fit(module, _dm(labeled_lift, arch))
+        params, in_eval = held[0], held[1]
+        every = {id(p) for p in module.policy.parameters()}
+        decoder = {id(p) for p in module.policy.decoder_parameters()}
+        changed = {n for n, p in module.policy.named_parameters() if not torch.equal(before[n], p)}
+        phi_names = {n for n, p in module.policy.named_parameters() if id(p) not in decoder}
+        if expect_all:
+            assert params == every and not in_eval  # every parameter, every module in train mode (dropout on)
+            assert changed & phi_names
+        else:
+            assert params == decoder and in_eval and not changed & phi_names
+    # the seed's control continues with the base run's optimizer settings, not the fine-tune's
+    opt = control.configure_optimizers()
+    assert opt.param_groups[0]["lr"] == 1e-4 and opt.param_groups[0]["weight_decay"] == 0.01
+    h = control.policy.obs_horizon
+    obs = {k: torch.randn(2, h, *v) for k, v in control.base.metadata["shape_meta"]["obs"].items()}
+    control.train()
+    with torch.no_grad():  # dropout on in φ too
+        assert not torch.equal(control.policy.encode(obs), control.policy.encode(obs))
+
+
+def test_base_optimizer_continues_the_base_schedule() -> None:
+    from guides_pl.guidance.optim import base_optimizer
+
+    p = [torch.nn.Parameter(torch.zeros(2))]
+    multi = base_optimizer(p, {"lr": 1.0, "lr_scheduler": "multistep", "lr_milestones": [5, 20], "lr_decay_factor": 0.1},
+                           base_epochs=10, base_steps=1000, run_steps=500)
+    opt, sched = multi["optimizer"], multi["lr_scheduler"]["scheduler"]
+    assert opt.param_groups[0]["lr"] == pytest.approx(0.1)  # milestone 5 passed in the base run
+    for _ in range(10):
+        sched.step()
+    assert opt.param_groups[0]["lr"] == pytest.approx(0.01)  # milestone 20 = 10 epochs into the fine-tune
+    cos = base_optimizer(p, {"lr": 2.0, "lr_scheduler": "cosine", "lr_warmup_steps": 0}, 10, base_steps=300, run_steps=100)
+    import math
+
+    assert cos["optimizer"].param_groups[0]["lr"] == pytest.approx(2.0 * 0.5 * (1 + math.cos(math.pi * 300 / 400)))
+    const = base_optimizer(p, {"lr": 3e-4, "weight_decay": 0.0, "betas": [0.95, 0.999]}, 10, 1000, 100)
+    assert const.param_groups[0]["lr"] == 3e-4 and const.param_groups[0]["betas"] == (0.95, 0.999)
+
+
 def test_guidance_checkpoint_loads_without_the_base_file(base, labeled_lift, tmp_path) -> None:
     arch, ckpt = base
     base_copy = tmp_path / "base_copy.ckpt"
@@ -230,7 +292,7 @@ def test_bad_arguments_fail_clearly(base, tmp_path) -> None:
 def test_instructor_source_relabels_the_training_frames(tmp_path, request, tmp_path_factory) -> None:
     # Train on the Instructor's own answers (here the VLM without motion fine-tune, every 10th frame).
     _, ckpt = _base("diffusion_policy", request, tmp_path_factory)
-    data = ckpt.parent / "labeled.hdf5"
+    data = Path(shutil.copy(ckpt.parent / "labeled.hdf5", tmp_path / "data.hdf5"))  # the cache is written into it
     module = GuidanceFinetune(str(ckpt), aem=AEM, schedule_override=1, eta_budget=None, instruction_source="instructor",
                               instructor={"zero_shot": True, "image_size": 32, "camera": "agentview", "every": 10})
     dm = _dm(data, "diffusion_policy")
@@ -242,3 +304,104 @@ def test_instructor_source_relabels_the_training_frames(tmp_path, request, tmp_p
 
     kinematic = read_labels(data, store.demo_name[0])[1]
     assert list(store.next_action[: len(kinematic)]) != kinematic
+
+
+def test_instructor_labels_follow_the_rollout_gate_and_are_cached_by_instructor_hash(tmp_path, request,
+                                                                                     tmp_path_factory) -> None:
+    """The relabeled training frames are queried exactly where a guided rollout over the demo
+    queries; the answers are cached in the HDF5 under the Instructor's hash: the same Instructor
+    reads them back, another one recomputes."""
+    import h5py
+    import numpy as np
+
+    from guides_pl.guidance.gate import build_gate
+    from guides_pl.guidance.instructor_labels import CACHE_GROUP, instructor_hash, relabel_with_instructor
+    from guides_pl.guidance.rollout_policy import GuidedRolloutPolicy
+
+    _, ckpt = _base("diffusion_policy", request, tmp_path_factory)
+    data = shutil.copy(ckpt.parent / "labeled.hdf5", tmp_path / "data.hdf5")
+    module = GuidanceFinetune(str(ckpt), aem=AEM, schedule_override=1, eta_budget=None)
+    gate_opts = {"tau_sim": 0.999, "gate": "phi", "gate_reference": "last_query"}
+    opts = {"zero_shot": True, "image_size": 32, "camera": "agentview", **gate_opts}
+    dm = _dm(Path(data), "diffusion_policy")
+    dm.setup("fit")
+    first = relabel_with_instructor(dm, opts, policy=module.policy)
+    n_demos = len(dm.train_dataset.store.demo_name)
+    assert (first["computed_demos"], first["cached_demos"]) == (n_demos, 0) and 0 < first["queries"] < first["frames"]
+    labels = dm.train_dataset.store.next_action.copy()
+    with h5py.File(data, "r") as f:
+        demo = dm.train_dataset.store.demo_name[0]
+        (key,) = f[f"data/{demo}/{CACHE_GROUP}"]
+        group = f[f"data/{demo}/{CACHE_GROUP}/{key}"]
+        assert group.attrs["instructor_hash"] == instructor_hash(opts)
+        queried = np.flatnonzero(group["queried"][()])
+        obs = {k: f[f"data/{demo}/obs/{k}"][()] for k in f[f"data/{demo}/obs"]}
+
+    class Recorder:
+        field = "next_action"
+
+        def __init__(self) -> None:
+            self.asked: list[int] = []
+
+        def reset(self) -> None:
+            pass
+
+        def __call__(self, o, task) -> str:
+            self.asked.append(int(o["t"]))
+            return "Move the gripper down."
+
+    source = Recorder()
+    gate = build_gate(0.999, backend="phi", policy=module.policy, reference="last_query")
+    rollout = GuidedRolloutPolicy(module, source, gate=gate)
+    rollout.reset()
+    for t in range(len(obs["robot0_eef_pos"])):
+        rollout({**{k: v[t] for k, v in obs.items()}, "t": t})
+    assert source.asked == queried.tolist()  # the same frames as a rollout through the demo
+
+    dm2 = _dm(Path(data), "diffusion_policy")
+    dm2.setup("fit")
+    again = relabel_with_instructor(dm2, opts, policy=module.policy)
+    assert (again["computed_demos"], again["cached_demos"]) == (0, n_demos) and again["queries"] == first["queries"]
+    assert list(dm2.train_dataset.store.next_action) == list(labels)
+    other = {**opts, "seed": 7}  # another Instructor: another hash, computed, kept beside the first
+    assert instructor_hash(other) != instructor_hash(opts)
+    dm3 = _dm(Path(data), "diffusion_policy")
+    dm3.setup("fit")
+    assert relabel_with_instructor(dm3, other, policy=module.policy)["computed_demos"] == n_demos
+    with h5py.File(data, "r") as f:
+        assert len(f[f"data/{demo}/{CACHE_GROUP}"]) == 2
+    # `mixed` trains on both: read from the cache, each window draws one
+    from guides_pl.guidance.instructor_labels import MixedLabels
+
+    mixed = GuidanceFinetune(str(ckpt), aem=AEM, schedule_override=1, eta_budget=None, instruction_source="mixed",
+                             instructor=opts)
+    dm4 = _dm(Path(data), "diffusion_policy")
+    _trainer(tmp_path, max_steps=1).fit(mixed, dm4)
+    assert isinstance(dm4.train_dataset.store.next_action, MixedLabels) and mixed.relabel_stats["computed_demos"] == 0
+
+
+def test_instructor_hash_is_the_checkpoint_content(tmp_path) -> None:
+    from guides_pl.guidance.instructor_labels import instructor_hash
+
+    folder = tmp_path / "instructor"
+    (folder / "sub").mkdir(parents=True)
+    (folder / "model.safetensors").write_bytes(b"weights-1")
+    (folder / "sub" / "vocab.json").write_text("{}")
+    h1 = instructor_hash({"checkpoint": str(folder)})
+    moved = shutil.copytree(folder, tmp_path / "elsewhere")
+    assert instructor_hash({"checkpoint": str(moved)}) == h1  # content, not the path
+    (folder / "model.safetensors").write_bytes(b"weights-2")
+    assert instructor_hash({"checkpoint": str(folder)}) != h1
+
+
+def test_mixed_source_draws_label_or_instructor_per_window() -> None:
+    import numpy as np
+
+    from guides_pl.guidance.instructor_labels import MixedLabels
+
+    torch.manual_seed(0)
+    mixed = MixedLabels(np.array(["label"] * 4, dtype=object), np.array(["instructor"] * 4, dtype=object), 0.5)
+    draws = np.concatenate([mixed[np.array([0, 1, 2, 3])] for _ in range(200)])
+    share = float((draws == "instructor").mean())
+    assert 0.4 < share < 0.6 and set(mixed.tolist()) == {"label", "instructor"}
+    assert set(MixedLabels(mixed.labels, mixed.instructor, 0.0)[np.arange(4)]) == {"label"}
