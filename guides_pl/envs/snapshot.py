@@ -128,9 +128,10 @@ def _digest(h: Any, value: Any) -> None:
         h.update(repr(value).encode())
 
 
-def _python_state(root: Any) -> list[tuple[Any, str | Any, bool]]:
+def _python_state(root: Any, objects: list[Any] | None = None) -> list[tuple[Any, str | Any, bool]]:
     """(owner, attribute name or container key, is_attribute) of every plain value reachable from
-    `root` through robosuite / guides_pl objects, in a deterministic order."""
+    `root` through robosuite / guides_pl objects, in a deterministic order (`objects` collects the
+    objects walked)."""
     out: list[tuple[Any, Any, bool]] = []
     seen: set[int] = set()
     stack: list[Any] = [root]
@@ -146,6 +147,8 @@ def _python_state(root: Any) -> list[tuple[Any, str | Any, bool]]:
             items = [(i, v, False) for i, v in enumerate(obj)]
         else:
             items = [(k, v, True) for k, v in sorted(vars(obj).items())]
+            if objects is not None:
+                objects.append(obj)
         for key, value, is_attr in items:
             if _is_leaf(value):
                 if is_attr or not isinstance(obj, tuple):
@@ -155,9 +158,14 @@ def _python_state(root: Any) -> list[tuple[Any, str | Any, bool]]:
     return out
 
 
+# efc_AR*: the constraint-space inverse inertia, left uninitialised unless a solver needs it
+# (its values differ between twin envs and between copies): not state.
+_SCRATCH = ("efc_AR",)
+
+
 def _mjdata_arrays(data: Any) -> Iterator[tuple[str, np.ndarray]]:
     for name in sorted(dir(type(data))):
-        if name.startswith("_"):
+        if name.startswith("_") or name.startswith(_SCRATCH):
             continue
         try:
             value = getattr(data, name)
@@ -172,7 +180,8 @@ def _raw_data(env: RobosuiteEnv) -> Any:
 
 
 def state_digests(env: RobosuiteEnv) -> dict[str, str]:
-    """SHA-256 per piece of the env's state: each numeric array of `mjData` ("mjData.qpos", ...),
+    """SHA-256 per piece of the env's state: each numeric array of `mjData` that MuJoCo's own copy
+    carries ("mjData.qpos", ...),
     each plain value of robosuite's Python objects ("Observable.robot0_eef_pos._time_since_last_sample"
     style names, numbered when repeated), the global numpy / random RNGs."""
     out: dict[str, str] = {}
@@ -186,8 +195,12 @@ def state_digests(env: RobosuiteEnv) -> dict[str, str]:
             n = f"{name}#{i}"
         out[n] = h.hexdigest()
 
-    for name, arr in _mjdata_arrays(_raw_data(env)):
-        put(f"mjData.{name}", arr)
+    raw = _raw_data(env)
+    carried = dict(_mjdata_arrays(copy.copy(raw)))
+    for name, arr in _mjdata_arrays(raw):
+        # arena scratch that MuJoCo's own copy leaves out (efc_AR_* when unused) is not state
+        if name in carried and carried[name].shape == arr.shape and np.array_equal(carried[name], arr, equal_nan=True):
+            put(f"mjData.{name}", arr)
     for owner, key, is_attr in _python_state(env):
         label = getattr(owner, "name", None) if not isinstance(owner, (dict, list)) else None
         put(f"{type(owner).__name__}{'.' + str(label) if isinstance(label, str) else ''}.{key}",
@@ -220,22 +233,19 @@ class EnvSnapshot:
     py_random: Any
     fingerprint: str | None
     digests: dict[str, str] | None = None
+    attributes: list[tuple[Any, frozenset[str]]] | None = None
 
 
 def snapshot(env: RobosuiteEnv, check: bool = True) -> EnvSnapshot:
     """Save the env's whole state (`check`: also its fingerprint, for :func:`restore` to verify)."""
     data = copy.copy(_raw_data(env))  # mj_copyData: every buffer, derived quantities included
+    objects: list[Any] = []
     python = [(owner, key, is_attr, _capture(getattr(owner, key) if is_attr else owner[key]))
-              for owner, key, is_attr in _python_state(env)]
+              for owner, key, is_attr in _python_state(env, objects)]
     digests = state_digests(env) if check else None
-    if digests is not None:
-        # arena scratch that MuJoCo's own copy leaves out (e.g. efc_AR_* when unused): not state
-        for name, arr in _mjdata_arrays(data):
-            live = getattr(_raw_data(env), name)
-            if not (arr.shape == live.shape and np.array_equal(arr, live, equal_nan=True)):
-                digests.pop(f"mjData.{name}", None)
     return EnvSnapshot(data, python, np.random.get_state(), random.getstate(),
-                       _combine(digests) if digests is not None else None, digests)
+                       _combine(digests) if digests is not None else None, digests,
+                       [(o, frozenset(vars(o))) for o in objects])
 
 
 def restore(env: RobosuiteEnv, snap: EnvSnapshot) -> None:
@@ -245,6 +255,9 @@ def restore(env: RobosuiteEnv, snap: EnvSnapshot) -> None:
     # restore check below and tests/test_envs_snapshot.py would see them), so the restored state
     # is a fresh copy swapped in; the Python bindings have no copy-into (mj_copyData).
     env.env.sim.data._data = copy.copy(snap.data)
+    for obj, names in snap.attributes or ():
+        for extra in set(vars(obj)) - names:  # created during the look-ahead (e.g. a first run's buffers)
+            delattr(obj, extra)
     for owner, key, is_attr, memo in snap.python:
         value = _put_back(memo)
         if is_attr:
@@ -254,9 +267,11 @@ def restore(env: RobosuiteEnv, snap: EnvSnapshot) -> None:
     np.random.set_state(snap.np_random)
     random.setstate(snap.py_random)
     if snap.digests is not None:
-        now = {k: v for k, v in state_digests(env).items() if k in snap.digests or not k.startswith("mjData.")}
-        if now != snap.digests:
-            diff = sorted(k for k in {*now, *snap.digests} if now.get(k) != snap.digests.get(k))
+        now = state_digests(env)
+        # an mjData array missing on one side was scratch there (not carried by MuJoCo's copy)
+        keys = {k for k in {*now, *snap.digests} if not k.startswith("mjData.") or (k in now and k in snap.digests)}
+        diff = sorted(k for k in keys if now.get(k) != snap.digests.get(k))
+        if diff:
             raise RuntimeError(f"{env.env_name}: the env state after restore differs from the snapshot in "
                                f"{len(diff)} values: {', '.join(diff[:12])}")
 

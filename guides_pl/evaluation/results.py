@@ -29,6 +29,10 @@ class EpisodeResult:
 
     `time_policy_s` excludes `time_instructor_s` (the Instructor's share, when the rollout
     policy reports one), so env + policy + instructor add up to the step loop's time.
+
+    `steps` (guided rollouts with the expert oracle recording, see
+    `guides_pl.guidance.rollout_policy`): per step, `instruction` (what the policy got), `oracle`
+    (the expert oracle's label) and `agree` (bool), lists of equal length.
     """
 
     index: int
@@ -45,6 +49,7 @@ class EpisodeResult:
     attempts: int = 1
     worker: int = -1
     video: str | None = None
+    steps: dict[str, list] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -136,6 +141,10 @@ class RolloutResult:
                 "policy": 1e3 * sum(e.time_policy_s for e in eps) / steps,
                 "instructor": 1e3 * sum(e.time_instructor_s for e in eps) / steps,
             }
+        agree = [bool(a) for e in eps if e.steps for a in e.steps.get("agree", [])]
+        if agree:  # pooled over steps: the instruction source's on-policy accuracy
+            out["instruction_agreement"] = sum(agree) / len(agree)
+            out["oracle_steps"] = len(agree)
         guided = [e.guidance for e in eps if e.guidance]
         if guided:
             keys = sorted({k for g in guided for k in g})

@@ -144,6 +144,9 @@ class EpisodeRunner:
         env, policy = self.env, self.policy
         seed_everything(res.seed)
         try:
+            bind_env = getattr(policy, "bind_env", None)
+            if bind_env is not None:  # e.g. the expert oracle looks ahead in the live env
+                bind_env(env)
             obs = env.reset(seed=res.seed)
             policy.reset()
             start_episode = getattr(policy, "start_episode", None)
@@ -206,8 +209,12 @@ class EpisodeRunner:
         if stats_fn is not None:
             stats = {k: float(v) for k, v in (stats_fn() or {}).items()}
             res.time_instructor_s = stats.get("instructor_time_s", 0.0)
-            res.time_policy_s = max(0.0, t_policy - res.time_instructor_s)
+            # a shadow expert oracle's look-ahead is neither the policy's time nor the source's
+            res.time_policy_s = max(0.0, t_policy - res.time_instructor_s - stats.get("oracle_time_s", 0.0))
             res.guidance = stats or None
+        steps_fn = getattr(policy, "episode_steps", None)
+        if steps_fn is not None:  # per step: instruction given, expert-oracle label, agreement
+            res.steps = steps_fn()
         end_episode = getattr(policy, "end_episode", None)
         if end_episode is not None:  # e.g. the Reflector keeps the pairs of successful episodes
             try:

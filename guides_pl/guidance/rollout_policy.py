@@ -12,6 +12,13 @@ Per planning step (every step for BC, every `n_action_steps` for Diffusion Polic
    instruction is reused;
 3. g_t = ψ_η(task, instruction), cached per instruction; the control arm (no ψ) passes g = None.
 Time spent in the source is reported as `instructor_time_s`, so the runner books it apart.
+
+The expert oracle (`guides_pl.guidance.oracle`, source "expert_oracle") needs the live env: the
+runner hands it over through `bind_env(env)`. It is queried at every planning step (past the
+gate). With `record_oracle_agreement` it also runs as a shadow labeler beside any other source:
+every step records the instruction the policy got, the oracle's label and whether they agree
+(`episode_steps()`; the runner stores them in `EpisodeResult.steps`), and `episode_stats()` has
+the episode's `instruction_agreement`. Shadow time is reported as `oracle_time_s`.
 """
 
 from __future__ import annotations
@@ -35,9 +42,10 @@ from guides_pl.guidance.instructions import (
     load_instructor,
     read_label_vocabulary,
 )
+from guides_pl.guidance.oracle import ExpertOracle, instructions_agree
 from guides_pl.policies.rollout import GuidablePolicyRollout
 
-SOURCES = ("instructor", "oracle", "random", "fixed", "none")
+SOURCES = ("instructor", "oracle", "expert_oracle", "random", "fixed", "none")
 
 
 class GuidedRolloutPolicy:
@@ -52,6 +60,8 @@ class GuidedRolloutPolicy:
         extra_cameras: cameras the env must render for the source or the gate (beyond the policy's).
         image_size: camera resolution when the policy itself reads no images.
         device: torch device.
+        oracle: an expert oracle recording, at every step, its label beside the instruction the
+            policy got (the source itself when that is the oracle).
     """
 
     def __init__(
@@ -65,12 +75,14 @@ class GuidedRolloutPolicy:
         extra_cameras: Sequence[str] = (),
         image_size: int = 84,
         device: str = "cpu",
+        oracle: ExpertOracle | None = None,
     ) -> None:
         self.device = torch.device(device)
         self.module = module.to(self.device).eval()
         self.policy = module.policy
         if module.aem is not None and source is None:
-            raise ValueError("a GUIDES checkpoint needs an instruction source (instructor, oracle, random or fixed)")
+            raise ValueError("a GUIDES checkpoint needs an instruction source (instructor, oracle, expert_oracle, "
+                             "random or fixed)")
         self.source = source if module.aem is not None else None
         meta_tasks = list(getattr(module.base, "metadata", {}).get("task_descriptions") or [])
         self.task = task or (meta_tasks[0] if meta_tasks else "")
@@ -89,8 +101,19 @@ class GuidedRolloutPolicy:
         self.instruction: str | None = None
         self.instructions: list[str] = []
         self._time_source = 0.0
+        self.oracle = oracle if oracle is not None else (source if isinstance(source, ExpertOracle) else None)
+        self._steps: dict[str, list] = {"instruction": [], "oracle": [], "agree": []}
 
     # ------------------------------------------------------------------ protocol
+    def bind_env(self, env: Any) -> None:
+        """Called by the rollout runner with its env (the expert oracle looks ahead in it)."""
+        if self.oracle is not None:
+            self.oracle.bind_env(env)
+
+    def episode_steps(self) -> dict[str, list] | None:
+        """Per step of the last episode: the instruction the policy got, the oracle's label, agree."""
+        return {k: list(v) for k, v in self._steps.items()} if self.oracle is not None else None
+
     def reset(self) -> None:
         self.stepper.reset()
         self.gate.reset()
@@ -100,6 +123,9 @@ class GuidedRolloutPolicy:
         self.instruction = None
         self.instructions = []
         self._time_source = 0.0
+        if self.oracle is not None:
+            self.oracle.reset()
+        self._steps = {"instruction": [], "oracle": [], "agree": []}
 
     def _guidance(self, obs: Mapping[str, np.ndarray], history: dict[str, Tensor]) -> Tensor | None:
         if self.source is None:
@@ -111,7 +137,8 @@ class GuidedRolloutPolicy:
             features = self.gate.features(np.asarray(obs[key]))
         else:
             features = self.gate.features(history)
-        if self.gate.step(features) or self.instruction is None:
+        opened = self.gate.step(features)
+        if opened or self.instruction is None or getattr(self.source, "every_step", False):
             t0 = time.perf_counter()
             self.instruction = self.source(obs, self.task)
             self._time_source += time.perf_counter() - t0
@@ -124,7 +151,15 @@ class GuidedRolloutPolicy:
         return g
 
     def __call__(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
-        return self.stepper(dict(obs))
+        if self.oracle is not None:
+            self.oracle.observe(obs)
+        action = self.stepper(dict(obs))
+        if self.oracle is not None and self.source is not None:
+            label = self.oracle.text()  # computed once per step: the source's own answer when it is the oracle
+            self._steps["instruction"].append(self.instruction)
+            self._steps["oracle"].append(label)
+            self._steps["agree"].append(instructions_agree(self.instruction, label, self.oracle.field))
+        return action
 
     def episode_stats(self) -> dict[str, float]:
         """Read by the runner after each episode."""
@@ -136,14 +171,19 @@ class GuidedRolloutPolicy:
                 "mean_similarity": g["gate/mean_similarity"],
                 "distinct_instructions": float(len(set(self.instructions))),
             })
+        if self.oracle is not None and self._steps["agree"]:
+            stats["instruction_agreement"] = float(np.mean(self._steps["agree"]))
+            if self.oracle is not self.source:  # shadow time: neither the policy's nor the source's
+                stats["oracle_time_s"] = self.oracle.time_s
         return stats
 
 
 def build_source(
     kind: str, module: Any, field: str, instructor: Mapping[str, Any] | None, dataset: str | Sequence[str] | None,
-    fixed_text: str | None, seed: int, device: str,
+    fixed_text: str | None, seed: int, device: str, oracle: Mapping[str, Any] | None = None,
 ) -> tuple[InstructionSource | None, tuple[str, ...]]:
-    """(source, cameras it needs) for `kind` in SOURCES."""
+    """(source, cameras it needs) for `kind` in SOURCES; `oracle` holds the expert oracle's
+    options ({"horizon": k, "window": labeler window, "check_restore": bool})."""
     datasets = [dataset] if isinstance(dataset, str) else list(dataset or [])
     if kind == "none" or module.aem is None:
         return None, ()
@@ -157,6 +197,8 @@ def build_source(
         env_name = (module.base.metadata.get("env_args") or {}).get("env_name", "")
         obj = slice(3, 6) if env_name == "Door" else slice(0, 3)
         return OracleSource(datasets, field=field, object_slice=obj), ()
+    if kind == "expert_oracle":
+        return build_expert_oracle(oracle, field), ()
     if kind == "random":
         if not datasets:
             raise ValueError("source 'random' needs options['dataset'] (its labels are the vocabulary)")
@@ -166,6 +208,19 @@ def build_source(
             raise ValueError("source 'fixed' needs options['instruction']")
         return FixedSource(fixed_text, field=field), ()
     raise ValueError(f"unknown instruction source {kind!r}; choose from {SOURCES}")
+
+
+def build_expert_oracle(options: Mapping[str, Any] | None, field: str) -> ExpertOracle:
+    """An `ExpertOracle` from `{"window": 5, "horizon": None, "check_restore": true}` (the window
+    is the kinematic labeler's: the training labels' `guides-pl label --window`)."""
+    from guides_pl.instructor.labelers import KinematicLabeler
+
+    opts = dict(options or {})
+    unknown = set(opts) - {"window", "horizon", "check_restore"}
+    if unknown:
+        raise ValueError(f"unknown expert oracle options {sorted(unknown)}; known: window, horizon, check_restore")
+    return ExpertOracle(KinematicLabeler(window=int(opts.get("window", 5))), horizon=opts.get("horizon"),
+                        check_restore=bool(opts.get("check_restore", True)), field=field)
 
 
 def from_spec(
@@ -184,6 +239,8 @@ def from_spec(
     image_size: int = 84,
     seed: int = 0,
     device: str = "cpu",
+    record_oracle_agreement: bool = False,
+    oracle: Mapping[str, Any] | None = None,
 ) -> GuidedRolloutPolicy:
     """Builder for `PolicySpec(entry="guided", checkpoint=..., options={...})`.
 
@@ -195,6 +252,9 @@ def from_spec(
         instruction: the fixed source's text.
         tau_sim, gate, clip_model, gate_camera, gate_reference: the similarity gate (see
             `guides_pl.guidance.gate.build_gate`).
+        record_oracle_agreement: run the expert oracle beside the source and record, per step,
+            its label and whether the instruction agrees (always on for source "expert_oracle").
+        oracle: the expert oracle's options (see `build_expert_oracle`).
     """
     if checkpoint is None:
         raise ValueError("PolicySpec(entry='guided') needs the guidance checkpoint path")
@@ -202,10 +262,13 @@ def from_spec(
 
     module = load_guidance_module(checkpoint, map_location=device)
     field = module.hparams["instruction_field"]
-    src, cams = build_source(source, module, field, instructor, dataset, instruction, seed, device)
+    src, cams = build_source(source, module, field, instructor, dataset, instruction, seed, device, oracle=oracle)
+    shadow = None
+    if record_oracle_agreement and not isinstance(src, ExpertOracle) and src is not None:
+        shadow = build_expert_oracle(oracle, field)
     g = build_gate(tau_sim, backend=gate, clip_model=clip_model, policy=module.policy, device=device,
                    reference=gate_reference)
     if g.backend == "clip":
         cams = (*cams, gate_camera)
     return GuidedRolloutPolicy(module, src, task=task, gate=g, gate_camera=gate_camera, n_action_steps=n_action_steps,
-                               extra_cameras=cams, image_size=image_size, device=device)
+                               extra_cameras=cams, image_size=image_size, device=device, oracle=shadow)

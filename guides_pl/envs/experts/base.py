@@ -11,6 +11,12 @@ per-waypoint offsets from the expert's own RNG, seeded from the episode seed, so
 seed are identical and demos of different seeds differ in timing and path, not only in the
 initial object poses.
 
+Resuming: `expert.resume(env)` takes over from whatever state the simulator is in (a policy's
+rollout, the middle of a demo): the expert re-derives its phase from the state (gripper command
+ramp, grasp contacts, where the hand is relative to the object) and runs the rest of its script
+from there (`resume_script`). The expert oracle (`guides_pl.guidance.oracle`) uses this to ask
+"what would the expert do next from here?" at every rollout step.
+
 Actions are 7-D: `[dx, dy, dz, drx, dry, drz, gripper]` in [-1, 1]; robosuite scales the first
 three by 0.05 m and the rotation by 0.5 rad (BASIC controller's `output_max`), gripper -1 = open.
 """
@@ -161,12 +167,42 @@ class ScriptedExpert(ABC):
     def script(self) -> Iterator[np.ndarray]:
         """Yield one action per step; set `self.phase` through `move` / `dwell`."""
 
+    def resume(self, env: RobosuiteEnv, seed: int = 0) -> None:
+        """Take over mid-episode from the simulator's current state: like `reset`, but the script
+        starts at the phase the state implies (`resume_script`), the acceleration limiter starts
+        from the last applied action, and the gripper command from the gripper's ramp."""
+        self.reset(env, seed)
+        last = self.last_action()
+        self._prev = np.clip(last[:3], -1.0, 1.0)
+        self._gripper = GRIPPER_CLOSED if last[-1] > 0 else GRIPPER_OPEN
+        self._script = self.resume_script()
+
+    def resume_script(self) -> Iterator[np.ndarray]:
+        """The rest of `script` from the current state (see `resume`)."""
+        raise NotImplementedError(f"{type(self).__name__} cannot resume from a state yet (no expert oracle for "
+                                  f"{', '.join(self.env_names)})")
+
     # -- simulator reads --------------------------------------------------------------------------
     def eef_pos(self) -> np.ndarray:
         return np.array(self.sim.data.site_xpos[self.env.env.robots[0].eef_site_id["right"]])
 
     def eef_rot(self) -> np.ndarray:
         return np.array(self.sim.data.site_xmat[self.env.env.robots[0].eef_site_id["right"]]).reshape(3, 3)
+
+    def last_action(self) -> np.ndarray:
+        """The action (7,) robosuite applied at the last step (zeros before the first)."""
+        return np.array(self.env.env.robots[0].recent_actions.current, dtype=np.float64)
+
+    def gripper_command(self) -> float:
+        """Where the gripper's command ramp stands: -1 open ... +1 closed. robosuite's Panda gripper
+        moves its command by `speed` (0.2) per step towards the sign of the action, so the ramp
+        says how many steps ago the gripper began closing or opening."""
+        ramp = np.asarray(self.env.env.robots[0].gripper["right"].current_action, dtype=np.float64).reshape(-1)
+        return float(ramp[-1])
+
+    def gripper_speed(self) -> float:
+        """Change of the command ramp per step."""
+        return float(getattr(self.env.env.robots[0].gripper["right"], "speed", 0.2))
 
     def body_pos(self, name: str) -> np.ndarray:
         return np.array(self.sim.data.body_xpos[self.sim.model.body_name2id(name)])

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from guides_pl.envs.experts.base import GRIPPER_CLOSED, GRIPPER_OPEN, ScriptedExpert
+from guides_pl.envs.experts.base import GRIPPER_CLOSED, GRIPPER_OPEN, ScriptedExpert, gripper_yaw
 
 if TYPE_CHECKING:
     from robosuite.models.objects import MujocoObject
@@ -51,8 +51,13 @@ class PickExpert(ScriptedExpert):
             return self.grasp_yaw(self.body_yaw(self.obj().root_body), self.symmetry)
         return self.grasp_yaw(0.0, 2 * np.pi) + float(self.rng.uniform(-0.3, 0.3)) * self.variety
 
-    def pick(self, lift_z: float) -> Iterator[np.ndarray]:
-        """approach -> descend -> grasp -> lift (to height `lift_z`); sets `self.grasped`, `self.yaw`."""
+    def pick(self, lift_z: float, start: str = "approach", grasp_steps: int | None = None) -> Iterator[np.ndarray]:
+        """approach -> descend -> grasp -> lift (to height `lift_z`); sets `self.grasped`, `self.yaw`.
+
+        `start` skips the first attempt's earlier phases (a resumed expert, see `pick_stage`):
+        "descend", "grasp" (closing for `grasp_steps` more steps), "lift" (closed: lift and check
+        the grasp), "reopen" (open for `grasp_steps` steps, then try again) or "raise" (holding
+        the object: lift it to `lift_z`)."""
         self.grasped = False
         for _ in range(self.grasp_attempts):
             self.yaw = self.pick_yaw()
@@ -66,23 +71,79 @@ class PickExpert(ScriptedExpert):
             def grasp_point(off: np.ndarray = off, dz: float = grasp_z) -> np.ndarray:
                 return self.obj_pos() + off + _UP * dz
 
-            yield from self.move("approach", above, self.yaw, GRIPPER_OPEN, tol=0.015, max_steps=120)
-            yield from self.move("descend", grasp_point, self.yaw, tol=0.006, precise=True, max_steps=80,
-                                 settle=0.15)
-            yield from self.dwell("grasp", GRIPPER_CLOSED, self.yaw)
-            start = self.eef_pos()
-            yield from self.move("lift", start + _UP * 0.04, self.yaw, tol=0.01, max_steps=40)
+            if start == "raise":
+                self.grasped = True
+                top = self.eef_pos()
+                top[2] = max(lift_z, top[2])
+                yield from self.move("lift", top, self.yaw, tol=0.015, max_steps=80)
+                return
+            if start == "reopen":
+                yield from self.dwell("release", GRIPPER_OPEN, self.yaw, steps=grasp_steps)
+                start = "approach"
+            if start == "approach":
+                yield from self.move("approach", above, self.yaw, GRIPPER_OPEN, tol=0.015, max_steps=120)
+            if start in ("approach", "descend"):
+                yield from self.move("descend", grasp_point, self.yaw, GRIPPER_OPEN, tol=0.006, precise=True,
+                                     max_steps=80, settle=0.15)
+            if start in ("approach", "descend", "grasp"):
+                yield from self.dwell("grasp", GRIPPER_CLOSED, self.yaw, steps=grasp_steps if start == "grasp" else None)
+            self._gripper = GRIPPER_CLOSED
+            begin = self.eef_pos()
+            yield from self.move("lift", begin + _UP * 0.04, self.yaw, tol=0.01, max_steps=40)
             if self.grasping(self.obj()):
                 self.grasped = True
-                top = np.array([start[0], start[1], max(lift_z, start[2] + 0.04)])
+                top = np.array([begin[0], begin[1], max(lift_z, begin[2] + 0.04)])
                 yield from self.move("lift", top, self.yaw, tol=0.015, max_steps=80)
                 return
             yield from self.dwell("release", GRIPPER_OPEN, self.yaw, steps=6)  # missed: open and retry
+            start = "approach"
 
-    def place(self, goal: np.ndarray, carry_z: float, drop: float) -> Iterator[np.ndarray]:
+    # -- resuming -----------------------------------------------------------------------------------
+    #: eef-to-object distance (m) within which the hand is at the object (the labeler's `near`)
+    at_object = 0.03
+
+    def steps_since_gripper_change(self, closing: bool) -> int:
+        """Steps since the gripper began closing (opening), read off its command ramp."""
+        ramp = self.gripper_command()
+        return int(round(((ramp + 1.0) if closing else (1.0 - ramp)) / self.gripper_speed()))
+
+    def pick_stage(self) -> tuple[str, int | None]:
+        """Where in `pick` the current state lies: (start, steps) for `pick(start=..., grasp_steps=...)`.
+
+        Closing (the last gripper action > 0) at the object: "grasp" until the nominal dwell is
+        over, then "lift"; holding it: "raise". Opening at the object: "reopen". Open: "descend"
+        in the column above the object (at most hover height), else "approach"."""
+        closing = self.last_action()[-1] > 0
+        eef, obj = self.eef_pos(), self.obj_pos()
+        at_object = float(np.linalg.norm(eef - obj)) < self.at_object
+        held = self.grasping(self.obj())
+        ramp_done = self.gripper_command() >= 1.0 - 1e-9
+        if closing and (held or at_object):
+            left = self.style.dwell - self.steps_since_gripper_change(closing=True)
+            if left > 0 and not ramp_done:
+                return "grasp", left
+            return ("raise" if held and self.lifted() else "lift"), None
+        if not closing and at_object and self.gripper_command() > -1.0 + 1e-9:
+            return "reopen", max(0, 6 - self.steps_since_gripper_change(closing=False))
+        rel = eef - obj
+        # below hover height and roughly over the object: descending (the descend corrects xy too)
+        column = np.linalg.norm(rel[:2]) < 0.04 and -0.02 < rel[2] < self.style.hover + self.half_height() + 0.02
+        return ("descend" if column else "approach"), None
+
+    def lifted(self) -> bool:
+        """Whether the held object is off its support (above where it rests)."""
+        return bool(self.obj_pos()[2] > self.rest_z() + 0.01)
+
+    def rest_z(self) -> float:
+        """Height of the object's centre when it rests on the table."""
+        return float(self.env.env.table_offset[2]) + self.half_height()
+
+    def place(self, goal: np.ndarray, carry_z: float, drop: float, start: str = "carry",
+              release_steps: int | None = None) -> Iterator[np.ndarray]:
         """carry -> place -> release -> retreat: put the held object's bottom `drop` m above
         `goal` (x, y, surface z). Returns early, object dropped, when the grasp slips while
-        carrying (the caller picks again)."""
+        carrying (the caller picks again). `start` ("place", "release" for `release_steps` more
+        steps, "retreat") skips the earlier phases (a resumed expert, see `place_stage`)."""
         in_hand = self.eef_pos() - self.obj_pos()  # object's offset in the hand, re-read below
 
         def over_goal(z: float):
@@ -102,21 +163,58 @@ class PickExpert(ScriptedExpert):
             return misses >= self.drop_after
 
         place_z = goal[2] + self.half_height() + drop + in_hand[2]
-        yield from self.move("carry", over_goal(carry_z), self.yaw, tol=0.02, max_steps=200, until=dropped)
-        yield from self.move("carry", over_goal(carry_z), self.yaw, tol=0.006, max_steps=40, precise=True,
-                             until=dropped)
-        if dropped():
-            yield from self.dwell("release", GRIPPER_OPEN, self.yaw, steps=4)
-            return
-        yield from self.move("place", over_goal(place_z), self.yaw, tol=0.008, max_steps=100, precise=True,
-                             settle=0.15)
-        yield from self.dwell("release", GRIPPER_OPEN, self.yaw)
+        if start == "carry":
+            yield from self.move("carry", over_goal(carry_z), self.yaw, tol=0.02, max_steps=200, until=dropped)
+            yield from self.move("carry", over_goal(carry_z), self.yaw, tol=0.006, max_steps=40, precise=True,
+                                 until=dropped)
+            if dropped():
+                yield from self.dwell("release", GRIPPER_OPEN, self.yaw, steps=4)
+                return
+        if start in ("carry", "place"):
+            yield from self.move("place", over_goal(place_z), self.yaw, tol=0.008, max_steps=100, precise=True,
+                                 settle=0.15)
+        if start != "retreat":
+            yield from self.dwell("release", GRIPPER_OPEN, self.yaw, steps=release_steps if start == "release" else None)
         # slide the fingers off the object slowly before the fast retreat, so it is not dragged along
         yield from self.move("retreat", self.eef_pos() + _UP * 0.03, self.yaw, tol=0.008, max_steps=30,
                              precise=True, speed=0.5)
         top = self.eef_pos()
         top[2] = carry_z
         yield from self.move("retreat", top, self.yaw, tol=0.02, max_steps=60)
+
+
+    def place_stage(self, goal: np.ndarray, carry_z: float, drop: float) -> tuple[str, int | None] | None:
+        """Where in pick-then-`place` the current state lies, once the object is up: ("raise",
+        None) holding it below the carry height, ("carry" | "place" | "release" | "retreat",
+        release steps left) for `place(start=...)`; None before (see `pick_stage`)."""
+        closing = self.last_action()[-1] > 0
+        eef, obj = self.eef_pos(), self.obj_pos()
+        to_goal = float(np.linalg.norm(obj[:2] - goal[:2]))
+        bottom = obj[2] - self.half_height()
+        if closing and self.grasping(self.obj()) and self.lifted():
+            if to_goal > 0.02:
+                return ("raise" if eef[2] < carry_z - 0.03 and to_goal > 0.05 else "carry"), None
+            return ("place" if bottom > goal[2] + drop + 0.008 else "release"), None
+        if to_goal < 0.03 and not closing and bottom < goal[2] + drop + 0.03:
+            if self.gripper_command() > -1.0 + 1e-9 and float(np.linalg.norm(eef - obj)) < self.at_object:
+                return "release", max(0, self.style.dwell - self.steps_since_gripper_change(closing=False))
+            if eef[2] > obj[2] - 0.01:
+                return "retreat", None
+        return None
+
+    def resume_pick_place(self, goal: np.ndarray, carry_z: float, drop: float) -> Iterator[np.ndarray]:
+        """The current pick-and-place attempt from where the state is; sets `self.grasped`."""
+        stage = self.place_stage(goal, carry_z, drop)
+        if stage is None or stage[0] == "raise":
+            start, steps = self.pick_stage() if stage is None else ("raise", None)
+            yield from self.pick(lift_z=carry_z, start=start, grasp_steps=steps)
+            if not self.grasped:
+                return
+            stage = ("carry", None)
+        else:
+            self.grasped = True
+            self.yaw = gripper_yaw(self.eef_rot())
+        yield from self.place(goal, carry_z=carry_z, drop=drop, start=stage[0], release_steps=stage[1])
 
 
 class LiftExpert(PickExpert):
@@ -128,6 +226,10 @@ class LiftExpert(PickExpert):
 
     def script(self) -> Iterator[np.ndarray]:
         yield from self.pick(lift_z=self.obj_pos()[2] + float(self.rng.uniform(0.12, 0.2)))
+
+    def resume_script(self) -> Iterator[np.ndarray]:
+        start, steps = self.pick_stage()
+        yield from self.pick(lift_z=self.rest_z() + 0.16, start=start, grasp_steps=steps)  # 0.16: the mean lift
 
 
 class StackExpert(PickExpert):
@@ -153,6 +255,14 @@ class StackExpert(PickExpert):
             yield from self.place(goal, carry_z=carry_z, drop=0.004)
             if self.env.is_success():
                 return
+
+    def resume_script(self) -> Iterator[np.ndarray]:
+        cube_b = self.env.env.cubeB
+        b = self.body_pos(cube_b.root_body)
+        b_top = b[2] - cube_b.bottom_offset[2]
+        yield from self.resume_pick_place(np.array([b[0], b[1], b_top]), b_top + self.style.hover + 0.04, 0.004)
+        if self.grasped and not self.env.is_success():
+            yield from self.script()
 
 
 class PickPlaceCanExpert(PickExpert):
@@ -239,3 +349,14 @@ class PickPlaceCanExpert(PickExpert):
             yield from self.wait_settled()
             if self.env.is_success():
                 return
+
+    def rest_z(self) -> float:
+        return float(self.env.env.bin1_pos[2]) + self.half_height()
+
+    def resume_script(self) -> Iterator[np.ndarray]:
+        carry_z = self.wall_top() + self.half_height() + 0.06  # the mean carry clearance
+        yield from self.resume_pick_place(self.goal(), carry_z, 0.035)  # the mean drop
+        if self.grasped:
+            yield from self.wait_settled()
+            if not self.env.is_success():
+                yield from self.script()

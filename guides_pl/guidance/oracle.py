@@ -1,0 +1,140 @@
+"""The expert oracle: what the task's scripted expert would do next from the live rollout state,
+labelled by the same labeler that made the training labels.
+
+At each rollout step the oracle snapshots the simulator (`guides_pl.envs.snapshot`: MuJoCo's
+whole mjData and robosuite's Python-side state), lets the scripted expert take over from that
+state (`ScriptedExpert.resume`: its phase re-derived from the state) for k steps with the cameras
+off, restores the state (bitwise-checked), and labels the episode so far plus those k steps with
+the `KinematicLabeler`, k = its look-ahead window. The label at the current step is the
+instruction: it means exactly what a training label means, because it is the same function of
+the same quantities (the motion of the next k steps, the grasp history, the object's start).
+
+Used two ways: as an instruction source (`rollout_policy: {source: expert_oracle}`, queried every
+step), and as a shadow labeler beside any other source (`record_oracle_agreement: true`), which
+measures how often the instruction the policy got agrees with the expert's (the Instructor's
+on-policy accuracy).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from guides_pl.data import schema
+from guides_pl.envs.experts import get_expert
+from guides_pl.envs.snapshot import cameras_off, restore, snapshot
+from guides_pl.instructor.demo_io import DemoSteps
+from guides_pl.instructor.labelers import KinematicLabeler, action_verb
+from guides_pl.instructor.parser import ParsedInstruction
+
+#: the observation keys the kinematic labeler reads
+LABEL_KEYS = (schema.EEF_POS, schema.EEF_QUAT, schema.GRIPPER_QPOS, schema.OBJECT)
+
+
+class ExpertOracle:
+    """Expert look-ahead labels at the live state of a bound env.
+
+    Args:
+        labeler: the labeler of the training labels (default: `KinematicLabeler()`, window 5).
+        horizon: look-ahead steps k (default: the labeler's window, all the label at t reads).
+        check_restore: verify every restore against the snapshot's per-value digests (raises
+            RuntimeError on any difference).
+        field: which part of the label `__call__` returns ("next_action" or "condition").
+
+    Use: `bind_env(env)` once per env, `reset()` per episode, `observe(obs)` at every step, then
+    `label()` (or `oracle(obs, task)` as an instruction source) for the current step.
+    """
+
+    def __init__(self, labeler: KinematicLabeler | None = None, horizon: int | None = None,
+                 check_restore: bool = True, field: str = schema.KEY_NEXT_ACTION) -> None:
+        self.labeler = labeler or KinematicLabeler()
+        self.horizon = int(horizon if horizon is not None else self.labeler.window)
+        if self.horizon < 1:
+            raise ValueError(f"expert oracle: horizon must be >= 1, got {self.horizon}")
+        self.check_restore = check_restore
+        self.field = field
+        self.env: Any = None
+        self.expert: Any = None
+        self.history: list[dict[str, np.ndarray]] = []
+        self._label: ParsedInstruction | None = None
+        self.time_s = 0.0
+        self.n_queries = 0
+
+    def bind_env(self, env: Any) -> None:
+        """Attach the rollout's `RobosuiteEnv` (the expert of its task is built here)."""
+        if env is not self.env:
+            self.env = env
+            self.expert = get_expert(env.env_name, variety=0.0)  # the nominal expert: no style noise
+
+    def reset(self) -> None:
+        self.history = []
+        self._label = None
+        self.time_s = 0.0
+        self.n_queries = 0
+
+    def observe(self, obs: Mapping[str, np.ndarray]) -> None:
+        """Record the observation of a new step (before its action)."""
+        missing = [k for k in LABEL_KEYS if k not in obs]
+        if missing:
+            raise KeyError(f"expert oracle: the observation lacks {missing} (has {sorted(obs)})")
+        self.history.append({k: np.array(obs[k], dtype=np.float64) for k in LABEL_KEYS})
+        self._label = None
+
+    def lookahead(self) -> list[dict[str, np.ndarray]]:
+        """The next `horizon` observations (label keys) of the expert resumed at the current state;
+        the env is restored afterwards."""
+        if self.env is None:
+            raise RuntimeError("expert oracle: no env bound (the rollout runner calls bind_env(env))")
+        snap = snapshot(self.env, check=self.check_restore)
+        future = []
+        try:
+            with cameras_off(self.env):
+                self.expert.resume(self.env)
+                for _ in range(self.horizon):
+                    obs, *_ = self.env.step(self.expert.act())
+                    future.append({k: np.array(obs[k], dtype=np.float64) for k in LABEL_KEYS})
+        finally:
+            restore(self.env, snap)
+        return future
+
+    def label(self) -> ParsedInstruction:
+        """The labeler's label of the current (last observed) step, with the expert's next k steps."""
+        if self._label is not None:
+            return self._label
+        if not self.history:
+            raise RuntimeError("expert oracle: observe(obs) the current step first")
+        t0 = time.perf_counter()
+        steps = self.history + self.lookahead()
+        demo = DemoSteps(name="expert_oracle", env_name=self.env.env_name, task="",
+                         obs={k: np.stack([s[k] for s in steps]) for k in LABEL_KEYS})
+        self._label = self.labeler.label_demo(demo)[len(self.history) - 1]
+        self.time_s += time.perf_counter() - t0
+        self.n_queries += 1
+        return self._label
+
+    def text(self) -> str:
+        return getattr(self.label(), self.field)
+
+    # -- as an instruction source (guides_pl.guidance.instructions.InstructionSource) ----------------
+    #: the rollout policy queries this source at every planning step, past the similarity gate
+    every_step = True
+
+    def __call__(self, obs: Mapping[str, np.ndarray], task: str) -> str:
+        if not self.history:
+            self.observe(obs)
+        return self.text()
+
+
+def instructions_agree(instruction: str | None, oracle: str, field: str = schema.KEY_NEXT_ACTION) -> bool:
+    """Whether an instruction says what the oracle's label says: the same phase verb for Next
+    Actions (how the Instructor's accuracy is scored: `benchmarks/instructor_quality.py`), the
+    same text for Conditions."""
+    if instruction is None:
+        return False
+    if field == schema.KEY_NEXT_ACTION:
+        verb = action_verb(oracle)
+        return verb is not None and action_verb(instruction) == verb
+    return instruction.strip().lower() == oracle.strip().lower()

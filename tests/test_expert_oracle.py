@@ -1,0 +1,189 @@
+"""The expert oracle: exact snapshot / restore of robosuite envs, resumable experts, labels that
+match the demos' own kinematic labels, and the per-step agreement record of guided rollouts."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from guides_pl.envs.experts import get_expert
+from guides_pl.envs.factory import default_env_args, make_env
+from guides_pl.envs.snapshot import cameras_off, fingerprint, restore, snapshot
+from guides_pl.guidance.oracle import LABEL_KEYS, ExpertOracle, instructions_agree
+from guides_pl.instructor.labelers import action_verb
+
+
+def _same(a: dict, b: dict) -> bool:
+    return sorted(a) == sorted(b) and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def _twins(task: str, camera: list[str] | None, seed: int, warmup: np.ndarray):
+    envs = [make_env(default_env_args(task), camera=camera, image_size=32) for _ in range(2)]
+    for e in envs:
+        e.reset(seed=seed)
+        for a in warmup:
+            e.step(a)
+    return envs
+
+
+def test_restore_after_a_lookahead_gives_the_same_next_steps_bitwise() -> None:
+    """Lift with a camera: twin envs, one looks 5 expert steps ahead (gripper closing, cameras off)
+    and is restored; the next 6 steps are bitwise the twin's (images included). Restoring only
+    MuJoCo's state instead (what `reset_to` does) diverges: robosuite's Python state matters."""
+    rng = np.random.default_rng(0)
+    warm = rng.uniform(-0.5, 0.5, (6, 7))
+    warm[:, 6] = -1.0
+    then = rng.uniform(-0.5, 0.5, (6, 7))
+    ref, env = _twins("Lift", ["agentview"], 3, warm)
+    try:
+        assert fingerprint(ref) == fingerprint(env)
+        snap = snapshot(env)
+        with cameras_off(env):
+            for _ in range(5):
+                obs, *_ = env.step(np.array([0, 0, -0.5, 0, 0, 0, 1.0]))  # close the gripper while moving
+                assert "agentview_image" not in obs  # nothing rendered during the look-ahead
+        restore(env, snap)  # checked against the snapshot's digests (raises on any difference)
+        for a in then:
+            o_ref, r_ref, _, _ = ref.step(a)
+            o, r, _, _ = env.step(a)
+            assert _same(o_ref, o) and r_ref == r and "agentview_image" in o
+        assert fingerprint(ref) == fingerprint(env)
+
+        # the same look-ahead undone with MuJoCo's state alone
+        flat = env.get_state()
+        with cameras_off(env):
+            for _ in range(5):
+                env.step(np.array([0, 0, -0.5, 0, 0, 0, 1.0]))
+        env.env.sim.set_state_from_flattened(flat)
+        env.env.sim.forward()
+        o_ref, *_ = ref.step(then[0])
+        o, *_ = env.step(then[0])
+        assert not np.array_equal(o_ref["robot0_gripper_qpos"], o["robot0_gripper_qpos"])
+    finally:
+        ref.close()
+        env.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["Stack", "PickPlaceCan", "Door", "NutAssemblySquare"])
+def test_restore_is_exact_on_the_other_tasks(task: str) -> None:
+    rng = np.random.default_rng(1)
+    warm, then = rng.uniform(-0.5, 0.5, (4, 7)), rng.uniform(-0.5, 0.5, (4, 7))
+    ref, env = _twins(task, None, 5, warm)
+    try:
+        snap = snapshot(env)
+        for a in rng.uniform(-1, 1, (5, 7)):
+            env.step(a)
+        restore(env, snap)
+        for a in then:
+            assert _same(ref.step(a)[0], env.step(a)[0])
+    finally:
+        ref.close()
+        env.close()
+
+
+def test_a_restore_that_misses_python_state_is_caught() -> None:
+    env = make_env(default_env_args("Lift"), camera=None)
+    try:
+        env.reset(seed=0)
+        snap = snapshot(env)
+        env.step(np.array([0, 0, 0, 0, 0, 0, 1.0]))
+        restore(env, snap)
+        snap.python = [p for p in snap.python if p[1] != "timestep"]  # forget one counter
+        env.step(np.zeros(7))
+        with pytest.raises(RuntimeError, match="timestep"):
+            restore(env, snap)
+    finally:
+        env.close()
+
+
+@pytest.fixture(scope="module")
+def labeled(lift_hdf5: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from guides_pl.instructor.label_cli import main as label_main
+
+    path = tmp_path_factory.mktemp("oracle") / "lift_labeled.hdf5"
+    shutil.copy(lift_hdf5, path)
+    assert label_main(["--data", str(path)]) == 0
+    return path
+
+
+@pytest.mark.slow
+def test_oracle_label_at_demo_states_matches_the_demo_labels(labeled: Path) -> None:
+    """Replays two collected demos (their expert, their episode seed) and asks the oracle at
+    every step. The replay stays the demo (the look-aheads leave no trace: 100+ restores, each
+    bitwise-checked), and the oracle's Next-Action verb equals the stored kinematic label at most
+    steps: measured 95.0% on these two demos (93.7% over episode seeds 0-5; the misses are
+    phase boundaries, where the nominal expert's timing differs from the demo's style)."""
+    import h5py
+
+    with h5py.File(labeled, "r") as f:
+        env_args = json.loads(f["data"].attrs["env_args"])
+        demos = []
+        for name in ("demo_0", "demo_1"):
+            g = f["data"][name]
+            demos.append((int(g.attrs["seed"]), {k: g["obs"][k][()] for k in LABEL_KEYS},
+                          [s.decode() for s in g["instructions/next_action"][()]]))
+    env = make_env(env_args, camera=[])
+    oracle = ExpertOracle()
+    oracle.bind_env(env)
+    agree = total = 0
+    try:
+        for seed, stored, labels in demos:
+            obs = env.reset(seed=seed)
+            expert = get_expert("Lift")
+            expert.reset(env, seed)
+            oracle.reset()
+            for t in range(len(labels)):
+                for k in LABEL_KEYS:
+                    np.testing.assert_allclose(obs[k], stored[k][t], atol=1e-9)
+                oracle.observe(obs)
+                agree += action_verb(oracle.text()) == action_verb(labels[t])
+                total += 1
+                obs, *_ = env.step(expert.act())
+            assert oracle.n_queries == len(labels)
+    finally:
+        env.close()
+    assert total > 100 and agree / total >= 0.93, f"oracle agrees with the demo labels on {agree}/{total} steps"
+
+
+def test_agreement_is_by_phase_verb() -> None:
+    assert instructions_agree("Lift the cube vertically.", "Lift the cube vertically.")
+    assert instructions_agree("raise the cube", "Lift the cube vertically.")
+    assert not instructions_agree("Grasp the cube by closing the gripper.", "Lift the cube vertically.")
+    assert not instructions_agree(None, "Lift the cube vertically.")
+    assert instructions_agree("The gripper is open.", "the gripper is open.", field="condition")
+
+
+def test_guided_rollouts_record_instruction_oracle_and_agreement(tiny_guides_ckpt) -> None:
+    """Through the rollout runner (in process): the random source with the oracle as a shadow
+    labeler, and the expert oracle as the source (which agrees with itself at every step)."""
+    from guides_pl.evaluation.rollout import RolloutConfig, run_rollouts
+    from guides_pl.evaluation.specs import PolicySpec
+
+    ckpt, data = tiny_guides_ckpt
+    env_args = default_env_args("Lift")
+    config = RolloutConfig(n_episodes=1, horizon=6, seed=0, n_workers=0)
+    shadow = run_rollouts(PolicySpec("guided", str(ckpt), {"source": "random", "dataset": str(data),
+                                                            "record_oracle_agreement": True}), env_args, config)
+    ep = shadow.episodes[0]
+    assert ep.reason in ("horizon", "success"), ep.reason
+    steps = ep.steps
+    assert steps is not None and len(steps["instruction"]) == len(steps["oracle"]) == len(steps["agree"]) == ep.length
+    assert all(isinstance(s, str) and action_verb(s) for s in steps["oracle"])
+    assert steps["agree"] == [instructions_agree(i, o) for i, o in zip(steps["instruction"], steps["oracle"])]
+    summary = shadow.summary()
+    assert summary["instruction_agreement"] == pytest.approx(np.mean(steps["agree"]))
+    assert ep.guidance["oracle_time_s"] > 0 and json.dumps(shadow.to_dict())
+
+    own = run_rollouts(PolicySpec("guided", str(ckpt), {"source": "expert_oracle"}), env_args, config)
+    ep = own.episodes[0]
+    assert ep.reason in ("horizon", "success"), ep.reason
+    assert ep.steps["instruction"] == ep.steps["oracle"] and own.summary()["instruction_agreement"] == 1.0
+    assert ep.guidance["instructor_queries"] >= 1
+
+    plain = run_rollouts(PolicySpec("guided", str(ckpt), {"source": "random", "dataset": str(data)}), env_args, config)
+    assert plain.episodes[0].steps is None and "instruction_agreement" not in plain.summary()
