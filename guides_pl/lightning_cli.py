@@ -35,6 +35,10 @@ def _build_cli_class() -> type:
         """LightningCLI with guides-pl defaults: subclass mode for model and data, zoo names for
         checkpoints, wandb (offline without an account) or CSV logging."""
 
+        def parse_arguments(self, parser: Any, args: Any) -> None:
+            super().parse_arguments(parser, args)
+            secure_ckpt_path(self.config)
+
         def before_instantiate_classes(self) -> None:
             cfg = self.config.get(self.subcommand, self.config) if self.subcommand else self.config
             trainer_cfg = cfg.get("trainer", {}) if hasattr(cfg, "get") else {}
@@ -45,6 +49,29 @@ def _build_cli_class() -> type:
                 _resume_wandb_run(trainer_cfg, cfg["ckpt_path"])
 
     return GuidesCLI
+
+
+def secure_ckpt_path(config: Any) -> None:
+    """Put `ckpt_path` through the project's one checkpoint reader before Lightning sees it.
+
+    Lightning 2.6 loads an http(s) `ckpt_path` with `torch.load(weights_only=False)`: a pickle
+    payload in it would run. Here URLs are refused, `zoo:NAME` is fetched by the zoo's checksummed
+    downloader, the local file is read once with `weights_only=True` (a payload is refused with a
+    clean `CheckpointError`), and Lightning is told to load it with `weights_only=True` too."""
+    from guides_pl.policies.checkpoint_io import LIGHTNING_KEYWORDS, local_checkpoint, read_checkpoint
+
+    sub = config.get("subcommand") if hasattr(config, "get") else None
+    cfg = config.get(sub) if sub else None
+    if cfg is None or not hasattr(cfg, "get"):
+        return
+    if "weights_only" in cfg:
+        cfg["weights_only"] = True
+    ckpt_path = cfg.get("ckpt_path")
+    if not ckpt_path or str(ckpt_path) in LIGHTNING_KEYWORDS:
+        return
+    path = local_checkpoint(str(ckpt_path))
+    read_checkpoint(path, mmap=True)
+    cfg["ckpt_path"] = str(path)
 
 
 def _wandb_loggers(trainer_cfg: Any) -> list[Any]:
@@ -173,6 +200,8 @@ def run_lightning_cli(argv: list[str]) -> int:
 
     import lightning.pytorch as pl
 
+    from guides_pl.policies.checkpoint_io import CheckpointError
+
     argv = resolve_checkpoint_arg(argv)
     cli_cls = _build_cli_class()
     # We pass args explicitly (after resolving zoo: names); Lightning warns when sys.argv differs.
@@ -190,6 +219,9 @@ def run_lightning_cli(argv: list[str]) -> int:
         )
     except argparse.ArgumentError as err:
         print(f"guides-pl: error: {_explain(err, parsed)}", file=sys.stderr)
+        return 2
+    except CheckpointError as err:
+        print(f"guides-pl: error: {err}", file=sys.stderr)
         return 2
     except SystemExit as exc:
         return int(exc.code or 0)

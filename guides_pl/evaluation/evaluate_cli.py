@@ -88,6 +88,23 @@ def _env_args(args: argparse.Namespace, ckpt: str | None) -> dict[str, Any] | No
     return env_args
 
 
+def _check_loadable(ckpt: str) -> None:
+    """Fail before any rollout (and before anything is written) on a checkpoint that cannot be
+    loaded: the file is read by the one weights-only reader, a base policy is built."""
+    from guides_pl.evaluation.specs import read_checkpoint_metadata
+    from guides_pl.policies.checkpoint_io import CheckpointError
+
+    meta = read_checkpoint_metadata(ckpt)
+    if meta.get("kind") == "guidance":
+        missing = [k for k in ("base", "schedule") if k not in meta]
+        if missing:
+            raise CheckpointError(ckpt, f"guidance checkpoint lacks field(s) {['guides_pl.' + k for k in missing]}")
+        return
+    from guides_pl.policies.checkpoint import load_policy_module
+
+    load_policy_module(ckpt)
+
+
 def _guided_options(args: argparse.Namespace) -> dict[str, Any]:
     from guides_pl.zoo.resolve import resolve_path
 
@@ -150,22 +167,31 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from guides_pl.evaluation.report import format_details, format_table, plot_success, write_json
     from guides_pl.evaluation.rollout import RolloutConfig, run_rollouts
-    from guides_pl.zoo.resolve import resolve_path
+    from guides_pl.policies.checkpoint_io import CheckpointError, local_checkpoint
+    from guides_pl.zoo.download import ZooError
 
     sources: list[str | None] = list(args.ckpt) if args.ckpt else [None]
     names = list(args.name) if args.name else None
     if names is not None and len(names) != len(sources):
         print(f"guides-pl evaluate: {len(names)} --name for {len(sources)} checkpoints", file=sys.stderr)
         return 2
+    local: list[str | None] = []
+    for source in sources:  # every checkpoint is checked before the first rollout
+        if source is None:
+            local.append(None)
+            continue
+        try:
+            local.append(str(local_checkpoint(source)))
+            _check_loadable(local[-1])
+        except FileNotFoundError:
+            print(f"guides-pl evaluate: checkpoint not found: {source}", file=sys.stderr)
+            return 2
+        except (CheckpointError, ZooError) as err:
+            print(f"guides-pl evaluate: {err}", file=sys.stderr)
+            return 2
     out = Path(args.out)
     results = []
-    for k, source in enumerate(sources):
-        ckpt = None
-        if source is not None:
-            ckpt = resolve_path(source)
-            if not Path(ckpt).is_file():
-                print(f"guides-pl evaluate: checkpoint not found: {source}", file=sys.stderr)
-                return 2
+    for k, ckpt in enumerate(local):
         env_args = _env_args(args, ckpt)
         row = names[k] if names else None
         video_row = row or (Path(ckpt).stem if ckpt else "replay")

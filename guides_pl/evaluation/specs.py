@@ -76,20 +76,12 @@ def read_checkpoint_metadata(path: str | Path) -> dict[str, Any]:
     """The `checkpoint["guides_pl"]` block of one of our checkpoints, or a robomimic
     `model_epoch_*.pth`'s `env_metadata` mapped onto `{"env_args": ...}`.
 
-    Loads with `weights_only=True`; tensors are memory-mapped, so this stays cheap for large
-    checkpoints.
+    Reads through the one checkpoint reader (`weights_only=True`, URLs refused); tensors are
+    memory-mapped, so this stays cheap for large checkpoints.
     """
-    import torch
+    from guides_pl.policies.checkpoint_io import read_checkpoint
 
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
-    except Exception:  # not a zip-format checkpoint (old torch.save): mmap is unsupported
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    if not isinstance(ckpt, dict):
-        raise ValueError(f"{path}: not a checkpoint dict (got {type(ckpt).__name__})")
+    ckpt = read_checkpoint(path, mmap=True)
     meta = ckpt.get("guides_pl")
     if isinstance(meta, dict):
         return dict(meta)

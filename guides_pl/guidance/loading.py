@@ -7,18 +7,13 @@ checkpoint's metadata and hyper-parameters, so :func:`load_guidance_module` rebu
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import torch
 
 if TYPE_CHECKING:
     from guides_pl.guidance.finetune import GuidanceFinetune
-
-_ROBOMIMIC_EPOCH = re.compile(r"model_epoch_(\d+)")
-
 
 @dataclass
 class BaseCheckpoint:
@@ -44,19 +39,18 @@ class BaseCheckpoint:
 
 
 def _load_raw(path: str) -> dict[str, Any]:
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
-    except RuntimeError:  # legacy (non-zip) torch.save files cannot be memory-mapped
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    if not isinstance(ckpt, dict):
-        raise ValueError(f"{path}: not a checkpoint dict (got {type(ckpt).__name__})")
-    return ckpt
+    """The project's one checkpoint reader (weights only, URLs refused), memory-mapped."""
+    from guides_pl.policies.checkpoint_io import read_checkpoint
+
+    return read_checkpoint(path, mmap=True)
 
 
 def _robomimic_epochs(path: str, ckpt: dict[str, Any]) -> int | None:
-    m = _ROBOMIMIC_EPOCH.search(Path(path).name)
-    if m:
-        return int(m.group(1))
+    from guides_pl.policies.checkpoint_io import epoch_from_filename
+
+    epoch = epoch_from_filename(path)
+    if epoch is not None:
+        return epoch
     cfg = ckpt.get("config")
     if isinstance(cfg, str):
         import json
@@ -80,11 +74,9 @@ def read_base_checkpoint(ref: str) -> BaseCheckpoint:
         ValueError: the file is a guidance checkpoint (fine-tune from its base instead).
     """
     from guides_pl.policies.checkpoint import load_policy_module
-    from guides_pl.zoo.resolve import resolve_path
+    from guides_pl.policies.checkpoint_io import local_checkpoint
 
-    path = resolve_path(ref)
-    if not Path(path).is_file():
-        raise FileNotFoundError(f"base checkpoint not found: {path}")
+    path = str(local_checkpoint(ref))
     raw = _load_raw(path)
     meta = raw.get("guides_pl")
     if isinstance(meta, dict) and meta.get("kind") == "guidance":
@@ -130,11 +122,9 @@ def load_guidance_module(ref: str, map_location: str | torch.device = "cpu") -> 
     """A trained `GuidanceFinetune` from its checkpoint alone (ours or `zoo:NAME`), in eval mode."""
     from guides_pl.guidance.finetune import KIND, GuidanceFinetune
     from guides_pl.guidance.schedule import GuidanceSchedule
-    from guides_pl.zoo.resolve import resolve_path
+    from guides_pl.policies.checkpoint_io import local_checkpoint
 
-    path = resolve_path(ref)
-    if not Path(path).is_file():
-        raise FileNotFoundError(f"guidance checkpoint not found: {path}")
+    path = str(local_checkpoint(ref))
     ckpt = _load_raw(path)
     meta = ckpt.get("guides_pl")
     if not isinstance(meta, dict) or meta.get("kind") != KIND:

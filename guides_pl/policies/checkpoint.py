@@ -1,23 +1,25 @@
 """Load base policies from checkpoints: ours (Lightning `.ckpt`) and robomimic's `model_epoch_*.pth`.
 
-Files are read with `torch.load(weights_only=True)`: no pickled code runs, whatever the file
-holds. Ours need nothing beyond tensors and plain Python; robomimic's need nothing either (it
-stores configs as JSON strings and statistics as lists). The architecture class is looked up in
+Files are read by :func:`guides_pl.policies.checkpoint_io.read_checkpoint` (`weights_only=True`,
+URLs refused, `zoo:NAME` checksummed): no pickled code runs, whatever the file holds. Ours need
+nothing beyond tensors and plain Python; robomimic's need nothing either (it stores configs as
+JSON strings and statistics as lists). The architecture class is looked up in
 :data:`ARCHITECTURES`, never imported from a path stored in the file.
 """
 
 from __future__ import annotations
 
 import copy
-import pickle
-import re
-import zipfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-import torch
-
+from guides_pl.policies.checkpoint_io import (  # noqa: F401 - re-exported: the loader's errors and reader
+    CheckpointError,
+    epoch_from_filename,
+    local_checkpoint,
+    read_checkpoint,
+)
 from guides_pl.policies.module import KIND, METADATA_KEY, BasePolicyModule
 
 # architecture name (checkpoint["guides_pl"]["architecture"]) -> "module:Class"
@@ -25,14 +27,6 @@ ARCHITECTURES: dict[str, str] = {
     "bc_transformer": "guides_pl.policies.modeling_bc_transformer:BCTransformerModule",
     "diffusion_policy": "guides_pl.policies.modeling_diffusion:DiffusionPolicyModule",
 }
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that cannot be used: names the file and what is wrong with it."""
-
-    def __init__(self, path: str | Path, message: str) -> None:
-        self.path = str(path)
-        super().__init__(f"{path}: {message}")
 
 
 def module_class(architecture: str, path: str | Path = "<checkpoint>") -> type[BasePolicyModule]:
@@ -45,24 +39,6 @@ def module_class(architecture: str, path: str | Path = "<checkpoint>") -> type[B
         )
     mod_name, cls_name = ARCHITECTURES[architecture].split(":")
     return getattr(importlib.import_module(mod_name), cls_name)
-
-
-def read_checkpoint(path: str | Path, map_location: Any = "cpu") -> dict[str, Any]:
-    """`torch.load(path, weights_only=True)` with errors that say what is wrong with the file."""
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"{p}: no such checkpoint file")
-    try:
-        ckpt = torch.load(p, map_location=map_location, weights_only=True)
-    except pickle.UnpicklingError as err:
-        raise CheckpointError(
-            p, f"holds objects outside the weights-only allow-list; refusing to unpickle it ({err})".split("\n")[0]
-        ) from err
-    except (RuntimeError, EOFError, zipfile.BadZipFile, ValueError, OSError) as err:
-        raise CheckpointError(p, f"cannot be read: truncated or not a torch checkpoint ({err})") from err
-    if not isinstance(ckpt, Mapping):
-        raise CheckpointError(p, f"holds a {type(ckpt).__name__}, not a checkpoint dict")
-    return dict(ckpt)
 
 
 def checkpoint_format(ckpt: Mapping[str, Any]) -> str:
@@ -89,9 +65,7 @@ def load_policy_module(
             otherwise); keys the policy needs but that are not listed are reported too.
         architecture: if given, the checkpoint must be of this architecture.
     """
-    from guides_pl.zoo.resolve import resolve_path
-
-    path = Path(resolve_path(str(path)))
+    path = local_checkpoint(path)
     ckpt = read_checkpoint(path, map_location)
     fmt = checkpoint_format(ckpt)
     if fmt == "guides_pl":
@@ -201,9 +175,3 @@ def wandb_run_id(path: str | Path) -> str | None:
     meta = ckpt.get(METADATA_KEY) or {}
     run_id = meta.get("wandb_run_id") if isinstance(meta, Mapping) else None
     return str(run_id) if run_id else None
-
-
-def epoch_from_filename(path: str | Path) -> int | None:
-    """robomimic's `model_epoch_900.pth` (optionally with a suffix) → 900."""
-    m = re.search(r"model_epoch_(\d+)", Path(path).name)
-    return int(m.group(1)) if m else None

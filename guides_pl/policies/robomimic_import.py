@@ -15,7 +15,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from guides_pl.policies.checkpoint import CheckpointError, epoch_from_filename
+from guides_pl.policies.checkpoint_io import CheckpointError, epoch_from_filename
 from guides_pl.policies.configuration_bc_transformer import BCTransformerConfig
 from guides_pl.policies.normalizer import Normalizer
 

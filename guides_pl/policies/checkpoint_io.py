@@ -1,0 +1,116 @@
+"""The one way guides-pl opens a checkpoint file: local, checksummed, weights only.
+
+Every checkpoint the project reads — `--ckpt_path`, `init_from`, `base_ckpt`, `evaluate --ckpt`,
+`zoo:NAME` — comes through :func:`read_checkpoint`:
+
+* `zoo:NAME` is fetched by the zoo's downloader, which verifies the manifest's sha256;
+* any other URL (`http://`, `https://`, `s3://`, `registry:` ...) is refused: a bare URL has no
+  checksum, and Lightning would load an http `ckpt_path` with `weights_only=False`;
+* the local file is read with `torch.load(weights_only=True)`, so no pickled code runs, whatever
+  the file holds. :data:`SAFE_GLOBALS` is the explicit allow-list beyond tensors and plain Python.
+
+This module sits at the bottom of `policies/`: it imports only torch and the standard library
+(and the zoo, lazily, for `zoo:NAME`).
+"""
+
+from __future__ import annotations
+
+import pickle
+import re
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+
+ZOO_PREFIX = "zoo:"
+# Lightning's own `ckpt_path` keywords that name a local file chosen by its callbacks.
+LIGHTNING_KEYWORDS = ("last", "best", "hpc")
+# Objects a checkpoint may hold beyond tensors and builtins. Ours and Lightning's need none:
+# hyper-parameters are plain dicts, RNG states plain tensors/lists (see policies/rng.py).
+SAFE_GLOBALS: list[Any] = []
+_URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*://")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used: names the file and what is wrong with it."""
+
+    def __init__(self, path: str | Path, message: str) -> None:
+        self.path = str(path)
+        super().__init__(f"{path}: {message}")
+
+
+def is_url(ref: str | Path) -> bool:
+    """True for `scheme://...` references and Lightning's `registry:` model registry."""
+    text = str(ref)
+    return bool(_URL.match(text)) or text.startswith("registry")
+
+
+def local_checkpoint(ref: str | Path) -> Path:
+    """The local file `ref` names: a path as is, `zoo:NAME` downloaded and sha256-verified.
+
+    Raises:
+        CheckpointError: `ref` is a URL (never fetched without a checksum) or a directory.
+        FileNotFoundError: no such file.
+        guides_pl.zoo.download.ZooError: the zoo download or its checksum failed.
+    """
+    text = str(ref)
+    if text.startswith(ZOO_PREFIX):
+        from guides_pl.zoo.download import fetch
+
+        return Path(fetch(text[len(ZOO_PREFIX):]))
+    if is_url(text):
+        raise CheckpointError(
+            text, "is a URL; guides-pl does not load checkpoints from URLs (no checksum, and the file could run "
+            "code). Download it, or add it to a zoo manifest with its sha256 and pass zoo:NAME"
+        )
+    path = Path(text).expanduser()
+    if path.is_dir():
+        raise CheckpointError(path, "is a directory, not a checkpoint file")
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such checkpoint file")
+    return path
+
+
+def read_checkpoint(ref: str | Path, map_location: Any = "cpu", mmap: bool = False) -> dict[str, Any]:
+    """`torch.load(weights_only=True)` of the checkpoint `ref` names, as a dict.
+
+    Args:
+        ref: a local path or `zoo:NAME` (URLs are refused, see :func:`local_checkpoint`).
+        map_location: as for `torch.load`.
+        mmap: memory-map the tensors (cheap metadata reads of large files; zip format only).
+
+    Raises:
+        CheckpointError: naming the file, for a truncated / foreign file, a pickle that holds
+            anything outside the allow-list, or something other than a dict.
+    """
+    path = local_checkpoint(ref)
+    try:
+        with torch.serialization.safe_globals(SAFE_GLOBALS):
+            try:
+                ckpt = torch.load(path, map_location=map_location, weights_only=True, mmap=mmap)
+            except RuntimeError:
+                if not mmap:
+                    raise
+                # legacy (non-zip) torch.save files cannot be memory-mapped
+                ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as err:
+        found = re.search(r"(?:unsupported|Unsupported global:) GLOBAL ([\w.]+)", str(err))
+        what = f" ({found.group(1)})" if found else ""
+        raise CheckpointError(
+            path, f"holds objects outside the weights-only allow-list{what}; refusing to unpickle it"
+        ) from err
+    except (RuntimeError, EOFError, zipfile.BadZipFile, ValueError, OSError, KeyError, AttributeError,
+            UnicodeDecodeError, IndexError, TypeError) as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise CheckpointError(path, f"cannot be read: truncated or not a torch checkpoint ({first})") from err
+    if not isinstance(ckpt, Mapping):
+        raise CheckpointError(path, f"holds a {type(ckpt).__name__}, not a checkpoint dict")
+    return dict(ckpt)
+
+
+def epoch_from_filename(path: str | Path) -> int | None:
+    """robomimic's `model_epoch_900.pth` (optionally with a suffix) → 900."""
+    m = re.search(r"model_epoch_(\d+)", Path(path).name)
+    return int(m.group(1)) if m else None
