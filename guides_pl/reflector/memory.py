@@ -20,6 +20,7 @@ import os
 import sqlite3
 import threading
 import time
+import urllib.parse
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -122,7 +123,9 @@ class ExecutionLog(IndexSyncMixin):
             raise ExecutionLogError(f"{self.path}: no execution log at this path")
         if not existed:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-        uri = f"file:{self.path.resolve()}{'?mode=ro' if self.read_only else ''}"
+        # The path is percent-quoted: unquoted, SQLite would read '#' as the end of the path, '?'
+        # as the start of options and '%XX' as an escape, and open (or create) another file.
+        uri = f"file:{urllib.parse.quote(str(self.path.resolve()))}?mode={'ro' if self.read_only else 'rwc'}"
         conn = sqlite3.connect(uri, uri=True, timeout=self.busy_timeout_s, isolation_level=None, check_same_thread=False)
         with self._errors(conn):
             conn.execute(f"PRAGMA busy_timeout={int(self.busy_timeout_s * 1000)}")
