@@ -13,8 +13,30 @@ Two kinds of subcommands share one entry point:
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 from collections.abc import Sequence
+
+DEBUG_ENV = "GUIDES_PL_DEBUG"
+
+# The project's errors about its input ("module:Class"): each becomes one line on stderr and exit
+# code 2. They are looked up in sys.modules only (a class whose module was never imported cannot
+# have been raised), so the handler imports nothing and `--help` stays fast.
+USER_ERRORS: tuple[str, ...] = (
+    "guides_pl.policies.checkpoint_io:CheckpointError",
+    "guides_pl.data.validate:DatasetError",
+    "guides_pl.zoo.download:ZooError",
+    "guides_pl.zoo.manifest:ManifestError",
+    "guides_pl.zoo.archive:UnsafeArchiveError",
+    "guides_pl.reflector.memory_schema:ExecutionLogError",
+    "guides_pl.lightning_cli:ConfigError",
+    "guides_pl.guidance.experiment:ExperimentConfigError",
+    "guides_pl.evaluation.specs:MissingEnvMetadata",
+    "guides_pl.instructor.openai_client:ChatUnavailableError",
+    "guides_pl.reflector.llm:LLMUnavailableError",
+    "jsonargparse:ArgumentError",
+    "argparse:ArgumentError",
+)
 
 LIGHTNING_COMMANDS: dict[str, str] = {
     "fit": "Train a model (base policy, GUIDES fine-tune or Instructor) from --config files.",
@@ -55,9 +77,81 @@ def _run_lightning(argv: list[str]) -> int:
     return run_lightning_cli(argv)
 
 
+def _is_user_error(err: BaseException) -> bool:
+    for target in USER_ERRORS:
+        module_name, cls_name = target.split(":")
+        cls = getattr(sys.modules.get(module_name), cls_name, None)
+        if isinstance(cls, type) and isinstance(err, cls):
+            return True
+    # OSError: a missing / unreadable / malformed input file (h5py raises OSError for non-HDF5 files).
+    return isinstance(err, OSError)
+
+
+def user_error(err: BaseException) -> BaseException | None:
+    """The project input error `err` is or wraps, or None for a bug. jsonargparse wraps an error
+    raised while instantiating a class in "Does not validate against any of the Union subtypes":
+    the first project error down the `__cause__` / `__context__` chain is the one to report."""
+    seen = set()
+    node: BaseException | None = err
+    while node is not None and id(node) not in seen:
+        seen.add(id(node))
+        if _is_user_error(node) and not _is_wrapper(node):
+            return node
+        node = node.__cause__ or node.__context__
+    return err if _is_user_error(err) else None
+
+
+def _is_wrapper(err: BaseException) -> bool:
+    return "Does not validate against any of the Union subtypes" in str(err) or "Problem with given class_path" in str(err)
+
+
+def one_line(err: BaseException, limit: int = 600) -> str:
+    """The error as one line: its message's lines joined, the file named for an OSError."""
+    if isinstance(err, OSError) and err.filename and err.strerror:
+        text = f"{err.filename}: {err.strerror}"
+    else:
+        text = " ".join(ln.strip() for ln in str(err).splitlines() if ln.strip()) or type(err).__name__
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the `guides-pl` console script."""
+    """Entry point of the `guides-pl` console script.
+
+    The project's input errors (bad dataset, checkpoint, config, zoo entry, execution log, a
+    missing file) end in one line on stderr and exit code 2; `--debug` (anywhere on the command
+    line) or GUIDES_PL_DEBUG=1 shows the traceback instead. Other exceptions are bugs and keep
+    their traceback."""
     args = list(sys.argv[1:] if argv is None else argv)
+    debug = os.environ.get(DEBUG_ENV, "").lower() not in ("", "0", "false", "no")
+    if "--debug" in args:
+        args.remove("--debug")
+        debug = True
+    try:
+        return _dispatch(args)
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        print("guides-pl: interrupted", file=sys.stderr)
+        return 130
+    except Exception as err:
+        cause = None if debug else user_error(err)
+        if cause is None:
+            raise
+        name = args[0] if args else ""
+        where = _class_path_of(err) if cause is not err else ""
+        print(f"guides-pl {name}: error: {one_line(cause)}{where}", file=sys.stderr)
+        return 2
+
+
+def _class_path_of(err: BaseException) -> str:
+    """" (while building CLASS)" from a jsonargparse instantiation error, when it says."""
+    import re
+
+    m = re.search(r"class_path='([\w.]+)'", str(err))
+    return f" (while building {m.group(1)})" if m else ""
+
+
+def _dispatch(args: list[str]) -> int:
     if not args or args[0] in ("-h", "--help", "help"):
         _print_help()
         return 0

@@ -200,8 +200,6 @@ def run_lightning_cli(argv: list[str]) -> int:
 
     import lightning.pytorch as pl
 
-    from guides_pl.policies.checkpoint_io import CheckpointError
-
     argv = resolve_checkpoint_arg(argv)
     cli_cls = _build_cli_class()
     # We pass args explicitly (after resolving zoo: names); Lightning warns when sys.argv differs.
@@ -219,9 +217,6 @@ def run_lightning_cli(argv: list[str]) -> int:
         )
     except argparse.ArgumentError as err:
         print(f"guides-pl: error: {_explain(err, parsed)}", file=sys.stderr)
-        return 2
-    except CheckpointError as err:
-        print(f"guides-pl: error: {err}", file=sys.stderr)
         return 2
     except SystemExit as exc:
         return int(exc.code or 0)

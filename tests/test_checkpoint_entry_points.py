@@ -10,10 +10,10 @@ import os
 from pathlib import Path
 
 import pytest
+from payloads import loopback_server, write_payload_checkpoint, zoo_manifest_for
 
 from guides_pl.cli import main
 from guides_pl.policies.checkpoint_io import CheckpointError
-from tests.payloads import loopback_server, write_payload_checkpoint, zoo_manifest_for
 
 BORING = """\
 model:
@@ -82,12 +82,10 @@ def test_fit_resume_from_a_real_checkpoint_still_works(evil, capsys, tmp_path) -
 
 
 def test_evaluate_refuses_payload_and_url_and_writes_nothing(evil, capsys, tmp_path) -> None:
-    from guides_pl.evaluation.evaluate_cli import main as evaluate
-
     marker, ckpt, url, _ = evil
     for ref in (str(ckpt), url):
         out = tmp_path / "eval_out"
-        rc = evaluate(["--ckpt", ref, "--episodes", "1", "--workers", "0", "--out", str(out)])
+        rc = main(["evaluate", "--ckpt", ref, "--episodes", "1", "--workers", "0", "--out", str(out)])
         err = capsys.readouterr().err
         assert rc == 2 and not marker.exists(), err
         assert ref in err and not out.exists()

@@ -109,7 +109,9 @@ def test_label_cli_names_missing_eef_keys(tmp_path: Path, capsys: pytest.Capture
     obs, _ = _scripted_lift()
     path = _write_hdf5(tmp_path / "bad.hdf5", [obs], drop=schema.EEF_QUAT)
     before = path.read_bytes()
-    assert label_main(["--data", str(path), "--labeler", "kinematic"]) == 1
+    from guides_pl.cli import main as cli_main  # input errors: one line, exit 2 (the CLI's handler)
+
+    assert cli_main(["label", "--data", str(path), "--labeler", "kinematic"]) == 2
     err = capsys.readouterr().err
     assert str(path) in err and schema.EEF_QUAT in err and "demo_0" in err
     assert path.read_bytes() == before  # untouched

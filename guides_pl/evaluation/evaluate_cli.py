@@ -167,8 +167,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from guides_pl.evaluation.report import format_details, format_table, plot_success, write_json
     from guides_pl.evaluation.rollout import RolloutConfig, run_rollouts
-    from guides_pl.policies.checkpoint_io import CheckpointError, local_checkpoint
-    from guides_pl.zoo.download import ZooError
+    from guides_pl.policies.checkpoint_io import local_checkpoint
 
     sources: list[str | None] = list(args.ckpt) if args.ckpt else [None]
     names = list(args.name) if args.name else None
@@ -182,13 +181,10 @@ def main(argv: list[str] | None = None) -> int:
             continue
         try:
             local.append(str(local_checkpoint(source)))
-            _check_loadable(local[-1])
         except FileNotFoundError:
             print(f"guides-pl evaluate: checkpoint not found: {source}", file=sys.stderr)
             return 2
-        except (CheckpointError, ZooError) as err:
-            print(f"guides-pl evaluate: {err}", file=sys.stderr)
-            return 2
+        _check_loadable(local[-1])  # CheckpointError / ZooError: one line and exit 2 (guides_pl.cli)
     out = Path(args.out)
     results = []
     for k, ckpt in enumerate(local):

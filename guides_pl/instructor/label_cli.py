@@ -16,13 +16,19 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 from collections import Counter
 from pathlib import Path
 
 import h5py
 
-from guides_pl.instructor.demo_io import demo_names, existing_labeler, iter_demos, write_labels_atomic
+from guides_pl.data import schema
+from guides_pl.instructor.demo_io import (
+    REQUIRED_KEYS,
+    demo_names,
+    existing_labeler,
+    iter_demos,
+    write_labels_atomic,
+)
 from guides_pl.instructor.labelers import KinematicLabeler, Labeler, label_counts
 from guides_pl.instructor.parser import ParsedInstruction
 
@@ -76,7 +82,9 @@ def _image_key(data: Path, requested: str | None) -> str | None:
     """--image-key, or the file's only camera when it has exactly one (None for low-dim files)."""
     if requested:
         return requested
-    with h5py.File(data, "r") as f:
+    from guides_pl.data.validate import open_readonly
+
+    with open_readonly(data) as f:
         names = demo_names(f)
         keys = sorted(k for k in f["data"][names[0]]["obs"] if k.endswith("_image")) if names else []
     if len(keys) > 1:
@@ -102,18 +110,37 @@ def _load_journal(path: Path, labeler: str) -> dict[str, list[ParsedInstruction]
     return done
 
 
+def validate_before_labeling(data: Path, image_key: str | None = None) -> None:
+    """Run the validator `fit` uses before anything is written: a file `label` writes into is one
+    `fit` accepts. Every low-dim key of the file is checked (finite, lengths), plus the EEF keys the
+    motion deltas need and the camera the VLM sees.
+
+    Raises:
+        DatasetError: naming the file, demo and key (a non-HDF5 file included).
+    """
+    from guides_pl.data.validate import open_readonly, validate_file
+
+    with open_readonly(data) as f:
+        names = demo_names(f) if schema.DATA_GROUP in f else []
+        obs = f[schema.DATA_GROUP][names[0]].get(schema.KEY_OBS) if names else None
+        present = [k for k, v in obs.items() if isinstance(v, h5py.Dataset) and v.ndim == 2] if obs is not None else []
+    low_dim = list(dict.fromkeys([*REQUIRED_KEYS, *sorted(k for k in present if not k.endswith("_image"))]))
+    validate_file(data, obs_keys=low_dim, rgb_keys=[image_key] if image_key else [])
+
+
 def run(args: argparse.Namespace) -> dict[str, int]:
+    from guides_pl.data.validate import DatasetError, open_readonly
+
     data = Path(args.data)
-    if not data.exists():
-        raise FileNotFoundError(f"guides-pl label: {data} does not exist")
+    validate_before_labeling(data, args.image_key if args.labeler == "vlm" else None)
     from tqdm import tqdm
 
     labeler = make_labeler(args)
-    with h5py.File(data, "r") as f:
+    with open_readonly(data) as f:
         names = list(args.demos) if args.demos else demo_names(f)
         unknown = [n for n in names if n not in f["data"]]
         if unknown:
-            raise ValueError(f"{data}: no demos {unknown}")
+            raise DatasetError(f"no demos {unknown} (--demos)", file=data)
         skip = set()
         if labeler.resumable and not args.overwrite:
             skip = {n for n in names if existing_labeler(f, n) == labeler.name}
@@ -151,10 +178,6 @@ def run(args: argparse.Namespace) -> dict[str, int]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        run(args)
-    except (ValueError, FileNotFoundError, KeyError) as err:
-        print(f"guides-pl label: error: {err}", file=sys.stderr)
-        return 1
+    """`guides-pl label`; input errors propagate to the CLI's one handler (`guides_pl.cli`)."""
+    run(build_parser().parse_args(argv))
     return 0

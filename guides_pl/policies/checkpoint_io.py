@@ -96,18 +96,25 @@ def read_checkpoint(ref: str | Path, map_location: Any = "cpu", mmap: bool = Fal
                 # legacy (non-zip) torch.save files cannot be memory-mapped
                 ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as err:
-        found = re.search(r"(?:unsupported|Unsupported global:) GLOBAL ([\w.]+)", str(err))
-        what = f" ({found.group(1)})" if found else ""
+        found = re.search(r"GLOBAL ([\w.]+)", str(err))
+        if found is None:  # random bytes, a cut-off pickle: not something the allow-list refused
+            detail = re.search(r"WeightsUnpickler error:\s*(.+)", str(err))
+            raise CheckpointError(path, "cannot be read: truncated or not a torch checkpoint "
+                                  f"({detail.group(1).strip() if detail else _first_line(err)})") from err
         raise CheckpointError(
-            path, f"holds objects outside the weights-only allow-list{what}; refusing to unpickle it"
+            path, f"holds objects outside the weights-only allow-list ({found.group(1)}); refusing to unpickle it"
         ) from err
     except (RuntimeError, EOFError, zipfile.BadZipFile, ValueError, OSError, KeyError, AttributeError,
             UnicodeDecodeError, IndexError, TypeError) as err:
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise CheckpointError(path, f"cannot be read: truncated or not a torch checkpoint ({first})") from err
+        raise CheckpointError(path, f"cannot be read: truncated or not a torch checkpoint ({_first_line(err)})") from err
     if not isinstance(ckpt, Mapping):
         raise CheckpointError(path, f"holds a {type(ckpt).__name__}, not a checkpoint dict")
     return dict(ckpt)
+
+
+def _first_line(err: BaseException) -> str:
+    text = str(err).strip()
+    return text.splitlines()[0][:200] if text else type(err).__name__
 
 
 def epoch_from_filename(path: str | Path) -> int | None:
