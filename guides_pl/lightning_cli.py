@@ -7,11 +7,14 @@ Configs compose: `--config configs/data/lift_lowdim.yaml --config configs/policy
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 from typing import Any
 
 from guides_pl.zoo.resolve import resolve_checkpoint_arg
+
+log = logging.getLogger(__name__)
 
 
 def _wandb_usable() -> bool:
@@ -39,6 +42,9 @@ def _build_cli_class() -> type:
             super().parse_arguments(parser, args)
             secure_ckpt_path(self.config)
 
+        def before_fit(self) -> None:
+            check_action_width(self.datamodule)
+
         def before_instantiate_classes(self) -> None:
             cfg = self.config.get(self.subcommand, self.config) if self.subcommand else self.config
             trainer_cfg = cfg.get("trainer", {}) if hasattr(cfg, "get") else {}
@@ -49,6 +55,52 @@ def _build_cli_class() -> type:
                 _resume_wandb_run(trainer_cfg, cfg["ckpt_path"])
 
     return GuidesCLI
+
+
+def check_action_width(datamodule: Any) -> None:
+    """Refuse to train on actions whose width differs from the environment's (`fit` used to accept
+    5- and 9-wide actions on Lift, whose env takes 7). The env is the one a file's `env_args`
+    describes; files that do not exist yet (collect_if_missing) or whose env cannot be built here
+    (unknown name, robosuite missing) are not checked.
+
+    Raises:
+        DatasetError: naming the file, the demo and `actions`, with both widths.
+    """
+    from guides_pl.data.datamodule import RobomimicDataModule
+
+    if not isinstance(datamodule, RobomimicDataModule):
+        return
+    import json
+
+    from guides_pl.data import schema
+    from guides_pl.data.validate import DatasetError, open_readonly, read_file_meta
+
+    widths: dict[str, int] = {}
+    for path in datamodule.paths:
+        if not path.is_file():
+            continue
+        with open_readonly(path) as f:
+            meta = read_file_meta(f, path)
+            demo = meta.demos[0]
+            actions = f[schema.DATA_GROUP][demo].get(schema.KEY_ACTIONS)
+            if not hasattr(actions, "shape") or len(actions.shape) != 2:
+                continue  # the data module's own checks name this one
+            width = int(actions.shape[1])
+        key = json.dumps(meta.env_args, sort_keys=True)
+        if key not in widths:
+            try:
+                from guides_pl.envs import make_env
+
+                with make_env(meta.env_args, camera=[]) as env:
+                    widths[key] = env.action_dim
+            except Exception as err:  # noqa: BLE001 - an env we cannot build here is not checked
+                log.warning("%s: action width not checked: cannot build env %r (%s)", path, meta.env_name, err)
+                widths[key] = -1
+        if widths[key] > 0 and width != widths[key]:
+            raise DatasetError(
+                f"actions are {width} wide, the {meta.env_name} env its env_args describe takes {widths[key]}",
+                file=path, demo=demo, key=schema.KEY_ACTIONS,
+            )
 
 
 def secure_ckpt_path(config: Any) -> None:
