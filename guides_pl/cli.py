@@ -27,7 +27,7 @@ USER_ERRORS: tuple[str, ...] = (
     "guides_pl.data.validate:DatasetError",
     "guides_pl.zoo.download:ZooError",
     "guides_pl.zoo.manifest:ManifestError",
-    "guides_pl.zoo.archive:UnsafeArchiveError",
+    "guides_pl.zoo.archive:ArchiveError",
     "guides_pl.reflector.memory_schema:ExecutionLogError",
     "guides_pl.lightning_cli:ConfigError",
     "guides_pl.guidance.experiment:ExperimentConfigError",

@@ -11,8 +11,6 @@ from __future__ import annotations
 import hashlib
 import json
 import shutil
-import tarfile
-import zipfile
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -260,21 +258,19 @@ def _resolve_dir(ref: str) -> Path:
     digest = hashlib.sha256(p.read_bytes()).hexdigest()
     stamp = out / ARCHIVE_STAMP
     if not (out / META_FILE).exists() or not stamp.is_file() or stamp.read_text().strip() != digest:
-        tmp = out.with_name(out.name + ".tmp")
-        shutil.rmtree(tmp, ignore_errors=True)
-        if zipfile.is_zipfile(p):
-            with zipfile.ZipFile(p) as z:
-                z.extractall(tmp)
-        elif tarfile.is_tarfile(p):
-            with tarfile.open(p) as t:
-                t.extractall(tmp, filter="data")
-        else:
-            raise ValueError(f"{p}: neither an Instructor folder nor a zip/tar archive of one")
-        inner = next((d.parent for d in tmp.rglob(META_FILE)), None)
-        if inner is None:
-            raise ValueError(f"{p}: archive holds no {META_FILE}")
-        (inner / ARCHIVE_STAMP).write_text(digest)
-        shutil.rmtree(out, ignore_errors=True)
-        inner.rename(out)
-        shutil.rmtree(tmp, ignore_errors=True)
+        # The project's one extractor: members checked first, temp folder then rename, nothing
+        # left behind on a refused or broken archive.
+        from guides_pl.zoo.archive import ArchiveError, safe_extract
+
+        staging = out.with_name(f".{out.name}.staging")
+        try:
+            safe_extract(p, staging)
+            inner = next((d.parent for d in staging.rglob(META_FILE)), None)
+            if inner is None:
+                raise ArchiveError(f"{p}: archive holds no {META_FILE}; not a saved Instructor")
+            (inner / ARCHIVE_STAMP).write_text(digest)
+            shutil.rmtree(out, ignore_errors=True)
+            inner.rename(out)
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
     return out
