@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from guides_pl.instructor.families import stop_token_ids, to_model
 from guides_pl.instructor.parser import next_action_span, parse_instruction
 from guides_pl.instructor.processing import encode_prompts
 from guides_pl.instructor.prompt import build_messages
@@ -92,18 +93,17 @@ class Instructor:
         self, messages: Sequence[list[dict[str, Any]]], images: Sequence[np.ndarray | None]
     ) -> list[tuple[str, float]]:
         """(answer text, Conf of its Next Action) per query, one batched greedy `generate`."""
-        batch = encode_prompts(self.processor, messages, images)
-        batch = {k: v.to(self.device) if torch.is_tensor(v) else v for k, v in batch.items()}
+        batch = to_model(encode_prompts(self.processor, messages, images), self.model)
         tok = self.processor.tokenizer
+        eos = stop_token_ids(self.model, tok)
         out = self.model.generate(
             **batch, max_new_tokens=self.max_new_tokens, do_sample=False, output_logits=True,
-            return_dict_in_generate=True, pad_token_id=tok.pad_token_id,
+            return_dict_in_generate=True, pad_token_id=tok.pad_token_id, eos_token_id=sorted(eos),
         )
         prompt_len = batch["input_ids"].shape[1]
         new = out.sequences[:, prompt_len:].cpu()  # (B, L)
         logits = torch.stack(out.logits, dim=1).float().cpu()  # (B, L, V)
         max_prob = logits.softmax(dim=-1).max(dim=-1).values  # (B, L)
-        eos = {tok.eos_token_id, tok.pad_token_id} - {None}
         results = []
         for b in range(new.shape[0]):
             ids = new[b].tolist()

@@ -160,19 +160,20 @@ def load_vlm(model_name_or_path: str, dtype: str | None = None) -> tuple[nn.Modu
     return model, processor
 
 
-_LM_PREFIXES = ("language_model", "text_model")
-
-
 def language_model_linear_targets(model: nn.Module) -> list[str]:
     """Full names of every nn.Linear inside the language model (not the vision tower, projector
-    or lm_head): the default LoRA `target_modules`."""
+    or lm_head): the default LoRA `target_modules`. The family (`families.py`) says which
+    module-name parts mark the language model."""
+    from guides_pl.instructor.families import family_of
+
+    prefixes = family_of(model).lm_prefixes
     names = []
     for name, module in model.named_modules():
         parts = name.split(".")
-        if isinstance(module, nn.Linear) and any(p in _LM_PREFIXES for p in parts) and "lm_head" not in parts:
+        if isinstance(module, nn.Linear) and any(p in prefixes for p in parts) and "lm_head" not in parts:
             names.append(name)
     if not names:
-        raise ValueError(f"{type(model).__name__}: no Linear layers under {_LM_PREFIXES}; pass lora_target_modules")
+        raise ValueError(f"{type(model).__name__}: no Linear layers under {prefixes}; pass lora_target_modules")
     return names
 
 

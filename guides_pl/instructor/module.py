@@ -18,6 +18,7 @@ import lightning.pytorch as pl
 import torch
 from lightning.pytorch.utilities import rank_zero_info
 
+from guides_pl.instructor.families import to_model
 from guides_pl.instructor.inference import Instructor
 from guides_pl.instructor.labelers import action_verb
 from guides_pl.instructor.models import (
@@ -118,6 +119,7 @@ class InstructorModule(pl.LightningModule):
             raise ValueError(f"finetune must be 'full' or 'lora', got {finetune!r}")
         self.model = model
         trainable, total = count_parameters(model)
+        self.trainable_params, self.total_params = trainable, total
         self.trainable_fraction = trainable / max(total, 1)
         rank_zero_info(f"InstructorModule ({finetune}): {trainable:,} / {total:,} parameters trainable "
                        f"({100 * self.trainable_fraction:.3f}%)")
@@ -127,7 +129,7 @@ class InstructorModule(pl.LightningModule):
         msgs = [build_messages(task, state, has_image=img is not None, style=self.hparams.prompt_style)
                 for img, state, task in zip(batch["image"], batch["state"], batch["task"], strict=True)]
         enc = encode_training(self.processor, msgs, batch["image"], batch["answer"], self.hparams.max_length)
-        return {k: v.to(self.device) if torch.is_tensor(v) else v for k, v in enc.items()}
+        return to_model(enc, self.model)
 
     def forward(self, **enc: torch.Tensor) -> Any:
         return self.model(**enc)
@@ -148,8 +150,13 @@ class InstructorModule(pl.LightningModule):
             self.log("val/confidence", sum(o.confidence for o in outs) / n, batch_size=n)
 
     def on_train_start(self) -> None:
+        # from_pretrained returns a model in eval mode and Lightning keeps module modes as they
+        # are: switch the VLM to training (dropout on) like the tiny, freshly built one.
+        self.model.train()
         if self.logger is not None:
-            self.logger.log_metrics({"trainable_fraction": self.trainable_fraction}, step=0)
+            self.logger.log_metrics({"trainable_fraction": self.trainable_fraction,
+                                     "trainable_params": self.trainable_params, "total_params": self.total_params},
+                                    step=0)
 
     def configure_optimizers(self) -> Any:
         params = [p for p in self.model.parameters() if p.requires_grad]

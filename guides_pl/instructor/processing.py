@@ -1,8 +1,10 @@
 """Prompt messages + images → model tensors, the same way for training and generation.
 
 Any HF VLM processor with a chat template works: the prompt is rendered by
-`apply_chat_template(..., add_generation_prompt=True)`, the training target is appended after it
-and closed with the tokenizer's EOS, and labels are -100 everywhere except the answer tokens.
+`apply_chat_template(..., add_generation_prompt=True)`; the training text is the same conversation
+with the answer as the assistant's turn, rendered by the same template (so the answer closes with
+the family's end-of-turn token: `<|im_end|>`, `<end_of_utterance>`, `</s>`), and labels are -100
+everywhere except the answer tokens. What differs per family is in `families.py`.
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ from typing import Any
 
 import numpy as np
 import torch
+
+from guides_pl.instructor.families import SEQUENCE_KEYS
 
 IGNORE_INDEX = -100
 
@@ -26,14 +30,28 @@ def _fill_missing_images(images: Sequence[np.ndarray | None]) -> list[np.ndarray
     return [np.asarray(im, dtype=np.uint8) if im is not None else np.zeros(shape, np.uint8) for im in images]
 
 
+def _strip_images(m: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [{**msg, "content": [c for c in msg["content"] if c.get("type") != "image"]}
+            if isinstance(msg["content"], list) else msg for msg in m]
+
+
 def _render(processor: Any, messages: Sequence[list[dict[str, Any]]], with_image: bool) -> list[str]:
-    texts = []
-    for m in messages:
-        if not with_image:
-            m = [{**msg, "content": [c for c in msg["content"] if c.get("type") != "image"]}
-                 if isinstance(msg["content"], list) else msg for msg in m]
-        texts.append(processor.apply_chat_template(m, tokenize=False, add_generation_prompt=True))
-    return texts
+    return [processor.apply_chat_template(m if with_image else _strip_images(m), tokenize=False,
+                                          add_generation_prompt=True) for m in messages]
+
+
+def _render_with_answer(processor: Any, messages: list[dict[str, Any]], answer: str, prompt: str,
+                        with_image: bool) -> str:
+    """Prompt + answer as the template writes an assistant turn, trailing whitespace dropped.
+
+    Templates whose conversation does not start with their generation prompt fall back to
+    prompt + " " + answer + EOS."""
+    m = messages if with_image else _strip_images(messages)
+    turn = {"role": "assistant", "content": [{"type": "text", "text": answer.strip()}]}
+    full = processor.apply_chat_template([*m, turn], tokenize=False, add_generation_prompt=False).rstrip()
+    if full.startswith(prompt) and len(full) > len(prompt):
+        return full
+    return prompt + " " + answer.strip() + (processor.tokenizer.eos_token or "")
 
 
 def encode_prompts(
@@ -64,8 +82,8 @@ def encode_training(
     imgs = _fill_missing_images(images)
     prompts = _render(processor, messages, with_image=imgs is not None)
     tok = processor.tokenizer
-    eos = tok.eos_token or ""
-    full = [p + " " + a.strip() + eos for p, a in zip(prompts, answers, strict=True)]
+    full = [_render_with_answer(processor, m, a, p, imgs is not None)
+            for m, a, p in zip(messages, answers, prompts, strict=True)]
     old = tok.padding_side
     tok.padding_side = "right"
     try:
@@ -75,12 +93,17 @@ def encode_training(
         tok.padding_side = old
     prompt_len = prompt_ids["attention_mask"].sum(dim=1)  # (B,)
     ids, mask = batch["input_ids"], batch["attention_mask"]
+    for b in range(ids.shape[0]):  # the prompt must tokenize the same alone and with its answer
+        n = int(prompt_len[b])
+        if not torch.equal(ids[b, :n], prompt_ids["input_ids"][b, :n]):
+            raise ValueError(f"{type(processor).__name__}: the prompt tokenizes differently with the answer "
+                             f"appended (sample {b}); the label mask would be misplaced")
     positions = torch.arange(ids.shape[1]).unsqueeze(0)
     labels = ids.clone()
     labels[(positions < prompt_len.unsqueeze(1)) | (mask == 0)] = IGNORE_INDEX
     if max_length is not None and ids.shape[1] > max_length:
         # Truncate from the right; the prompt is never cut (image tokens must stay whole).
-        for k in ("input_ids", "attention_mask", "mm_token_type_ids", "token_type_ids"):
+        for k in SEQUENCE_KEYS:
             if k in batch and batch[k].dim() == 2:
                 batch[k] = batch[k][:, :max_length]
         labels = labels[:, :max_length]
