@@ -144,19 +144,22 @@ def test_lora_targets_the_language_model_only(family: str, family_dir, labeled: 
     assert torch.isfinite(loss) and all(p.grad is not None for n, p in m.model.named_parameters() if p.requires_grad)
 
 
-def _overfit(family: str, folder: Path, labeled: Path, steps: int = 40) -> tuple[InstructorModule, dict]:
+def _overfit(family: str, folder: Path, labeled: Path, max_steps: int = 150) -> tuple[InstructorModule, dict]:
+    """Full fine-tune on two samples until the answers are memorized (loss < 0.02)."""
     torch.manual_seed(0)
     m = InstructorModule(model_name_or_path=str(folder), finetune="full", prompt_style="compact", max_new_tokens=40)
     b = _batch(labeled, [0, 24])  # approach / lift
     enc = m._encode(b)
     opt = torch.optim.AdamW(m.model.parameters(), lr=1e-2)
     m.model.train()
-    for _ in range(steps):
+    for _ in range(max_steps):
         loss = m.model(**enc).loss
+        if loss.item() < 0.02:
+            break
         loss.backward()
         opt.step()
         opt.zero_grad()
-    assert loss.item() < 0.05, loss.item()
+    assert loss.item() < 0.02, loss.item()
     return m, b
 
 
