@@ -144,12 +144,23 @@ def test_lora_targets_the_language_model_only(family: str, family_dir, labeled: 
     assert torch.isfinite(loss) and all(p.grad is not None for n, p in m.model.named_parameters() if p.requires_grad)
 
 
-def _overfit(family: str, folder: Path, labeled: Path, max_steps: int = 150) -> tuple[InstructorModule, dict]:
-    """Full fine-tune on two samples until the answers are memorized (loss < 0.02)."""
+def _overfit(family: str, folder: Path, labeled: Path, max_steps: int = 200) -> tuple[InstructorModule, dict]:
+    """Full fine-tune until memorized (loss < 0.02): two Instructor prompts (compact style) and
+    the stage-1 labeling prompt (full style, with δM^t) of demo_0's first step."""
+    from guides_pl.instructor.demo_io import iter_demos, read_labels
+    from guides_pl.instructor.processing import encode_training
+    from guides_pl.instructor.prompt import format_answer
+    from guides_pl.instructor.vlm_labeler import VLMLabeler
+
     torch.manual_seed(0)
     m = InstructorModule(model_name_or_path=str(folder), finetune="full", prompt_style="compact", max_new_tokens=40)
     b = _batch(labeled, [0, 24])  # approach / lift
-    enc = m._encode(b)
+    demo = next(iter_demos(labeled, image_key="agentview_image", demos=["demo_0"]))
+    cond, act, _ = read_labels(labeled, "demo_0")
+    msgs = [build_messages(t, st, style="compact") for t, st in zip(b["task"], b["state"], strict=True)]
+    msgs.append(VLMLabeler(backend=None).messages_for(demo, [0])[0])
+    enc = to_model(encode_training(m.processor, msgs, [*b["image"], demo.images[0]],
+                                   [*b["answer"], format_answer(cond[0], act[0])]), m.model)
     opt = torch.optim.AdamW(m.model.parameters(), lr=1e-2)
     m.model.train()
     for _ in range(max_steps):
@@ -160,6 +171,7 @@ def _overfit(family: str, folder: Path, labeled: Path, max_steps: int = 150) -> 
         opt.step()
         opt.zero_grad()
     assert loss.item() < 0.02, loss.item()
+    b["label_answer"] = (cond[0], act[0])
     return m, b
 
 
@@ -197,15 +209,15 @@ def test_generate_parses_and_confidence_is_from_the_logits(family: str, family_d
     # the fine-tuned copy, saved as a folder, labels a demo through `label --labeler vlm --local-model`
     saved = m.instructor().save_pretrained(tmp_path / "instr")
     data = shutil.copy(labeled, tmp_path / "to_label.hdf5")
-    assert label_main(["--data", str(data), "--labeler", "vlm", "--local-model", str(saved),
-                       "--demos", "demo_0", "--every", "9", "--max-tokens", "40", "--image-key", "agentview_image"]) == 0
+    assert label_main(["--data", str(data), "--labeler", "vlm", "--local-model", str(saved), "--overwrite",
+                       "--demos", "demo_0", "--every", "27", "--max-tokens", "40", "--image-key", "agentview_image"]) == 0
     import h5py
 
-    with h5py.File(data, "r") as f:
+    with h5py.File(data, "r") as f:  # one query (step 0), held over the demo's 27 steps
         ig = f["data/demo_0/instructions"]
-        assert ig.attrs["labeler"] == f"vlm:{saved}"
-        actions = ig["next_action"].asstr()[()]
-        assert len(actions) == 27 and ig["parsed"][()].any()
+        assert ig.attrs["labeler"] == f"vlm:{saved}" and ig["parsed"][()].all()
+        assert set(ig["condition"].asstr()[()]) == {b["label_answer"][0]}
+        assert set(ig["next_action"].asstr()[()]) == {b["label_answer"][1]}
 
 
 @pytest.mark.slow
