@@ -183,7 +183,7 @@ def test_generate_parses_and_confidence_is_from_the_logits(family: str, family_d
     ins = m.instructor(cache_size=0)
     outs = ins.generate(b["image"], b["state"], b["task"])  # one batch: left-padded prompts
     for o, ans, act in zip(outs, b["answer"], b["next_action"], strict=True):
-        assert o.parsed and o.raw == ans and o.next_action == act
+        assert o.parsed and o.raw.strip() == ans and o.next_action == act  # Idefics3: "Assistant: " + answer
     # batched (padded) generation answers like one query at a time
     single = [ins.generate([b["image"][i]], [b["state"][i]], [b["task"][i]])[0] for i in range(2)]
     assert [s.raw for s in single] == [o.raw for o in outs]

@@ -10,7 +10,9 @@ the family's chat template. `save_tiny(family, folder)` writes both with `save_p
 out like a hub download, so `AutoModelForImageTextToText` / `AutoProcessor` load it.
 
 Families: "qwen2-vl" (Qwen2VLForConditionalGeneration, Qwen2VLProcessor) and "idefics3"
-(Idefics3ForConditionalGeneration, Idefics3Processor: SmolVLM's architecture).
+(Idefics3ForConditionalGeneration, Idefics3Processor: SmolVLM's architecture). For the Reflector's
+LLM, `save_tiny_causal_lm` writes a tiny Qwen2ForCausalLM with the same trained tokenizer and the
+Qwen2-Instruct chat template.
 """
 
 from __future__ import annotations
@@ -38,6 +40,13 @@ QWEN2_VL_CHAT_TEMPLATE = (
     "{% if add_vision_id %}Video {{ video_count.value }}: {% endif %}<|vision_start|><|video_pad|><|vision_end|>"
     "{% elif 'text' in content %}{{ content['text'] }}{% endif %}{% endfor %}<|im_end|>\n"
     "{% endif %}{% endfor %}{% if add_generation_prompt %}<|im_start|>assistant\n{% endif %}"
+)
+# Qwen2-*-Instruct's (text) chat template: ChatML with a default system turn.
+QWEN2_CHAT_TEMPLATE = (
+    "{% for message in messages %}{% if loop.first and messages[0]['role'] != 'system' %}"
+    "{{ '<|im_start|>system\nYou are a helpful assistant.<|im_end|>\n' }}{% endif %}"
+    "{{ '<|im_start|>' + message['role'] + '\n' + message['content'] + '<|im_end|>' + '\n' }}{% endfor %}"
+    "{% if add_generation_prompt %}{{ '<|im_start|>assistant\n' }}{% endif %}"
 )
 # SmolVLM-Instruct's (Idefics3) chat template: "User:<image>...<end_of_utterance>\nAssistant:".
 IDEFICS3_CHAT_TEMPLATE = (
@@ -217,4 +226,27 @@ def save_tiny(family: str, folder: str | Path, image_size: int = 32, seed: int =
     model.generation_config.bos_token_id = tok.bos_token_id
     model.save_pretrained(folder)
     processor.save_pretrained(folder)
+    return folder
+
+
+def save_tiny_causal_lm(folder: str | Path, corpus: Iterable[str] | None = None, seed: int = 0) -> Path:
+    """A random-weight tiny Qwen2ForCausalLM (2 layers, width 64) with a Qwen2Tokenizer trained
+    here and the Qwen2-Instruct chat template, `save_pretrained` into `folder` like a hub
+    download (what `AutoModelForCausalLM` / `AutoTokenizer.from_pretrained` read for a 7B)."""
+    import torch
+    from transformers import Qwen2Config, Qwen2ForCausalLM
+
+    folder = Path(folder)
+    tok = train_tokenizer("qwen2-vl", corpus)
+    tok.chat_template = QWEN2_CHAT_TEMPLATE
+    torch.manual_seed(seed)
+    config = Qwen2Config(vocab_size=len(tok), hidden_size=64, intermediate_size=128, num_hidden_layers=2,
+                         num_attention_heads=4, num_key_value_heads=2, max_position_embeddings=4096,
+                         bos_token_id=None, eos_token_id=tok.eos_token_id, pad_token_id=tok.pad_token_id,
+                         tie_word_embeddings=True)
+    model = Qwen2ForCausalLM(config)
+    model.generation_config.eos_token_id = [tok.eos_token_id, tok.pad_token_id]
+    model.generation_config.pad_token_id = tok.pad_token_id
+    model.save_pretrained(folder)
+    tok.save_pretrained(folder)
     return folder

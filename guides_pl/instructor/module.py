@@ -149,10 +149,12 @@ class InstructorModule(pl.LightningModule):
             self.log("val/verb_acc", sum(hits) / n, prog_bar=True, batch_size=n)
             self.log("val/confidence", sum(o.confidence for o in outs) / n, batch_size=n)
 
-    def on_train_start(self) -> None:
+    def on_fit_start(self) -> None:
         # from_pretrained returns a model in eval mode and Lightning keeps module modes as they
         # are: switch the VLM to training (dropout on) like the tiny, freshly built one.
         self.model.train()
+
+    def on_train_start(self) -> None:
         if self.logger is not None:
             self.logger.log_metrics({"trainable_fraction": self.trainable_fraction,
                                      "trainable_params": self.trainable_params, "total_params": self.total_params},

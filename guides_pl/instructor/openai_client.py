@@ -1,8 +1,10 @@
 """A small client for OpenAI-compatible chat endpoints (vLLM, SGLang, TGI, llama.cpp, Ollama, OpenAI).
 
-`POST {base_url}/chat/completions` with `{"model", "messages", "max_tokens", "temperature"}`;
-images travel inline as `data:image/png;base64,...` URLs. Requests retry with exponential backoff
-on connection errors, timeouts, 429 and 5xx; at most `concurrency` are in flight per client.
+`POST {base_url}/chat/completions` with `{"model", "messages", "max_tokens", "temperature",
+"stream": false}`; images travel inline as `data:image/png;base64,...` URLs. Requests retry with
+exponential backoff on connection errors, timeouts, 429 and 5xx; a `Retry-After` header (seconds
+or an HTTP date) on a 429/503 sets that retry's delay instead (capped at `max_retry_after`); at
+most `concurrency` are in flight per client.
 :meth:`OpenAIChatClient.chat` raises :class:`ChatError` / :class:`ChatUnavailableError` (the
 Reflector's diagnosis backend falls back on the latter); :meth:`~OpenAIChatClient.complete`
 returns `None` instead (the labeler counts it as unparsed rather than failing a whole dataset).
@@ -75,6 +77,24 @@ def to_openai_messages(messages: list[dict[str, Any]], image: np.ndarray | None)
     return out
 
 
+def _retry_after(value: str | None) -> float | None:
+    """Seconds to wait from a `Retry-After` header (delta-seconds or an HTTP date); None if absent
+    or unreadable."""
+    if not value:
+        return None
+    try:
+        return max(0.0, float(value))
+    except ValueError:
+        pass
+    from email.utils import parsedate_to_datetime
+
+    try:
+        when = parsedate_to_datetime(value)
+    except (TypeError, ValueError):
+        return None
+    return max(0.0, when.timestamp() - time.time())
+
+
 class OpenAIChatClient:
     """Chat completions against an OpenAI-compatible server.
 
@@ -86,6 +106,7 @@ class OpenAIChatClient:
         max_retries: retries per request after the first try.
         timeout: seconds per HTTP request.
         backoff: first retry delay in seconds (doubles every retry, capped at 30 s).
+        max_retry_after: longest server-requested `Retry-After` wait honoured, in seconds.
     """
 
     def __init__(
@@ -100,6 +121,7 @@ class OpenAIChatClient:
         backoff: float = 0.5,
         max_tokens: int = 128,
         temperature: float = 0.0,
+        max_retry_after: float = 60.0,
     ) -> None:
         base = base_url.rstrip("/")
         self.url = base if base.endswith("/chat/completions") else base + "/chat/completions"
@@ -113,6 +135,7 @@ class OpenAIChatClient:
         self.backoff = backoff
         self.max_tokens = max_tokens
         self.temperature = temperature
+        self.max_retry_after = float(max_retry_after)
         self.stats = {"requests": 0, "retries": 0, "failures": 0}
         self._lock = threading.Lock()
         self._slots = threading.BoundedSemaphore(self.concurrency)
@@ -153,10 +176,12 @@ class OpenAIChatClient:
             ChatError: a non-retryable HTTP status or a malformed response body.
         """
         body = {"model": self.model, "messages": messages,
-                "max_tokens": self.max_tokens if max_tokens is None else int(max_tokens), "temperature": self.temperature}
+                "max_tokens": self.max_tokens if max_tokens is None else int(max_tokens), "temperature": self.temperature,
+                "stream": False}  # one JSON body back; some servers stream unless told not to
         delay = self.backoff
         for attempt in range(self.max_retries + 1):
             self._count("requests")
+            wait = delay
             try:
                 r = self._post(body)
             except (requests.ConnectionError, requests.Timeout, requests.exceptions.ChunkedEncodingError) as err:
@@ -171,15 +196,23 @@ class OpenAIChatClient:
                 if r.status_code not in _RETRY_STATUS:
                     self._count("failures")
                     raise ChatError(f"{self.url}: {why}: {r.text[:200]}")
+                asked = _retry_after(r.headers.get("Retry-After")) if r.status_code in (429, 503) else None
+                if asked is not None:
+                    wait = min(asked, self.max_retry_after)
+                    why += f", Retry-After {asked:g}s"
             if attempt < self.max_retries:
                 self._count("retries")
-                log.info("%s: %s, retry %d/%d in %.1fs", self.url, why, attempt + 1, self.max_retries, delay)
-                time.sleep(delay)
+                log.info("%s: %s, retry %d/%d in %.1fs", self.url, why, attempt + 1, self.max_retries, wait)
+                time.sleep(wait)
                 delay = min(delay * 2, 30.0)
         self._count("failures")
         raise ChatUnavailableError(f"{self.url}: unreachable after {self.max_retries + 1} tries (last: {why})")
 
     def _content(self, r: requests.Response) -> str:
+        if r.headers.get("Content-Type", "").startswith("text/event-stream"):
+            self._count("failures")
+            raise ChatError(f"{self.url}: the server streamed its answer (text/event-stream) although the request "
+                            f"asked for stream=false")
         try:
             content = r.json()["choices"][0]["message"]["content"]
         except (ValueError, KeyError, IndexError, TypeError):

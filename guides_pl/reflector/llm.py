@@ -258,11 +258,13 @@ class LocalLLM(LLMBackend):
 
 
 class FallbackLLM(LLMBackend):
-    """Use `primary`; when it is unreachable (or returns nothing) use `fallback` and say so.
+    """Use `primary`; when it is unreachable, answers unusably or returns nothing, use `fallback`
+    and say so.
 
-    After a failure the primary is skipped for `retry_after_s` seconds so an offline endpoint
-    does not cost a timeout at every robot step. `fallbacks` counts the diagnoses served by the
-    fallback.
+    After an unreachable primary it is skipped for `retry_after_s` seconds so an offline endpoint
+    does not cost a timeout at every robot step; an unusable answer (a malformed body, a 4xx) is
+    logged and falls back for that call only, so one bad reply does not end a rollout.
+    `fallbacks` counts the diagnoses served by the fallback.
     """
 
     def __init__(self, primary: LLMBackend, fallback: LLMBackend | None = None, retry_after_s: float = 60.0) -> None:
@@ -292,6 +294,9 @@ class FallbackLLM(LLMBackend):
                     "Reflector LLM unreachable (%s); falling back to %s for %.0f s", err, self.fallback.name,
                     self.retry_after_s,
                 )
+            except LLMError as err:
+                log.warning("Reflector LLM gave no usable answer (%s); using %s for this query", err,
+                            self.fallback.name)
         self.fallbacks += 1
         return getattr(self.fallback, method)(*args)
 
