@@ -1,5 +1,12 @@
-# Stage-2 LoRA fine-tune of a real VLM (needs the checkpoint locally or in the HF cache, and a GPU).
-#   guides-pl fit --config configs/instructor/lora_qwen2vl.yaml --data.init_args.data_path data/lift_img.hdf5
+# Stage-2 LoRA fine-tune of a real VLM (the checkpoint locally or in the HF cache; a GPU at real size).
+#   guides-pl fit --config configs/instructor/lora_qwen2vl.yaml --data.init_args.data_path data/lift_img.hdf5 \
+#                 --model.init_args.model_name_or_path /path/to/Qwen2-VL-2B-Instruct
+# Any AutoModelForImageTextToText folder works (Qwen2-VL, Qwen2.5-VL, SmolVLM/Idefics3, LLaVA);
+# per-family differences are handled in guides_pl/instructor/families.py. This exact config runs
+# on CPU from a tiny random-weight Qwen2-VL copy in tests/test_instructor_real_families.py.
+# Peak GPU memory at this batch / precision (84 px camera): ESTIMATES from
+#   python benchmarks/instructor_memory.py --family qwen2-vl --size 2b   (and --size 7b)
+# (not measured on a GPU yet; see docs/real_models.md).
 model:
   class_path: guides_pl.instructor.module.InstructorModule
   init_args:
