@@ -104,12 +104,12 @@ def prompt_tokens(style: str = "full") -> int:
     Qwen2 pre-tokenizer pieces: one token per common English word and per digit in a 151k vocab."""
     import numpy as np
 
-    from guides_pl.instructor.family_configs import QWEN2_VL_CHAT_TEMPLATE  # noqa: F401 (framing below)
     from guides_pl.instructor.prompt import build_prompt_text, format_answer
 
     before, after = build_prompt_text("Lift the cube.", {"robot0_eef_pos": np.array([0.12, -0.03, 1.01]),
                                                          "robot0_gripper_qpos": np.array([0.04, -0.04])}, style=style)
     answer = format_answer("The gripper is open and far from the cube.", "Approach the cube with the gripper open.")
+    # the ChatML framing of family_configs.QWEN2_VL_CHAT_TEMPLATE around one user and one assistant turn
     framing = "<|im_start|>system\nYou are a helpful assistant.<|im_end|>\n<|im_start|>user\n<|im_end|>\n" \
               "<|im_start|>assistant\n<|im_end|>"
     pieces = re.findall(r"<\|[a-z_]+\|>|'s|'t|'re|'ve|'m|'ll|'d|[^\r\n\w]?[^\W\d_]+|\d| ?[^\s\w]+[\r\n]*|\s*[\r\n]+|\s+",
@@ -150,7 +150,14 @@ def openvla_estimate() -> tuple[dict[str, float], float, int, int]:
     checkpointing); sequence 256 patch tokens + ~30 text/action tokens."""
     import torch
     from torch import nn
-    from transformers import Dinov2Config, Dinov2Model, LlamaConfig, LlamaForCausalLM, SiglipVisionConfig, SiglipVisionModel
+    from transformers import (
+        Dinov2Config,
+        Dinov2Model,
+        LlamaConfig,
+        LlamaForCausalLM,
+        SiglipVisionConfig,
+        SiglipVisionModel,
+    )
 
     r = 32
     with torch.device("meta"):
@@ -273,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
     terms = estimate(total, lora, towers, vals["batch"], seq, tc.vocab_size, vals["dropout"])
     _print_table(f"ESTIMATE (analytic, not measured): {args.family} {args.size} LoRA fine-tune, peak memory", terms)
     ov_terms, ov_pct, ov_total, ov_lora = openvla_estimate()
-    print(f"\nanchor: OpenVLA LoRA r=32 on 7B (Kim et al. 2024): 1.4% trainable, 59.7 GB on one A100 (measured there)")
+    print("\nanchor: OpenVLA LoRA r=32 on 7B (Kim et al. 2024): 1.4% trainable, 59.7 GB on one A100 (measured there)")
     print(f"  this estimator on that setting: {ov_total / 1e9:.2f} B parameters, {ov_lora / 1e6:.1f} M LoRA "
           f"({ov_pct:.2f}% trainable)")
     _print_table("ESTIMATE for OpenVLA's setting (batch 16, 224 px, bf16, all-linear LoRA r=32, dropout 0)", ov_terms,

@@ -8,7 +8,6 @@ import sys
 from pathlib import Path
 
 import pytest
-import torch
 
 from guides_pl.instructor.family_configs import build_config, build_model, train_tokenizer
 from guides_pl.instructor.models import language_model_linear_targets

@@ -95,6 +95,8 @@ def test_tiny_copy_loads_like_a_hub_download(family: str, family_dir) -> None:
     with torch.no_grad():
         out = model(**to_model(batch, model))
     assert out.logits.shape[:2] == batch["input_ids"].shape
+    plain = Instructor.from_pretrained(folder)  # a plain HF folder is an Instructor as it is
+    assert plain.meta["finetune"] == "none" and type(plain.model).__name__ == model_cls
 
 
 @pytest.mark.parametrize("family", FAMILIES)

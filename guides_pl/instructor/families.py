@@ -25,7 +25,6 @@ from typing import Any
 import torch
 from torch import nn
 
-
 # Batch keys laid out (B, L) like `input_ids`: truncating a batch cuts these (never
 # `pixel_values`, which Qwen2-VL concatenates over images instead of stacking per sample).
 SEQUENCE_KEYS = ("input_ids", "attention_mask", "mm_token_type_ids", "token_type_ids")
