@@ -11,7 +11,8 @@ Parameters are counted on the meta device (nothing is allocated). Then:
   (`torch.cuda.max_memory_allocated`), median step time and trainable parameters: MEASURED.
 * on CPU: prints the analytic estimate only, labelled ESTIMATE: bf16 weights, fp32 LoRA weights
   + grads + AdamW moments (16 B per LoRA parameter), activations kept for backward (itemized per
-  token and layer below; no gradient checkpointing, SDPA/flash attention so no s² scores), and
+  token and layer below; SDPA/flash attention so no s² scores; with gradient checkpointing only
+  the layer inputs plus one layer), and
   the logits/loss buffers. The vision tower is frozen and has no LoRA, so autograd keeps none of
   its activations.
 
@@ -20,6 +21,7 @@ DINOv2-L/SigLIP-SO400M at 224 px, r = 32 on all Linear layers, batch 16, bf16), 
 figure is 1.4% trainable and 59.7 GB on one A100 (Kim et al. 2024): a check of the estimator.
 
     python benchmarks/instructor_memory.py --family qwen2-vl --size 7b              # estimate (CPU)
+    python benchmarks/instructor_memory.py --family qwen2-vl --size 7b --gradient-checkpointing
     python benchmarks/instructor_memory.py --family qwen2-vl --size 2b --steps 10   # GPU: measured
     python benchmarks/instructor_memory.py --family qwen2-vl --size tiny --device cpu --measure --steps 2
 """
@@ -75,9 +77,18 @@ def activation_bytes_per_token_layer(t: Tower, lora_dropout: float) -> int:
 
 
 def estimate(total_params: int, lora_params: int, towers: list[Tower], batch: int, text_tokens: int,
-             vocab: int, lora_dropout: float) -> dict[str, float]:
-    """Peak-memory terms in bytes (bf16 weights, fp32 adapters + AdamW)."""
-    acts = {t.name: batch * t.tokens * t.layers * activation_bytes_per_token_layer(t, lora_dropout) for t in towers}
+             vocab: int, lora_dropout: float, checkpointing: bool = False) -> dict[str, float]:
+    """Peak-memory terms in bytes (bf16 weights, fp32 adapters + AdamW).
+
+    With gradient checkpointing a trainable tower keeps each layer's input (2h B per token) and
+    holds one layer's activations at a time while it is recomputed in backward."""
+    def tower_bytes(t: Tower) -> int:
+        per_layer = activation_bytes_per_token_layer(t, lora_dropout)
+        if checkpointing and t.trainable:
+            return batch * t.tokens * (t.layers * 2 * t.hidden + per_layer)
+        return batch * t.tokens * t.layers * per_layer
+
+    acts = {t.name: tower_bytes(t) for t in towers}
     # logits (bf16) for every position, upcast to fp32 for the loss, fp32 log-softmax kept for backward
     logits = batch * text_tokens * vocab * (2 + 4 + 4)
     return {"weights (bf16)": 2 * total_params, "LoRA weights+grads+AdamW (fp32)": 16 * lora_params,
@@ -131,7 +142,8 @@ def _config_values(path: Path) -> dict:
     m, d, t = cfg["model"]["init_args"], cfg["data"]["init_args"], cfg.get("trainer", {})
     return {"r": int(m.get("lora_r", 8)), "alpha": int(m.get("lora_alpha", 16)),
             "dropout": float(m.get("lora_dropout", 0.05)), "batch": int(d.get("batch_size", 8)),
-            "dtype": m.get("dtype"), "precision": t.get("precision"), "prompt_style": m.get("prompt_style", "full")}
+            "dtype": m.get("dtype"), "precision": t.get("precision"), "prompt_style": m.get("prompt_style", "full"),
+            "checkpointing": bool(m.get("gradient_checkpointing", False))}
 
 
 def _print_table(title: str, terms: dict[str, float], measured: float | None = None) -> None:
@@ -194,6 +206,8 @@ def measure(config: object, args: argparse.Namespace, vals: dict, text_tokens: i
     torch.manual_seed(0)
     with dev:
         model = AutoModelForImageTextToText.from_config(config, dtype=dtype)
+    if vals["checkpointing"]:
+        model.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
     model = get_peft_model(model, LoraConfig(r=vals["r"], lora_alpha=vals["alpha"], lora_dropout=vals["dropout"],
                                              target_modules=language_model_linear_targets(model), bias="none"))
     model.train()
@@ -251,11 +265,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=10)
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--measure", action="store_true", help="run the steps even on CPU (tiny sizes)")
+    p.add_argument("--gradient-checkpointing", action="store_true", help="as if the config enabled it")
     args = p.parse_args(argv)
 
     vals = _config_values(Path(args.config))
     if args.batch_size:
         vals["batch"] = args.batch_size
+    vals["checkpointing"] |= args.gradient_checkpointing
     tok = None
     if args.size == "tiny":  # a tiny copy takes its vocabulary and token ids from a trained-here tokenizer
         from guides_pl.instructor.family_configs import train_tokenizer
@@ -271,13 +287,13 @@ def main(argv: list[str] | None = None) -> int:
           f"on {n_targets} Linear layers of the language model: {lora / 1e6:.2f} M trainable "
           f"({100 * lora / total:.3f}%)")
     print(f"setting ({args.config}): batch {vals['batch']}, weights {vals['dtype']}, precision {vals['precision']}, "
-          f"lora_dropout {vals['dropout']}, image {args.image_size} px -> {patches} patches, {img_tokens} image tokens; "
+          f"lora_dropout {vals['dropout']}, gradient checkpointing {'on' if vals['checkpointing'] else 'off'}, image {args.image_size} px -> {patches} patches, {img_tokens} image tokens; "
           f"text {text} tokens ({vals['prompt_style']} prompt + answer), sequence {seq}")
     kv = tc.num_key_value_heads * (tc.hidden_size // tc.num_attention_heads)
     towers = [Tower("language model", "llm", tc.num_hidden_layers, tc.hidden_size, tc.intermediate_size, kv, seq, True),
               Tower("vision tower (frozen, no LoRA)", "vit", vc.depth, vc.embed_dim, vc.embed_dim * vc.mlp_ratio,
                     vc.embed_dim, patches, False)]
-    terms = estimate(total, lora, towers, vals["batch"], seq, tc.vocab_size, vals["dropout"])
+    terms = estimate(total, lora, towers, vals["batch"], seq, tc.vocab_size, vals["dropout"], vals["checkpointing"])
     _print_table(f"ESTIMATE (analytic, not measured): {args.family} {args.size} LoRA fine-tune, peak memory", terms)
     ov_terms, ov_pct, ov_total, ov_lora = openvla_estimate()
     print("\nanchor: OpenVLA LoRA r=32 on 7B (Kim et al. 2024): 1.4% trainable, 59.7 GB on one A100 (measured there)")

@@ -53,6 +53,9 @@ def test_estimate_terms(bench) -> None:
     assert terms["activations: vit"] == 0 and terms["logits + loss"] == 3 * 10 * 50 * 10
     with_dropout = bench.estimate(100, 10, [t], 3, 10, 50, lora_dropout=0.05)["activations: lm"]
     assert with_dropout - terms["activations: lm"] == 3 * 10 * 2 * 3 * (6 * 8 + 16)
+    ckpt = bench.estimate(100, 10, [t, frozen], 3, 10, 50, lora_dropout=0.0, checkpointing=True)
+    per_layer = 12 * 8 + 6 * 4 + 6 * 8 + 8 * 16
+    assert ckpt["activations: lm"] == 3 * 10 * (2 * 2 * 8 + per_layer) and ckpt["activations: vit"] == 0
 
 
 def test_cpu_run_prints_the_estimate_labelled_and_the_openvla_anchor(bench, capsys) -> None:

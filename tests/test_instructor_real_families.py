@@ -250,3 +250,18 @@ def test_fit_lora_qwen2vl_config_end_to_end(family_dir, labeled: Path, tmp_path:
     state = {"robot0_eef_pos": np.zeros(3), "robot0_gripper_qpos": np.zeros(2)}
     out = ins.generate([np.zeros((32, 32, 3), np.uint8)], [state], ["Lift the cube."])[0]
     assert isinstance(out.raw, str) and 0.0 <= out.confidence <= 1.0
+
+
+def test_gradient_checkpointing_gives_the_same_lora_gradients(family_dir, labeled: Path) -> None:
+    b = _batch(labeled, [0, 20])
+    grads = []
+    for ckpt in (False, True):
+        torch.manual_seed(0)
+        m = InstructorModule(model_name_or_path=str(family_dir("qwen2-vl")), finetune="lora", lora_r=4,
+                             lora_alpha=8, lora_dropout=0.0, prompt_style="compact", gradient_checkpointing=ckpt)
+        m.model.train()
+        m.model(**m._encode(b)).loss.backward()
+        grads.append({n: p.grad.clone() for n, p in m.model.named_parameters() if p.requires_grad})
+    assert grads[0].keys() == grads[1].keys() and grads[0]
+    for n, g in grads[0].items():
+        torch.testing.assert_close(grads[1][n], g, atol=1e-6, rtol=1e-5)

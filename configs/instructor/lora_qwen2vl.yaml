@@ -21,6 +21,7 @@ model:
     warmup_steps: 50
     max_new_tokens: 64
     dtype: bfloat16
+    gradient_checkpointing: false   # true: recompute decoder layers in backward (7B on a 24-40 GB GPU)
     save_dir: runs/instructor/qwen2vl_lora
     merge_lora_on_save: false
 data:

@@ -68,6 +68,9 @@ class InstructorModule(pl.LightningModule):
         val_generate_batches: validation batches decoded for `val/verb_acc` (0: none).
         save_dir: where `on_fit_end` writes `Instructor.save_pretrained` (None: not saved).
         merge_lora_on_save: merge adapters into the base weights when saving.
+        dtype: weight dtype of a loaded VLM ("bfloat16", "float32"; None: as saved).
+        gradient_checkpointing: recompute each decoder layer in backward instead of keeping its
+            activations (transformers' non-reentrant checkpointing; less memory, ~1/3 more compute).
     """
 
     def __init__(
@@ -95,6 +98,7 @@ class InstructorModule(pl.LightningModule):
         save_dir: str | None = None,
         merge_lora_on_save: bool = False,
         dtype: str | None = None,
+        gradient_checkpointing: bool = False,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -109,6 +113,10 @@ class InstructorModule(pl.LightningModule):
                                "use finetune='full' for it (LoRA is for pre-trained checkpoints).")
         else:
             model, self.processor = load_vlm(model_name_or_path, dtype=dtype)
+        if gradient_checkpointing:
+            # non-reentrant: gradients reach the LoRA adapters although the frozen embeddings'
+            # outputs do not require grad (the reentrant variant would silently drop them)
+            model.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
         if finetune == "lora":
             from peft import LoraConfig, get_peft_model
 
