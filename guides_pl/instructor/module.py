@@ -18,6 +18,7 @@ import lightning.pytorch as pl
 import torch
 from lightning.pytorch.utilities import rank_zero_info
 
+from guides_pl.instructor.families import to_model
 from guides_pl.instructor.inference import Instructor
 from guides_pl.instructor.labelers import action_verb
 from guides_pl.instructor.models import (
@@ -67,6 +68,9 @@ class InstructorModule(pl.LightningModule):
         val_generate_batches: validation batches decoded for `val/verb_acc` (0: none).
         save_dir: where `on_fit_end` writes `Instructor.save_pretrained` (None: not saved).
         merge_lora_on_save: merge adapters into the base weights when saving.
+        dtype: weight dtype of a loaded VLM ("bfloat16", "float32"; None: as saved).
+        gradient_checkpointing: recompute each decoder layer in backward instead of keeping its
+            activations (transformers' non-reentrant checkpointing; less memory, ~1/3 more compute).
     """
 
     def __init__(
@@ -94,6 +98,7 @@ class InstructorModule(pl.LightningModule):
         save_dir: str | None = None,
         merge_lora_on_save: bool = False,
         dtype: str | None = None,
+        gradient_checkpointing: bool = False,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -108,6 +113,10 @@ class InstructorModule(pl.LightningModule):
                                "use finetune='full' for it (LoRA is for pre-trained checkpoints).")
         else:
             model, self.processor = load_vlm(model_name_or_path, dtype=dtype)
+        if gradient_checkpointing:
+            # non-reentrant: gradients reach the LoRA adapters although the frozen embeddings'
+            # outputs do not require grad (the reentrant variant would silently drop them)
+            model.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
         if finetune == "lora":
             from peft import LoraConfig, get_peft_model
 
@@ -118,6 +127,7 @@ class InstructorModule(pl.LightningModule):
             raise ValueError(f"finetune must be 'full' or 'lora', got {finetune!r}")
         self.model = model
         trainable, total = count_parameters(model)
+        self.trainable_params, self.total_params = trainable, total
         self.trainable_fraction = trainable / max(total, 1)
         rank_zero_info(f"InstructorModule ({finetune}): {trainable:,} / {total:,} parameters trainable "
                        f"({100 * self.trainable_fraction:.3f}%)")
@@ -127,7 +137,7 @@ class InstructorModule(pl.LightningModule):
         msgs = [build_messages(task, state, has_image=img is not None, style=self.hparams.prompt_style)
                 for img, state, task in zip(batch["image"], batch["state"], batch["task"], strict=True)]
         enc = encode_training(self.processor, msgs, batch["image"], batch["answer"], self.hparams.max_length)
-        return {k: v.to(self.device) if torch.is_tensor(v) else v for k, v in enc.items()}
+        return to_model(enc, self.model)
 
     def forward(self, **enc: torch.Tensor) -> Any:
         return self.model(**enc)
@@ -147,9 +157,16 @@ class InstructorModule(pl.LightningModule):
             self.log("val/verb_acc", sum(hits) / n, prog_bar=True, batch_size=n)
             self.log("val/confidence", sum(o.confidence for o in outs) / n, batch_size=n)
 
+    def on_fit_start(self) -> None:
+        # from_pretrained returns a model in eval mode and Lightning keeps module modes as they
+        # are: switch the VLM to training (dropout on) like the tiny, freshly built one.
+        self.model.train()
+
     def on_train_start(self) -> None:
         if self.logger is not None:
-            self.logger.log_metrics({"trainable_fraction": self.trainable_fraction}, step=0)
+            self.logger.log_metrics({"trainable_fraction": self.trainable_fraction,
+                                     "trainable_params": self.trainable_params, "total_params": self.total_params},
+                                    step=0)
 
     def configure_optimizers(self) -> Any:
         params = [p for p in self.model.parameters() if p.requires_grad]
