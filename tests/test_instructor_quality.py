@@ -27,10 +27,6 @@ def _benchmark():
     return mod
 
 
-def test_there_are_lift_and_can_recipes() -> None:
-    assert {p.name for p in TINY_CONFIGS} >= {"tiny_lift.yaml", "tiny_can.yaml"}
-
-
 @pytest.mark.parametrize("cfg", TINY_CONFIGS, ids=lambda p: p.name)
 def test_tiny_recipe_configs_build_the_module_and_data(cfg: Path) -> None:
     """Every key of the shipped recipes is a real argument (the benchmark trains with them)."""

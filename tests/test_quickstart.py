@@ -10,7 +10,7 @@ import pytest
 
 
 @pytest.mark.slow
-def test_quickstart_end_to_end(tmp_path: Path) -> None:
+def test_quickstart_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from guides_pl.quickstart import main
 
     out = tmp_path / "qs"
@@ -25,4 +25,13 @@ def test_quickstart_end_to_end(tmp_path: Path) -> None:
         assert f'"{arm}"' in text
     assert (out / "base" / "checkpoints" / "last.ckpt").is_file()
     # a second run reuses every finished step instead of redoing it
+    done = [out / "lift.hdf5", out / "base" / "checkpoints" / "last.ckpt", out / "instructor" / "guides_pl_instructor.json"]
+    stamps = {p: p.stat().st_mtime_ns for p in done}
+    capsys.readouterr()
     assert main(argv) == 0
+    block = capsys.readouterr().out.split("quickstart steps (wall clock):")[1].split("  total")[0]
+    steps = [line.split()[0] for line in block.strip().splitlines()]
+    assert steps == ["experiment"], steps  # collect, label, fit (base, Instructor) skipped
+    assert {p: p.stat().st_mtime_ns for p in done} == stamps
+    again = json.loads((res / "results.json").read_text())
+    assert [r["outcomes"] for r in again["rows"]] == [r["outcomes"] for r in report["rows"]]
