@@ -405,3 +405,22 @@ def test_mixed_source_draws_label_or_instructor_per_window() -> None:
     share = float((draws == "instructor").mean())
     assert 0.4 < share < 0.6 and set(mixed.tolist()) == {"label", "instructor"}
     assert set(MixedLabels(mixed.labels, mixed.instructor, 0.0)[np.arange(4)]) == {"label"}
+
+
+def test_g_over_phi_ratio_is_logged_every_epoch_and_psi_has_its_own_decay(bc_base, labeled_lift, tmp_path) -> None:
+    import csv
+
+    from lightning.pytorch.loggers import CSVLogger
+
+    arch, ckpt = bc_base
+    module = GuidanceFinetune(str(ckpt), aem=AEM, schedule_override=2, eta_budget=None, aem_lr=1e-2,
+                              aem_weight_decay=0.0)
+    opt = module.configure_optimizers()
+    (d_group, psi_group) = opt.param_groups
+    assert (d_group["lr"], d_group["weight_decay"], psi_group["lr"], psi_group["weight_decay"]) == (1e-4, 0.01, 1e-2, 0.0)
+    trainer = pl.Trainer(accelerator="cpu", max_epochs=2, enable_checkpointing=False, enable_progress_bar=False,
+                         enable_model_summary=False, num_sanity_val_steps=0, logger=CSVLogger(str(tmp_path), name="l"))
+    trainer.fit(module, _dm(labeled_lift, arch))
+    rows = list(csv.DictReader(open(next(tmp_path.rglob("metrics.csv")))))
+    ratios = [float(r["guidance/g_phi_ratio"]) for r in rows if r.get("guidance/g_phi_ratio")]
+    assert len(ratios) == 2 and all(r > 0 for r in ratios)  # after the first step g is no longer 0

@@ -186,31 +186,10 @@ class GuidanceFinetune(pl.LightningModule):
         """φ's parameters (frozen)."""
         return self.policy.encoder_parameters()
 
-    def _phi_modules(self) -> list[nn.Module]:
-        """The largest submodules of the policy whose parameters all belong to φ (kept in eval
-        mode: dropout off, BatchNorm statistics frozen). Parameter-free layers directly inside a
-        module that mixes φ and D count as φ (the BC-Transformer's `embed_drop` sits beside its
-        decoder); modules holding only D parameters keep their own dropout."""
-        phi = {id(p) for p in self.policy.encoder_parameters()}
-        out: list[nn.Module] = []
-
-        def visit(module: nn.Module) -> None:
-            params = list(module.parameters())
-            if not params or all(id(p) in phi for p in params):
-                out.append(module)
-                return
-            if not any(id(p) in phi for p in params):
-                return  # D only: trains as a whole
-            for child in module.children():
-                visit(child)
-
-        visit(self.policy)
-        return out
-
     def _freeze_phi(self) -> None:
         for p in self.policy.encoder_parameters():
             p.requires_grad_(False)
-        self._phi_eval = self._phi_modules()
+        self._phi_eval = self.policy.encoder_modules()
         for m in self._phi_eval:
             m.eval()
 
@@ -323,18 +302,18 @@ class GuidanceFinetune(pl.LightningModule):
         self.log("train/loss", out["loss"], prog_bar=True, batch_size=bs)
         if g is not None:
             self.log("guidance/g_norm", g.detach().norm(dim=-1).mean(), batch_size=bs)
-            if batch_idx == 0:  # once per epoch: φ(x) costs a second forward through φ
-                self.log("guidance/g_phi_ratio", self.g_phi_ratio(batch, g), on_step=False, on_epoch=True,
-                         batch_size=bs)
+            if batch_idx == 0:  # |g|/|φ(x)| is measured on it when the epoch ends
+                self._ratio_batch = {"obs": batch["obs"], "task": batch["task"],
+                                     "instructions": batch[self.hparams["instruction_field"]]}
         return out["loss"]
 
     @torch.no_grad()
-    def g_phi_ratio(self, batch: Mapping[str, Any], g: Tensor) -> Tensor:
-        """mean |g| / mean |φ(x)| at the current frame of the batch's windows (a scalar)."""
+    def g_phi_ratio(self, obs: Mapping[str, Tensor], tasks: Sequence[str], instructions: Sequence[str]) -> Tensor:
+        """mean |g| / mean |φ(x)| at the current frame of a batch of windows (a scalar)."""
         h = self.policy.obs_horizon
-        latent = self.policy.encode({k: v[:, :h] for k, v in batch["obs"].items()})[:, -1]
-        g_now = g[:, -1] if g.dim() == 3 else g
-        return g_now.detach().norm(dim=-1).mean() / latent.norm(dim=-1).mean().clamp_min(1e-12)
+        latent = self.policy.encode({k: v[:, :h] for k, v in obs.items()})[:, -1]
+        g = self.guidance_for(tasks, instructions)
+        return g.norm(dim=-1).mean() / latent.norm(dim=-1).mean().clamp_min(1e-12)
 
     def validation_step(self, batch: dict[str, Any], batch_idx: int) -> Tensor:
         out = self.policy.compute_loss(batch, guidance=self._batch_guidance(batch))
@@ -344,6 +323,10 @@ class GuidanceFinetune(pl.LightningModule):
     def on_train_epoch_end(self) -> None:
         if self.aem is not None:
             self.log("guidance/text_cache_hit_rate", self.text_encoder.stats.hit_rate)
+            b = getattr(self, "_ratio_batch", None)
+            if b is not None:  # ψ's output against φ's at the end of the epoch, on its first batch
+                self.log("guidance/g_phi_ratio", self.g_phi_ratio(b["obs"], b["task"], b["instructions"]))
+                self._ratio_batch = None
 
     def configure_optimizers(self) -> Any:
         hp = self.hparams

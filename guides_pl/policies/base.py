@@ -104,6 +104,27 @@ class GuidablePolicy(nn.Module, ABC):
     def encoder_parameters(self) -> Iterator[nn.Parameter]:
         """Parameters of φ (frozen during the guidance fine-tune)."""
 
+    def encoder_modules(self) -> list[nn.Module]:
+        """The largest submodules whose parameters all belong to φ (what a fine-tune that freezes
+        φ keeps in eval mode: dropout off, BatchNorm statistics frozen). Parameter-free layers
+        directly inside a module that mixes φ and D count as φ (the BC-Transformer's `embed_drop`
+        sits beside its decoder); modules holding only D parameters keep their own dropout."""
+        phi = {id(p) for p in self.encoder_parameters()}
+        out: list[nn.Module] = []
+
+        def visit(module: nn.Module) -> None:
+            params = list(module.parameters())
+            if not params or all(id(p) in phi for p in params):
+                out.append(module)
+                return
+            if not any(id(p) in phi for p in params):
+                return  # D only: trains as a whole
+            for child in module.children():
+                visit(child)
+
+        visit(self)
+        return out
+
     def decoder_parameters(self) -> Iterator[nn.Parameter]:
         """Parameters of D: everything that is not φ."""
         phi = {id(p) for p in self.encoder_parameters()}
