@@ -112,17 +112,26 @@ def test_experiment_end_to_end(lift_hdf5: Path, tmp_path: Path) -> None:
         "trainer": {"accelerator": "cpu", "enable_model_summary": False},
         "rollout": {"n_episodes": 2, "horizon": 15, "seed": 100, "n_workers": 0},
         "rollout_policy": {"source": "oracle", "gate": "phi"},
-        "arms": [{"name": "base", "kind": "base"}, {"name": "control", "guidance": "none"}, {"name": "guides"},
+        "arms": [{"name": "base", "kind": "base"},
+                 {"name": "control", "guidance": "none", "finetune": {"trainable": "all", "optimizer": "base"}},
+                 {"name": "control_frozen", "guidance": "none"}, {"name": "guides"},
                  {"name": "random_guidance", "ablation": "random_guidance"}],
     })
     report = run_experiment(cfg)
     rows = {r["arm"]: r for r in report["rows"]}
     assert all(r["episodes"] == 2 for r in rows.values())
-    assert rows["control"]["epochs"] == rows["guides"]["epochs"] == 2
+    assert rows["control"]["epochs"] == rows["control_frozen"]["epochs"] == rows["guides"]["epochs"] == 2
     assert rows["guides"]["query_rate"] > 0 and math.isnan(rows["control"]["query_rate"])
     out = tmp_path / "runs" / "e2e"
     assert (out / "results.md").is_file() and (out / "results.png").is_file()
     assert (out / "guides" / "seed_0" / "final.ckpt").is_file()
+    import torch
+
+    base_sd = torch.load(tmp_path / "base.ckpt", weights_only=True)["state_dict"]
+    for arm, phi_moved in (("control", True), ("control_frozen", False)):  # the seed's control trains φ too
+        sd = torch.load(out / arm / "seed_0" / "final.ckpt", weights_only=True)["state_dict"]
+        phi_keys = [k for k in base_sd if k.startswith("policy.net.nets.transformer.")]
+        assert any(not torch.equal(sd[k], base_sd[k]) for k in phi_keys) == phi_moved, arm
     assert not (out / "random_guidance" / "seed_0" / "final.ckpt").exists()  # reuses the GUIDES weights
 
 
@@ -149,6 +158,13 @@ def test_control_arm_alone_trains_the_epochs_of_its_guides_arm(tiny_guides_ckpt:
     train = json.loads((out / "control" / "seed_0" / "train.json").read_text())
     assert train["epochs_trained"] == 2
     assert (out / "guides" / "seed_0" / "final.ckpt").is_file()
+    import torch
+
+    base_sd = torch.load(tmp_path / "base.ckpt", weights_only=True)["state_dict"]
+    for arm, phi_moved in (("control", True), ("control_frozen", False)):  # the seed's control trains φ too
+        sd = torch.load(out / arm / "seed_0" / "final.ckpt", weights_only=True)["state_dict"]
+        phi_keys = [k for k in base_sd if k.startswith("policy.net.nets.transformer.")]
+        assert any(not torch.equal(sd[k], base_sd[k]) for k in phi_keys) == phi_moved, arm
 
 
 def test_report_shows_errored_episodes(tmp_path: Path) -> None:
