@@ -133,6 +133,13 @@ def test_experiment_end_to_end(lift_hdf5: Path, tmp_path: Path) -> None:
         phi_keys = [k for k in base_sd if k.startswith("policy.net.nets.transformer.")]
         assert any(not torch.equal(sd[k], base_sd[k]) for k in phi_keys) == phi_moved, arm
     assert not (out / "random_guidance" / "seed_0" / "final.ckpt").exists()  # reuses the GUIDES weights
+    # every GUIDES row says how much its instruction steered it (the arms without g say nothing)
+    lev = rows["guides"]["leverage"]
+    assert lev["windows"] > 0 and lev["shuffled_translation_rel"] >= 0 and set(lev["loss"]) == {"true", "shuffled", "zero"}
+    assert rows["random_guidance"]["leverage"] == lev  # same weights, same figures
+    assert rows["control"]["leverage"] is None and rows["base"]["leverage"] is None
+    assert (out / "guides" / "seed_0" / "leverage.json").is_file()
+    assert "Guidance leverage" in (out / "results.md").read_text()
 
 
 def test_control_arm_alone_trains_the_epochs_of_its_guides_arm(tiny_guides_ckpt: tuple[Path, Path],

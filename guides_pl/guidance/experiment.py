@@ -288,6 +288,22 @@ def evaluate_arm(cfg: ExperimentConfig, arm: ArmConfig, checkpoint: str, out_dir
 
 
 # ---------------------------------------------------------------------------------------------- driver
+def arm_leverage(cfg: ExperimentConfig, checkpoint: str, out_dir: Path) -> dict[str, Any]:
+    """How much the arm's instruction steers its action on validation windows
+    (`guides_pl.guidance.leverage.guidance_leverage`), cached in `out_dir/leverage.json` beside
+    the checkpoint it was measured on."""
+    from guides_pl.guidance.leverage import guidance_leverage
+
+    path = out_dir / "leverage.json"
+    if path.is_file():
+        cached = json.loads(path.read_text())
+        if cached.get("ckpt") == str(checkpoint):
+            return cached
+    result = guidance_leverage(str(checkpoint), cfg.data_paths)
+    atomic_write_bytes(path, json.dumps(result, indent=2).encode())
+    return result
+
+
 def run_experiment(cfg: ExperimentConfig, arms: list[str] | None = None, skip_rollouts: bool = False) -> dict[str, Any]:
     """Train and evaluate every arm for every seed; write and return the report dict."""
     from guides_pl.guidance.experiment_report import build_report, write_report
@@ -310,6 +326,9 @@ def run_experiment(cfg: ExperimentConfig, arms: list[str] | None = None, skip_ro
             t0 = time.perf_counter()
             trained[arm.name] = train_arm(cfg, arm, seed, root / arm.name / f"seed_{seed}", schedule_override=override)
             trained[arm.name]["train_wall_s"] = time.perf_counter() - t0  # this run's stage time (cost report)
+            if arm.guidance == "aem" and not skip_rollouts:
+                trained[arm.name]["leverage"] = arm_leverage(cfg, trained[arm.name]["checkpoint"],
+                                                             root / arm.name / f"seed_{seed}")
         for arm in selected:
             if arm.kind == "base":
                 # The base checkpoint does not depend on the training seed and its episodes are

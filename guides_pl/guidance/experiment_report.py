@@ -78,10 +78,39 @@ def build_report(cfg: Any, arms: Sequence[Any], records: dict[str, dict[int, dic
             else 0.0,
             "query_rate": _mean(query_rates), "instructor_ms_per_step": _mean(instr_ms), "train_time_s": _mean(train_s),
             "outcomes": outcomes, "guidance_stats": {k: _mean(v) for k, v in guidance_stats.items()}, "cost": cost,
+            # the instruction's on-policy accuracy (agreement with the expert oracle, pooled over steps)
+            "instruction_agreement": _pooled_agreement(per_seed.values()),
+            "leverage": _leverage_summary(first.get("leverage")),
         })
     total = {k: sum(r["cost"][k] for r in rows) for k in ("train_s", "rollout_s", "train_wall_s", "rollout_wall_s")}
     return {"name": cfg.name, "description": cfg.description, "config": cfg.source, "base_ckpt": cfg.base_ckpt,
             "seeds": cfg.seeds, "rollout": cfg.rollout, "rows": rows, "cost": total}
+
+
+def _pooled_agreement(records: Any) -> float | None:
+    agree = n = 0.0
+    for rec in records:
+        summary = (rec.get("rollouts") or {}).get("summary") or {}
+        if summary.get("oracle_steps"):
+            agree += summary["instruction_agreement"] * summary["oracle_steps"]
+            n += summary["oracle_steps"]
+    return agree / n if n else None
+
+
+def _leverage_summary(lev: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The figures of `guidance_leverage` that a table row shows (first training seed)."""
+    if not lev:
+        return None
+    val = lev.get("validation") or {}
+    every, changed = val.get("all") or {}, val.get("changed") or {}
+    return {
+        "windows": every.get("n"), "changed_windows": changed.get("n"),
+        "shuffled_translation_rel": (every.get("shuffled") or {}).get("translation_rel"),
+        "shuffled_translation_rel_changed": (changed.get("shuffled") or {}).get("translation_rel"),
+        "zero_translation_rel": (every.get("zero") or {}).get("translation_rel"),
+        "shuffled_gripper_flips": (every.get("shuffled") or {}).get("gripper_flips"),
+        "loss": every.get("loss"),
+    }
 
 
 def _pct(x: float | None) -> str:
@@ -107,6 +136,7 @@ def format_markdown(report: dict[str, Any]) -> str:
         ]) + " |")
     lines += ["", f"Base checkpoint `{report['base_ckpt']}`, seeds {report['seeds']}, rollouts "
               f"{ {k: report['rollout'][k] for k in ('n_episodes', 'horizon', 'seed') if k in report['rollout']} }."]
+    lines += _leverage_lines(report["rows"])
     c = report.get("cost")
     if c:
         lines += ["", f"Cost (wall seconds, summed over seeds; train = the fit, rollout = all episodes of the arm, as "
@@ -114,6 +144,31 @@ def format_markdown(report: dict[str, Any]) -> str:
                       f"total {c['train_s'] + c['rollout_s']:.0f} s. This run (cached stages reused): train stage "
                       f"{c['train_wall_s']:.0f} s, rollout stage {c['rollout_wall_s']:.0f} s."]
     return "\n".join(lines) + "\n"
+
+
+def _leverage_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """Does the instruction steer the action, and is it right on-policy? One row per arm that has
+    either figure."""
+    shown = [r for r in rows if r.get("leverage") or r.get("instruction_agreement") is not None]
+    if not shown:
+        return []
+    head = ["arm", "Δa shuffled g (% of |a|, all / label-change windows)", "Δa g = 0 (%)", "gripper flips shuffled",
+            "val loss true / shuffled / g = 0", "instruction = expert oracle (on-policy %)"]
+    out = ["", "Guidance leverage (validation windows; translation |Δaction| relative to |a|) and the instruction's "
+               "on-policy accuracy:", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in shown:
+        lev = r.get("leverage") or {}
+        loss = lev.get("loss") or {}
+        cells = [r["arm"],
+                 f"{_pct(lev.get('shuffled_translation_rel'))} / {_pct(lev.get('shuffled_translation_rel_changed'))}"
+                 if lev else "—",
+                 _pct(lev.get("zero_translation_rel")) if lev else "—",
+                 _pct(lev.get("shuffled_gripper_flips")) if lev else "—",
+                 " / ".join(f"{loss[k]:.2f}" if loss.get(k) is not None else "n/a" for k in ("true", "shuffled", "zero"))
+                 if loss else "—",
+                 _pct(r.get("instruction_agreement"))]
+        out.append("| " + " | ".join(cells) + " |")
+    return out
 
 
 def _cost_cells(cost: dict[str, float] | None) -> list[str]:
