@@ -72,7 +72,7 @@ def validation_loss(ckpt: Path, datamodule: dict[str, Any] | None, data: Sequenc
     from guides_pl.data import RobomimicDataModule
     from guides_pl.policies.checkpoint import load_policy_module
 
-    args = dict(datamodule or {})
+    args = datamodule_args(datamodule)
     if data:
         args["paths"] = list(data)
     if not args.get("paths"):
@@ -87,6 +87,12 @@ def validation_loss(ckpt: Path, datamodule: dict[str, Any] | None, data: Sequenc
     out = trainer.validate(module, datamodule=dm, verbose=False)
     loss = out[0].get("val/loss") if out else None
     return None if loss is None else float(loss)
+
+
+def datamodule_args(hparams: dict[str, Any] | None) -> dict[str, Any]:
+    """A checkpoint's `datamodule_hyper_parameters` as RobomimicDataModule arguments: LightningCLI
+    records its own `_class_path` / `_instantiator` there, which are not arguments."""
+    return {k: v for k, v in (hparams or {}).items() if not str(k).startswith("_")}
 
 
 def measure_point(ckpt: Path, meta: dict[str, Any], episodes: int, horizon: int, seed: int, workers: int,

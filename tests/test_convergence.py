@@ -56,3 +56,16 @@ def test_convergence_of_a_tiny_run(lift_hdf5: Path, tmp_path: Path, capsys: pyte
     assert all(isinstance(x, float) for x in losses) and len(set(losses)) == 4  # a different model at each point
     assert out.with_suffix(".png").read_bytes()[:4] == b"\x89PNG"
     assert "| 4 | 8 | " in capsys.readouterr().out
+
+
+def test_lightning_cli_keys_are_not_data_module_arguments() -> None:
+    """A base trained by `guides-pl fit` records LightningCLI's `_class_path` in its
+    datamodule_hyper_parameters; passing it on raised TypeError after the first point's rollouts."""
+    from guides_pl.data import RobomimicDataModule
+
+    hp = {"_class_path": "guides_pl.data.RobomimicDataModule", "_instantiator": "x", "paths": ["a.hdf5"],
+          "frame_stack": 10}
+    args = _tool().datamodule_args(hp)
+    assert args == {"paths": ["a.hdf5"], "frame_stack": 10}
+    RobomimicDataModule(**args)  # accepted (no file is opened before setup)
+    assert _tool().datamodule_args(None) == {}
