@@ -265,3 +265,18 @@ def test_gradient_checkpointing_gives_the_same_lora_gradients(family_dir, labele
     assert grads[0].keys() == grads[1].keys() and grads[0]
     for n, g in grads[0].items():
         torch.testing.assert_close(grads[1][n], g, atol=1e-6, rtol=1e-5)
+
+
+def test_a_template_without_an_assistant_turn_falls_back_to_prompt_plus_answer(labeled: Path) -> None:
+    from guides_pl.instructor.models import build_tiny_vlm
+    from guides_pl.instructor.processing import encode_training
+
+    _, proc = build_tiny_vlm(image_size=16, vision_hidden=32, vision_layers=1, text_hidden=64, text_layers=1)
+    proc.chat_template = ("{% for m in messages %}{% if m['role'] == 'user' %}USER : {% for c in m['content'] %}"
+                          "{% if c['type'] == 'image' %}<image>{% else %}{{ c['text'] }}{% endif %}{% endfor %}"
+                          "{% endif %}{% endfor %}{% if add_generation_prompt %}ASSISTANT :{% endif %}")
+    b = _batch(labeled, [0])
+    enc = encode_training(proc, [build_messages(b["task"][0], b["state"][0], style="compact")], b["image"], b["answer"])
+    lab = enc["labels"][0]
+    want = proc.tokenizer(b["answer"][0] + "</s>", add_special_tokens=False).input_ids
+    assert lab[lab != IGNORE_INDEX].tolist() == want

@@ -46,11 +46,17 @@ def _render_with_answer(processor: Any, messages: list[dict[str, Any]], answer: 
 
     Templates whose conversation does not start with their generation prompt fall back to
     prompt + " " + answer + EOS."""
+    from jinja2 import TemplateError
+
     m = messages if with_image else _strip_images(messages)
-    turn = {"role": "assistant", "content": [{"type": "text", "text": answer.strip()}]}
-    full = processor.apply_chat_template([*m, turn], tokenize=False, add_generation_prompt=False).rstrip()
-    if full.startswith(prompt) and len(full) > len(prompt):
-        return full
+    for content in ([{"type": "text", "text": answer.strip()}], answer.strip()):  # parts, then a plain string
+        try:
+            full = processor.apply_chat_template([*m, {"role": "assistant", "content": content}], tokenize=False,
+                                                 add_generation_prompt=False).rstrip()
+        except (TemplateError, TypeError, KeyError, ValueError):
+            continue
+        if full.startswith(prompt) and len(full) > len(prompt):
+            return full
     return prompt + " " + answer.strip() + (processor.tokenizer.eos_token or "")
 
 
