@@ -225,10 +225,88 @@ def _has_key(doc: Any, dotted: str) -> bool:
     return True
 
 
-def _explain(err: Exception, parsed: dict[str, Any]) -> str:
-    """Add the offending file to jsonargparse's message when a config file holds the key."""
+_NOISE = ("Does not validate against any of the Union subtypes", "Subtypes:", "Errors:", "Given value",
+          "- Expected a <class 'NoneType'>", "- Problem with given class_path")
+
+
+def failing_field(text: str) -> tuple[str, str] | None:
+    """(dotted field, what is wrong) from a nested jsonargparse error, or None.
+
+    jsonargparse reports a wrong type deep in a `class_path` config as `Parser key "data": Does
+    not validate against any of the Union subtypes ... Parser key "batch_size": Expected a <class
+    'int'>. Got value: abc`; the field is the chain of parser keys down to the deepest one."""
     import re
 
+    stack: list[tuple[int, str]] = []
+    last: tuple[list[str], int, str] | None = None
+    lines = text.splitlines()
+    for i, line in enumerate(lines):
+        m = re.match(r'^(\s*)(?:- )?Parser key "([^"]+)":\s*(.*)$', line)
+        if m:
+            indent = len(m.group(1))
+            while stack and stack[-1][0] >= indent:
+                stack.pop()
+            stack.append((indent, m.group(2)))
+            last = ([k for _, k in stack], i, m.group(3).strip())
+    if last is None:
+        return None
+    keys, i, rest = last
+    what = rest if rest and not rest.startswith(_NOISE) else ""
+    if not what:
+        for line in lines[i + 1:]:
+            line = line.strip()
+            if line and not line.startswith(_NOISE):
+                what = line.removeprefix("- ")
+                break
+    given = re.search(r"^\s*Given value: (.*)$", "\n".join(lines[i + 1:]), flags=re.M)
+    if given and "Got value" not in what:
+        what = f"{what}, got {given.group(1)[:80]}"
+    return ".".join(keys), what or "invalid value"
+
+
+def _from_command_line(field: str, argv: list[str], got: str | None) -> str | None:
+    """The `--field=value` argument of the command line that set `field` (to `got`, if known)."""
+    plain = field.replace(".init_args", "")
+    for i, arg in enumerate(argv):
+        flag, eq, value = arg.partition("=")
+        if flag.startswith("--") and flag[2:].replace(".init_args", "") == plain:
+            if not eq and i + 1 < len(argv):
+                value = argv[i + 1]
+            if got is None or value == got:
+                return f"{flag}={value}"
+    return None
+
+
+def _path_in(doc: Any, plain: str) -> str | None:
+    """`plain` (parser keys, e.g. data.batch_size) as written in a config file
+    (data.init_args.batch_size), or None when the file does not hold it."""
+    node, out = doc, []
+    for part in plain.split("."):
+        if isinstance(node, dict) and part in node:
+            node = node[part]
+            out.append(part)
+        elif isinstance(node, dict) and isinstance(node.get("init_args"), dict) and part in node["init_args"]:
+            node = node["init_args"][part]
+            out += ["init_args", part]
+        else:
+            return None
+    return ".".join(out)
+
+
+def _explain(err: Exception, parsed: dict[str, Any], argv: list[str] | None = None) -> str:
+    """jsonargparse's message with the source blamed: the command-line argument that set the
+    failing field, else the last config file that holds it; nested fields are named in full."""
+    import re
+
+    found = failing_field(str(err))
+    if found is not None:
+        field, what = found
+        got = re.search(r"(?:Got value:|got) (.*)$", what)
+        arg = _from_command_line(field, argv or [], got.group(1).strip() if got else None)
+        if arg is not None:
+            return f"command line {arg}: field {arg[2:].split('=')[0]}: {what}"
+        files = [(p, _path_in(doc, field)) for p, doc in parsed.items() if _path_in(doc, field)]
+        return f"{files[-1][0]}: field {files[-1][1]}: {what}" if files else f"field {field}: {what}"
     lines = [ln.strip() for ln in str(err).strip().splitlines() if ln.strip()]
     msg = " ".join(lines[:3]) if lines else repr(err)
     keys = re.findall(r"['\"]([A-Za-z_][\w.]*)['\"]", str(err))
@@ -268,7 +346,7 @@ def run_lightning_cli(argv: list[str]) -> int:
             parser_kwargs={"exit_on_error": False},
         )
     except argparse.ArgumentError as err:
-        print(f"guides-pl: error: {_explain(err, parsed)}", file=sys.stderr)
+        print(f"guides-pl: error: {_explain(err, parsed, argv)}", file=sys.stderr)
         return 2
     except SystemExit as exc:
         return int(exc.code or 0)

@@ -16,5 +16,5 @@ data:
     batch_size: 64
     num_workers: 0
     with_instructions: null
-    collect_if_missing: {task: Lift, n_episodes: 50, seed: 0, workers: 1}
+    collect_if_missing: {path: data/lift.hdf5, task: Lift, n_episodes: 50, seed: 0, workers: 1}   # only that path
     seed: 0

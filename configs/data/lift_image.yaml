@@ -13,5 +13,5 @@ data:
     batch_size: 64
     num_workers: 0
     with_instructions: null
-    collect_if_missing: {task: Lift, n_episodes: 50, seed: 0, workers: 2, cameras: [agentview], image_size: 84}
+    collect_if_missing: {path: data/lift_image.hdf5, task: Lift, n_episodes: 50, seed: 0, workers: 2, cameras: [agentview], image_size: 84}
     seed: 0

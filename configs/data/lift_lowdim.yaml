@@ -19,5 +19,5 @@ data:
     batch_size: 100
     num_workers: 0            # on 2 cores, workers are slower than the in-process batch gather
     with_instructions: null   # auto: per-step labels when the file has them
-    collect_if_missing: {task: Lift, n_episodes: 50, seed: 0, workers: 1}
+    collect_if_missing: {path: data/lift.hdf5, task: Lift, n_episodes: 50, seed: 0, workers: 1}   # only that path
     seed: 0

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
@@ -56,6 +57,9 @@ class RobomimicDataModule(pl.LightningDataModule):
             LightningModule still sees float images in [0, 1].
         collect_if_missing: kwargs for `guides_pl.envs.collect.collect` (e.g. {"task": "Lift",
             "n_episodes": 50}); `prepare_data()` then creates a missing file instead of failing.
+            With a `path` key, only that file is collected: any other missing path (a typo in
+            `--data.init_args.paths`) is an error instead of minutes of collection. Without it,
+            collection is announced on stderr before it starts.
         seed: seed of the training shuffle. The order depends only on (seed, epoch), so resume
             needs no sampler state; `seed_everything` does not change it: set both to vary a run
             (`guides-pl experiment` adds each training seed to it).
@@ -126,11 +130,23 @@ class RobomimicDataModule(pl.LightningDataModule):
                 continue
             if self.collect_if_missing is None:
                 raise DatasetError("no such file (set collect_if_missing to create it)", file=path)
+            kwargs = dict(self.collect_if_missing)
+            meant = kwargs.pop("path", None)
+            if meant is not None and Path(meant).resolve() != path.resolve():
+                raise DatasetError(
+                    f"no such file; collect_if_missing collects {meant} only. Check the path, or set "
+                    f"collect_if_missing.path to it to collect {kwargs.get('n_episodes', '?')} demos there",
+                    file=path,
+                )
             from guides_pl.envs.collect import collect  # lazy: envs is not needed to read data
 
-            log.info("collecting %s into %s", self.collect_if_missing, path)
+            # Loud on purpose: a mistyped path would otherwise start minutes of collection silently.
+            print(f"guides-pl: {path} does not exist: collecting {kwargs.get('n_episodes', '?')} "
+                  f"{kwargs.get('task', '?')} demos into it (collect_if_missing); Ctrl-C if the path is a typo",
+                  file=sys.stderr, flush=True)
+            log.info("collecting %s into %s", kwargs, path)
             path.parent.mkdir(parents=True, exist_ok=True)
-            collect(out_path=path, **self.collect_if_missing)
+            collect(out_path=path, **kwargs)
 
     def setup(self, stage: str | None = None) -> None:
         if self.train_dataset is not None:

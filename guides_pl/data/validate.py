@@ -40,6 +40,8 @@ def _rebuild_error(message: str, file: str, demo: str | None, key: str | None) -
 def open_readonly(path: str | Path) -> h5py.File:
     """Open an HDF5 file read-only; a missing, truncated or non-HDF5 file raises `DatasetError`."""
     path = Path(path)
+    if path.is_dir():
+        raise DatasetError("is a directory, not an HDF5 file (give the .hdf5 file inside it)", file=path)
     if not path.is_file():
         raise DatasetError("no such file", file=path)
     try:

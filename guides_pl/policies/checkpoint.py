@@ -75,6 +75,15 @@ def load_policy_module(
 
         module = module_from_robomimic(ckpt, path)
     else:
+        from guides_pl.policies.robomimic_import import ROBOMIMIC_KEYS
+
+        present = [k for k in ROBOMIMIC_KEYS if k in ckpt]
+        if present:
+            missing = [k for k in ROBOMIMIC_KEYS if k not in ckpt]
+            raise CheckpointError(
+                path, f"is a robomimic checkpoint (has {present}) without field(s) {missing}; robomimic 0.3's "
+                "TrainUtils.save_model writes all of them (shape_metadata gives the obs shapes and action dim)"
+            )
         raise CheckpointError(
             path,
             "is neither a guides-pl checkpoint (no 'guides_pl' metadata) nor a robomimic one (no 'model'/'config'/"
