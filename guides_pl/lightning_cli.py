@@ -44,6 +44,7 @@ def _build_cli_class() -> type:
 
         def before_fit(self) -> None:
             check_action_width(self.datamodule)
+            keep_fast_dev_run_in_memory(self.trainer)
 
         def before_instantiate_classes(self) -> None:
             cfg = self.config.get(self.subcommand, self.config) if self.subcommand else self.config
@@ -55,6 +56,15 @@ def _build_cli_class() -> type:
                 _resume_wandb_run(trainer_cfg, cfg["ckpt_path"])
 
     return GuidesCLI
+
+
+def keep_fast_dev_run_in_memory(trainer: Any) -> None:
+    """`fast_dev_run` writes no checkpoint. Lightning 2.6 suppresses them, except the `save_last`
+    one `ModelCheckpoint.on_train_end` writes anyway: with the logger replaced by a dummy it
+    lands in `<cwd>/checkpoints/`, outside any run directory."""
+    if trainer.fast_dev_run:
+        for cb in trainer.checkpoint_callbacks:
+            cb.save_last = False
 
 
 def check_action_width(datamodule: Any) -> None:
