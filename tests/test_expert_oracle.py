@@ -174,7 +174,7 @@ def test_guided_rollouts_record_instruction_oracle_and_agreement(tiny_guides_ckp
     steps = ep.steps
     assert steps is not None and len(steps["instruction"]) == len(steps["oracle"]) == len(steps["agree"]) == ep.length
     assert all(isinstance(s, str) and action_verb(s) for s in steps["oracle"])
-    assert steps["agree"] == [instructions_agree(i, o) for i, o in zip(steps["instruction"], steps["oracle"])]
+    assert steps["agree"] == [instructions_agree(i, o) for i, o in zip(steps["instruction"], steps["oracle"], strict=True)]
     summary = shadow.summary()
     assert summary["instruction_agreement"] == pytest.approx(np.mean(steps["agree"]))
     assert ep.guidance["oracle_time_s"] > 0 and json.dumps(shadow.to_dict())

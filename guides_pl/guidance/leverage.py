@@ -125,7 +125,7 @@ def validation_leverage(module: Any, dataset: Any, field: str, max_windows: int 
     for scope in ("all", "changed"):
         summary = _summarize({v: np.concatenate(acts[scope][v]) if acts[scope][v] else np.zeros((0, 7))
                               for v in VARIANTS})
-        summary["loss"] = {v: (sum(l * k for l, k in losses[scope][v]) / sum(k for _, k in losses[scope][v]))
+        summary["loss"] = {v: (sum(x * k for x, k in losses[scope][v]) / sum(k for _, k in losses[scope][v]))
                            if losses[scope][v] else float("nan") for v in VARIANTS}
         out[scope] = summary
     return out
