@@ -116,7 +116,7 @@ def test_oracle_label_at_demo_states_matches_the_demo_labels(labeled: Path) -> N
     """Replays two collected demos (their expert, their episode seed) and asks the oracle at
     every step. The replay stays the demo (the look-aheads leave no trace: 100+ restores, each
     bitwise-checked), and the oracle's Next-Action verb equals the stored kinematic label at most
-    steps: measured 95.0% on these two demos (93.7% over episode seeds 0-5; the misses are
+    steps: measured 94.0% (142/151) on these two demos (93.7% over episode seeds 0-5; the misses are
     phase boundaries, where the nominal expert's timing differs from the demo's style)."""
     import h5py
 
