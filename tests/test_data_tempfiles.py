@@ -67,3 +67,24 @@ def test_atomic_output_replaces_on_success_keeps_the_old_file_on_error(tmp_path:
     with atomic_output(target, suffix=".png") as tmp:
         tmp.write_bytes(b"new")
     assert target.read_bytes() == b"new" and sorted(p.name for p in tmp_path.iterdir()) == ["results.png"]
+
+
+def test_atomic_edit_keeps_the_file_whole_on_error_and_replaces_it_on_success(tmp_path: Path) -> None:
+    import h5py
+    import pytest
+
+    from guides_pl.data.tempfiles import atomic_edit
+
+    target = tmp_path / "d.hdf5"
+    with h5py.File(target, "w") as f:
+        f.attrs["v"] = 1
+    before = target.read_bytes()
+    with pytest.raises(RuntimeError), atomic_edit(target, "labels") as tmp, h5py.File(tmp, "r+") as f:
+        f.attrs["v"] = 2
+        raise RuntimeError("killed mid-edit")
+    assert target.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["d.hdf5"]
+    with atomic_edit(target, "labels") as tmp, h5py.File(tmp, "r+") as f:
+        f.attrs["v"] = 3
+    with h5py.File(target, "r") as f:
+        assert f.attrs["v"] == 3
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.hdf5"]

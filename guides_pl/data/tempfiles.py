@@ -89,6 +89,22 @@ def atomic_output(target: str | Path, tag: str = "write", suffix: str = "") -> I
         tmp.unlink(missing_ok=True)  # gone after a successful replace; removes a partial write
 
 
+@contextmanager
+def atomic_edit(target: str | Path, tag: str = "edit") -> Iterator[Path]:
+    """Yield a copy of the existing `target` to edit in place (an HDF5 opened "r+"); the copy is
+    renamed over `target` when the block ends normally, deleted when it raises, so a reader never
+    sees a half-edited file and an error leaves `target` as it was.
+
+        with atomic_edit("demos.hdf5", "labels") as tmp, h5py.File(tmp, "r+") as f:
+            f["data/demo_0"].attrs["x"] = 1
+    """
+    import shutil
+
+    with atomic_output(target, tag) as tmp:
+        shutil.copy2(target, tmp)
+        yield tmp
+
+
 def atomic_write_bytes(target: str | Path, data: bytes, tag: str = "write") -> Path:
     """Write `data` to `target` through a synced temp file and a rename; returns `target`."""
     with atomic_output(target, tag) as tmp:

@@ -22,7 +22,6 @@ import hashlib
 import json
 import logging
 import os
-import shutil
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -32,7 +31,7 @@ import numpy as np
 import torch
 
 from guides_pl.data import schema
-from guides_pl.data.tempfiles import remove_stale_temps, temp_path
+from guides_pl.data.tempfiles import atomic_edit
 from guides_pl.guidance.gate import DEFAULT_TAU_SIM, build_gate
 from guides_pl.guidance.instructions import load_instructor
 
@@ -138,28 +137,19 @@ def _read_cache(path: Path, demo: str, key: str, n: int) -> tuple[np.ndarray, np
 def _write_cache(path: Path, entries: Mapping[str, tuple[np.ndarray, np.ndarray, np.ndarray]], key: str,
                  attrs: Mapping[str, str]) -> None:
     """Add `{demo: (condition, next_action, queried)}` under `key`, atomically (copy, write, rename)."""
-    remove_stale_temps(path, _TEMP_TAG)
-    tmp = temp_path(path, _TEMP_TAG)
     str_dt = h5py.string_dtype(encoding="utf-8")
-    try:
-        shutil.copy2(path, tmp)
-        with h5py.File(tmp, "r+") as f:
-            for demo, (cond, nxt, queried) in entries.items():
-                parent = f[schema.DATA_GROUP][demo].require_group(CACHE_GROUP)
-                if key in parent:
-                    del parent[key]
-                g = parent.create_group(key)
-                g.create_dataset(schema.KEY_CONDITION, data=[str(s) for s in cond], dtype=str_dt)
-                g.create_dataset(schema.KEY_NEXT_ACTION, data=[str(s) for s in nxt], dtype=str_dt)
-                g.create_dataset("queried", data=np.asarray(queried, dtype=bool))
-                for k, v in attrs.items():
-                    g.attrs[k] = v
-            f.flush()
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_edit(path, _TEMP_TAG) as tmp, h5py.File(tmp, "r+") as f:
+        for demo, (cond, nxt, queried) in entries.items():
+            parent = f[schema.DATA_GROUP][demo].require_group(CACHE_GROUP)
+            if key in parent:
+                del parent[key]
+            g = parent.create_group(key)
+            g.create_dataset(schema.KEY_CONDITION, data=[str(s) for s in cond], dtype=str_dt)
+            g.create_dataset(schema.KEY_NEXT_ACTION, data=[str(s) for s in nxt], dtype=str_dt)
+            g.create_dataset("queried", data=np.asarray(queried, dtype=bool))
+            for k, v in attrs.items():
+                g.attrs[k] = v
+        f.flush()
 
 
 def relabel_with_instructor(dm: Any, options: Mapping[str, Any], field: str = schema.KEY_NEXT_ACTION,

@@ -8,8 +8,6 @@ every label is in place, so an interrupted run never leaves a half-written HDF5.
 from __future__ import annotations
 
 import json
-import os
-import shutil
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,7 +16,7 @@ import h5py
 import numpy as np
 
 from guides_pl.data import schema
-from guides_pl.data.tempfiles import remove_stale_temps, temp_path
+from guides_pl.data.tempfiles import atomic_edit
 from guides_pl.instructor.motion import MotionDeltas, motion_deltas
 from guides_pl.instructor.parser import ParsedInstruction
 
@@ -143,30 +141,21 @@ def write_labels_atomic(
     steps are stored as empty strings with `parsed = False`, never as real labels.
     """
     path = Path(path)
-    remove_stale_temps(path, "labels")  # left by a killed earlier labeling run
-    tmp = temp_path(path, "labels")
-    try:
-        shutil.copy2(path, tmp)
-        str_dt = h5py.string_dtype(encoding="utf-8")
-        with h5py.File(tmp, "r+") as f:
-            for name, steps in labels.items():
-                g = f[schema.DATA_GROUP][name]
-                n = int(g[schema.KEY_OBS][schema.EEF_POS].shape[0])
-                if len(steps) != n:
-                    raise ValueError(f"{path}: {len(steps)} labels for data/{name} with {n} steps")
-                if schema.INSTRUCTIONS_GROUP in g:
-                    del g[schema.INSTRUCTIONS_GROUP]  # replace, never append
-                ig = g.create_group(schema.INSTRUCTIONS_GROUP)
-                ig.create_dataset(schema.KEY_CONDITION, data=[s.condition if s.parsed else "" for s in steps], dtype=str_dt)
-                ig.create_dataset(schema.KEY_NEXT_ACTION, data=[s.next_action if s.parsed else "" for s in steps], dtype=str_dt)
-                ig.create_dataset(schema.KEY_PARSED, data=np.array([s.parsed for s in steps], dtype=bool))
-                ig.attrs[schema.ATTR_LABELER] = labeler
-            f.flush()
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    str_dt = h5py.string_dtype(encoding="utf-8")
+    with atomic_edit(path, "labels") as tmp, h5py.File(tmp, "r+") as f:
+        for name, steps in labels.items():
+            g = f[schema.DATA_GROUP][name]
+            n = int(g[schema.KEY_OBS][schema.EEF_POS].shape[0])
+            if len(steps) != n:
+                raise ValueError(f"{path}: {len(steps)} labels for data/{name} with {n} steps")
+            if schema.INSTRUCTIONS_GROUP in g:
+                del g[schema.INSTRUCTIONS_GROUP]  # replace, never append
+            ig = g.create_group(schema.INSTRUCTIONS_GROUP)
+            ig.create_dataset(schema.KEY_CONDITION, data=[s.condition if s.parsed else "" for s in steps], dtype=str_dt)
+            ig.create_dataset(schema.KEY_NEXT_ACTION, data=[s.next_action if s.parsed else "" for s in steps], dtype=str_dt)
+            ig.create_dataset(schema.KEY_PARSED, data=np.array([s.parsed for s in steps], dtype=bool))
+            ig.attrs[schema.ATTR_LABELER] = labeler
+        f.flush()
 
 
 def read_labels(path: str | Path, name: str) -> tuple[list[str], list[str], np.ndarray] | None:
