@@ -50,12 +50,12 @@ def test_memory_cli_roundtrip(tmp_path: Path, capsys: pytest.CaptureFixture[str]
 def test_memory_cli_errors_name_the_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bad = tmp_path / "broken.sqlite"
     bad.write_bytes(b"\x00garbage" * 100)
-    assert cli(["memory", "stats", "--store", str(bad)]) == 1
+    assert cli(["memory", "stats", "--store", str(bad)]) == 2
     assert "broken.sqlite" in capsys.readouterr().err
-    assert cli(["memory", "stats", "--store", str(tmp_path / "missing.sqlite")]) == 1
+    assert cli(["memory", "stats", "--store", str(tmp_path / "missing.sqlite")]) == 2
     assert "missing.sqlite" in capsys.readouterr().err and not (tmp_path / "missing.sqlite").exists()
     store = _store(tmp_path / "m.sqlite")
-    assert cli(["memory", "import", "--store", str(store), "--embedder", "hashing", "--in", str(tmp_path / "no.jsonl")]) == 1
+    assert cli(["memory", "import", "--store", str(store), "--embedder", "hashing", "--in", str(tmp_path / "no.jsonl")]) == 2
     assert "no.jsonl" in capsys.readouterr().err
 
 

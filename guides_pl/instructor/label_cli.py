@@ -22,9 +22,9 @@ from pathlib import Path
 import h5py
 
 from guides_pl.data import schema
+from guides_pl.data.validate import FileMeta
 from guides_pl.instructor.demo_io import (
     REQUIRED_KEYS,
-    demo_names,
     existing_labeler,
     iter_demos,
     write_labels_atomic,
@@ -78,14 +78,13 @@ def make_labeler(args: argparse.Namespace) -> Labeler:
     return VLMLabeler(backend, name=name, every=args.every)
 
 
-def _image_key(data: Path, requested: str | None) -> str | None:
+def _image_key(data: Path, requested: str | None, names: list[str]) -> str | None:
     """--image-key, or the file's only camera when it has exactly one (None for low-dim files)."""
     if requested:
         return requested
     from guides_pl.data.validate import open_readonly
 
     with open_readonly(data) as f:
-        names = demo_names(f)
         keys = sorted(k for k in f["data"][names[0]]["obs"] if k.endswith("_image")) if names else []
     if len(keys) > 1:
         raise ValueError(f"{data}: several cameras {keys}; choose one with --image-key")
@@ -110,35 +109,40 @@ def _load_journal(path: Path, labeler: str) -> dict[str, list[ParsedInstruction]
     return done
 
 
-def validate_before_labeling(data: Path, image_key: str | None = None) -> None:
+def validate_before_labeling(data: Path, image_key: str | None = None) -> FileMeta:
     """Run the validator `fit` uses before anything is written: a file `label` writes into is one
-    `fit` accepts. Every low-dim key of the file is checked (finite, lengths), plus the EEF keys the
-    motion deltas need and the camera the VLM sees.
+    `fit` accepts. The default low-dim keys of `fit` the file has are checked (finite, lengths),
+    the EEF keys the motion deltas need, and the camera the VLM sees.
+
+    Returns:
+        the file's metadata; its `demos` are the demos to label (the validator's list and order).
 
     Raises:
         DatasetError: naming the file, demo and key (a non-HDF5 file included).
     """
-    from guides_pl.data.validate import open_readonly, validate_file
+    from guides_pl.data.validate import open_readonly, read_file_meta, validate_file
 
     with open_readonly(data) as f:
-        names = demo_names(f) if schema.DATA_GROUP in f else []
-        obs = f[schema.DATA_GROUP][names[0]].get(schema.KEY_OBS) if names else None
-        present = [k for k, v in obs.items() if isinstance(v, h5py.Dataset) and v.ndim == 2] if obs is not None else []
-    low_dim = list(dict.fromkeys([*REQUIRED_KEYS, *sorted(k for k in present if not k.endswith("_image"))]))
-    validate_file(data, obs_keys=low_dim, rgb_keys=[image_key] if image_key else [])
+        meta = read_file_meta(f, data)
+        present: set[str] = set()
+        for demo in meta.demos:
+            obs = f[schema.DATA_GROUP][demo].get(schema.KEY_OBS)
+            present |= set(obs) if isinstance(obs, h5py.Group) else set()
+    low_dim = list(dict.fromkeys([*REQUIRED_KEYS, *(k for k in schema.DEFAULT_LOW_DIM_KEYS if k in present)]))
+    return validate_file(data, obs_keys=low_dim, rgb_keys=[image_key] if image_key else [])
 
 
 def run(args: argparse.Namespace) -> dict[str, int]:
     from guides_pl.data.validate import DatasetError, open_readonly
 
     data = Path(args.data)
-    validate_before_labeling(data, args.image_key if args.labeler == "vlm" else None)
+    meta = validate_before_labeling(data, args.image_key if args.labeler == "vlm" else None)
     from tqdm import tqdm
 
     labeler = make_labeler(args)
     with open_readonly(data) as f:
-        names = list(args.demos) if args.demos else demo_names(f)
-        unknown = [n for n in names if n not in f["data"]]
+        names = list(args.demos) if args.demos else list(meta.demos)
+        unknown = [n for n in names if n not in meta.demos]
         if unknown:
             raise DatasetError(f"no demos {unknown} (--demos)", file=data)
         skip = set()
@@ -150,7 +154,7 @@ def run(args: argparse.Namespace) -> dict[str, int]:
     if skip:
         print(f"skipping {len(skip)} demos already labeled by {labeler.name}")
     labels: dict[str, list[ParsedInstruction]] = {}
-    image_key = _image_key(data, args.image_key) if args.labeler == "vlm" else None
+    image_key = _image_key(data, args.image_key, meta.demos) if args.labeler == "vlm" else None
     with open(journal, "a") if labeler.resumable else open(os.devnull, "w") as jf:
         pending = [n for n in todo if n not in done]
         labels.update({n: done[n] for n in todo if n in done})

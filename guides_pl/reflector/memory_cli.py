@@ -45,11 +45,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from guides_pl.reflector.memory import ExecutionLog, ExecutionLogError
 
     embedder = SentenceEncoder() if args.embedder == "minilm" else HashingEmbedder()
-    try:
-        log = ExecutionLog(args.store, embedder=embedder, read_only=args.action in ("stats", "export"))
-    except ExecutionLogError as err:
-        print(f"guides-pl memory: {err}", file=sys.stderr)
-        return 1
+    # An unusable store raises ExecutionLogError naming it: one line and exit 2 (guides_pl.cli).
+    log = ExecutionLog(args.store, embedder=embedder, read_only=args.action in ("stats", "export"))
     try:
         if args.action == "stats":
             st = log.stats()
@@ -77,9 +74,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             n = log.prune(max_records=args.max_records, older_than_s=older, task=args.task, source=args.source,
                           dry_run=args.dry_run)
             print(f"{'would delete' if args.dry_run else 'deleted'} {n} records; store has {len(log)}")
-    except (ExecutionLogError, ValueError, FileNotFoundError) as err:
-        print(f"guides-pl memory: {err}", file=sys.stderr)
-        return 1
+    except (ExecutionLogError, ValueError, FileNotFoundError) as err:  # a bad JSONL, a missing --in file
+        print(f"guides-pl memory: error: {err}", file=sys.stderr)
+        return 2
     finally:
         log.close()
     return 0
