@@ -2,10 +2,17 @@
 
 Both loaders read the same demos (the file's `mask/train` when present, else all), with the same
 frame_stack / seq_length / padding, batch size, shuffling and worker count, in one process and
-one run (timings drift ±20% between runs on shared machines). robomimic's loader is used the way
-its `scripts/train.py` uses it (`hdf5_cache_mode="all"`, `DataLoader(shuffle=True, drop_last=True)`);
-with images, its batches are also passed through `ObsUtils.process_obs_dict` (uint8 HWC → float
-CHW in [0, 1]), which our batches already are.
+one run (timings drift ±20% between runs on shared machines).
+
+The peer is built exactly as robomimic 0.3.0's `scripts/train.py` builds it (see
+`robomimic_peer.py`): a `bc` config, `TrainUtils.load_data_for_training` → `dataset_factory`
+(`SequenceDataset` with `get_pad_mask=False`, `hdf5_cache_mode="all"`, the default
+`dataset_keys=("actions", "rewards", "dones")`), and train.py's `DataLoader(sampler=
+trainset.get_dataset_sampler(), shuffle=True, drop_last=True)`. With images, its batches are also
+passed through `ObsUtils.process_obs_dict` (uint8 HWC → float CHW in [0, 1], what robomimic's
+`postprocess_batch_for_training` does), which our batches already are. Ours is built as
+`guides-pl fit` builds it (`RobomimicDataModule(cache_mode="all")`, batches with pad_mask,
+task strings and ids).
 
     python benchmarks/dataloader.py --data data/lift.hdf5 --frame-stack 10 --seq-length 1
     python benchmarks/dataloader.py --collect 50 --task Lift   # collect the file first
@@ -63,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     import h5py
     import robomimic.utils.obs_utils as ObsUtils
-    from robomimic.utils.dataset import SequenceDataset
+    from robomimic_peer import bc_transformer_config, train_loader
     from torch.utils.data import DataLoader
 
     from guides_pl.data import RobomimicDataModule, schema
@@ -79,7 +86,6 @@ def main(argv: list[str] | None = None) -> int:
     low_dim = list(args.obs_keys or schema.DEFAULT_LOW_DIM_KEYS)
     with h5py.File(args.data, "r") as f:
         filter_key = schema.MASK_TRAIN if f"{schema.MASK_GROUP}/{schema.MASK_TRAIN}" in f else None
-    ObsUtils.initialize_obs_utils_with_obs_specs({"obs": {"low_dim": low_dim, "rgb": list(args.rgb_keys)}})
     window = dict(frame_stack=args.frame_stack, seq_length=args.seq_length, pad_frame_stack=True, pad_seq_length=True)
 
     def ours(uint8_images: bool = False) -> DataLoader:
@@ -92,13 +98,13 @@ def main(argv: list[str] | None = None) -> int:
         return dm.train_dataloader()
 
     def theirs(process_obs: bool = True) -> Iterable:
-        ds = SequenceDataset(
-            hdf5_path=str(args.data), obs_keys=(*low_dim, *args.rgb_keys), dataset_keys=("actions",),
-            get_pad_mask=True, hdf5_cache_mode="all", hdf5_use_swmr=True, load_next_obs=False,
-            filter_by_attribute=filter_key, **window,
-        )
-        loader = DataLoader(ds, batch_size=args.batch_size, shuffle=True, num_workers=args.num_workers,
-                            drop_last=True, persistent_workers=args.num_workers > 0)
+        # seq_length enters as the config's train.seq_length (the BC-T config sets 1).
+        config = bc_transformer_config(args.data, dict(context_length=args.frame_stack, embed_dim=64, num_layers=1,
+                                                       num_heads=1), args.batch_size, low_dim, list(args.rgb_keys),
+                                       filter_key=filter_key, num_workers=args.num_workers)
+        with config.values_unlocked():
+            config.train.seq_length = args.seq_length
+        loader = train_loader(config)
         if not (args.rgb_keys and process_obs):
             return loader
         return (dict(b, obs=ObsUtils.process_obs_dict(b["obs"])) for b in _cycle(loader))
@@ -124,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| {name} | {min(r[0] for r in runs):.2f} | {max(r[1] for r in runs):,.0f} | {rounds} |")
     for name_a, _, name_b, _ in pairs:
         ratio = max(r[1] for r in results[name_a]) / max(r[1] for r in results[name_b])
-        print(f"ratio {name_a} / {name_b}: {ratio:.1f}x  (goal >= 2x)")
+        print(f"ratio {name_a} / {name_b}: {ratio:.1f}x  (goal >= 4x)")
     return 0
 
 
