@@ -70,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     import h5py
     import robomimic.utils.obs_utils as ObsUtils
+    from result_line import report
     from robomimic_peer import bc_transformer_config, train_loader
     from torch.utils.data import DataLoader
 
@@ -128,9 +129,12 @@ def main(argv: list[str] | None = None) -> int:
     for name, runs in results.items():
         rounds = ", ".join(f"{r[1]:,.0f}" for r in runs)
         print(f"| {name} | {min(r[0] for r in runs):.2f} | {max(r[1] for r in runs):,.0f} | {rounds} |")
-    for name_a, _, name_b, _ in pairs:
-        ratio = max(r[1] for r in results[name_a]) / max(r[1] for r in results[name_b])
-        print(f"ratio {name_a} / {name_b}: {ratio:.1f}x  (goal >= 4x)")
+    for i, (name_a, _, name_b, _) in enumerate(pairs):
+        best_a, best_b = max(r[1] for r in results[name_a]), max(r[1] for r in results[name_b])
+        print(f"ratio {name_a} / {name_b}: {best_a / best_b:.1f}x  (goal >= 4x)")
+        report(f"loader, BC-T windows (fs {args.frame_stack}), {'images' if args.rgb_keys else 'low-dim'}"
+               f"{', uint8' if i else ''}, {args.num_workers} workers", f"{best_a:,.0f} samples/s",
+               f"robomimic SequenceDataset {best_b:,.0f}", best_a / best_b, ">= 4x")
     return 0
 
 

@@ -90,6 +90,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:<10}{steps:>7}{med[name]:>12.1f}{p90[name]:>10.1f}{med[name] / steps:>10.2f}")
     ratio = med["DDPM"] / med["DDIM"]
     print(f"speed-up DDPM-{args.ddpm_steps} / DDIM-{args.ddim_steps}: {ratio:.2f}x (goal >= 8x)")
+    from result_line import report
+
+    # The peer, the reference UNet of real-stanford/diffusion_policy, is not installed
+    # here: the figure compares our two samplers on our UNet.
+    report(f"DP action chunk, {policy.num_parameters() / 1e6:.1f}M UNet, DDIM-{args.ddim_steps}",
+           f"{med['DDIM']:.0f} ms", f"our DDPM-{args.ddpm_steps} {med['DDPM']:.0f} ms", med["DDIM"] / med["DDPM"],
+           "<= 0.125x (DDIM/DDPM)")
     return 0
 
 

@@ -73,3 +73,4 @@ def make_algo(config: Any, device: str = "cpu") -> Any:
                                                            all_obs_keys=config.all_obs_keys)
     return algo_factory(config.algo_name, config, obs_key_shapes=shape_meta["all_shapes"],
                         ac_dim=shape_meta["ac_dim"], device=torch.device(device))
+

@@ -10,6 +10,12 @@ workers over 1 (goal >= 1.7x on 2 cores), and the per-step time split (env, poli
 Both runs must give identical per-episode outcomes (checked). CPU s (this process plus its
 workers) shows whether the machine had free cores: on a saturated machine 2 workers cannot be
 faster, whatever the runner does.
+
+`--guided-split` instead measures, in this process, the per-step split of a guided rollout
+(`guides_pl.guidance.rollout_policy.from_spec`: GUIDES checkpoint, Instructor source, φ gate)
+against a base rollout (the base checkpoint, low-dim env) over the same steps (`guided_split.py`).
+
+    python benchmarks/rollouts.py --guided-split --steps 120
 """
 
 from __future__ import annotations
@@ -81,7 +87,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     p.add_argument("--quick", action="store_true", help="6 episodes of 60 steps")
     p.add_argument("--json", help="write the measurements here")
+    p.add_argument("--guided-split", action="store_true", help="per-step split of a guided vs a base rollout")
+    p.add_argument("--steps", type=int, default=120, help="--guided-split: env steps per arm")
     args = p.parse_args(argv)
+    if args.guided_split:
+        from guided_split import main as split_main
+
+        return split_main(steps=30 if args.quick else args.steps, seed=args.seed)
     if args.quick:
         args.episodes, args.horizon = 6, 60
 

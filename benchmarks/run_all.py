@@ -1,14 +1,21 @@
-"""The project's performance table: runs every benchmark in one go and prints their tables.
+"""The project's performance table: runs the benchmarks in one go and prints one table of ratios.
 
-    python benchmarks/run_all.py [--quick] [--only dataloader,rollouts]
+    python benchmarks/run_all.py [--quick] [--data lift.hdf5] [--only dataloader,policy_latency] [--extra]
 
-Each benchmark measures its target against the named baseline in the same run (ratios, never
-absolute timings compared across runs: these machines drift by up to ±20%).
+Each benchmark measures guides-pl against its peer side by side in the same run and hands its
+figure back as a `RESULT {json}` line (`result_line.py`); this script prints their own tables as
+they run, then one table of every figure with the date, the machine and its load average
+(ratios, never absolute timings, compare across runs: shared machines drift by ±20% or more).
+The peers are built as their own training / rollout scripts build them (see each docstring).
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
+import json
+import os
+import platform
 import subprocess
 import sys
 import time
@@ -16,44 +23,83 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 
-# (script, what it compares, goal)
-BENCHMARKS = [
-    ("dataloader.py", "data loader samples/s: ours vs robomimic SequenceDataset", ">= 2x"),
-    ("train_throughput.py", "BC-Transformer training samples/s: ours vs robomimic 0.3 loop", ">= 1.3x"),
-    ("diffusion_sampling.py", "action sampling latency: DDIM-10 vs DDPM-100", ">= 8x"),
-    ("rollouts.py", "rollout episodes/s: 2 workers vs 1", ">= 1.7x"),
-    ("guidance_overhead.py", "policy step time with cached guidance vs without", "<= 5% overhead"),
-    ("gate_rate.py", "Instructor queries per step with the similarity gate", "<= 0.15"),
-    ("finetune_cost.py", "GUIDES fine-tune wall clock vs base training", "report"),
-    ("memory_topk.py", "execution-log top-k latency at 1M entries", "< 10 ms"),
+# (name, script, arguments, what it compares); `--data` is passed to those marked with True.
+CORE = [
+    ("dataloader", "dataloader.py", [], True, "loader samples/s vs robomimic SequenceDataset"),
+    ("train_cpu", "train_throughput.py", ["--presets", "cpu"], True, "BC-T training, CPU preset, vs robomimic run_epoch"),
+    ("train_full", "train_throughput.py", ["--presets", "full", "--rounds", "1"], True,
+     "BC-T training, embed 512 x 6 layers, vs robomimic run_epoch"),
+    ("diffusion_sampling", "diffusion_sampling.py", [], False, "DP action chunk: DDIM-10 vs DDPM-100"),
+    ("policy_latency", "policy_latency.py", [], True, "BC-T ms per action vs robomimic RolloutPolicy"),
+    ("guided_split", "rollouts.py", ["--guided-split"], False, "guided vs base rollout step"),
+]
+EXTRA = [
+    ("rollouts", "rollouts.py", [], False, "rollout episodes/s: 2 workers vs 1"),
+    ("guidance_overhead", "guidance_overhead.py", [], False, "policy step with cached guidance vs without"),
+    ("gate_rate", "gate_rate.py", [], False, "Instructor queries per step with the similarity gate"),
+    ("finetune_cost", "finetune_cost.py", [], False, "GUIDES fine-tune wall clock vs base training"),
+    ("memory_topk", "memory_topk.py", [], False, "execution-log top-k latency at 1M entries"),
 ]
 
 
-def main() -> int:
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import torch
+
+    return f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, torch {torch.__version__}"
+
+
+def run(script: str, args: list[str]) -> tuple[int, list[dict], float]:
+    """Run one benchmark, echoing its output; (return code, its RESULT records, seconds)."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, str(HERE / script), *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, bufsize=1)
+    results = []
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        print(line, end="", flush=True)
+        if line.startswith("RESULT "):
+            results.append(json.loads(line[len("RESULT "):]))
+    return proc.wait(), results, time.perf_counter() - t0
+
+
+def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--only", default="", help="Comma-separated script names (without .py) to run.")
-    p.add_argument("--quick", action="store_true", help="Pass --quick to benchmarks that support it.")
-    args = p.parse_args()
+    p.add_argument("--only", default="", help="comma-separated names (see CORE / EXTRA in this file)")
+    p.add_argument("--extra", action="store_true", help="also the benchmarks outside the ratio table")
+    p.add_argument("--quick", action="store_true", help="pass --quick to every benchmark")
+    p.add_argument("--data", help="low-dim Lift HDF5 for the data-reading benchmarks (default: each collects)")
+    args = p.parse_args(argv)
     only = {s.strip() for s in args.only.split(",") if s.strip()}
-    summary = []
-    for script, what, goal in BENCHMARKS:
-        name = script[:-3]
+    start = datetime.datetime.now().astimezone()
+    load0 = os.getloadavg()
+    rows, status = [], []
+    for name, script, extra_args, takes_data, what in CORE + (EXTRA if args.extra else []):
         if only and name not in only:
             continue
-        path = HERE / script
-        if not path.exists():
-            summary.append((name, what, goal, "not present"))
-            continue
-        print(f"\n=== {name}: {what} (goal {goal}) ===", flush=True)
-        cmd = [sys.executable, str(path)] + (["--quick"] if args.quick else [])
-        t0 = time.perf_counter()
-        proc = subprocess.run(cmd, text=True)
-        status = f"rc={proc.returncode}, {time.perf_counter() - t0:.0f} s"
-        summary.append((name, what, goal, status))
-    print("\n| benchmark | compares | goal | run |\n|---|---|---|---|")
-    for row in summary:
-        print("| " + " | ".join(row) + " |")
-    return 0 if all("rc=0" in r[3] for r in summary if r[3] != "not present") else 1
+        print(f"\n=== {name}: {what} ===", flush=True)
+        cmd = list(extra_args) + (["--quick"] if args.quick else [])
+        if takes_data and args.data:
+            cmd += ["--data", args.data]
+        rc, results, secs = run(script, cmd)
+        status.append(f"{name}: rc={rc}, {secs:.0f} s")
+        rows += results or [{"figure": what, "ours": "—", "peer": "—", "ratio": float("nan"), "goal": f"(rc={rc})"}]
+    load1 = os.getloadavg()
+    print(f"\n## Performance table — {start:%Y-%m-%d %H:%M %Z}")
+    print(f"machine: {machine()}; load average (1 min) {load0[0]:.1f} at start, {load1[0]:.1f} at end")
+    print(f"command: python benchmarks/run_all.py {' '.join(argv if argv is not None else sys.argv[1:])}\n")
+    print("| figure | guides-pl | peer | ratio | goal |\n|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['figure']} | {r['ours']} | {r['peer']} | {r['ratio']:.2f}x | {r['goal']} |")
+    print("\n" + "; ".join(status))
+    return 0 if all("rc=0" in s for s in status) else 1
 
 
 if __name__ == "__main__":

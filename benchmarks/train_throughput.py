@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+from result_line import report  # noqa: E402
 LOW_DIM = ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"]
 PRESETS = {
     "cpu": dict(context_length=10, embed_dim=64, num_layers=2, num_heads=4),
@@ -35,22 +36,30 @@ PRESETS = {
 }
 
 
-def time_ours(data: Path, model_cfg: dict[str, Any], batch_size: int, warmup: int, steps: int, device: str) -> float:
+def time_ours(data: Path, model_cfg: dict[str, Any], batch_size: int, warmup: int, steps: int, device: str,
+              compile: bool = False) -> tuple[float, float]:
+    """(samples/s over `steps` steps after `warmup`, seconds of the first step: with `compile` the
+    compilation happens there)."""
     import lightning.pytorch as pl
 
     from guides_pl.data import RobomimicDataModule
+    from guides_pl.policies.gpt_fast import compile_gpt
     from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
 
     class Clock(pl.Callback):
-        t0 = t1 = 0.0
+        def __init__(self) -> None:
+            self.starts: list[float] = []
+
+        def on_fit_start(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
+            if compile:
+                compile_gpt(module.policy.net.nets["transformer"])
 
         def on_train_batch_start(self, trainer: pl.Trainer, *_: Any) -> None:
-            if trainer.global_step == warmup:
-                self.t0 = time.perf_counter()
+            self.starts.append(time.perf_counter())
 
         def on_train_batch_end(self, trainer: pl.Trainer, *_: Any) -> None:
             if trainer.global_step == warmup + steps:
-                self.t1 = time.perf_counter()
+                self.starts.append(time.perf_counter())
 
     clock = Clock()
     dm = RobomimicDataModule(str(data), obs_keys=LOW_DIM, frame_stack=model_cfg["context_length"], seq_length=1,
@@ -60,67 +69,89 @@ def time_ours(data: Path, model_cfg: dict[str, Any], batch_size: int, warmup: in
                          enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
                          limit_val_batches=0, callbacks=[clock])
     trainer.fit(module, datamodule=dm)
-    return steps * batch_size / (clock.t1 - clock.t0)
+    t = clock.starts
+    return steps * batch_size / (t[warmup + steps] - t[warmup]), t[1] - t[0]
 
 
-def time_robomimic(data: Path, model_cfg: dict[str, Any], batch_size: int, warmup: int, steps: int, device: str) -> float:
-    import robomimic.utils.file_utils as FileUtils
-    import robomimic.utils.obs_utils as ObsUtils
+def time_robomimic(data: Path, model_cfg: dict[str, Any], batch_size: int, warmup: int, steps: int,
+                   device: str) -> float:
+    """robomimic's loop as `scripts/train.py` runs it (`robomimic_peer`): `run_epoch` for
+    `warmup` steps, then timed for `steps`."""
     import robomimic.utils.train_utils as TrainUtils
-    import torch
-    from robomimic.algo import algo_factory
-    from robomimic.config import config_factory
-    from torch.utils.data import DataLoader
 
-    config = config_factory("bc")
-    with config.values_unlocked():
-        config.train.data = str(data)
-        config.train.hdf5_cache_mode = "all"
-        config.train.hdf5_filter_key = "train"
-        config.train.batch_size = batch_size
-        config.train.frame_stack = model_cfg["context_length"]
-        config.train.seq_length = 1
-        config.algo.transformer.enabled = True
-        config.algo.gmm.enabled = True
-        config.algo.gmm.num_modes = 5
-        config.algo.transformer.context_length = model_cfg["context_length"]
-        config.algo.transformer.embed_dim = model_cfg["embed_dim"]
-        config.algo.transformer.num_layers = model_cfg["num_layers"]
-        config.algo.transformer.num_heads = model_cfg["num_heads"]
-        config.algo.optim_params.policy.optimizer_type = "adamw"
-        config.algo.optim_params.policy.regularization.L2 = 0.01
-        config.observation.modalities.obs.low_dim = list(LOW_DIM)
-    ObsUtils.initialize_obs_utils_with_config(config)
-    shape_meta = FileUtils.get_shape_metadata_from_dataset(dataset_path=str(data), all_obs_keys=config.all_obs_keys)
-    model = algo_factory(config.algo_name, config, obs_key_shapes=shape_meta["all_shapes"],
-                         ac_dim=shape_meta["ac_dim"], device=torch.device(device))
-    trainset, _ = TrainUtils.load_data_for_training(config, obs_keys=shape_meta["all_obs_keys"])
-    loader = DataLoader(trainset, batch_size=batch_size, shuffle=True, num_workers=0, drop_last=True)
+    from robomimic_peer import bc_transformer_config, make_algo, train_loader
+
+    config = bc_transformer_config(data, model_cfg, batch_size, LOW_DIM)
+    model = make_algo(config, device)
+    loader = train_loader(config)
     TrainUtils.run_epoch(model=model, data_loader=loader, epoch=1, num_steps=warmup)
     t0 = time.perf_counter()
     TrainUtils.run_epoch(model=model, data_loader=loader, epoch=2, num_steps=steps)
     return steps * batch_size / (time.perf_counter() - t0)
 
 
+def compile_ab(data: Path, model_cfg: dict[str, Any], batch_size: int, steps: int) -> dict[str, float]:
+    """Eager vs `compile_gpt` training steps of our policy in one process, interleaved step by step
+    (same batches, same optimizer), so machine load hits both alike. Returns compile seconds (first
+    compiled step minus an eager step) and the median eager / compiled step seconds."""
+    import copy
+
+    import torch
+
+    from guides_pl.data import RobomimicDataModule
+    from guides_pl.policies.gpt_fast import compile_gpt
+    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+
+    dm = RobomimicDataModule(str(data), obs_keys=LOW_DIM, frame_stack=model_cfg["context_length"], seq_length=1,
+                             batch_size=batch_size)
+    dm.setup("fit")
+    module = BCTransformerModule(config=model_cfg)
+    eager = module.build(dm.shape_meta, dm.stats).train()
+    compiled = copy.deepcopy(eager)
+    compile_gpt(compiled.net.nets["transformer"])
+    opts = {id(p): torch.optim.AdamW(p.parameters(), lr=1e-4, weight_decay=0.01, fused=True) for p in (eager, compiled)}
+    batches = iter(dm.train_dataloader())
+
+    def step(policy: Any, batch: dict[str, Any]) -> float:
+        t0 = time.perf_counter()
+        opt = opts[id(policy)]
+        opt.zero_grad(set_to_none=True)
+        policy.compute_loss(batch)["loss"].backward()
+        opt.step()
+        return time.perf_counter() - t0
+
+    times: dict[str, list[float]] = {"eager": [], "compiled": []}
+    for i in range(steps + 1):
+        batch = next(batches)
+        times["eager"].append(step(eager, batch))
+        times["compiled"].append(step(compiled, batch))
+    e, c = statistics.median(times["eager"][1:]), statistics.median(times["compiled"][1:])
+    return {"compile_s": times["compiled"][0] - times["eager"][0], "eager_step_s": e, "compiled_step_s": c}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", type=Path, help="robomimic HDF5 (low-dim Lift); default: collect --collect demos")
     p.add_argument("--collect", type=int, default=10, help="demos to collect when --data is not given")
-    p.add_argument("--preset", choices=sorted(PRESETS), default="cpu")
+    p.add_argument("--presets", nargs="+", choices=sorted(PRESETS), default=["cpu", "full"])
     p.add_argument("--batch-size", type=int, default=100)
-    p.add_argument("--steps", type=int, default=100)
-    p.add_argument("--warmup", type=int, default=5)
+    p.add_argument("--steps", type=int, default=100, help="timed steps, cpu preset")
+    p.add_argument("--full-steps", type=int, default=20, help="timed steps, full preset")
+    p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--rounds", type=int, default=2)
+    p.add_argument("--compile", action="store_true", help="also time ours with compile_gpt (torch.compile)")
+    p.add_argument("--compile-ab", type=int, default=0, metavar="STEPS",
+                   help="only: eager vs compile_gpt steps interleaved in one process, per preset")
     p.add_argument("--device", default="cpu")
-    p.add_argument("--quick", action="store_true", help="5 demos, 30 steps, 1 round")
+    p.add_argument("--quick", action="store_true", help="5 demos, 30 (full: 5) steps, 1 round")
     args = p.parse_args(argv)
     if args.quick:
-        args.collect, args.steps, args.rounds = 5, 30, 1
+        args.collect, args.steps, args.full_steps, args.rounds = 5, 30, 5, 1
 
     import torch
 
     if args.device == "cpu":
-        torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
+        torch.set_num_threads(2)  # robomimic's train.py sets 2
     with tempfile.TemporaryDirectory() as tmp:
         data = args.data
         if data is None:
@@ -128,18 +159,48 @@ def main(argv: list[str] | None = None) -> int:
 
             data = collect(task="Lift", n_episodes=args.collect, out_path=Path(tmp) / "lift.hdf5", seed=0,
                            workers=1, progress=False)
-        cfg = PRESETS[args.preset]
-        ours, theirs = [], []
-        for _ in range(args.rounds):
-            theirs.append(time_robomimic(data, cfg, args.batch_size, args.warmup, args.steps, args.device))
-            ours.append(time_ours(data, cfg, args.batch_size, args.warmup, args.steps, args.device))
-    o, t = statistics.median(ours), statistics.median(theirs)
-    print(f"\nBC-Transformer training throughput, preset {args.preset} {cfg}, batch {args.batch_size}, "
-          f"{args.steps} steps x {args.rounds} rounds, device {args.device}, torch threads {torch.get_num_threads()}")
-    print("| loop | samples/s (median) | rounds |\n|---|---|---|")
-    print(f"| guides-pl (Lightning) | {o:.0f} | {', '.join(f'{x:.0f}' for x in ours)} |")
-    print(f"| robomimic 0.3 run_epoch | {t:.0f} | {', '.join(f'{x:.0f}' for x in theirs)} |")
-    print(f"ratio ours/robomimic: {o / t:.2f}x (goal >= 1.3x)")
+        for preset in args.presets if args.compile_ab else ():
+            r = compile_ab(data, PRESETS[preset], args.batch_size, args.compile_ab)
+            print(f"compile_gpt A/B, preset {preset}, {args.compile_ab} interleaved steps: compile "
+                  f"{r['compile_s']:.0f} s, step eager {r['eager_step_s']:.2f} s vs compiled "
+                  f"{r['compiled_step_s']:.2f} s ({r['eager_step_s'] / r['compiled_step_s']:.2f}x); pays back after "
+                  f"{r['compile_s'] / max(1e-9, r['eager_step_s'] - r['compiled_step_s']):.0f} steps")
+        for preset in args.presets if not args.compile_ab else ():
+            cfg = PRESETS[preset]
+            steps = args.full_steps if preset == "full" else args.steps
+            runs: dict[str, list[float]] = {"ours": [], "robomimic": [], "compiled": []}
+            first: dict[str, list[float]] = {"ours": [], "compiled": []}
+            for _ in range(args.rounds):
+                runs["robomimic"].append(time_robomimic(data, cfg, args.batch_size, args.warmup, steps, args.device))
+                sps, first_s = time_ours(data, cfg, args.batch_size, args.warmup, steps, args.device)
+                runs["ours"].append(sps)
+                first["ours"].append(first_s)
+                if args.compile:
+                    sps, first_s = time_ours(data, cfg, args.batch_size, args.warmup, steps, args.device, compile=True)
+                    runs["compiled"].append(sps)
+                    first["compiled"].append(first_s)
+            med = {k: statistics.median(v) for k, v in runs.items() if v}
+            print(f"\nBC-Transformer training throughput, preset {preset} {cfg}, batch {args.batch_size}, "
+                  f"{steps} steps x {args.rounds} rounds, device {args.device}, torch threads "
+                  f"{torch.get_num_threads()}")
+            print("| loop | samples/s (median) | rounds | first step s |\n|---|---|---|---|")
+            names = {"ours": "guides-pl (Lightning)", "compiled": "guides-pl + compile_gpt",
+                     "robomimic": "robomimic 0.3 run_epoch"}
+            for k in med:
+                fs = ", ".join(f"{x:.1f}" for x in first.get(k, []))
+                print(f"| {names[k]} | {med[k]:.0f} | {', '.join(f'{x:.0f}' for x in runs[k])} | {fs} |")
+            ratio = med["ours"] / med["robomimic"]
+            print(f"ratio ours/robomimic: {ratio:.2f}x (goal >= 1.3x)")
+            report(f"training, BC-T {preset} preset", f"{med['ours']:.0f} samples/s",
+                   f"robomimic run_epoch {med['robomimic']:.0f}", ratio, ">= 1.3x")
+            if args.compile:
+                step_eager = args.batch_size / med["ours"]
+                step_comp = args.batch_size / med["compiled"]
+                compile_s = statistics.median(first["compiled"]) - statistics.median(first["ours"])
+                gain = step_eager - step_comp
+                print(f"compile_gpt: {med['compiled'] / med['ours']:.2f}x eager per step; compile time "
+                      f"~{compile_s:.0f} s (first step, compiled minus eager); pays back after "
+                      + (f"{compile_s / gain:.0f} steps" if gain > 0 else "never (no per-step gain)"))
     return 0
 
 
