@@ -65,3 +65,16 @@ def gpt_forward(backbone: GPT_Backbone, x: Tensor, last_only: bool = False) -> T
     y = x[:, -1:] + last["attention"](last["ln1"](x), last_only=True)
     y = y + last["mlp"](last["ln2"](y))
     return backbone.nets["output_ln"](y)
+
+
+def compile_gpt(backbone: GPT_Backbone, **compile_kwargs) -> None:
+    """`torch.compile` every block of `backbone` in place (`nn.Module.compile`: parameter names and
+    checkpoints are unchanged), and the sub-networks `gpt_forward(last_only=True)` calls on the last
+    block. Compilation happens on the first forward (timed separately by
+    benchmarks/train_throughput.py --compile)."""
+    blocks = list(backbone.nets["transformer"])
+    for block in blocks:
+        block.compile(**compile_kwargs)
+    for name in ("ln1", "ln2", "attention", "mlp"):
+        blocks[-1].nets[name].compile(**compile_kwargs)
+    backbone.nets["output_ln"].compile(**compile_kwargs)
