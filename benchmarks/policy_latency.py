@@ -12,9 +12,10 @@ robosuite env returns them), batch 1, on CPU with the rollout workers' 1 torch t
 * ours: `evaluation.rollout_policy.from_checkpoint` (`load_policy_module` on the same `.pth` →
   `GuidablePolicyRollout`), called with the raw obs dict, as our workers do.
 
-Env time is excluded from both. Rounds alternate the two (timings drift on shared machines);
-ms per action is the median over rounds. Before timing, the two are checked to return the same
-actions under the same torch seed.
+Env time is excluded from both. The two (and ours with `fast=False`: no window cache, full-window
+`act`) are interleaved action by action, so machine load hits them alike; ms per action is the
+median over rounds. Before timing, ours and robomimic's are checked to return the same actions
+under the same torch seed.
 
     python benchmarks/policy_latency.py --data data/lift.hdf5 [--profile]
 """
@@ -94,39 +95,40 @@ def _frame_stack(frames: list[dict[str, np.ndarray]], context: int) -> Any:
     return FrameStackWrapper(ReplayEnv(frames, 7), num_frames=context)
 
 
-def time_robomimic(ckpt: Path, frames: list[dict[str, np.ndarray]], steps: int, context: int) -> float:
-    """ms per action of robomimic's rollout loop (FrameStackWrapper + RolloutPolicy), env excluded."""
+def time_interleaved(ckpt: Path, frames: list[dict[str, np.ndarray]], steps: int, context: int) -> dict[str, float]:
+    """ms per action of robomimic's rollout loop (FrameStackWrapper + RolloutPolicy), ours, and ours
+    without the rollout speed-ups (`fast=False`), interleaved action by action (load hits all alike).
+    The wrapper's frame stacking is robomimic's per-step work: it counts; env time does not."""
     import robomimic.utils.file_utils as FileUtils
     import torch
 
-    policy, _ = FileUtils.policy_from_checkpoint(ckpt_path=str(ckpt), device=torch.device("cpu"))
-    env = _frame_stack(frames, context)
-    policy.start_episode()
-    ob = env.reset()
-    total = 0.0
-    for _ in range(steps):
-        t0 = time.perf_counter()
-        action = policy(ob=ob)
-        total += time.perf_counter() - t0
-        t0 = time.perf_counter()  # the wrapper's frame stacking is robomimic's per-step work: it counts
-        ob, _, _, _ = env.step(action)
-        total += time.perf_counter() - t0
-    return 1e3 * total / steps
-
-
-def time_ours(ckpt: Path, frames: list[dict[str, np.ndarray]], steps: int) -> float:
-    """ms per action of our rollout policy (history + act), called as a worker calls it."""
     from guides_pl.evaluation.rollout_policy import from_checkpoint
+    from guides_pl.policies.checkpoint import load_policy_module
+    from guides_pl.policies.rollout import GuidablePolicyRollout
 
-    policy = from_checkpoint(str(ckpt))
-    policy.reset()
-    total = 0.0
+    theirs, _ = FileUtils.policy_from_checkpoint(ckpt_path=str(ckpt), device=torch.device("cpu"))
+    env = _frame_stack(frames, context)
+    ours = from_checkpoint(str(ckpt))
+    module = load_policy_module(str(ckpt))
+    plain = GuidablePolicyRollout(module.policy, module.shape_meta["obs"], fast=False)
+    theirs.start_episode()
+    ours.reset()
+    plain.reset()
+    ob = env.reset()
+    total = {"robomimic": 0.0, "ours": 0.0, "ours, fast=False": 0.0}
     for i in range(steps):
-        obs = dict(frames[i % len(frames)])
         t0 = time.perf_counter()
-        policy(obs)
-        total += time.perf_counter() - t0
-    return 1e3 * total / steps
+        action = theirs(ob=ob)
+        ob, _, _, _ = env.step(action)
+        t1 = time.perf_counter()
+        ours(dict(frames[(i + 1) % len(frames)]))
+        t2 = time.perf_counter()
+        plain(dict(frames[(i + 1) % len(frames)]))
+        t3 = time.perf_counter()
+        total["robomimic"] += t1 - t0
+        total["ours"] += t2 - t1
+        total["ours, fast=False"] += t3 - t2
+    return {k: 1e3 * v / steps for k, v in total.items()}
 
 
 def check_same_actions(ckpt: Path, frames: list[dict[str, np.ndarray]], context: int, n: int = 12) -> float:
@@ -197,17 +199,18 @@ def main(argv: list[str] | None = None) -> int:
         diff = check_same_actions(ckpt, frames, cfg["context_length"])
         if args.profile:
             profile_ours(ckpt, frames)
-        ours, theirs = [], []
-        for _ in range(args.rounds):
-            theirs.append(time_robomimic(ckpt, frames, args.steps, cfg["context_length"]))
-            ours.append(time_ours(ckpt, frames, args.steps))
-    o, t = statistics.median(ours), statistics.median(theirs)
+        runs = [time_interleaved(ckpt, frames, args.steps, cfg["context_length"]) for _ in range(args.rounds)]
+    med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+    o, t = med["ours"], med["robomimic"]
     print(f"\nBC-Transformer ms per action, preset {args.preset} {cfg}, batch 1, {args.steps} actions x "
-          f"{args.rounds} rounds, torch threads {torch.get_num_threads()}; max |a_ours - a_robomimic| = {diff:.1e}")
+          f"{args.rounds} rounds (interleaved), torch threads {torch.get_num_threads()}, load average "
+          f"{os.getloadavg()[0]:.1f}; max |a_ours - a_robomimic| = {diff:.1e}")
     print("| rollout policy | ms/action (median) | rounds |\n|---|---|---|")
-    print(f"| guides-pl GuidablePolicyRollout | {o:.2f} | {', '.join(f'{x:.2f}' for x in ours)} |")
-    print(f"| robomimic RolloutPolicy + FrameStackWrapper | {t:.2f} | {', '.join(f'{x:.2f}' for x in theirs)} |")
-    print(f"ratio ours/robomimic: {o / t:.2f}x (goal <= 0.7x)")
+    names = {"ours": "guides-pl GuidablePolicyRollout", "ours, fast=False": "guides-pl, fast=False (no cache, full act)",
+             "robomimic": "robomimic RolloutPolicy + FrameStackWrapper"}
+    for k, name in names.items():
+        print(f"| {name} | {med[k]:.2f} | {', '.join(f'{r[k]:.2f}' for r in runs)} |")
+    print(f"ratio ours/robomimic: {o / t:.2f}x (goal <= 0.7x); fast=False/robomimic: {med['ours, fast=False'] / t:.2f}x")
     report(f"ms per action, BC-T {args.preset}, batch 1", f"{o:.2f} ms", f"robomimic RolloutPolicy {t:.2f} ms",
            o / t, "<= 0.7x")
     return 0

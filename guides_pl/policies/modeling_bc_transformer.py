@@ -28,6 +28,7 @@ from torch import Tensor, nn
 
 from guides_pl.policies.base import GuidablePolicy, ObsDict, add_guidance
 from guides_pl.policies.configuration_bc_transformer import BCTransformerConfig
+from guides_pl.policies.frame_cache import WindowCache
 from guides_pl.policies.gpt_fast import gpt_forward, use_sdpa
 from guides_pl.policies.module import BasePolicyModule
 from guides_pl.policies.normalizer import Normalizer
@@ -91,6 +92,9 @@ class BCTransformerPolicy(GuidablePolicy):
         self.normalizer = normalizer
         self.latent_dim = config.embed_dim
         self.obs_horizon = config.context_length
+        # Per-frame embeddings of the last window (`frame_cache`); rollouts switch it on
+        # (`GuidablePolicyRollout`), None recomputes every frame at every call.
+        self.window_cache: WindowCache | None = None
 
     # ------------------------------------------------------------------ inputs
     def _prepare_obs(self, obs: ObsDict) -> dict[str, Tensor]:
@@ -119,13 +123,32 @@ class BCTransformerPolicy(GuidablePolicy):
         return out
 
     # ------------------------------------------------------------------ φ and D
-    def _tokens(self, obs: ObsDict) -> Tensor:
-        """Raw obs → every frame's token embedding (B, T_ctx, D), the GPT's input."""
+    def _frame_embeddings(self, x: dict[str, Tensor]) -> Tensor:
+        """Normalized inputs {key: (B, T, *shape)} → per-frame embeddings (B, T, D): the observation
+        encoder and `embed_encoder`, frame by frame (before the timestep embedding)."""
         import robomimic.utils.tensor_utils as TensorUtils
 
-        x = self._prepare_obs(obs)
         feats = TensorUtils.time_distributed({"obs": x}, self.net.nets["encoder"], inputs_as_kwargs=True)
-        return self.net.input_embedding(feats)
+        return self.net.nets["embed_encoder"](feats)
+
+    def _tokens(self, obs: ObsDict) -> tuple[Tensor, bool | None]:
+        """Raw obs → (every frame's token embedding (B, T_ctx, D), the GPT's input; whether the
+        window cache holds this very window (None: cache not in use)).
+
+        Same arithmetic as robomimic's `input_embedding`; at rollout time the per-frame embeddings
+        of frames seen in the previous window come from `window_cache` (`frame_cache`)."""
+        x = self._prepare_obs(obs)
+        cache = self.window_cache
+        if cache is not None and cache.usable(self, next(iter(x.values())).shape[0], cache.max_batch):
+            emb, same = cache.frames(x, self.net.parameters(), self._frame_embeddings)
+        else:
+            emb, same = self._frame_embeddings(x), None
+        net = self.net
+        if net.transformer_nn_parameter_for_timesteps:
+            emb = emb + net.params["embed_timestep"]
+        else:
+            emb = emb + net.embed_timesteps(emb)
+        return net.nets["embed_drop"](net.nets["embed_ln"](emb)), same
 
     def encode(self, obs: ObsDict, last_only: bool = False) -> Tensor:
         """φ: raw obs {key: (B, T, *shape)} → latent (B, T_ctx, D=embed_dim): the transformer output
@@ -133,11 +156,19 @@ class BCTransformerPolicy(GuidablePolicy):
 
         `last_only=True` (transformer output only) returns the current (last) frame's latent
         (B, 1, D), skipping the work the other frames' outputs would need in the last block (see
-        `gpt_fast`); the tokens are always returned for every frame, the GPT needs them all."""
-        tokens = self._tokens(obs)
+        `gpt_fast`); the tokens are always returned for every frame, the GPT needs them all.
+        With the window cache in use, φ of a window seen at the previous call (e.g. the gate's φ,
+        then `act`'s) is computed once."""
+        tokens, same = self._tokens(obs)
         if self.inject_at == "tokens":
             return tokens
-        return gpt_forward(self.net.nets["transformer"], tokens, last_only=last_only)
+        backbone = self.net.nets["transformer"]
+        if same is None:
+            return gpt_forward(backbone, tokens, last_only=last_only)
+        cache = self.window_cache
+        if last_only and same and cache.has(("gpt", False)):  # e.g. the gate's φ of this window
+            return cache.get(("gpt", False))[:, -1:]
+        return cache.memo(("gpt", last_only), same, lambda: gpt_forward(backbone, tokens, last_only=last_only))
 
     def decode(self, latent: Tensor, low_noise: bool | None = None, last_only: bool = False,
                **kwargs: Any) -> D.Distribution:
@@ -147,6 +178,11 @@ class BCTransformerPolicy(GuidablePolicy):
         At `inject_at="tokens"` the latent is the token sequence and D runs the GPT first.
         `low_noise` (default: robomimic's rule, low-noise in eval mode) shrinks every component
         to std 1e-4 so that sampling picks (approximately) a mode."""
+        return _gmm(*self._gmm_params(latent, low_noise, last_only))
+
+    def _gmm_params(self, latent: Tensor, low_noise: bool | None = None,
+                    last_only: bool = False) -> tuple[Tensor, Tensor, Tensor]:
+        """(logits (B, T, K), means (B, T, K, A), stds (B, T, K, A)) of the GMM `decode` returns."""
         import robomimic.utils.tensor_utils as TensorUtils
 
         if self.inject_at == "tokens":
@@ -160,8 +196,7 @@ class BCTransformerPolicy(GuidablePolicy):
         else:
             act = F.softplus if self.config.gmm_std_activation == "softplus" else torch.exp
             scales = act(out["scale"]) + self.config.gmm_min_std
-        comp = D.Independent(D.Normal(loc=means, scale=scales), 1)
-        return D.MixtureSameFamily(D.Categorical(logits=out["logits"]), comp)
+        return out["logits"], means, scales
 
     # ------------------------------------------------------------------ loss / act
     def compute_loss(self, batch: dict[str, Any], guidance: Tensor | None = None) -> dict[str, Tensor]:
@@ -192,14 +227,25 @@ class BCTransformerPolicy(GuidablePolicy):
         return {"loss": loss, "log_likelihood": -loss.detach()}
 
     @torch.no_grad()
-    def act(self, obs_history: ObsDict, guidance: Tensor | None = None) -> Tensor:
+    def act(self, obs_history: ObsDict, guidance: Tensor | None = None, last_only: bool = False) -> Tensor:
         """Raw obs {key: (B, T, *shape)} → raw action (B, 1, A) for the last frame.
 
         Samples the GMM like robomimic's `get_action` (every frame, keep the last), so with the
-        same torch seed it returns the same action as robomimic's RolloutPolicy."""
-        dist = self.decode(add_guidance(self.encode(obs_history), guidance))
-        action = dist.sample()[:, -1:]
-        return self.normalizer.unnormalize_actions(action)
+        same torch seed it returns the same action as robomimic's RolloutPolicy. `last_only=True`
+        (what rollouts ask for, `GuidablePolicyRollout`) computes only the last frame's output
+        (last GPT block and head) and draws the random numbers of all T frames (`_sample_last`):
+        the same action up to float rounding; the default keeps every checkpoint's actions bit
+        for bit."""
+        if not last_only:
+            dist = self.decode(add_guidance(self.encode(obs_history), guidance))
+            return self.normalizer.unnormalize_actions(dist.sample()[:, -1:])
+        if self.inject_at == "tokens":
+            params = self._gmm_params(add_guidance(self.encode(obs_history), guidance), last_only=True)
+        else:
+            if guidance is not None and guidance.dim() == 3:
+                guidance = guidance[:, -1:]
+            params = self._gmm_params(add_guidance(self.encode(obs_history, last_only=True), guidance))
+        return self.normalizer.unnormalize_actions(_sample_last(*params, t=self.obs_horizon))
 
     def encoder_parameters(self) -> Iterator[nn.Parameter]:
         """φ: observation encoder and input embedding, plus the GPT backbone at
@@ -208,6 +254,27 @@ class BCTransformerPolicy(GuidablePolicy):
             if name in self.net.nets:
                 yield from self.net.nets[name].parameters()
         yield from self.net.params.parameters()
+
+
+def _gmm(logits: Tensor, means: Tensor, scales: Tensor) -> D.MixtureSameFamily:
+    """robomimic's GMM: K components over A dims, batch shape logits.shape[:-1]."""
+    comp = D.Independent(D.Normal(loc=means, scale=scales), 1)
+    return D.MixtureSameFamily(D.Categorical(logits=logits), comp)
+
+
+def _sample_last(logits: Tensor, means: Tensor, scales: Tensor, t: int) -> Tensor:
+    """Sample of the GMM of the last frame (logits (B, 1, K), means and stds (B, 1, K, A)) that
+    draws exactly the random numbers robomimic's sample over all `t` frames draws, so that the
+    last frame's action is the one robomimic returns: the other frames get placeholder parameters
+    (logits 0, mean 0, std 1) and are dropped (torch's CPU samplers draw the random numbers of
+    each row and element in order, whatever the parameters; tests check the equality with
+    robomimic). Returns (B, 1, A)."""
+    def pad(x: Tensor, fill: float) -> Tensor:
+        full = x.new_full((x.shape[0], t, *x.shape[2:]), fill)
+        full[:, -1:] = x
+        return full
+
+    return _gmm(pad(logits, 0.0), pad(means, 0.0), pad(scales, 1.0)).sample()[:, -1:]
 
 
 class BCTransformerModule(BasePolicyModule):

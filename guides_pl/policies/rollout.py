@@ -6,10 +6,17 @@ repeating the first frame (as robomimic's frame stacking does), and a chunk of `
 actions is executed before the policy plans again. An optional `guidance_fn(obs, batch)` is called
 at each planning step; what it returns (None, (1, D) or (1, T_o, D)) is passed as
 `policy.act(batch, guidance=...)`: the seam `decode(encode(obs) + g)`.
+
+Two rollout-only speed-ups, taken when the policy offers them (the BC-Transformer does): its
+`window_cache` is switched on (per-frame encoder outputs of the previous window are reused, only
+the new frame is encoded; `guides_pl.policies.frame_cache`), and `act(..., last_only=True)`
+computes the current frame's output only. Both give the same actions up to float rounding
+(tests/test_policy_rollout_cache.py).
 """
 
 from __future__ import annotations
 
+import inspect
 from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -19,6 +26,7 @@ import torch
 from torch import Tensor
 
 from guides_pl.data import schema
+from guides_pl.policies.frame_cache import WindowCache
 
 GuidanceFn = Callable[[dict[str, np.ndarray], dict[str, Tensor]], "Tensor | None"]
 
@@ -38,6 +46,8 @@ class GuidablePolicyRollout:
         device: torch device for the policy.
         guidance_fn: called at each planning step with (raw obs, batch {key: (1, T_o, ...)});
             returns the guidance g for `policy.act` (None: no guidance).
+        fast: take the policy's rollout speed-ups when it has them (see the module docstring);
+            False calls `policy.act(batch, guidance=g)` on the full window, nothing reused.
     """
 
     def __init__(
@@ -47,6 +57,7 @@ class GuidablePolicyRollout:
         n_action_steps: int | None = None,
         device: str = "cpu",
         guidance_fn: GuidanceFn | None = None,
+        fast: bool = True,
     ) -> None:
         if not obs_shapes:
             raise ValueError("GuidablePolicyRollout needs the policy's observation keys (shape_meta['obs'])")
@@ -65,6 +76,10 @@ class GuidablePolicyRollout:
             raise ValueError(f"cameras of different sizes are not supported: {sizes}")
         self.image_size: int = sizes.pop() if sizes else 84
         self.guidance_fn = guidance_fn
+        if fast and hasattr(policy, "window_cache") and policy.window_cache is None:
+            policy.window_cache = WindowCache()
+        takes_last_only = "last_only" in inspect.signature(policy.act).parameters
+        self._act_kwargs = {"last_only": True} if fast and takes_last_only else {}
         self.n_plans = 0  # planning steps since reset
         self._history: deque[dict[str, Any]] = deque(maxlen=self.obs_horizon)
         self._queue: deque[np.ndarray] = deque()
@@ -73,6 +88,8 @@ class GuidablePolicyRollout:
         self._history.clear()
         self._queue.clear()
         self.n_plans = 0
+        if getattr(self.policy, "window_cache", None) is not None:
+            self.policy.window_cache.clear()
 
     def _frame(self, obs: dict[str, np.ndarray]) -> dict[str, Any]:
         frame = {}
@@ -97,7 +114,7 @@ class GuidablePolicyRollout:
             batch = {k: torch.stack([f[k] for f in self._history])[None].to(self.device) for k in self.obs_shapes}
             with torch.no_grad():
                 g = self.guidance_fn(obs, batch) if self.guidance_fn is not None else None
-                actions = self.policy.act(batch, guidance=g)
+                actions = self.policy.act(batch, guidance=g, **self._act_kwargs)
             if actions.dim() != 3 or actions.shape[0] != 1:
                 raise ValueError(f"policy.act must return (1, n_action_steps, A), got {tuple(actions.shape)}")
             n = actions.shape[1] if self.n_action_steps is None else min(self.n_action_steps, actions.shape[1])
