@@ -63,7 +63,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batches", type=int, default=200)
     p.add_argument("--num-workers", type=int, default=0)
     p.add_argument("--rounds", type=int, default=2, help="alternate the two loaders this many times")
+    p.add_argument("--quick", action="store_true", help="50 batches, 2 rounds")
     args = p.parse_args(argv)
+    if args.quick:
+        args.batches = 50
 
     import torch
 
