@@ -90,6 +90,47 @@ def time_robomimic(data: Path, model_cfg: dict[str, Any], batch_size: int, warmu
     return steps * batch_size / (time.perf_counter() - t0)
 
 
+def interleaved(data: Path, model_cfg: dict[str, Any], batch_size: int, steps: int) -> dict[str, float]:
+    """Gradient steps of robomimic's algo and of ours interleaved one by one in one process (load
+    hits both alike): robomimic = next batch of train.py's loader, `process_batch_for_training`,
+    `postprocess_batch_for_training`, `train_on_batch` (run_epoch's body); ours = next batch of
+    our loader, `training_step`'s `compute_loss`, backward, the module's `configure_optimizers`
+    AdamW step (Lightning's loop around it left out). Returns median seconds per step of each."""
+    import torch
+
+    from guides_pl.data import RobomimicDataModule
+    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+    from robomimic_peer import bc_transformer_config, make_algo, train_loader
+
+    config = bc_transformer_config(data, model_cfg, batch_size, LOW_DIM)
+    algo = make_algo(config)
+    algo.set_train()
+    rm_batches = iter(train_loader(config))
+    dm = RobomimicDataModule(str(data), obs_keys=LOW_DIM, frame_stack=model_cfg["context_length"], seq_length=1,
+                             batch_size=batch_size)
+    dm.setup("fit")
+    module = BCTransformerModule(config=model_cfg)
+    policy = module.build(dm.shape_meta, dm.stats).train()
+    opt = module.configure_optimizers()
+    opt = opt["optimizer"] if isinstance(opt, dict) else opt
+    ours_batches = iter(dm.train_dataloader())
+    times: dict[str, list[float]] = {"robomimic": [], "ours": []}
+    for i in range(steps + 1):
+        t0 = time.perf_counter()
+        b = algo.postprocess_batch_for_training(algo.process_batch_for_training(next(rm_batches)),
+                                                obs_normalization_stats=None)
+        algo.train_on_batch(b, epoch=1, validate=False)
+        t1 = time.perf_counter()
+        opt.zero_grad(set_to_none=True)
+        policy.compute_loss(next(ours_batches))["loss"].backward()
+        opt.step()
+        t2 = time.perf_counter()
+        if i:  # the first step of each warms up
+            times["robomimic"].append(t1 - t0)
+            times["ours"].append(t2 - t1)
+    return {k: statistics.median(v) for k, v in times.items()}
+
+
 def compile_ab(data: Path, model_cfg: dict[str, Any], batch_size: int, steps: int) -> dict[str, float]:
     """Eager vs `compile_gpt` training steps of our policy in one process, interleaved step by step
     (same batches, same optimizer), so machine load hits both alike. Returns compile seconds (first
@@ -140,6 +181,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--rounds", type=int, default=2)
     p.add_argument("--compile", action="store_true", help="also time ours with compile_gpt (torch.compile)")
+    p.add_argument("--interleaved", type=int, default=0, metavar="STEPS",
+                   help="also: robomimic's and our gradient steps interleaved one by one in one process")
     p.add_argument("--compile-ab", type=int, default=0, metavar="STEPS",
                    help="only: eager vs compile_gpt steps interleaved in one process, per preset")
     p.add_argument("--device", default="cpu")
@@ -191,8 +234,16 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"| {names[k]} | {med[k]:.0f} | {', '.join(f'{x:.0f}' for x in runs[k])} | {fs} |")
             ratio = med["ours"] / med["robomimic"]
             print(f"ratio ours/robomimic: {ratio:.2f}x (goal >= 1.3x)")
-            report(f"training, BC-T {preset} preset", f"{med['ours']:.0f} samples/s",
-                   f"robomimic run_epoch {med['robomimic']:.0f}", ratio, ">= 1.3x")
+            if args.interleaved:
+                r = interleaved(data, cfg, args.batch_size, args.interleaved)
+                ratio = r["robomimic"] / r["ours"]
+                print(f"interleaved, {args.interleaved} steps each: robomimic {r['robomimic']:.2f} s/step, ours "
+                      f"{r['ours']:.2f} s/step: ratio {ratio:.2f}x (goal >= 1.3x)")
+                report(f"training, BC-T {preset} preset, steps interleaved", f"{args.batch_size / r['ours']:.1f} samples/s",
+                       f"robomimic train_on_batch {args.batch_size / r['robomimic']:.1f}", ratio, ">= 1.3x")
+            else:
+                report(f"training, BC-T {preset} preset", f"{med['ours']:.0f} samples/s",
+                       f"robomimic run_epoch {med['robomimic']:.0f}", ratio, ">= 1.3x")
             if args.compile:
                 step_eager = args.batch_size / med["ours"]
                 step_comp = args.batch_size / med["compiled"]
