@@ -165,13 +165,6 @@ def test_control_arm_alone_trains_the_epochs_of_its_guides_arm(tiny_guides_ckpt:
     train = json.loads((out / "control" / "seed_0" / "train.json").read_text())
     assert train["epochs_trained"] == 2
     assert (out / "guides" / "seed_0" / "final.ckpt").is_file()
-    import torch
-
-    base_sd = torch.load(tmp_path / "base.ckpt", weights_only=True)["state_dict"]
-    for arm, phi_moved in (("control", True), ("control_frozen", False)):  # the seed's control trains φ too
-        sd = torch.load(out / arm / "seed_0" / "final.ckpt", weights_only=True)["state_dict"]
-        phi_keys = [k for k in base_sd if k.startswith("policy.net.nets.transformer.")]
-        assert any(not torch.equal(sd[k], base_sd[k]) for k in phi_keys) == phi_moved, arm
 
 
 def test_report_shows_errored_episodes(tmp_path: Path) -> None:

@@ -100,9 +100,14 @@ def _check_loadable(ckpt: str) -> None:
         if missing:
             raise CheckpointError(ckpt, f"guidance checkpoint lacks field(s) {['guides_pl.' + k for k in missing]}")
         return
+    import contextlib
+    import sys
+
     from guides_pl.policies.checkpoint import load_policy_module
 
-    load_policy_module(ckpt)
+    # robomimic prints while it builds a network ("Created GPT_Backbone ..."): stdout is the table's
+    with contextlib.redirect_stdout(sys.stderr):
+        load_policy_module(ckpt)
 
 
 def _guided_options(args: argparse.Namespace) -> dict[str, Any]:
