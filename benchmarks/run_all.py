@@ -27,7 +27,8 @@ HERE = Path(__file__).resolve().parent
 CORE = [
     ("dataloader", "dataloader.py", [], True, "loader samples/s vs robomimic SequenceDataset"),
     ("train_cpu", "train_throughput.py", ["--presets", "cpu"], True, "BC-T training, CPU preset, vs robomimic run_epoch"),
-    ("train_full", "train_throughput.py", ["--presets", "full", "--rounds", "1"], True,
+    ("train_full", "train_throughput.py", ["--presets", "full", "--rounds", "1", "--full-steps", "3",
+                                           "--interleaved", "4"], True,
      "BC-T training, embed 512 x 6 layers, vs robomimic run_epoch"),
     ("diffusion_sampling", "diffusion_sampling.py", [], False, "DP action chunk: DDIM-10 vs DDPM-100"),
     ("policy_latency", "policy_latency.py", [], True, "BC-T ms per action vs robomimic RolloutPolicy"),
