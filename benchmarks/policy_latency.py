@@ -48,7 +48,6 @@ def write_robomimic_checkpoint(data: Path, model_cfg: dict[str, Any], out: Path)
     latency does not depend on their values)."""
     import robomimic.utils.file_utils as FileUtils
     import robomimic.utils.train_utils as TrainUtils
-
     from robomimic_peer import bc_transformer_config, make_algo
 
     config = bc_transformer_config(data, model_cfg, batch_size=100, low_dim=LOW_DIM)

@@ -29,6 +29,7 @@ from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 from result_line import report  # noqa: E402
+
 LOW_DIM = ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"]
 PRESETS = {
     "cpu": dict(context_length=10, embed_dim=64, num_layers=2, num_heads=4),
@@ -78,7 +79,6 @@ def time_robomimic(data: Path, model_cfg: dict[str, Any], batch_size: int, warmu
     """robomimic's loop as `scripts/train.py` runs it (`robomimic_peer`): `run_epoch` for
     `warmup` steps, then timed for `steps`."""
     import robomimic.utils.train_utils as TrainUtils
-
     from robomimic_peer import bc_transformer_config, make_algo, train_loader
 
     config = bc_transformer_config(data, model_cfg, batch_size, LOW_DIM)
@@ -96,11 +96,11 @@ def interleaved(data: Path, model_cfg: dict[str, Any], batch_size: int, steps: i
     `postprocess_batch_for_training`, `train_on_batch` (run_epoch's body); ours = next batch of
     our loader, `training_step`'s `compute_loss`, backward, the module's `configure_optimizers`
     AdamW step (Lightning's loop around it left out). Returns median seconds per step of each."""
-    import torch
+
+    from robomimic_peer import bc_transformer_config, make_algo, train_loader
 
     from guides_pl.data import RobomimicDataModule
     from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
-    from robomimic_peer import bc_transformer_config, make_algo, train_loader
 
     config = bc_transformer_config(data, model_cfg, batch_size, LOW_DIM)
     algo = make_algo(config)
@@ -162,7 +162,7 @@ def compile_ab(data: Path, model_cfg: dict[str, Any], batch_size: int, steps: in
         return time.perf_counter() - t0
 
     times: dict[str, list[float]] = {"eager": [], "compiled": []}
-    for i in range(steps + 1):
+    for _ in range(steps + 1):
         batch = next(batches)
         times["eager"].append(step(eager, batch))
         times["compiled"].append(step(compiled, batch))

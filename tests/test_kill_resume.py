@@ -204,7 +204,9 @@ def test_collect_killed_keeps_the_old_file_and_a_rerun_finishes(lift_hdf5: Path,
     out = tmp_path / "lift.hdf5"
     shutil.copy(lift_hdf5, out)  # an earlier collection under the same name
     before = _sha256(out)
-    args = _cmd("collect", "--task", "Lift", "--episodes", "5", "--out", out, "--seed", "3", "--no-progress")
+    # --no-cache: a cached collection of the same arguments would finish before the kill point
+    args = _cmd("collect", "--task", "Lift", "--episodes", "5", "--out", out, "--seed", "3", "--no-progress",
+                "--no-cache")
     partial = lambda: any(p.name.startswith(".lift.hdf5.partial") for p in tmp_path.iterdir())  # noqa: E731
     _kill_when(args, tmp_path / "killed.log", partial, random.Random(13).uniform(0.2, 1.5))
     assert _sha256(out) == before  # the old file is intact, never half-replaced
