@@ -49,6 +49,9 @@ class RobomimicDataModule(pl.LightningDataModule):
         pad_frame_stack, pad_seq_length: repeat the first/last frame like robomimic does.
         train_filter_key, valid_filter_key: `mask/<key>` demo lists; files without a `mask`
             group are split by `split_ratio` with `split_seed` instead. None = all demos / none.
+        max_train_demos: use only the first N demos of each file's training split (file order),
+            e.g. to give a base fewer demos than the file holds (robomimic ships N-percent filter
+            keys for the same purpose); None = all. Validation demos are unchanged.
         cache_mode: "all" (everything in memory), "low_dim" (images read from disk), "none".
         with_instructions: add `condition` / `next_action` at the current step; None = when every
             file has `instructions`, True = require them.
@@ -78,6 +81,7 @@ class RobomimicDataModule(pl.LightningDataModule):
         valid_filter_key: str | None = schema.MASK_VALID,
         split_ratio: float = 0.1,
         split_seed: int = 0,
+        max_train_demos: int | None = None,
         cache_mode: CacheMode = "all",
         batch_size: int = 100,
         num_workers: int = 0,
@@ -106,6 +110,9 @@ class RobomimicDataModule(pl.LightningDataModule):
         self.pad_frame_stack, self.pad_seq_length = pad_frame_stack, pad_seq_length
         self.train_filter_key, self.valid_filter_key = train_filter_key, valid_filter_key
         self.split_ratio, self.split_seed = split_ratio, split_seed
+        if max_train_demos is not None and max_train_demos < 1:
+            raise ValueError(f"max_train_demos must be >= 1 or None, got {max_train_demos}")
+        self.max_train_demos = max_train_demos
         self.cache_mode, self.batch_size, self.num_workers = cache_mode, batch_size, num_workers
         self.persistent_workers = num_workers > 0 if persistent_workers is None else persistent_workers
         self.pin_memory, self.seed = pin_memory, seed
@@ -160,6 +167,8 @@ class RobomimicDataModule(pl.LightningDataModule):
             split_demos(m, self.train_filter_key, self.valid_filter_key, self.split_ratio, self.split_seed)
             for m in metas
         ]
+        if self.max_train_demos is not None:
+            splits = [(train[: self.max_train_demos], val) for train, val in splits]
         for meta, (train, _) in zip(metas, splits, strict=True):
             if not train:
                 raise DatasetError(f"training split '{self.train_filter_key}' is empty", file=meta.path)

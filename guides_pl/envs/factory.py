@@ -153,6 +153,12 @@ def _register_extensions(robosuite: Any, env_name: str) -> None:
         return
     import importlib.util
 
+    from guides_pl.envs.tasks import VARIANT_PARENTS
+
+    if env_name in VARIANT_PARENTS:
+        importlib.import_module("guides_pl.envs.variants")  # registers the narrow variants
+        return
+
     for package in ("robocasa", "mimicgen"):
         if importlib.util.find_spec(package) is not None:
             try:

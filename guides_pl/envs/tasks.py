@@ -26,6 +26,16 @@ TASK_DESCRIPTIONS: dict[str, str] = {
 }
 
 
+#: narrow-placement variants (guides_pl.envs.variants) -> the robosuite task they narrow; experts,
+#: task text, labels and the oracle are the parent's.
+VARIANT_PARENTS: dict[str, str] = {"StackNarrow": "Stack", "PickPlaceCanNarrow": "PickPlaceCan"}
+
+
+def parent_task(env_name: str) -> str:
+    """The robosuite task a variant narrows (`env_name` itself for every other env)."""
+    return VARIANT_PARENTS.get(env_name, env_name)
+
+
 def _split_camel(name: str) -> str:
     name = name.replace("PnP", "PickAndPlace")  # RoboCasa's abbreviation
     return " ".join(w.lower() for w in re.findall(r"[A-Z]+(?=[A-Z][a-z])|[A-Z]?[a-z]+|[A-Z]+|\d+", name))
@@ -36,8 +46,8 @@ def task_description(env_name: str, env: Any | None = None) -> str:
 
     Unknown envs: the episode's own language goal when `env` (a RobosuiteEnv or robosuite env)
     provides one (RoboCasa's `get_ep_meta()["lang"]`), else the name split into words."""
-    if env_name in TASK_DESCRIPTIONS:
-        return TASK_DESCRIPTIONS[env_name]
+    if parent_task(env_name) in TASK_DESCRIPTIONS:
+        return TASK_DESCRIPTIONS[parent_task(env_name)]
     raw = getattr(env, "env", env)
     get_meta = getattr(raw, "get_ep_meta", None)
     if callable(get_meta):

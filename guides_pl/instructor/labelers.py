@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from guides_pl.data import schema
+from guides_pl.envs.tasks import parent_task
 from guides_pl.instructor.demo_io import DemoSteps
 from guides_pl.instructor.parser import ParsedInstruction
 from guides_pl.instructor.prompt import format_answer
@@ -147,7 +148,7 @@ class KinematicLabeler(Labeler):
         self.xy_aligned = xy_aligned
 
     def label_demo(self, demo: DemoSteps) -> list[ParsedInstruction]:
-        spec = OBJECT_SPECS.get(demo.env_name, ObjectSpec("object"))
+        spec = OBJECT_SPECS.get(parent_task(demo.env_name), ObjectSpec("object"))
         motion = demo.motion().smoothed(self.window)
         eef = demo.obs[schema.EEF_POS].astype(np.float64)
         n = len(eef)

@@ -235,7 +235,7 @@ class LiftExpert(PickExpert):
 class StackExpert(PickExpert):
     """Put cubeA (red, small) on cubeB (green)."""
 
-    env_names = ("Stack",)
+    env_names = ("Stack", "StackNarrow")
     horizon = 400
 
     def obj(self) -> MujocoObject:
@@ -274,7 +274,7 @@ class PickPlaceCanExpert(PickExpert):
     wall, so neither finger lands on it.
     """
 
-    env_names = ("PickPlaceCan",)
+    env_names = ("PickPlaceCan", "PickPlaceCanNarrow")
     horizon = 400
     symmetry = 0.0  # a can is round: any yaw grasps it
     drop_after = 4
