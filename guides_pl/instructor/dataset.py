@@ -15,7 +15,7 @@ from typing import Any
 import h5py
 import lightning.pytorch as pl
 import numpy as np
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import ConcatDataset, DataLoader, Dataset
 
 from guides_pl.data import schema
 from guides_pl.instructor.demo_io import demo_names, env_name_and_task
@@ -99,18 +99,19 @@ def split_demos(path: str | Path, val_fraction: float = 0.2) -> tuple[list[str],
 
 
 class InstructorDataModule(pl.LightningDataModule):
-    """Train/valid instruction data from one labeled HDF5.
+    """Train/valid instruction data from one labeled HDF5, or several (one Instructor over many
+    tasks or more demos than the policy sees: each sample carries its own file's task text).
 
     Args:
-        data_path: labeled HDF5.
+        data_path: labeled HDF5, or a list of them (each split on its own).
         image_key: camera obs key, or None.
         batch_size: samples per batch.
         val_fraction: held-out demo fraction when the file has no `mask/valid`.
         stride: keep every `stride`-th step (consecutive steps are near-duplicates).
-        train_demos / val_demos: explicit demo lists (override the split).
+        train_demos / val_demos: explicit demo lists (override the split; one file only).
     """
 
-    def __init__(self, data_path: str, image_key: str | None = "agentview_image", batch_size: int = 16,
+    def __init__(self, data_path: str | list[str], image_key: str | None = "agentview_image", batch_size: int = 16,
                  val_fraction: float = 0.2, stride: int = 1, train_demos: list[str] | None = None,
                  val_demos: list[str] | None = None, num_workers: int = 0) -> None:
         super().__init__()
@@ -120,13 +121,25 @@ class InstructorDataModule(pl.LightningDataModule):
 
     def setup(self, stage: str | None = None) -> None:
         h = self.hparams
-        if not Path(h.data_path).exists():
-            raise FileNotFoundError(f"InstructorDataModule: data_path {h.data_path} does not exist")
-        train, val = split_demos(h.data_path, h.val_fraction)
-        train = h.train_demos or train
-        val = h.val_demos if h.val_demos is not None else val
-        self.train_set = InstructionDataset(h.data_path, train, h.image_key, h.stride)
-        self.val_set = InstructionDataset(h.data_path, val, h.image_key, h.stride) if val else None
+        paths = [h.data_path] if isinstance(h.data_path, str | Path) else list(h.data_path)
+        if not paths:
+            raise ValueError("InstructorDataModule: data_path is an empty list")
+        if len(paths) > 1 and (h.train_demos or h.val_demos is not None):
+            raise ValueError("InstructorDataModule: train_demos / val_demos name demos of one file; "
+                             f"data_path lists {len(paths)} files")
+        trains: list[InstructionDataset] = []
+        vals: list[InstructionDataset] = []
+        for path in paths:
+            if not Path(path).exists():
+                raise FileNotFoundError(f"InstructorDataModule: data_path {path} does not exist")
+            train, val = split_demos(path, h.val_fraction)
+            train = h.train_demos or train
+            val = h.val_demos if h.val_demos is not None else val
+            trains.append(InstructionDataset(path, train, h.image_key, h.stride))
+            if val:
+                vals.append(InstructionDataset(path, val, h.image_key, h.stride))
+        self.train_set = trains[0] if len(trains) == 1 else ConcatDataset(trains)
+        self.val_set = None if not vals else vals[0] if len(vals) == 1 else ConcatDataset(vals)
 
     def train_dataloader(self) -> DataLoader:
         return DataLoader(self.train_set, batch_size=self.hparams.batch_size, shuffle=True,
