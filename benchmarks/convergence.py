@@ -142,7 +142,7 @@ def plot(curve: dict[str, Any], path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from guides_pl.guidance.experiment_report import save_figure
+    from guides_pl.experiments.experiment_report import save_figure
 
     rows = curve["points"]
     xs = [r["epochs_trained"] for r in rows]
@@ -164,7 +164,7 @@ def plot(curve: dict[str, Any], path: Path) -> Path:
 
 def write(curve: dict[str, Any], out_prefix: str | Path) -> dict[str, Path]:
     from guides_pl.data.tempfiles import atomic_write_bytes
-    from guides_pl.guidance.experiment_report import _clean
+    from guides_pl.experiments.experiment_report import _clean
 
     prefix = Path(out_prefix)
     prefix.parent.mkdir(parents=True, exist_ok=True)

@@ -134,7 +134,7 @@ def test_recording_rollout_results_does_not_import_torchmetrics() -> None:
     import subprocess
     import sys
 
-    code = ("import sys, guides_pl.evaluation.worker, guides_pl.guidance.experiment_report; "
+    code = ("import sys, guides_pl.evaluation.worker, guides_pl.experiments.experiment_report; "
             "print('torchmetrics' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from guides_pl.guidance.experiment import parse_experiment_config
-from guides_pl.guidance.experiment_report import build_report, format_markdown
+from guides_pl.experiments.experiment import parse_experiment_config
+from guides_pl.experiments.experiment_report import build_report, format_markdown
 
 
 def test_report_sums_stage_times_over_seeds() -> None:
@@ -34,7 +34,7 @@ def test_report_sums_stage_times_over_seeds() -> None:
 
 @pytest.mark.slow
 def test_run_experiment_records_stage_wall_times(tiny_guides_ckpt: tuple[Path, Path], tmp_path: Path) -> None:
-    from guides_pl.guidance.experiment import run_experiment
+    from guides_pl.experiments.experiment import run_experiment
 
     guides_ckpt, labeled = tiny_guides_ckpt
     cfg = parse_experiment_config({

@@ -99,7 +99,7 @@ def test_guided_rollouts_with_corrupted_oracle(tiny_guides_ckpt: tuple[Path, Pat
 
 
 def test_sweep_arms_parse_as_experiment_arms() -> None:
-    from guides_pl.guidance.experiment import parse_experiment_config
+    from guides_pl.experiments.experiment import parse_experiment_config
 
     arms = sweep_arms()
     assert [a["name"] for a in arms] == ["expert_oracle_p10", "expert_oracle_p25", "expert_oracle_p50"]

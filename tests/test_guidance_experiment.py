@@ -10,12 +10,17 @@ from pathlib import Path
 
 import pytest
 
-from guides_pl.guidance.experiment import (
+from guides_pl.experiments.experiment import (
     ExperimentConfigError,
     load_experiment_config,
     parse_experiment_config,
 )
-from guides_pl.guidance.experiment_report import build_report, format_markdown, wilson_interval, write_report
+from guides_pl.experiments.experiment_report import (
+    build_report,
+    format_markdown,
+    wilson_interval,
+    write_report,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = sorted((ROOT / "configs" / "experiments").glob("*_guides_vs_control.yaml"))
@@ -91,7 +96,7 @@ def test_experiment_end_to_end(lift_hdf5: Path, tmp_path: Path) -> None:
     import lightning.pytorch as pl
 
     from guides_pl.data import RobomimicDataModule
-    from guides_pl.guidance.experiment import run_experiment
+    from guides_pl.experiments.experiment import run_experiment
     from guides_pl.instructor.label_cli import main as label_main
     from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
 
@@ -146,7 +151,7 @@ def test_control_arm_alone_trains_the_epochs_of_its_guides_arm(tiny_guides_ckpt:
                                                                tmp_path: Path) -> None:
     """`--arms control` (e.g. run in its own process) still matches GUIDES' E_η: it used to get
     its own schedule (|η| = 0 -> min_epochs) because the GUIDES arm was not in the plan."""
-    from guides_pl.guidance.experiment import run_experiment
+    from guides_pl.experiments.experiment import run_experiment
 
     guides_ckpt, labeled = tiny_guides_ckpt
     cfg = parse_experiment_config({
@@ -180,7 +185,7 @@ def test_cached_rollouts_with_errored_episodes_are_rolled_out_again(tiny_guides_
                                                                    tmp_path: Path) -> None:
     """An arm whose workers all timed out at startup (a loaded machine) was cached and reported
     as 0% success on every later run of the experiment."""
-    from guides_pl.guidance.experiment import evaluate_arm
+    from guides_pl.experiments.experiment import evaluate_arm
 
     guides_ckpt, labeled = tiny_guides_ckpt
     cfg = parse_experiment_config({
@@ -204,7 +209,7 @@ def test_base_arm_is_rolled_out_once_whatever_the_number_of_seeds(tiny_guides_ck
     """With `seeds: [0, 1]` the base arm was rolled out per seed: the same checkpoint on the
     same episode seeds, so the pooled table counted every base episode twice (n doubled, the
     interval too narrow)."""
-    from guides_pl.guidance.experiment import run_experiment
+    from guides_pl.experiments.experiment import run_experiment
 
     guides_ckpt, labeled = tiny_guides_ckpt
     cfg = parse_experiment_config({
@@ -226,7 +231,7 @@ def test_training_seeds_change_the_batches_the_arms_see(tiny_guides_ckpt: tuple[
     weight difference 0.0, the same outcome on all 50 episodes)."""
     import torch
 
-    from guides_pl.guidance.experiment import data_spec_for_seed, run_experiment
+    from guides_pl.experiments.experiment import data_spec_for_seed, run_experiment
 
     guides_ckpt, labeled = tiny_guides_ckpt
     data = {"class_path": "guides_pl.data.RobomimicDataModule",

@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 from guides_pl.cli import main
-from guides_pl.guidance.experiment_report import wilson_interval
-from guides_pl.guidance.headline import difference_interval, load_reports, summarize
+from guides_pl.experiments.experiment_report import wilson_interval
+from guides_pl.experiments.headline import difference_interval, load_reports, summarize
 
 
 def _row(arm: str, successes: int, episodes: int = 50) -> dict:

@@ -145,7 +145,7 @@ def test_instructor_source_in_the_loop(checkpoints, env, tmp_path) -> None:
 def test_analyze_tsne_writes_png_and_points(checkpoints, labeled, tmp_path) -> None:
     import json
 
-    from guides_pl.guidance.analyze_cli import main as analyze
+    from guides_pl.experiments.analyze_cli import main as analyze
 
     out = tmp_path / "tsne.png"
     assert analyze(["tsne", "--ckpt", str(checkpoints["aem"]), "--data", str(labeled), "--out", str(out)]) == 0

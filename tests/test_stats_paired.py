@@ -11,8 +11,8 @@ import pytest
 from scipy.stats import binomtest
 
 from guides_pl.cli import main
-from guides_pl.guidance.headline import load_reports, summarize
-from guides_pl.guidance.paired import arm_outcomes, compare
+from guides_pl.experiments.headline import load_reports, summarize
+from guides_pl.experiments.paired import arm_outcomes, compare
 from guides_pl.stats import mcnemar_exact, mcnemar_mdd, mcnemar_power, paired_bootstrap, wilson_interval
 
 
@@ -123,7 +123,7 @@ def test_outcomes_from_rollouts_beside_an_old_results_json(tmp_path: Path) -> No
     assert arm_outcomes(rep, "base") == {(0, 1000): False, (0, 1001): True}
     assert arm_outcomes(rep, "control") == {(0, 1000): True, (0, 1001): True, (1, 1000): False, (1, 1001): True}
     assert arm_outcomes(rep, "guides") is None
-    from guides_pl.guidance.headline import format_markdown
+    from guides_pl.experiments.headline import format_markdown
 
     md = format_markdown(summarize([rep]))
     assert "base − control | 2 (1×2)" in md

@@ -19,7 +19,7 @@
 #
 # Every training arm starts from base_ckpt with the same data, optimizer and seeds; the control
 # arm trains the GUIDES arm's E_η epochs. Every arm is rolled out on the same episode seeds
-# (rollout.seed + i). Arms with `ablation:` are expanded by guides_pl.guidance.ablations.
+# (rollout.seed + i). Arms with `ablation:` are expanded by guides_pl.experiments.ablations.
 name: can_guides_vs_control
 description: BC-Transformer (CPU preset) on PickPlaceCan; GUIDES vs control vs ablations
 base_ckpt: runs/can_bc_transformer/base/checkpoints/epoch=29.ckpt

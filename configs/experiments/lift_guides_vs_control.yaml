@@ -18,7 +18,7 @@
 #
 # Every training arm starts from base_ckpt with the same data, optimizer and seeds; the control
 # arm trains the GUIDES arm's E_η epochs. Every arm is rolled out on the same episode seeds
-# (rollout.seed + i). Arms with `ablation:` are expanded by guides_pl.guidance.ablations.
+# (rollout.seed + i). Arms with `ablation:` are expanded by guides_pl.experiments.ablations.
 name: lift_guides_vs_control
 description: BC-Transformer (CPU preset) on Lift; GUIDES vs control vs ablations
 base_ckpt: runs/lift_bc_transformer/base/checkpoints/last.ckpt

@@ -14,7 +14,7 @@ In an experiment YAML (the rollout options reach `guides_pl.guidance.rollout_pol
 
 :func:`sweep_arms` writes these arms for several p. The arm's instruction accuracy is then
 1 − p against the wrapped source; each episode's `guidance` stats carry the measured rate
-(`corrupt_rate`), read by :func:`guides_pl.guidance.sweep_figure.sweep_points`.
+(`corrupt_rate`), read by :func:`guides_pl.experiments.sweep_figure.sweep_points`.
 """
 
 from __future__ import annotations

@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
-    from guides_pl.guidance.experiment import ExperimentConfigError, load_experiment_config, run_experiment
+    from guides_pl.experiments.experiment import ExperimentConfigError, load_experiment_config, run_experiment
 
     try:
         cfg = load_experiment_config(args.config)
@@ -59,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
             what = "base checkpoint" if a.kind == "base" else (f"reuses {a.train_from}" if a.train_from else f"trains (guidance={a.guidance})")
             print(f"  {a.name:<24} {what}; rollout {a.rollout or '{}'}")
         return 0
-    from guides_pl.guidance.experiment_report import format_markdown
+    from guides_pl.experiments.experiment_report import format_markdown
 
     report = run_experiment(cfg, arms=args.arms, skip_rollouts=args.skip_rollouts)
     print(format_markdown(report))

@@ -8,7 +8,7 @@ mean absolute gain (points) and the mean relative gain (GUIDES / control − 1) 
 An experiment without a control or GUIDES arm is listed but left out of the means.
 
 Because all arms share episode seeds, each experiment also gets paired comparisons
-(:mod:`guides_pl.guidance.paired`: McNemar's exact test, a paired bootstrap over episode seeds
+(:mod:`guides_pl.experiments.paired`: McNemar's exact test, a paired bootstrap over episode seeds
 and the design's minimum detectable difference), printed beside the table.
 """
 
@@ -21,8 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from guides_pl.data.tempfiles import atomic_write_bytes
-from guides_pl.guidance.experiment_report import _clean, save_figure
-from guides_pl.guidance.paired import PAIRED_HEADER, format_paired, paired_comparisons
+from guides_pl.experiments.experiment_report import _clean, save_figure
+from guides_pl.experiments.paired import PAIRED_HEADER, format_paired, paired_comparisons
 from guides_pl.stats import Z_95
 
 
@@ -63,7 +63,7 @@ def summarize(reports: Sequence[dict[str, Any]], guides: str = "guides", control
     """One row per experiment and the mean gains (see the module docstring).
 
     pairs: (A, B) arm pairs for the paired comparisons (default: every arm against control and
-        against GUIDES, :func:`guides_pl.guidance.paired.default_pairs`).
+        against GUIDES, :func:`guides_pl.experiments.paired.default_pairs`).
     """
     rows, gains, rel = [], [], []
     for rep in reports:

@@ -5,7 +5,7 @@ Trainer, the seeds, the rollout settings and the arms. For every seed each train
 fine-tuned from the same base checkpoint (control: `guidance: none`, with the epochs of the
 GUIDES arm it is matched to), then every arm is rolled out on the same episode seeds, and the
 side-by-side table is printed and written as JSON, Markdown and PNG
-(:mod:`guides_pl.guidance.experiment_report`).
+(:mod:`guides_pl.experiments.experiment_report`).
 
 Arms (`arms:` list entries):
     name: row name.
@@ -15,14 +15,14 @@ Arms (`arms:` list entries):
     guidance: "aem" (default) or "none" (the control arm).
     finetune: GuidanceFinetune arguments overriding the shared ones (e.g. `aem: {use_task: false}`).
     train_from: reuse the checkpoint another arm trained (inference-only ablations).
-    ablation: one of `guides_pl.guidance.ablations.ABLATIONS` (fills the fields above).
+    ablation: one of `guides_pl.experiments.ablations.ABLATIONS` (fills the fields above).
     match_epochs: arm whose E_η this arm trains for (default for `guidance: none`: the first
         `aem` arm), so control and GUIDES train equally long.
     rollout: rollout-policy options overriding the shared ones (`source: random`, `tau_sim`, ...).
 
 Rollouts run through the evaluation layer's runner, named by `evaluator` ("module:function",
-default `guides_pl.evaluation.rollout:run_rollouts`) and resolved at run time: the guidance
-layer sits below evaluation and never imports it.
+default `guides_pl.evaluation.rollout:run_rollouts`) and resolved at run time, so a config can
+swap the runner and `import guides_pl.experiments.experiment` does not load robosuite.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ from typing import Any
 import yaml
 
 from guides_pl.data.tempfiles import atomic_output, atomic_write_bytes
-from guides_pl.guidance.ablations import apply_ablation
+from guides_pl.experiments.ablations import apply_ablation
 
 log = logging.getLogger(__name__)
 
@@ -48,7 +48,7 @@ DEFAULT_EVALUATOR = "guides_pl.evaluation.rollout:run_rollouts"
 _SPECS_MODULE = "guides_pl.evaluation.specs"
 _ROLLOUT_MODULE = "guides_pl.evaluation.rollout"
 ARM_KEYS = {"name", "kind", "guidance", "finetune", "train_from", "match_epochs", "rollout", "description"}
-# An arm may instead name an ablation (guides_pl.guidance.ablations) and the arm it builds on.
+# An arm may instead name an ablation (guides_pl.experiments.ablations) and the arm it builds on.
 ARM_SHORTHAND = {"ablation", "reference"}
 TOP_KEYS = {"name", "base_ckpt", "data", "finetune", "trainer", "seeds", "rollout", "rollout_policy", "arms",
             "output_dir", "evaluator", "description"}
@@ -306,7 +306,7 @@ def arm_leverage(cfg: ExperimentConfig, checkpoint: str, out_dir: Path) -> dict[
 
 def run_experiment(cfg: ExperimentConfig, arms: list[str] | None = None, skip_rollouts: bool = False) -> dict[str, Any]:
     """Train and evaluate every arm for every seed; write and return the report dict."""
-    from guides_pl.guidance.experiment_report import build_report, write_report
+    from guides_pl.experiments.experiment_report import build_report, write_report
 
     selected = [a for a in cfg.arms if arms is None or a.name in arms]
     first_aem = next((a.name for a in cfg.arms if a.trains and a.guidance == "aem"), None)

@@ -42,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     if args.analysis == "tsne":
-        from guides_pl.guidance.tsne import run_tsne
+        from guides_pl.experiments.tsne import run_tsne
 
         try:
             rec = run_tsne(args.ckpt, args.data, args.out, seed=args.seed, perplexity=args.perplexity)
@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         print(f"wrote {rec['png']} ({len(rec['points'])} (task, instruction) pairs)")
     elif args.analysis == "headline":
-        from guides_pl.guidance.headline import format_markdown, load_reports, summarize, write_summary
+        from guides_pl.experiments.headline import format_markdown, load_reports, summarize, write_summary
 
         try:
             pairs = None if args.pair is None else [_pair(x) for x in args.pair]
@@ -63,8 +63,8 @@ def main(argv: list[str] | None = None) -> int:
         print(format_markdown(summary))
         print("written: " + ", ".join(str(p) for p in paths.values()))
     elif args.analysis == "sweep":
-        from guides_pl.guidance.headline import load_reports
-        from guides_pl.guidance.sweep_figure import build_sweep, format_sweep, write_sweep
+        from guides_pl.experiments.headline import load_reports
+        from guides_pl.experiments.sweep_figure import build_sweep, format_sweep, write_sweep
 
         try:
             sweep = build_sweep(load_reports([args.results])[0], source=args.source, reference=args.reference)

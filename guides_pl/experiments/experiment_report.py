@@ -34,7 +34,7 @@ def build_report(cfg: Any, arms: Sequence[Any], records: dict[str, dict[int, dic
         per_seed = records.get(arm.name, {})
         succ = n = errors = 0
         seed_rates, query_rates, instr_ms, train_s, epochs = [], [], [], [], []
-        # per-episode outcomes, for paired statistics across arms (guides_pl.guidance.paired)
+        # per-episode outcomes, for paired statistics across arms (guides_pl.experiments.paired)
         outcomes: dict[str, dict[str, int]] = {}
         guidance_stats: dict[str, list[float]] = {}  # the rollouts' guidance means, per seed
         # cost per stage, summed over seeds: as measured when the stage ran (fit time from

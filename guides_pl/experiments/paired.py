@@ -3,7 +3,7 @@
 Every arm of an experiment is rolled out on the same episode seeds (and, for fine-tuned arms,
 once per training seed), so two arms' episodes pair up by (training seed, episode seed): the same
 initial state, the same training seed. Pairing removes the between-episode variance that the
-independent-proportions interval of :mod:`guides_pl.guidance.headline` pays for.
+independent-proportions interval of :mod:`guides_pl.experiments.headline` pays for.
 
 Per pair of arms A, B: the pairs both arms have (an arm rolled out once, like the base, pairs
 under the first training seed only: repeating its episodes against every seed would count one
@@ -13,7 +13,7 @@ seed), and the minimum detectable difference of a design of this many pairs at t
 discordance rate (α 0.05, power 0.8).
 
 Per-episode outcomes come from the results.json rows (`outcomes`, written by
-:func:`guides_pl.guidance.experiment_report.build_report`) or, for an older results.json, from
+:func:`guides_pl.experiments.experiment_report.build_report`) or, for an older results.json, from
 the `rollouts.json` files beside it (`<arm>/seed_<s>/rollouts.json`, `<arm>/rollouts.json`).
 """
 

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from guides_pl.data.tempfiles import atomic_write_bytes
-from guides_pl.guidance.experiment_report import _clean, save_figure
+from guides_pl.experiments.experiment_report import _clean, save_figure
 
 
 def sweep_points(report: dict[str, Any], source: str = "expert_oracle") -> list[dict[str, Any]]:
