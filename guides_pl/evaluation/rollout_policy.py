@@ -43,7 +43,7 @@ class RolloutPolicy(Protocol):
 def _obs_shapes_from(module: Any, checkpoint: str) -> dict[str, Sequence[int]]:
     shape_meta = getattr(module, "shape_meta", None)
     if not shape_meta:
-        from guides_pl.evaluation.specs import read_checkpoint_metadata
+        from guides_pl.policies.checkpoint_io import read_checkpoint_metadata
 
         shape_meta = read_checkpoint_metadata(checkpoint).get("shape_meta") or {}
     return dict(shape_meta.get("obs", {}))

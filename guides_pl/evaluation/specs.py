@@ -74,21 +74,12 @@ class MissingEnvMetadata(ValueError):
 
 def read_checkpoint_metadata(path: str | Path) -> dict[str, Any]:
     """The `checkpoint["guides_pl"]` block of one of our checkpoints, or a robomimic
-    `model_epoch_*.pth`'s `env_metadata` mapped onto `{"env_args": ...}`.
+    `model_epoch_*.pth`'s `env_metadata` mapped onto `{"env_args": ...}`
+    (:func:`guides_pl.policies.checkpoint_io.read_checkpoint_metadata`, imported here on first
+    use: torch stays out of processes that only build specs)."""
+    from guides_pl.policies.checkpoint_io import read_checkpoint_metadata as read
 
-    Reads through the one checkpoint reader (`weights_only=True`, URLs refused); tensors are
-    memory-mapped, so this stays cheap for large checkpoints.
-    """
-    from guides_pl.policies.checkpoint_io import read_checkpoint
-
-    ckpt = read_checkpoint(path, mmap=True)
-    meta = ckpt.get("guides_pl")
-    if isinstance(meta, dict):
-        return dict(meta)
-    if isinstance(ckpt.get("env_metadata"), dict):  # robomimic
-        env_meta = ckpt["env_metadata"]
-        return {"kind": "robomimic", "env_args": {k: env_meta[k] for k in ("env_name", "type", "env_kwargs") if k in env_meta}}
-    return {}
+    return read(path)
 
 
 def env_args_from_checkpoint(path: str | Path) -> dict[str, Any]:

@@ -73,7 +73,7 @@ def read_base_checkpoint(ref: str) -> BaseCheckpoint:
         FileNotFoundError: the file does not exist.
         ValueError: the file is a guidance checkpoint (fine-tune from its base instead).
     """
-    from guides_pl.policies.checkpoint import load_policy_module
+    from guides_pl.policies.checkpoint import policy_module_from_dict
     from guides_pl.policies.checkpoint_io import local_checkpoint
 
     path = str(local_checkpoint(ref))
@@ -84,7 +84,7 @@ def read_base_checkpoint(ref: str) -> BaseCheckpoint:
             f"{path}: is a guidance checkpoint (checkpoint['guides_pl']['kind'] = 'guidance'); pass its base "
             f"checkpoint {meta.get('base_ckpt')!r} as base_ckpt, or resume it with --ckpt_path"
         )
-    module = load_policy_module(path)
+    module = policy_module_from_dict(raw, path)  # the file is read once
     if isinstance(meta, dict):
         epochs = meta.get("epochs_trained")
     else:  # robomimic

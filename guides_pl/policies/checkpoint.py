@@ -9,18 +9,26 @@ JSON strings and statistics as lists). The architecture class is looked up in
 
 from __future__ import annotations
 
-import copy
+import importlib
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+from guides_pl.policies.checkpoint_build import (  # noqa: F401 - re-exported: init_from and the format check
+    architecture_of,
+    check_obs_keys,
+    checkpoint_format,
+    load_weights_into,
+    module_from_checkpoint,
+)
 from guides_pl.policies.checkpoint_io import (  # noqa: F401 - re-exported: the loader's errors and reader
+    METADATA_KEY,
     CheckpointError,
     epoch_from_filename,
     local_checkpoint,
     read_checkpoint,
 )
-from guides_pl.policies.module import KIND, METADATA_KEY, BasePolicyModule
+from guides_pl.policies.module import BasePolicyModule
 
 # architecture name (checkpoint["guides_pl"]["architecture"]) -> "module:Class"
 ARCHITECTURES: dict[str, str] = {
@@ -31,23 +39,12 @@ ARCHITECTURES: dict[str, str] = {
 
 def module_class(architecture: str, path: str | Path = "<checkpoint>") -> type[BasePolicyModule]:
     """The `BasePolicyModule` subclass registered for `architecture`."""
-    import importlib
-
     if architecture not in ARCHITECTURES:
         raise CheckpointError(
             path, f"unknown architecture {architecture!r} in field 'guides_pl.architecture'; known: {sorted(ARCHITECTURES)}"
         )
     mod_name, cls_name = ARCHITECTURES[architecture].split(":")
     return getattr(importlib.import_module(mod_name), cls_name)
-
-
-def checkpoint_format(ckpt: Mapping[str, Any]) -> str:
-    """"guides_pl", "robomimic" or "unknown"."""
-    if METADATA_KEY in ckpt:
-        return "guides_pl"
-    from guides_pl.policies.robomimic_import import is_robomimic_checkpoint
-
-    return "robomimic" if is_robomimic_checkpoint(ckpt) else "unknown"
 
 
 def load_policy_module(
@@ -66,112 +63,25 @@ def load_policy_module(
         architecture: if given, the checkpoint must be of this architecture.
     """
     path = local_checkpoint(path)
-    ckpt = read_checkpoint(path, map_location)
-    fmt = checkpoint_format(ckpt)
-    if fmt == "guides_pl":
-        module = _module_from_ours(ckpt, path)
-    elif fmt == "robomimic":
-        from guides_pl.policies.robomimic_import import module_from_robomimic
+    return policy_module_from_dict(read_checkpoint(path, map_location), path, obs_keys, architecture)
 
-        module = module_from_robomimic(ckpt, path)
-    else:
-        from guides_pl.policies.robomimic_import import ROBOMIMIC_KEYS
 
-        present = [k for k in ROBOMIMIC_KEYS if k in ckpt]
-        if present:
-            missing = [k for k in ROBOMIMIC_KEYS if k not in ckpt]
-            raise CheckpointError(
-                path, f"is a robomimic checkpoint (has {present}) without field(s) {missing}; robomimic 0.3's "
-                "TrainUtils.save_model writes all of them (shape_metadata gives the obs shapes and action dim)"
-            )
-        raise CheckpointError(
-            path,
-            "is neither a guides-pl checkpoint (no 'guides_pl' metadata) nor a robomimic one (no 'model'/'config'/"
-            f"'algo_name'); top-level keys: {sorted(map(str, ckpt))[:10]}",
-        )
+def policy_module_from_dict(
+    ckpt: Mapping[str, Any],
+    path: str | Path,
+    obs_keys: Iterable[str] | None = None,
+    architecture: str | None = None,
+) -> BasePolicyModule:
+    """:func:`load_policy_module` of a checkpoint dict already read from `path` (read the file
+    once when its metadata is needed too)."""
+    path = Path(path)
+    cls = module_class(architecture_of(ckpt, path), path)
+    module = module_from_checkpoint(ckpt, path, cls)
     if architecture is not None and module.architecture != architecture:
         raise CheckpointError(path, f"is a {module.architecture!r} checkpoint, expected {architecture!r}")
     if obs_keys is not None:
         check_obs_keys(module, obs_keys, path)
     return module.eval()
-
-
-def _module_from_ours(ckpt: dict[str, Any], path: Path) -> BasePolicyModule:
-    meta = ckpt[METADATA_KEY]
-    if not isinstance(meta, Mapping):
-        raise CheckpointError(path, "field 'guides_pl' is not a dict")
-    if meta.get("kind") != KIND:
-        raise CheckpointError(
-            path, f"field 'guides_pl.kind' is {meta.get('kind')!r}, not a base policy ({KIND!r}); load it with the "
-            "loader of the layer that wrote it"
-        )
-    for field in ("architecture", "config", "shape_meta", "normalization"):
-        if field not in meta:
-            raise CheckpointError(path, f"field 'guides_pl.{field}' is missing")
-    if "state_dict" not in ckpt:
-        raise CheckpointError(path, "field 'state_dict' is missing")
-    cls = module_class(meta["architecture"], path)
-    try:
-        return cls.from_checkpoint_dict(ckpt)
-    except RuntimeError as err:  # load_state_dict mismatch
-        raise CheckpointError(path, f"weights do not fit a {meta['architecture']!r} built from its config: {err}") from err
-
-
-def check_obs_keys(module: BasePolicyModule, obs_keys: Iterable[str], path: str | Path = "<checkpoint>") -> None:
-    """Raise if `obs_keys` differs from the keys `module` was trained on."""
-    known = list((module.shape_meta or {}).get("obs", {}))
-    given = list(obs_keys)
-    unknown = [k for k in given if k not in known]
-    missing = [k for k in known if k not in given]
-    if unknown or missing:
-        parts = []
-        if unknown:
-            parts.append(f"obs keys {unknown} are unknown to this checkpoint")
-        if missing:
-            parts.append(f"it needs {missing}")
-        raise CheckpointError(path, "; ".join(parts) + f" (trained on {known})")
-
-
-def load_weights_into(module: BasePolicyModule, ref: str | Path) -> None:
-    """`init_from`: copy a checkpoint's policy weights and normalization into `module.policy`.
-
-    The source must be of the same architecture, with the same observation keys and shapes and
-    action dimension as the module (built from the current data module)."""
-    src = load_policy_module(ref)
-    path = str(ref)
-    if src.architecture != module.architecture:
-        raise CheckpointError(path, f"init_from is a {src.architecture!r} checkpoint; this module is {module.architecture!r}")
-    assert module.policy is not None and module.shape_meta is not None and src.shape_meta is not None
-    check_obs_keys(src, module.shape_meta["obs"], path)
-    for k, shape in module.shape_meta["obs"].items():
-        if list(src.shape_meta["obs"][k]) != list(shape):
-            raise CheckpointError(path, f"obs key {k!r} has shape {src.shape_meta['obs'][k]} there, {list(shape)} here")
-    if int(src.shape_meta["action_dim"]) != int(module.shape_meta["action_dim"]):
-        raise CheckpointError(
-            path, f"action_dim is {src.shape_meta['action_dim']} there, {module.shape_meta['action_dim']} here"
-        )
-    # Rebuild with the checkpoint's key order (robomimic concatenates features in sorted key
-    # order; ours in data-module order) and its normalization, which is part of what it learned.
-    module.build(
-        {**src.shape_meta, "obs": {k: src.shape_meta["obs"][k] for k in src.shape_meta["obs"]}},
-        normalizer=copy.deepcopy(src.policy.normalizer) if hasattr(src.policy, "normalizer") else None,
-        env_args=module.env_args or src.env_args,
-        task_descriptions=module.task_descriptions or src.task_descriptions,
-    )
-    module.policy.train(module.training)
-    try:
-        module.policy.load_state_dict(src.policy.state_dict())
-    except RuntimeError as err:
-        diff = _config_diff(module, src)
-        raise CheckpointError(path, f"weights do not fit this module's config (differs in {diff}): {err}") from err
-    module.source = {"init_from": path, **(src.source or {})}
-
-
-def _config_diff(a: BasePolicyModule, b: BasePolicyModule) -> list[str]:
-    import dataclasses
-
-    da, db = dataclasses.asdict(a.config), dataclasses.asdict(b.config)
-    return [f"{k}: {db.get(k)!r} there vs {da.get(k)!r} here" for k in da if da.get(k) != db.get(k)]
 
 
 def wandb_run_id(path: str | Path) -> str | None:

@@ -10,7 +10,9 @@ Every checkpoint the project reads — `--ckpt_path`, `init_from`, `base_ckpt`, 
   the file holds. :data:`SAFE_GLOBALS` is the explicit allow-list beyond tensors and plain Python.
 
 This module sits at the bottom of `policies/`: it imports only torch and the standard library
-(and the zoo, lazily, for `zoo:NAME`).
+(and the zoo, lazily, for `zoo:NAME`). It also names the checkpoint format's metadata block
+(:data:`METADATA_KEY`, :data:`BASE_POLICY_KIND`), so readers above need not import the modules
+that write it.
 """
 
 from __future__ import annotations
@@ -24,6 +26,9 @@ from typing import Any
 
 import torch
 
+# checkpoint[METADATA_KEY]["kind"] of a base policy (docs/architecture.md, "Policies").
+METADATA_KEY = "guides_pl"
+BASE_POLICY_KIND = "base-policy"
 ZOO_PREFIX = "zoo:"
 # Lightning's own `ckpt_path` keywords that name a local file chosen by its callbacks.
 LIGHTNING_KEYWORDS = ("last", "best", "hpc")
@@ -121,3 +126,17 @@ def epoch_from_filename(path: str | Path) -> int | None:
     """robomimic's `model_epoch_900.pth` (optionally with a suffix) → 900."""
     m = re.search(r"model_epoch_(\d+)", Path(path).name)
     return int(m.group(1)) if m else None
+
+
+def read_checkpoint_metadata(path: str | Path) -> dict[str, Any]:
+    """The `checkpoint["guides_pl"]` block of one of our checkpoints, or a robomimic
+    `model_epoch_*.pth`'s `env_metadata` mapped onto `{"kind": "robomimic", "env_args": ...}`
+    (`{}` for neither). Tensors are memory-mapped, so this stays cheap for large checkpoints."""
+    ckpt = read_checkpoint(path, mmap=True)
+    meta = ckpt.get(METADATA_KEY)
+    if isinstance(meta, dict):
+        return dict(meta)
+    if isinstance(ckpt.get("env_metadata"), dict):  # robomimic
+        env_meta = ckpt["env_metadata"]
+        return {"kind": "robomimic", "env_args": {k: env_meta[k] for k in ("env_name", "type", "env_kwargs") if k in env_meta}}
+    return {}

@@ -28,13 +28,13 @@ import torch
 from torch import nn
 
 from guides_pl.policies.base import GuidablePolicy
+from guides_pl.policies.checkpoint_io import BASE_POLICY_KIND, METADATA_KEY
 from guides_pl.policies.epochs import find_steps_samplers, steps_per_epoch_loader
 from guides_pl.policies.normalizer import Normalizer
 from guides_pl.policies.rng import capture_training_rng, restore_training_rng
 
-METADATA_KEY = "guides_pl"
 RNG_KEY = "guides_pl_rng"
-KIND = "base-policy"
+KIND = BASE_POLICY_KIND
 FORMAT_VERSION = 1
 LR_SCHEDULERS = ("constant", "constant_with_warmup", "linear", "cosine", "multistep")
 
@@ -166,7 +166,7 @@ class BasePolicyModule(pl.LightningModule):
                 task_descriptions=getattr(dm, "task_descriptions", None),
             )
         if self.hparams.get("init_from") and not self._init_done:
-            from guides_pl.policies.checkpoint import load_weights_into
+            from guides_pl.policies.checkpoint_build import load_weights_into
 
             load_weights_into(self, self.hparams["init_from"])
             self._init_done = True

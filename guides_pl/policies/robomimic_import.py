@@ -130,15 +130,15 @@ def normalizer_from_robomimic(ckpt: Mapping[str, Any], shape_meta: Mapping[str, 
     return Normalizer.from_stats({"obs": obs}, shape_meta, obs_mode="gaussian", action_mode="identity")
 
 
-def module_from_robomimic(ckpt: Mapping[str, Any], path: str | Path) -> Any:
-    """A :class:`BCTransformerModule` carrying the robomimic checkpoint's weights."""
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
-
+def module_from_robomimic(ckpt: Mapping[str, Any], path: str | Path, module_class: type) -> Any:
+    """A `module_class` (:class:`~guides_pl.policies.modeling_bc_transformer.BCTransformerModule`
+    or a subclass; passed in, so this translator imports no module above it) carrying the
+    robomimic checkpoint's weights."""
     path = Path(path)
     cfg = _robomimic_config(ckpt, path)
     config = config_from_robomimic(cfg, path)
     shape_meta = shape_meta_from_robomimic(ckpt, cfg, path)
-    module = BCTransformerModule(config=config)
+    module = module_class(config=config)
     env_meta = ckpt.get("env_metadata") or None
     module.build(
         shape_meta,
