@@ -5,7 +5,9 @@ function), under `if TYPE_CHECKING:`, and dotted paths in string constants ("gui
 "guides_pl.x.y:name", what `importlib.import_module` dispatches and command tables hold).
 `from pkg import name` points at the module that defines `name` when `pkg/__init__.py` says so
 (its own `from ... import name` or a lazy-export table), else at the package itself, so a
-package's re-export table is not mistaken for an import of every module it lists.
+package's re-export table is not mistaken for an import of every module it lists. A string
+right after "-m" in a list (`[sys.executable, "-m", "guides_pl.cli", ...]`) starts another
+interpreter, not an import, and is no edge (the quickstart runs each step as `guides-pl` would).
 """
 
 from __future__ import annotations
@@ -80,7 +82,10 @@ def import_graph(pkg: Path) -> dict[str, set[str]]:
     graph: dict[str, set[str]] = {m: set() for m in modules}
     for mod, tree in trees.items():
         is_pkg = modules[mod].name == "__init__.py"
+        spawned = _subprocess_targets(tree)
         for node in ast.walk(tree):
+            if id(node) in spawned:
+                continue
             targets: list[str | None] = []
             if isinstance(node, ast.Import):
                 targets = [_deepest_module(a.name, modules) for a in node.names if a.name.startswith("guides_pl")]
@@ -92,6 +97,17 @@ def import_graph(pkg: Path) -> dict[str, set[str]]:
                 targets = [_deepest_module(node.value.split(":")[0], modules)]
             graph[mod].update(t for t in targets if t and t != mod)
     return graph
+
+
+def _subprocess_targets(tree: ast.AST) -> set[int]:
+    """ids of the string nodes that follow a "-m" in a list or tuple literal."""
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.List | ast.Tuple):
+            for a, b in zip(node.elts, node.elts[1:], strict=False):
+                if isinstance(a, ast.Constant) and a.value == "-m" and isinstance(b, ast.Constant):
+                    out.add(id(b))
+    return out
 
 
 def strongly_connected(graph: dict[str, set[str]]) -> list[set[str]]:

@@ -1,6 +1,6 @@
 """Spine checks: every module imports, layers only import downwards (also through string imports
-and at import time), declared dependencies match the imports, the CLI lists its commands, and
-the code passes ruff."""
+and at import time), the import graph has no cycle, the CLI lists its commands, and the code
+passes ruff."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from import_graph import DOTTED, a_cycle, import_graph, strongly_connected
 
 import guides_pl
 from guides_pl import cli
@@ -21,8 +22,10 @@ from guides_pl import cli
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "guides_pl"
 
-# Lower layers never import upper ones (docs/architecture.md). zoo is usable from any layer.
-LAYERS = ["data", "envs", "policies", "instructor", "guidance", "reflector", "evaluation"]
+# Lower layers never import upper ones (docs/architecture.md). zoo is usable from any layer; the
+# top-level helpers (stats.py, extras.py, ...) sit below data; cli / lightning_cli / quickstart on top.
+LAYERS = ["data", "envs", "policies", "instructor", "guidance", "reflector", "evaluation", "experiments"]
+ENTRY_POINTS = {"cli", "lightning_cli", "quickstart"}
 
 
 def _modules() -> list[str]:
@@ -30,7 +33,8 @@ def _modules() -> list[str]:
 
 
 def _imported_layers(path: Path) -> set[str]:
-    """The top-level guides_pl modules that `path` imports (import statements, lazy ones too)."""
+    """The top-level guides_pl modules that `path` imports: import statements (lazy ones too) and
+    dotted module paths in string constants."""
     tree = ast.parse(path.read_text())
     found: set[str] = set()
     for node in ast.walk(tree):
@@ -39,11 +43,19 @@ def _imported_layers(path: Path) -> set[str]:
             names = [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom) and node.module:
             names = [node.module]
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str) and DOTTED.match(node.value):
+            names = [node.value.split(":")[0]]
         for n in names:
             parts = n.split(".")
             if parts[0] == "guides_pl" and len(parts) > 1:
                 found.add(parts[1])
     return found
+
+
+def test_string_imports_are_seen_by_the_layer_check(tmp_path):
+    f = tmp_path / "m.py"
+    f.write_text('TABLE = {"go": "guides_pl.evaluation.rollout:run_rollouts"}\nX = "guides_pl is nice."\n')
+    assert _imported_layers(f) == {"evaluation"}
 
 
 @pytest.mark.parametrize("name", _modules())
@@ -63,7 +75,7 @@ def test_importing_a_layer_loads_no_upper_layer():
         "for i, layer in enumerate(layers):\n"
         "    pkg = importlib.import_module('guides_pl.' + layer)\n"
         "    for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + '.'): importlib.import_module(m.name)\n"
-        "    upper = set(layers[i + 1:]) | {'cli', 'lightning_cli', 'quickstart'}\n"
+        f"    upper = set(layers[i + 1:]) | {ENTRY_POINTS!r}\n"
         "    bad = sorted(m for m in sys.modules if m.startswith('guides_pl.') and m.split('.')[1] in upper)\n"
         "    if bad: leaks[layer] = bad\n"
         "print(json.dumps(leaks))\n"
@@ -76,14 +88,64 @@ def test_importing_a_layer_loads_no_upper_layer():
 
 @pytest.mark.parametrize("layer", LAYERS)
 def test_layers_only_import_downwards(layer):
-    upper = set(LAYERS[LAYERS.index(layer) + 1 :]) | {"cli", "lightning_cli", "quickstart"}
-    if layer in ("data", "envs"):  # siblings at the bottom: data may use envs lazily to collect defaults
-        upper -= {"data", "envs"}
+    upper = set(LAYERS[LAYERS.index(layer) + 1 :]) | ENTRY_POINTS
     offenders = {
         str(p.relative_to(ROOT)): sorted(_imported_layers(p) & upper) for p in (PKG / layer).rglob("*.py")
     }
     offenders = {k: v for k, v in offenders.items() if v}
     assert not offenders, f"{layer} imports upper layers: {offenders}"
+
+
+def test_top_level_helpers_are_the_bottom_floor():
+    """stats.py, extras.py and the other top-level helpers import no layer (zoo aside)."""
+    helpers = [p for p in PKG.glob("*.py") if p.stem not in ENTRY_POINTS | {"__init__"}]
+    offenders = {p.name: sorted(_imported_layers(p) & (set(LAYERS) | ENTRY_POINTS)) for p in helpers}
+    assert helpers and not {k: v for k, v in offenders.items() if v}, offenders
+
+
+# Import circles other engineers remove this session (issue 19); each is expected to be there
+# until their branch is merged, then its xfail(strict) fails and the lead drops the marker.
+KNOWN_CYCLES = {
+    # "parts" engineer: reflector/memory*.py -> a reflector/memory/ sub-package, one direction.
+    "memory": {"guides_pl.reflector.memory", "guides_pl.reflector.memory_io"},
+    # "train" engineer: guidance checkpoint loading beside GuidanceFinetune, base loading in policies/.
+    "finetune-loading": {"guides_pl.guidance.finetune", "guides_pl.guidance.loading"},
+}
+
+
+def _cycles() -> list[set[str]]:
+    return strongly_connected(import_graph(PKG))
+
+
+def test_the_import_graph_has_no_cycle():
+    """Every import of guides_pl/ (top-level, lazy, TYPE_CHECKING, and "guides_pl.x.y[:name]"
+    strings) as a module graph: no module may reach itself (tests/import_graph.py)."""
+    graph = import_graph(PKG)
+    assert sum(map(len, graph.values())) > 200  # the reader sees the imports (289 edges on 19 Dec)
+    cycles = [c for c in strongly_connected(graph) if c not in KNOWN_CYCLES.values()]
+    assert not cycles, "import cycles:\n" + "\n".join(" -> ".join(a_cycle(graph, c)) for c in cycles)
+
+
+@pytest.mark.parametrize("name", [
+    pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=f"known cycle {name}, removed this session"))
+    for name in KNOWN_CYCLES
+])
+def test_known_cycle_is_gone(name):
+    assert KNOWN_CYCLES[name] not in _cycles()
+
+
+def test_the_cycle_check_sees_lazy_and_string_imports(tmp_path):
+    pkg = tmp_path / "guides_pl"
+    (pkg / "low").mkdir(parents=True)
+    for f in ("__init__.py", "low/__init__.py"):
+        (pkg / f).write_text("")
+    (pkg / "low" / "a.py").write_text("def f():\n    from guides_pl.low.b import g\n")
+    (pkg / "low" / "b.py").write_text('TABLE = {"x": "guides_pl.low.a:f"}\n'
+                                      'CMD = ["python", "-m", "guides_pl.low.c"]\n')
+    (pkg / "low" / "c.py").write_text("import guides_pl.low.b\n")
+    graph = import_graph(pkg)
+    assert strongly_connected(graph) == [{"guides_pl.low.a", "guides_pl.low.b"}]
+    assert a_cycle(graph, {"guides_pl.low.a", "guides_pl.low.b"}) == ["guides_pl.low.a", "guides_pl.low.b", "guides_pl.low.a"]
 
 
 def test_help_lists_every_command(capsys):
