@@ -191,12 +191,22 @@ def test_stats_from_train_split_saved_in_checkpoint_and_restored(lift_hdf5: Path
 
 def test_prepare_data_collects_missing_file(tmp_path: Path) -> None:
     path = tmp_path / "sub" / "lift.hdf5"
-    dm = RobomimicDataModule(str(path), frame_stack=2, split_ratio=0.0,
-                             collect_if_missing={"task": "Lift", "n_episodes": 1, "seed": 0, "workers": 1})
+    from guides_pl.data.validate import DatasetError
+    from guides_pl.envs import CollectingDataModule
+
+    dm = CollectingDataModule(str(path), frame_stack=2, split_ratio=0.0,
+                              collect_if_missing={"task": "Lift", "n_episodes": 1, "seed": 0, "workers": 1})
     dm.prepare_data()
     assert path.is_file()
     dm.setup()
     assert len(dm.train_dataset) > 0 and dm.val_dataset is None and dm.val_dataloader() == []
+    try:  # the data layer alone never collects
+        RobomimicDataModule(str(tmp_path / "other.hdf5")).prepare_data()
+    except DatasetError as err:
+        assert "other.hdf5" in str(err) and "no such file" in str(err)
+    else:
+        raise AssertionError("a missing file was not refused")
+    assert not (tmp_path / "other.hdf5").exists()
 
 
 class _RecordingPolicy(_TinyPolicy):

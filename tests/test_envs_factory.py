@@ -9,8 +9,8 @@ import h5py
 import numpy as np
 import pytest
 
+from guides_pl.data.tasks import task_description
 from guides_pl.envs.factory import default_env_args, make_env
-from guides_pl.envs.tasks import task_description
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,7 @@
 # Batch 64: what the CPU preset's Lift result was measured with (configs/policy/diffusion_cpu.yaml);
 # on CPU a step at 64 costs ~0.6x one at 128 (0.17 vs 0.28 CPU-s measured with that preset).
 data:
-  class_path: guides_pl.data.RobomimicDataModule
+  class_path: guides_pl.envs.CollectingDataModule   # RobomimicDataModule + collect_if_missing
   init_args:
     paths: data/lift.hdf5
     obs_keys: [robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos, object]

@@ -2,7 +2,7 @@
 # Images come as (B, T, 3, 84, 84) float in [0, 1]; "all" caches the uint8 frames in memory
 # (~21 kB a frame); use cache_mode: low_dim for datasets that do not fit.
 data:
-  class_path: guides_pl.data.RobomimicDataModule
+  class_path: guides_pl.envs.CollectingDataModule   # RobomimicDataModule + collect_if_missing
   init_args:
     paths: data/lift_image.hdf5
     obs_keys: [robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos]

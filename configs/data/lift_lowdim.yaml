@@ -2,7 +2,7 @@
 # (frame_stack 10, seq_length 1), like robomimic's bc_transformer template.
 # On a fresh machine `prepare_data()` collects the file with the scripted expert first.
 data:
-  class_path: guides_pl.data.RobomimicDataModule
+  class_path: guides_pl.envs.CollectingDataModule   # RobomimicDataModule + collect_if_missing
   init_args:
     paths: data/lift.hdf5
     obs_keys: [robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos, object]

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import functools
 import logging
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
@@ -55,11 +54,6 @@ class RobomimicDataModule(pl.LightningDataModule):
         uint8_images: let the loader yield uint8 images and convert them to float in
             `on_after_batch_transfer`, i.e. on the accelerator after a 4x smaller transfer; the
             LightningModule still sees float images in [0, 1].
-        collect_if_missing: kwargs for `guides_pl.envs.collect.collect` (e.g. {"task": "Lift",
-            "n_episodes": 50}); `prepare_data()` then creates a missing file instead of failing.
-            With a `path` key, only that file is collected: any other missing path (a typo in
-            `--data.init_args.paths`) is an error instead of minutes of collection. Without it,
-            collection is announced on stderr before it starts.
         seed: seed of the training shuffle. The order depends only on (seed, epoch), so resume
             needs no sampler state; `seed_everything` does not change it: set both to vary a run
             (`guides-pl experiment` adds each training seed to it).
@@ -85,7 +79,6 @@ class RobomimicDataModule(pl.LightningDataModule):
         pin_memory: bool = False,
         with_instructions: bool | None = None,
         uint8_images: bool = False,
-        collect_if_missing: dict[str, Any] | None = None,
         seed: int = 0,
     ) -> None:
         super().__init__()
@@ -111,7 +104,6 @@ class RobomimicDataModule(pl.LightningDataModule):
         self.pin_memory, self.seed = pin_memory, seed
         self.with_instructions_arg = with_instructions
         self.uint8_images = uint8_images
-        self.collect_if_missing = collect_if_missing
 
         self.stats: NormalizationStats | None = None
         self.shape_meta: dict[str, Any] = {}
@@ -124,29 +116,12 @@ class RobomimicDataModule(pl.LightningDataModule):
 
     # -- Lightning hooks -------------------------------------------------------------------------
     def prepare_data(self) -> None:
-        """Collect missing files when `collect_if_missing` is set (runs on one process only)."""
+        """Fail early, naming the file, when a dataset does not exist. (The envs layer's
+        `CollectingDataModule` collects missing files here first.)"""
         for path in self.paths:
-            if path.exists():
-                continue
-            if self.collect_if_missing is None:
-                raise DatasetError("no such file (set collect_if_missing to create it)", file=path)
-            kwargs = dict(self.collect_if_missing)
-            meant = kwargs.pop("path", None)
-            if meant is not None and Path(meant).resolve() != path.resolve():
-                raise DatasetError(
-                    f"no such file; collect_if_missing collects {meant} only. Check the path, or set "
-                    f"collect_if_missing.path to it to collect {kwargs.get('n_episodes', '?')} demos there",
-                    file=path,
-                )
-            from guides_pl.envs.collect import collect  # lazy: envs is not needed to read data
-
-            # Loud on purpose: a mistyped path would otherwise start minutes of collection silently.
-            print(f"guides-pl: {path} does not exist: collecting {kwargs.get('n_episodes', '?')} "
-                  f"{kwargs.get('task', '?')} demos into it (collect_if_missing); Ctrl-C if the path is a typo",
-                  file=sys.stderr, flush=True)
-            log.info("collecting %s into %s", kwargs, path)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            collect(out_path=path, **kwargs)
+            if not path.exists():
+                raise DatasetError("no such file (collect it with `guides-pl collect`, or use "
+                                   "CollectingDataModule with collect_if_missing)", file=path)
 
     def setup(self, stage: str | None = None) -> None:
         if self.train_dataset is not None:

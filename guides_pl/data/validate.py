@@ -106,11 +106,9 @@ def _dataset(grp: h5py.Group, key: str, path: str | Path, demo: str, where: str 
 
 
 def describe_task(env_name: str) -> str:
-    """The task description for an env name: `guides_pl.envs.tasks` if available, else the name."""
-    try:
-        from guides_pl.envs.tasks import task_description
-    except ImportError:
-        return env_name
+    """The task description for an env name (:mod:`guides_pl.data.tasks`), else the name."""
+    from guides_pl.data.tasks import task_description
+
     try:
         return str(task_description(env_name))
     except (KeyError, ValueError):

@@ -192,9 +192,9 @@ def collect(task: str, n_episodes: int, out_path: str | Path, seed: int = 0, wor
         `out_path`, which exists only once the whole collection succeeded.
     """
     from guides_pl.data.hdf5_writer import RobomimicWriter
+    from guides_pl.data.tasks import task_description
     from guides_pl.envs.experts import EXPERTS
     from guides_pl.envs.factory import default_env_args
-    from guides_pl.envs.tasks import task_description
 
     if task not in EXPERTS:
         raise ValueError(f"no scripted expert for {task!r}; experts exist for {sorted(EXPERTS)}")

@@ -161,10 +161,8 @@ def module_from_robomimic(ckpt: Mapping[str, Any], path: str | Path, module_clas
 def _task_descriptions(env_meta: Mapping[str, Any] | None) -> list[str]:
     if not env_meta or not env_meta.get("env_name"):
         return []
-    try:
-        from guides_pl.envs import task_description
-    except ImportError:
-        return []
+    from guides_pl.data.tasks import task_description
+
     try:
         return [task_description(env_meta["env_name"])]
     except (KeyError, ValueError):

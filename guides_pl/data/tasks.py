@@ -1,4 +1,8 @@
-"""Natural-language task descriptions T_str of robosuite tasks (the GUIDES prompt's "Task:")."""
+"""Natural-language task descriptions T_str of robosuite tasks (the GUIDES prompt's "Task:").
+
+In data/ because a dataset needs them without an environment: files robomimic wrote carry no
+`task_description` attribute, and the data module fills it in from the env name. Also served as
+`guides_pl.envs.task_description`."""
 
 from __future__ import annotations
 
