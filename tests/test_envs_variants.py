@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from guides_pl.data.tasks import VARIANT_PARENTS, parent_task, task_description
 from guides_pl.envs.experts import get_expert
 from guides_pl.envs.factory import RobosuiteEnv, default_env_args
-from guides_pl.envs.tasks import VARIANT_PARENTS, parent_task, task_description
 from guides_pl.instructor.labelers import OBJECT_SPECS
 
 

@@ -153,7 +153,7 @@ def _register_extensions(robosuite: Any, env_name: str) -> None:
         return
     import importlib.util
 
-    from guides_pl.envs.tasks import VARIANT_PARENTS
+    from guides_pl.data.tasks import VARIANT_PARENTS
 
     if env_name in VARIANT_PARENTS:
         importlib.import_module("guides_pl.envs.variants")  # registers the narrow variants

@@ -23,7 +23,7 @@ from robosuite.environments.manipulation.pick_place import PickPlaceCan
 from robosuite.environments.manipulation.stack import Stack
 from robosuite.utils.placement_samplers import SequentialCompositeSampler, UniformRandomSampler
 
-from guides_pl.envs.tasks import VARIANT_PARENTS, parent_task
+from guides_pl.data.tasks import VARIANT_PARENTS, parent_task
 
 __all__ = ["VARIANT_PARENTS", "PickPlaceCanNarrow", "StackNarrow", "parent_task"]
 

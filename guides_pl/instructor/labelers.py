@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from guides_pl.data import schema
-from guides_pl.envs.tasks import parent_task
+from guides_pl.data.tasks import parent_task
 from guides_pl.instructor.demo_io import DemoSteps
 from guides_pl.instructor.parser import ParsedInstruction
 from guides_pl.instructor.prompt import format_answer
