@@ -28,7 +28,7 @@ USER_ERRORS: tuple[str, ...] = (
     "guides_pl.zoo.download:ZooError",
     "guides_pl.zoo.manifest:ManifestError",
     "guides_pl.zoo.archive:ArchiveError",
-    "guides_pl.reflector.memory_schema:ExecutionLogError",
+    "guides_pl.reflector.memory.schema:ExecutionLogError",
     "guides_pl.lightning_cli:ConfigError",
     "guides_pl.guidance.experiment:ExperimentConfigError",
     "guides_pl.evaluation.specs:MissingEnvMetadata",
@@ -53,7 +53,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("guides_pl.evaluation.evaluate_cli:main", "Roll out a checkpoint in robosuite; print a success table."),
     "experiment": ("guides_pl.guidance.experiment_cli:main", "Run base / control / GUIDES arms from one base checkpoint."),
     "analyze": ("guides_pl.guidance.analyze_cli:main", "Analyses of guidance embeddings (t-SNE plot)."),
-    "memory": ("guides_pl.reflector.memory_cli:main", "Inspect the Reflector's execution log: stats|export|import|prune."),
+    "memory": ("guides_pl.reflector.memory.cli:main", "Inspect the Reflector's execution log: stats|export|import|prune."),
     "zoo": ("guides_pl.zoo.cli:main", "Model zoo: list | info | download | verify."),
     "quickstart": ("guides_pl.quickstart:main", "The README main job: collect -> base -> GUIDES -> rollout table."),
 }

@@ -42,7 +42,7 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     from guides_pl.reflector.embed import HashingEmbedder, SentenceEncoder
-    from guides_pl.reflector.memory import ExecutionLog, ExecutionLogError
+    from guides_pl.reflector.memory.store import ExecutionLog, ExecutionLogError
 
     embedder = SentenceEncoder() if args.embedder == "minilm" else HashingEmbedder()
     # An unusable store raises ExecutionLogError naming it: one line and exit 2 (guides_pl.cli).

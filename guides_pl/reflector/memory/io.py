@@ -10,20 +10,38 @@ from __future__ import annotations
 
 import json
 import os
+import sqlite3
 import time
+from collections.abc import Iterator, Sequence
+from contextlib import AbstractContextManager
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Any, Protocol
 
 import numpy as np
 
 from guides_pl.data.tempfiles import atomic_output
-
-if TYPE_CHECKING:
-    from guides_pl.reflector.memory import AddReport, ExecutionLog
+from guides_pl.reflector.embed import pair_text
+from guides_pl.reflector.memory.schema import SOURCES, AddReport, Record
 
 __all__ = ["export_jsonl", "import_jsonl", "prune"]
 
 _REQUIRED = ("task", "condition", "action")
+
+
+class ExecutionLog(Protocol):
+    """What these functions use of :class:`~guides_pl.reflector.memory.store.ExecutionLog` (which
+    calls them): a protocol, so this module need not import the store above it."""
+
+    embedder_name: str
+
+    def stats(self) -> dict[str, Any]: ...
+    def records(self, task: str | None = None) -> Iterator[Record]: ...
+    def embeddings(self, ids: Sequence[int]) -> np.ndarray: ...
+    def embed(self, texts: Sequence[str]) -> np.ndarray: ...
+    def transaction(self) -> AbstractContextManager[sqlite3.Connection]: ...
+    def add_many(self, task: str, pairs: Sequence[tuple[str, str]], *, sources: Sequence[str] | None = None,
+                 run_id: str | None = None, episode: int | None = None, steps: Sequence[int | None] | None = None,
+                 embeddings: np.ndarray | None = None, created_at: float | None = None) -> AddReport: ...
 
 
 def export_jsonl(log: ExecutionLog, path: str | os.PathLike[str], task: str | None = None, embeddings: bool = True) -> int:
@@ -59,8 +77,6 @@ def export_jsonl(log: ExecutionLog, path: str | os.PathLike[str], task: str | No
 
 def import_jsonl(log: ExecutionLog, path: str | os.PathLike[str]) -> AddReport:
     """Add the records of a JSONL file (validated line by line, errors name file and line)."""
-    from guides_pl.reflector.memory import SOURCES, AddReport
-
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such JSONL file")
@@ -103,8 +119,6 @@ def import_jsonl(log: ExecutionLog, path: str | os.PathLike[str]) -> AddReport:
 
 
 def _text(row: dict) -> str:
-    from guides_pl.reflector.embed import pair_text
-
     return pair_text(row["condition"], row["action"])
 
 

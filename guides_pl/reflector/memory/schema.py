@@ -1,4 +1,7 @@
-"""The execution log's SQLite layout: schema, validation of an existing file, write-lock acquisition."""
+"""The execution log's SQLite layout: schema, records, validation of an existing file, write-lock acquisition.
+
+The bottom of `guides_pl.reflector.memory`: imports nothing from the package.
+"""
 
 from __future__ import annotations
 
@@ -6,10 +9,11 @@ import random
 import sqlite3
 import time
 import uuid
+from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["FORMAT", "SCHEMA_VERSION", "SOURCES", "ExecutionLogError", "begin_immediate", "create_schema",
-           "read_meta", "validate_store"]
+__all__ = ["FORMAT", "SCHEMA_VERSION", "SOURCES", "AddReport", "ExecutionLogError", "Record", "begin_immediate",
+           "create_schema", "read_meta", "validate_store"]
 
 FORMAT = "guides-pl-execution-log"
 SCHEMA_VERSION = 1
@@ -38,6 +42,31 @@ CREATE INDEX IF NOT EXISTS records_last_seen ON records(last_seen);
 
 class ExecutionLogError(RuntimeError):
     """The store is unusable (corrupt, not an execution log, incompatible); names the file."""
+
+
+@dataclass
+class Record:
+    """One stored pair. `score` is the cosine to the query when it came from `ExecutionLog.search`."""
+
+    id: int
+    task: str
+    condition: str
+    action: str
+    source: str
+    run_id: str | None
+    episode: int | None
+    step: int | None
+    created_at: float
+    last_seen: float
+    count: int
+    score: float | None = None
+
+
+@dataclass
+class AddReport:
+    added: int = 0
+    merged: int = 0  # duplicates folded into an existing record (its count grew)
+    ids: list[int] = field(default_factory=list)
 
 
 def read_meta(conn: sqlite3.Connection) -> dict[str, str]:

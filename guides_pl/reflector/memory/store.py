@@ -7,7 +7,7 @@ pair, its embedding (float32 blob) and provenance (run id, episode, step, time, 
 
 Near-identical pairs are stored once (their `count` grows): first an exact hash of the normalised
 text within the task, then cosine >= `dedup_threshold` against the task's stored pairs
-(:mod:`~guides_pl.reflector.memory_dedup`). Retrieval
+(:mod:`~guides_pl.reflector.memory.dedup`). Retrieval
 is top-k cosine through :class:`~guides_pl.reflector.index.GroupedIndex` (exact while small, faiss
 IVF when large), kept in sync incrementally from the store and saved beside it
 (`<store>.index.npz`) so a large log is not re-indexed at every start.
@@ -22,7 +22,6 @@ import threading
 import time
 import urllib.parse
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -30,11 +29,16 @@ import numpy as np
 
 from guides_pl.reflector.embed import SentenceEncoder, embedder_name, pair_text
 from guides_pl.reflector.index import GroupedIndex, normalize
-from guides_pl.reflector.memory_dedup import plan_merges, text_hash
-from guides_pl.reflector.memory_index import IndexSyncMixin
-from guides_pl.reflector.memory_schema import (
+from guides_pl.reflector.memory.dedup import plan_merges, text_hash
+from guides_pl.reflector.memory.index import IndexSyncMixin
+from guides_pl.reflector.memory.io import export_jsonl as _export_jsonl
+from guides_pl.reflector.memory.io import import_jsonl as _import_jsonl
+from guides_pl.reflector.memory.io import prune as _prune
+from guides_pl.reflector.memory.schema import (
     SOURCES,
+    AddReport,
     ExecutionLogError,
+    Record,
     begin_immediate,
     create_schema,
     read_meta,
@@ -44,31 +48,6 @@ from guides_pl.reflector.memory_schema import (
 __all__ = ["AddReport", "ExecutionLog", "ExecutionLogError", "Record", "SOURCES", "text_hash"]
 
 _COLS = "r.id, t.name, r.condition, r.action, r.source, r.run_id, r.episode, r.step, r.created_at, r.last_seen, r.count"
-
-
-@dataclass
-class Record:
-    """One stored pair. `score` is the cosine to the query when it came from :meth:`ExecutionLog.search`."""
-
-    id: int
-    task: str
-    condition: str
-    action: str
-    source: str
-    run_id: str | None
-    episode: int | None
-    step: int | None
-    created_at: float
-    last_seen: float
-    count: int
-    score: float | None = None
-
-
-@dataclass
-class AddReport:
-    added: int = 0
-    merged: int = 0  # duplicates folded into an existing record (its count grew)
-    ids: list[int] = field(default_factory=list)
 
 
 class ExecutionLog(IndexSyncMixin):
@@ -377,19 +356,13 @@ class ExecutionLog(IndexSyncMixin):
                 "embedding_model": meta.get("embedding_model"), "dim": int(meta["dim"]) if "dim" in meta else None,
                 "oldest": t0, "newest": t1, "bytes": size, "index_file": str(self.index_path) if self.index_path.exists() else None}
 
-    # ---- maintenance (export / import / prune live in memory_io to keep this module small) ---------
+    # ---- maintenance (export / import / prune live in memory.io to keep this module small) ---------
     def export_jsonl(self, path: str | os.PathLike[str], task: str | None = None, embeddings: bool = True) -> int:
-        from guides_pl.reflector.memory_io import export_jsonl
-
-        return export_jsonl(self, path, task=task, embeddings=embeddings)
+        return _export_jsonl(self, path, task=task, embeddings=embeddings)
 
     def import_jsonl(self, path: str | os.PathLike[str]) -> AddReport:
-        from guides_pl.reflector.memory_io import import_jsonl
-
-        return import_jsonl(self, path)
+        return _import_jsonl(self, path)
 
     def prune(self, max_records: int | None = None, older_than_s: float | None = None, task: str | None = None,
               source: str | None = None, dry_run: bool = False) -> int:
-        from guides_pl.reflector.memory_io import prune
-
-        return prune(self, max_records=max_records, older_than_s=older_than_s, task=task, source=source, dry_run=dry_run)
+        return _prune(self, max_records=max_records, older_than_s=older_than_s, task=task, source=source, dry_run=dry_run)
