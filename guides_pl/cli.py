@@ -32,7 +32,7 @@ USER_ERRORS: tuple[str, ...] = (
     "guides_pl.lightning_cli:ConfigError",
     "guides_pl.guidance.experiment:ExperimentConfigError",
     "guides_pl.evaluation.specs:MissingEnvMetadata",
-    "guides_pl.instructor.openai_client:ChatUnavailableError",
+    "guides_pl.openai_client:ChatUnavailableError",
     "guides_pl.reflector.llm:LLMUnavailableError",
     "jsonargparse:ArgumentError",
     "argparse:ArgumentError",

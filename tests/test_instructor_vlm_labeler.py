@@ -19,7 +19,7 @@ from test_instructor_labelers import _scripted_lift, _write_hdf5  # noqa: E402
 
 from guides_pl.instructor.demo_io import read_labels  # noqa: E402
 from guides_pl.instructor.label_cli import main as label_main  # noqa: E402
-from guides_pl.instructor.openai_client import OpenAIChatClient  # noqa: E402
+from guides_pl.openai_client import OpenAIChatClient  # noqa: E402
 
 
 class _Server:

@@ -13,7 +13,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 import pytest
 import torch
 
-from guides_pl.instructor.openai_client import OpenAIChatClient
+from guides_pl.openai_client import OpenAIChatClient
 from guides_pl.reflector.confidence import ConfidenceTrigger, action_confidence, confidence_from_scores
 from guides_pl.reflector.llm import (
     DIAGNOSTIC_INSTRUCTION,

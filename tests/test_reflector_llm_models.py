@@ -163,7 +163,7 @@ def test_openai_backend_gets_the_models_answer_without_streaming(fresh: _ModelSe
 
 
 def test_429_waits_for_retry_after(fresh: _ModelServer) -> None:
-    from guides_pl.instructor.openai_client import _retry_after
+    from guides_pl.openai_client import _retry_after
 
     fresh.script = [("429", "1")]
     llm = OpenAICompatibleLLM(_url(fresh), "m", timeout_s=30, max_retries=2, backoff_s=0.01)

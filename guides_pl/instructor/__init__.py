@@ -11,7 +11,7 @@ _EXPORTS = {
     "ParsedInstruction": "parser", "parse_instruction": "parser",
     "build_messages": "prompt", "format_answer": "prompt",
     "Labeler": "labelers", "KinematicLabeler": "labelers", "action_verb": "labelers", "ACTION_VERBS": "labelers",
-    "VLMLabeler": "vlm_labeler", "OpenAIChatClient": "openai_client",
+    "VLMLabeler": "vlm_labeler", "OpenAIChatClient": "guides_pl.openai_client",  # the shared client (bottom floor)
     "Instructor": "inference", "InstructorOutput": "inference",
     "InstructorModule": "module", "InstructorDataModule": "dataset", "InstructionDataset": "dataset",
     "build_tiny_vlm": "models", "build_tiny_tokenizer": "models", "load_vlm": "models",
@@ -21,5 +21,6 @@ __all__ = sorted(_EXPORTS)
 
 def __getattr__(name: str) -> Any:
     if name in _EXPORTS:
-        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+        module = _EXPORTS[name]
+        return getattr(importlib.import_module(module if "." in module else f"{__name__}.{module}"), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -62,7 +62,7 @@ def make_labeler(args: argparse.Namespace) -> Labeler:
     from guides_pl.instructor.vlm_labeler import VLMLabeler
 
     if args.endpoint:
-        from guides_pl.instructor.openai_client import OpenAIChatClient
+        from guides_pl.openai_client import OpenAIChatClient
 
         if not args.model:
             raise SystemExit("guides-pl label: --endpoint needs --model (the served model name)")

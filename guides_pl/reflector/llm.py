@@ -7,7 +7,7 @@ sentence is the retrieval query. Every backend implements :class:`LLMBackend`:
 * :class:`LocalLLM`: a transformers causal LM, loaded by name/path, or a tiny random one built
   offline from a config (`LocalLLM.tiny()`, for tests of the plumbing).
 * :class:`OpenAICompatibleLLM`: a `/v1/chat/completions` endpoint (vLLM, llama.cpp, Ollama), through
-  the Instructor's HTTP client.
+  the shared HTTP client (`guides_pl.openai_client`).
 * :class:`TemplateLLM`: a deterministic template, no language model; named as such in logs.
 * :class:`FallbackLLM`: wraps a primary backend and falls back (loudly) when it is unreachable.
 """
@@ -122,9 +122,10 @@ def _lower_first(s: str) -> str:
 class OpenAICompatibleLLM(LLMBackend):
     """A chat endpoint speaking the OpenAI `/v1/chat/completions` protocol.
 
-    Built on the Instructor's :class:`~guides_pl.instructor.openai_client.OpenAIChatClient`
-    (retries with backoff on connection errors, timeouts, 429 and 5xx; bounded concurrency; local
-    servers reached without proxy; credentials only when configured, never logged).
+    Built on the shared :class:`~guides_pl.openai_client.OpenAIChatClient` (the Instructor's too):
+    retries with backoff and jitter on connection errors, timeouts, 429 and 5xx, honouring
+    `Retry-After`; bounded concurrency; local servers reached without proxy; credentials only when
+    configured, never logged.
 
     Args:
         base_url: e.g. `http://127.0.0.1:8000/v1` (vLLM), `http://127.0.0.1:11434/v1` (Ollama).
@@ -133,7 +134,7 @@ class OpenAICompatibleLLM(LLMBackend):
         api_key_env: name of an environment variable holding the key (unset: a warning, no key).
         timeout_s: per-request timeout.
         max_retries: extra attempts on connection errors, timeouts, 429 and 5xx.
-        backoff_s: first retry delay, doubled each retry.
+        backoff_s: first retry delay, doubled each retry (plus jitter up to `backoff_s`).
     """
 
     def __init__(
@@ -148,7 +149,7 @@ class OpenAICompatibleLLM(LLMBackend):
         temperature: float = 0.0,
         system_prompt: str | None = "You are a careful assistant for a robot manipulation agent.",
     ) -> None:
-        from guides_pl.instructor.openai_client import OpenAIChatClient
+        from guides_pl.openai_client import OpenAIChatClient
 
         if api_key_env and not api_key and not os.environ.get(api_key_env):
             # A Reflector without its LLM still works (template fallback): warn instead of failing.
@@ -167,7 +168,7 @@ class OpenAICompatibleLLM(LLMBackend):
         return self.client.url
 
     def complete(self, prompt: str, max_new_tokens: int = 64) -> str:
-        from guides_pl.instructor.openai_client import ChatError, ChatUnavailableError
+        from guides_pl.openai_client import ChatError, ChatUnavailableError
 
         messages = [{"role": "user", "content": prompt}]
         if self.system_prompt:

@@ -1,10 +1,15 @@
-"""A small client for OpenAI-compatible chat endpoints (vLLM, SGLang, TGI, llama.cpp, Ollama, OpenAI).
+"""The one client for OpenAI-compatible chat endpoints (vLLM, SGLang, TGI, llama.cpp, Ollama, OpenAI).
+
+Bottom floor (requests/urllib3, numpy; Pillow lazily): the Instructor's VLM labeler and the
+Reflector's diagnosis backend both talk through :class:`OpenAIChatClient`.
 
 `POST {base_url}/chat/completions` with `{"model", "messages", "max_tokens", "temperature",
-"stream": false}`; images travel inline as `data:image/png;base64,...` URLs. Requests retry with
-exponential backoff on connection errors, timeouts, 429 and 5xx; a `Retry-After` header (seconds
-or an HTTP date) on a 429/503 sets that retry's delay instead (capped at `max_retry_after`); at
-most `concurrency` are in flight per client.
+"stream": false}`; images travel inline as `data:image/png;base64,...` URLs. Retries are urllib3's
+`Retry` mounted on each thread's requests Session: connection errors, timeouts, 408/409/425/429
+and 5xx are retried with exponential backoff plus jitter (`backoff * 2**(n-1)` + uniform
+`[0, backoff)`, capped at 30 s); a `Retry-After` header (seconds or an HTTP date) on a 429/503
+sets that retry's delay instead (capped at `max_retry_after`); at most `concurrency` requests are
+in flight per client.
 :meth:`OpenAIChatClient.chat` raises :class:`ChatError` / :class:`ChatUnavailableError` (the
 Reflector's diagnosis backend falls back on the latter); :meth:`~OpenAIChatClient.complete`
 returns `None` instead (the labeler counts it as unparsed rather than failing a whole dataset).
@@ -20,18 +25,24 @@ import base64
 import io
 import logging
 import os
+import random
 import threading
 import time
 import urllib.parse
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
 import requests
+from requests.adapters import HTTPAdapter
+from urllib3.exceptions import MaxRetryError
+from urllib3.util.retry import Retry
 
 log = logging.getLogger(__name__)
-_RETRY_STATUS = {408, 409, 425, 429, 500, 502, 503, 504}
+_RETRY_STATUS = frozenset({408, 409, 425, 429, 500, 502, 503, 504})
+_RETRY_AFTER_STATUS = frozenset({429, 503})
+_MAX_BACKOFF = 30.0
 _LOCAL_HOSTS = ("localhost", "127.0.0.1", "::1")
 _NO_PROXY = {"http": None, "https": None}  # request-level None entries override the environment's proxies
 
@@ -95,6 +106,63 @@ def _retry_after(value: str | None) -> float | None:
     return max(0.0, when.timestamp() - time.time())
 
 
+class _ChatRetry(Retry):
+    """urllib3's `Retry` with this client's rules: the first retry waits `backoff_factor` (urllib3's
+    own first retry is immediate), `Retry-After` is read leniently (a float or an HTTP date; an
+    unreadable one means "use the backoff") and only on 429/503, capped at `max_retry_after`;
+    `on_retry(retry, wait_s, retry_after_s)` is called before each wait (logging, stats)."""
+
+    RETRY_AFTER_STATUS_CODES = _RETRY_AFTER_STATUS
+    max_retry_after: float = 60.0
+    on_retry: Callable[[Retry, float, float | None], None] | None = None
+
+    def new(self, **kw: Any) -> _ChatRetry:
+        out = super().new(**kw)
+        out.max_retry_after, out.on_retry = self.max_retry_after, self.on_retry
+        return out
+
+    def get_backoff_time(self) -> float:
+        n = len(self.history)  # failed tries so far (requests follows redirects itself)
+        if n == 0:
+            return 0.0
+        base = min(self.backoff_factor * 2 ** (n - 1), self.backoff_max)
+        return base + random.random() * self.backoff_jitter
+
+    def get_retry_after(self, response: Any) -> float | None:
+        if response is None or response.status not in self.RETRY_AFTER_STATUS_CODES:
+            return None
+        asked = _retry_after(response.headers.get("Retry-After"))
+        return None if asked is None else min(asked, self.max_retry_after)
+
+    def sleep(self, response: Any = None) -> None:
+        asked = self.get_retry_after(response)
+        wait = asked if asked is not None else self.get_backoff_time()
+        if self.on_retry is not None:
+            self.on_retry(self, wait, asked)
+        if wait > 0:
+            time.sleep(wait)
+
+
+class _OwnRetriesFilter(logging.Filter):
+    """Drops urllib3's WARNING about a retry of ours: `_on_retry` logs it (at INFO, with the wait),
+    so a Reflector whose endpoint is down warns once (its fallback), not once per retry."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        args = record.args if isinstance(record.args, tuple) else ()
+        return not (args and isinstance(args[0], _ChatRetry))
+
+
+logging.getLogger("urllib3.connectionpool").addFilter(_OwnRetriesFilter())
+
+
+def _transport_reason(err: requests.RequestException) -> str:
+    """What went wrong underneath requests' exception (`ReadTimeoutError`, `NewConnectionError`, ...)."""
+    inner = err.args[0] if err.args else None
+    if isinstance(inner, MaxRetryError) and inner.reason is not None:
+        return type(inner.reason).__name__
+    return type(err).__name__
+
+
 class OpenAIChatClient:
     """Chat completions against an OpenAI-compatible server.
 
@@ -105,7 +173,8 @@ class OpenAIChatClient:
         concurrency: most requests in flight at once (across threads sharing this client).
         max_retries: retries per request after the first try.
         timeout: seconds per HTTP request.
-        backoff: first retry delay in seconds (doubles every retry, capped at 30 s).
+        backoff: first retry delay in seconds (doubles every retry, capped at 30 s), plus a
+            uniform jitter in `[0, backoff)` so clients that failed together do not retry together.
         max_retry_after: longest server-requested `Retry-After` wait honoured, in seconds.
     """
 
@@ -160,10 +229,31 @@ class OpenAIChatClient:
             h["Authorization"] = f"Bearer {self._api_key}"
         return h
 
+    def _retry(self) -> _ChatRetry:
+        # Built per request from the current settings (callers may change them on a live client).
+        retry = _ChatRetry(total=self.max_retries, redirect=False, allowed_methods=None,  # POST too
+                           status_forcelist=_RETRY_STATUS, backoff_factor=self.backoff, backoff_max=_MAX_BACKOFF,
+                           backoff_jitter=self.backoff, raise_on_status=False, respect_retry_after_header=True)
+        retry.max_retry_after, retry.on_retry = self.max_retry_after, self._on_retry
+        return retry
+
+    def _on_retry(self, retry: Retry, wait: float, asked: float | None) -> None:
+        last = retry.history[-1]
+        why = f"HTTP {last.status}" if last.status is not None else type(last.error).__name__
+        if asked is not None:
+            why += f", Retry-After {asked:g}s"
+        self._count("requests")
+        self._count("retries")
+        log.info("%s: %s, retry %d/%d in %.1fs", self.url, why, len(retry.history), self.max_retries, wait)
+
     def _post(self, body: dict[str, Any]) -> requests.Response:
         session = getattr(self._local, "session", None)
         if session is None:
             session = self._local.session = requests.Session()
+            self._local.adapter = HTTPAdapter()
+            session.mount("http://", self._local.adapter)
+            session.mount("https://", self._local.adapter)
+        self._local.adapter.max_retries = self._retry()  # this thread's adapter: no other request shares it now
         with self._slots:
             return session.post(self.url, json=body, headers=self._headers(), timeout=self.timeout,
                                 proxies=self._proxies, auth=_no_auth)
@@ -178,33 +268,37 @@ class OpenAIChatClient:
         body = {"model": self.model, "messages": messages,
                 "max_tokens": self.max_tokens if max_tokens is None else int(max_tokens), "temperature": self.temperature,
                 "stream": False}  # one JSON body back; some servers stream unless told not to
-        delay = self.backoff
+        # urllib3 retries inside one `_post`; a body cut off mid-read (after the status line) happens
+        # past urllib3, so this loop retries that alone, on the same budget and backoff.
         for attempt in range(self.max_retries + 1):
             self._count("requests")
-            wait = delay
             try:
                 r = self._post(body)
-            except (requests.ConnectionError, requests.Timeout, requests.exceptions.ChunkedEncodingError) as err:
-                why = type(err).__name__  # transport trouble: retry
+            except requests.exceptions.ChunkedEncodingError as err:
+                why = type(err).__name__
+                if attempt < self.max_retries:
+                    wait = min(self.backoff * 2 ** attempt, _MAX_BACKOFF) + random.random() * self.backoff
+                    self._count("retries")
+                    log.info("%s: %s, retry %d/%d in %.1fs", self.url, why, attempt + 1, self.max_retries, wait)
+                    time.sleep(wait)
+                    continue
+                break
+            except (requests.ConnectionError, requests.Timeout) as err:  # urllib3's retries are spent
+                why = _transport_reason(err)
+                break
             except requests.RequestException as err:  # e.g. an invalid URL: retrying will not help
                 self._count("failures")
                 raise ChatError(f"{self.url}: {type(err).__name__}: {err}") from None
-            else:
-                if r.status_code == 200:
-                    return self._content(r)
-                why = f"HTTP {r.status_code}"
-                if r.status_code not in _RETRY_STATUS:
-                    self._count("failures")
-                    raise ChatError(f"{self.url}: {why}: {r.text[:200]}")
-                asked = _retry_after(r.headers.get("Retry-After")) if r.status_code in (429, 503) else None
-                if asked is not None:
-                    wait = min(asked, self.max_retry_after)
-                    why += f", Retry-After {asked:g}s"
-            if attempt < self.max_retries:
-                self._count("retries")
-                log.info("%s: %s, retry %d/%d in %.1fs", self.url, why, attempt + 1, self.max_retries, wait)
-                time.sleep(wait)
-                delay = min(delay * 2, 30.0)
+            if r.status_code == 200:
+                return self._content(r)
+            why = f"HTTP {r.status_code}"
+            if r.status_code not in _RETRY_STATUS:
+                self._count("failures")
+                raise ChatError(f"{self.url}: {why}: {r.text[:200]}")
+            asked = _retry_after(r.headers.get("Retry-After")) if r.status_code in _RETRY_AFTER_STATUS else None
+            if asked is not None:
+                why += f", Retry-After {asked:g}s"
+            break
         self._count("failures")
         raise ChatUnavailableError(f"{self.url}: unreachable after {self.max_retries + 1} tries (last: {why})")
 
@@ -214,10 +308,16 @@ class OpenAIChatClient:
             raise ChatError(f"{self.url}: the server streamed its answer (text/event-stream) although the request "
                             f"asked for stream=false")
         try:
-            content = r.json()["choices"][0]["message"]["content"]
-        except (ValueError, KeyError, IndexError, TypeError):
+            data = r.json()
+        except ValueError as err:
             self._count("failures")
-            raise ChatError(f"{self.url}: malformed response body (status 200): {r.text[:200]}") from None
+            raise ChatError(f"{self.url}: malformed response body (status 200): not JSON ({err}): {r.text[:200]}") from None
+        try:
+            content = data["choices"][0]["message"]["content"]
+        except (KeyError, IndexError, TypeError):
+            self._count("failures")
+            raise ChatError(f"{self.url}: malformed response body (status 200): no field choices[0].message.content: "
+                            f"{r.text[:200]}") from None
         if isinstance(content, list):  # some servers return content parts
             content = "".join(p.get("text", "") for p in content if isinstance(p, dict))
         if content is None:  # e.g. a reasoning model that spent every token thinking
