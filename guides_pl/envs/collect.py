@@ -82,32 +82,20 @@ def _sigterm_as_interrupt() -> Iterator[None]:
 
 
 class _Progress:
-    """rich progress bar: demos written / requested, success rate of attempts so far."""
+    """The progress bar (`guides_pl.progress`): demos written / requested, success rate of attempts so far."""
 
     def __init__(self, task: str, total: int, enabled: bool) -> None:
-        self.enabled = enabled
-        if not enabled:
-            return
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+        from guides_pl.progress import ProgressBar
 
-        self._bar = Progress(
-            TextColumn(f"collect {task}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("demos · success {task.fields[rate]}"),
-            TimeElapsedColumn(),
-        )
-        self._id = self._bar.add_task(task, total=total, rate="-")
-        self._bar.start()
+        self._bar = ProgressBar(f"collect {task}", total, unit="demos", enabled=enabled,
+                                fields="success {task.fields[rate]}", initial_fields={"rate": "-"})
 
     def update(self, done: int, successes: int, attempts: int) -> None:
-        if self.enabled:
-            rate = f"{successes}/{attempts} ({100.0 * successes / max(attempts, 1):.0f}%)"
-            self._bar.update(self._id, completed=done, rate=rate)
+        if self._bar.enabled:
+            self._bar.update(done, rate=f"{successes}/{attempts} ({100.0 * successes / max(attempts, 1):.0f}%)")
 
     def close(self) -> None:
-        if self.enabled:
-            self._bar.stop()
+        self._bar.close()
 
 
 def iter_attempts(task: str, seed: int, n_attempts: int, workers: int = 1, cameras: tuple[str, ...] = (),

@@ -139,7 +139,7 @@ def run(args: argparse.Namespace) -> dict[str, int]:
 
     data = Path(args.data)
     meta = validate_before_labeling(data, args.image_key if args.labeler == "vlm" else None)
-    from tqdm import tqdm
+    from guides_pl.progress import ProgressBar
 
     labeler = make_labeler(args)
     with open_readonly(data) as f:
@@ -157,16 +157,17 @@ def run(args: argparse.Namespace) -> dict[str, int]:
         print(f"skipping {len(skip)} demos already labeled by {labeler.name}")
     labels: dict[str, list[ParsedInstruction]] = {}
     image_key = _image_key(data, args.image_key, meta.demos) if args.labeler == "vlm" else None
-    with open(journal, "a") if labeler.resumable else open(os.devnull, "w") as jf:
-        pending = [n for n in todo if n not in done]
-        labels.update({n: done[n] for n in todo if n in done})
-        for demo in tqdm(iter_demos(data, image_key=image_key, demos=pending), total=len(pending),
-                         desc=f"label ({labeler.name})", unit="demo", disable=None):
+    pending = [n for n in todo if n not in done]
+    labels.update({n: done[n] for n in todo if n in done})
+    with (open(journal, "a") if labeler.resumable else open(os.devnull, "w") as jf,
+          ProgressBar(f"label ({labeler.name})", len(pending), unit="demos", enabled=None) as bar):  # terminal only
+        for demo in iter_demos(data, image_key=image_key, demos=pending):
             steps = labeler.label_demo(demo)
             labels[demo.name] = steps
             jf.write(json.dumps({"labeler": labeler.name, "demo": demo.name,
                                  "steps": [[s.condition, s.next_action, s.chain_of_thought, s.parsed, s.raw] for s in steps]}) + "\n")
             jf.flush()
+            bar.advance()
     if labels:
         write_labels_atomic(data, labels, labeler.name)
     if labeler.resumable and journal.exists():

@@ -53,9 +53,9 @@ def cached_path(entry: ZooEntry, zfile: ZooFile, root: Path | None = None) -> Pa
 
 
 def _progress(total: int, initial: int, desc: str, enabled: bool):
-    from tqdm import tqdm
+    from guides_pl.progress import ProgressBar
 
-    return tqdm(total=total, initial=initial, unit="B", unit_scale=True, desc=desc, disable=not enabled, leave=False)
+    return ProgressBar(desc, total, initial=initial, bytes_=True, enabled=enabled, transient=True)
 
 
 def _http_download(url: str, part: Path, zfile: ZooFile, timeout: float, progress: bool) -> None:
@@ -80,7 +80,7 @@ def _http_download(url: str, part: Path, zfile: ZooFile, timeout: float, progres
             with open(part, mode) as f, _progress(zfile.size, have, zfile.name, progress) as bar:
                 for chunk in resp.iter_content(_CHUNK):
                     f.write(chunk)
-                    bar.update(len(chunk))
+                    bar.advance(len(chunk))
     except requests.Timeout as err:
         raise ZooError(f"{url}: timed out after {timeout:g} s (partial download kept for resume)") from err
     except (requests.ConnectionError, requests.exceptions.ChunkedEncodingError) as err:
