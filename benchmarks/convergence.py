@@ -163,7 +163,7 @@ def plot(curve: dict[str, Any], path: Path) -> Path:
 
 
 def write(curve: dict[str, Any], out_prefix: str | Path) -> dict[str, Path]:
-    from guides_pl.data.tempfiles import atomic_write_bytes
+    from guides_pl.atomic import atomic_write_bytes
     from guides_pl.guidance.experiment_report import _clean
 
     prefix = Path(out_prefix)

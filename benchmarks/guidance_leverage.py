@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     print(format_leverage(result))
     print(f"\n({time.perf_counter() - t0:.1f} s)")
     if args.json:
-        from guides_pl.data.tempfiles import atomic_output
+        from guides_pl.atomic import atomic_output
 
         with atomic_output(args.json, suffix=".json") as tmp:
             with open(tmp, "w") as f:

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import yaml
 
-from guides_pl.data.tempfiles import atomic_write_bytes
+from guides_pl.atomic import atomic_write_bytes
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"

@@ -2,10 +2,10 @@
 
 Everything goes to a hidden temporary file next to the target; `close()` after a successful run
 writes the `data` attributes and `mask/` filter keys, then renames it into place
-(`os.replace`, atomic on POSIX). Leaving the `with` block by an exception (Ctrl-C included)
-deletes the temporary file; a killed process leaves at most a `.<name>.partial-<host>-<pid>.tmp`
-file, never a half-written dataset under the target name, and the next writer of the same
-target removes it (`guides_pl.data.tempfiles`).
+(`guides_pl.atomic.replace_synced`: fsync, `os.replace`, fsync of the folder). Leaving the
+`with` block by an exception (Ctrl-C included) deletes the temporary file; a killed process
+leaves at most a `.<name>.partial-<host>-<pid>.tmp` file, never a half-written dataset under the
+target name, and the next writer of the same target removes it (`guides_pl.atomic`).
 
 Layout (see docs/architecture.md, "HDF5"):
 ```
@@ -21,7 +21,6 @@ mask/train, mask/valid   demo names (bytes)
 from __future__ import annotations
 
 import json
-import os
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -31,8 +30,8 @@ from typing import Any
 import h5py
 import numpy as np
 
+from guides_pl.atomic import remove_stale_temps, replace_synced, temp_path
 from guides_pl.data import schema
-from guides_pl.data.tempfiles import remove_stale_temps, temp_path
 
 _STR = h5py.string_dtype(encoding="utf-8")
 
@@ -145,7 +144,7 @@ class RobomimicWriter:
         mask.create_dataset(schema.MASK_VALID, data=np.array(valid, dtype="S"))
         self._file.close()
         self._file = None
-        os.replace(self.tmp_path, self.path)
+        replace_synced(self.tmp_path, self.path)
         return self.path
 
     def abort(self) -> None:

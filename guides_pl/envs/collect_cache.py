@@ -25,8 +25,8 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+from guides_pl.atomic import atomic_output
 from guides_pl.data import schema
-from guides_pl.data.tempfiles import atomic_output
 
 log = logging.getLogger(__name__)
 

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from guides_pl.data.tempfiles import atomic_output
+from guides_pl.atomic import atomic_output
 from guides_pl.evaluation import results as R
 from guides_pl.evaluation.results import EpisodeResult
 from guides_pl.evaluation.specs import PolicySpec, build_policy

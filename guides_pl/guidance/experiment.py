@@ -39,7 +39,7 @@ from typing import Any
 
 import yaml
 
-from guides_pl.data.tempfiles import atomic_output, atomic_write_bytes
+from guides_pl.atomic import atomic_output, atomic_write_bytes
 from guides_pl.guidance.ablations import apply_ablation
 
 log = logging.getLogger(__name__)

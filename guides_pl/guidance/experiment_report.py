@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from guides_pl.data.tempfiles import atomic_output, atomic_write_bytes
+from guides_pl.atomic import atomic_output, atomic_write_bytes
 from guides_pl.stats import wilson_interval
 
 __all__ = ["build_report", "format_markdown", "wilson_interval", "write_report"]

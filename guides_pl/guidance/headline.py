@@ -20,7 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from guides_pl.data.tempfiles import atomic_write_bytes
+from guides_pl.atomic import atomic_write_bytes
 from guides_pl.guidance.experiment_report import _clean, save_figure
 from guides_pl.guidance.paired import PAIRED_HEADER, format_paired, paired_comparisons
 from guides_pl.stats import Z_95

@@ -30,8 +30,8 @@ import h5py
 import numpy as np
 import torch
 
+from guides_pl.atomic import atomic_edit
 from guides_pl.data import schema
-from guides_pl.data.tempfiles import atomic_edit
 from guides_pl.guidance.gate import DEFAULT_TAU_SIM, build_gate
 from guides_pl.guidance.instructions import load_instructor
 

@@ -14,7 +14,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from guides_pl.data.tempfiles import atomic_write_bytes
+from guides_pl.atomic import atomic_write_bytes
 from guides_pl.guidance.experiment_report import _clean, save_figure
 
 

@@ -15,8 +15,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from guides_pl.atomic import atomic_edit
 from guides_pl.data import schema
-from guides_pl.data.tempfiles import atomic_edit
 from guides_pl.instructor.motion import MotionDeltas, motion_deltas
 from guides_pl.instructor.parser import ParsedInstruction
 

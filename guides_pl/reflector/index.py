@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from guides_pl.data.tempfiles import atomic_output
+from guides_pl.atomic import atomic_output
 
 __all__ = ["INDEX_FORMAT", "GroupedIndex", "VectorIndex", "normalize"]
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import yaml
 
-from guides_pl.data.tempfiles import atomic_output
+from guides_pl.atomic import atomic_output
 from guides_pl.zoo.download import sha256_of
 from guides_pl.zoo.manifest import KINDS, load_manifest
 

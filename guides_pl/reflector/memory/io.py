@@ -19,7 +19,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from guides_pl.data.tempfiles import atomic_output
+from guides_pl.atomic import atomic_output
 from guides_pl.reflector.embed import pair_text
 from guides_pl.reflector.memory.schema import SOURCES, AddReport, Record
 
