@@ -106,8 +106,6 @@ def test_top_level_helpers_are_the_bottom_floor():
 # Import circles other engineers remove this session (issue 19); each is expected to be there
 # until their branch is merged, then its xfail(strict) fails and the lead drops the marker.
 KNOWN_CYCLES = {
-    # "parts" engineer: reflector/memory*.py -> a reflector/memory/ sub-package, one direction.
-    "memory": {"guides_pl.reflector.memory", "guides_pl.reflector.memory_io"},
     # "train" engineer: guidance checkpoint loading beside GuidanceFinetune, base loading in policies/.
     "finetune-loading": {"guides_pl.guidance.finetune", "guides_pl.guidance.loading"},
 }
