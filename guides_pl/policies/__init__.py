@@ -2,7 +2,7 @@
 checkpoint loading.
 
 Heavy modules (lightning, robomimic, diffusers) are imported on first attribute access, so
-`import guides_pl.policies` stays cheap for layers that only need `base`.
+`import guides_pl.policies` stays cheap for layers that only need `guidable`.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from guides_pl.policies.base import GuidablePolicy, add_guidance
+from guides_pl.policies.guidable import GuidablePolicy, add_guidance
 
 _LAZY = {
     "BasePolicyModule": "guides_pl.policies.module",

@@ -26,10 +26,10 @@ import torch.distributions as D
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from guides_pl.policies.base import GuidablePolicy, ObsDict, add_guidance
 from guides_pl.policies.configuration_bc_transformer import BCTransformerConfig
 from guides_pl.policies.frame_cache import WindowCache
 from guides_pl.policies.gpt_fast import gpt_forward, use_sdpa
+from guides_pl.policies.guidable import GuidablePolicy, ObsDict, add_guidance
 from guides_pl.policies.module import BasePolicyModule
 from guides_pl.policies.normalizer import Normalizer
 from guides_pl.policies.obs_encoder import (

@@ -27,9 +27,9 @@ from diffusers import DDIMScheduler, DDPMScheduler
 from torch import Tensor, nn
 
 from guides_pl.data.schema import is_image_key
-from guides_pl.policies.base import GuidablePolicy, ObsDict, add_guidance
 from guides_pl.policies.configuration_diffusion import DiffusionConfig
 from guides_pl.policies.ema import DiffusionEMA
+from guides_pl.policies.guidable import GuidablePolicy, ObsDict, add_guidance
 from guides_pl.policies.module import BasePolicyModule
 from guides_pl.policies.normalizer import Normalizer
 from guides_pl.policies.unet1d import ConditionalUnet1D

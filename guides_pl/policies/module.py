@@ -1,7 +1,7 @@
 """`BasePolicyModule`: the Lightning side shared by every base policy.
 
 A subclass supplies one thing, :meth:`BasePolicyModule.make_policy` (shape_meta + normalizer →
-:class:`~guides_pl.policies.base.GuidablePolicy`), plus the class attributes `architecture` and
+:class:`~guides_pl.policies.guidable.GuidablePolicy`), plus the class attributes `architecture` and
 `config_class` (a dataclass whose fields are the policy's hyper-parameters). This class does the
 rest: lazy construction from the data module (`configure_model`), training / validation loss,
 AdamW + LR schedule, robomimic's epoch definition, checkpoint metadata and exact resume (RNG
@@ -27,8 +27,8 @@ import lightning.pytorch as pl
 import torch
 from torch import nn
 
-from guides_pl.policies.base import GuidablePolicy
 from guides_pl.policies.epochs import find_steps_samplers, steps_per_epoch_loader
+from guides_pl.policies.guidable import GuidablePolicy
 from guides_pl.policies.normalizer import Normalizer
 from guides_pl.policies.rng import capture_training_rng, restore_training_rng
 
