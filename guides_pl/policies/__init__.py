@@ -17,10 +17,10 @@ _LAZY = {
     "Normalizer": "guides_pl.policies.normalizer",
     "BCTransformerConfig": "guides_pl.policies.configuration_bc_transformer",
     "BCTransformerPolicy": "guides_pl.policies.modeling_bc_transformer",
-    "BCTransformerModule": "guides_pl.policies.modeling_bc_transformer",
+    "BCTransformerModule": "guides_pl.policies.lightning_modules",
     "DiffusionConfig": "guides_pl.policies.configuration_diffusion",
     "DiffusionPolicy": "guides_pl.policies.modeling_diffusion",
-    "DiffusionPolicyModule": "guides_pl.policies.modeling_diffusion",
+    "DiffusionPolicyModule": "guides_pl.policies.lightning_modules",
     "load_policy_module": "guides_pl.policies.checkpoint",
     "CheckpointError": "guides_pl.policies.checkpoint",
 }

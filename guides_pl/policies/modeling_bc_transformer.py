@@ -18,7 +18,7 @@ pass at the seam GUIDES needs. Where the split lies is `inject_at`:
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from typing import Any, ClassVar
 
 import torch
@@ -30,7 +30,6 @@ from guides_pl.policies.configuration_bc_transformer import BCTransformerConfig
 from guides_pl.policies.frame_cache import WindowCache
 from guides_pl.policies.gpt_fast import gpt_forward, use_sdpa
 from guides_pl.policies.guidable import GuidablePolicy, ObsDict, add_guidance
-from guides_pl.policies.module import BasePolicyModule
 from guides_pl.policies.normalizer import Normalizer
 from guides_pl.policies.obs_encoder import (
     encoder_kwargs,
@@ -277,41 +276,11 @@ def _sample_last(logits: Tensor, means: Tensor, scales: Tensor, t: int) -> Tenso
     return _gmm(pad(logits, 0.0), pad(means, 0.0), pad(scales, 1.0)).sample()[:, -1:]
 
 
-class BCTransformerModule(BasePolicyModule):
-    """LightningModule for the BC-Transformer (see :class:`BasePolicyModule` for the training
-    arguments; `config` is a :class:`BCTransformerConfig` or a dict of its fields)."""
+def __getattr__(name: str) -> Any:
+    # The LightningModule lives in `guides_pl.policies.lightning_modules`: building this policy for
+    # inference needs torch only. The old name stays reachable (configs' class_path, checkpoints).
+    if name == "BCTransformerModule":
+        from guides_pl.policies.lightning_modules import BCTransformerModule
 
-    architecture: ClassVar[str] = "bc_transformer"
-    config_class: ClassVar[type] = BCTransformerConfig
-
-    def __init__(
-        self,
-        config: BCTransformerConfig | None = None,
-        *,
-        policy: GuidablePolicy | None = None,
-        lr: float = 1e-4,
-        weight_decay: float = 0.01,
-        betas: Sequence[float] = (0.9, 0.999),
-        lr_scheduler: str | None = None,
-        lr_warmup_steps: int = 0,
-        lr_milestones: Sequence[int] = (),
-        lr_decay_factor: float = 0.1,
-        epoch_every_n_steps: int | None = 100,
-        init_from: str | None = None,
-    ) -> None:
-        super().__init__(
-            config,
-            policy=policy,
-            lr=lr,
-            weight_decay=weight_decay,
-            betas=betas,
-            lr_scheduler=lr_scheduler,
-            lr_warmup_steps=lr_warmup_steps,
-            lr_milestones=lr_milestones,
-            lr_decay_factor=lr_decay_factor,
-            epoch_every_n_steps=epoch_every_n_steps,
-            init_from=init_from,
-        )
-
-    def make_policy(self, shape_meta: dict[str, Any], normalizer: Normalizer) -> BCTransformerPolicy:
-        return BCTransformerPolicy(self.config, shape_meta, normalizer)
+        return BCTransformerModule
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -17,10 +17,9 @@ The φ/D split is the same for both injection points (`inject_at`); what changes
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping
 from typing import Any, ClassVar
 
-import lightning.pytorch as pl
 import torch
 import torch.nn.functional as F
 from diffusers import DDIMScheduler, DDPMScheduler
@@ -28,9 +27,7 @@ from torch import Tensor, nn
 
 from guides_pl.data.schema import is_image_key
 from guides_pl.policies.configuration_diffusion import DiffusionConfig
-from guides_pl.policies.ema import DiffusionEMA
 from guides_pl.policies.guidable import GuidablePolicy, ObsDict, add_guidance
-from guides_pl.policies.module import BasePolicyModule
 from guides_pl.policies.normalizer import Normalizer
 from guides_pl.policies.unet1d import ConditionalUnet1D
 
@@ -350,68 +347,11 @@ class DiffusionPolicy(GuidablePolicy):
         return self.phi.parameters()
 
 
-class DiffusionPolicyModule(BasePolicyModule):
-    """LightningModule for Diffusion Policy; `.policy` is the `DiffusionPolicy`.
+def __getattr__(name: str) -> Any:
+    # The LightningModule lives in `guides_pl.policies.lightning_modules`: building this policy for
+    # inference needs torch only. The old name stays reachable (configs' class_path, checkpoints).
+    if name == "DiffusionPolicyModule":
+        from guides_pl.policies.lightning_modules import DiffusionPolicyModule
 
-    Optimizer defaults are the paper's (AdamW lr 1e-4, weight decay 1e-6, betas (0.95, 0.999),
-    cosine schedule with 500 warm-up steps). With `ema=True` (default) a `DiffusionEMA` callback
-    is attached: validation, the end of `fit` and every checkpoint's `state_dict` use the EMA
-    weights; the raw weights and the EMA step count ride along for exact `--ckpt_path` resume.
-
-    Args:
-        config: `DiffusionConfig` (or a dict of its fields); None: the paper's full size.
-        ema, ema_power, ema_max_decay, ema_update_after_step: the EMA (see `guides_pl.policies.ema`).
-        Others: see `BasePolicyModule`.
-    """
-
-    architecture: ClassVar[str] = "diffusion_policy"
-    config_class: ClassVar[type] = DiffusionConfig
-
-    def __init__(
-        self,
-        config: DiffusionConfig | None = None,
-        *,
-        policy: GuidablePolicy | None = None,
-        lr: float = 1e-4,
-        weight_decay: float = 1e-6,
-        betas: Sequence[float] = (0.95, 0.999),
-        lr_scheduler: str | None = "cosine",
-        lr_warmup_steps: int = 500,
-        lr_milestones: Sequence[int] = (),
-        lr_decay_factor: float = 0.1,
-        epoch_every_n_steps: int | None = 100,
-        init_from: str | None = None,
-        ema: bool = True,
-        ema_power: float = 0.75,
-        ema_max_decay: float = 0.9999,
-        ema_update_after_step: int = 0,
-    ) -> None:
-        super().__init__(
-            config,
-            policy=policy,
-            lr=lr,
-            weight_decay=weight_decay,
-            betas=betas,
-            lr_scheduler=lr_scheduler,
-            lr_warmup_steps=lr_warmup_steps,
-            lr_milestones=lr_milestones,
-            lr_decay_factor=lr_decay_factor,
-            epoch_every_n_steps=epoch_every_n_steps,
-            init_from=init_from,
-        )
-
-    def make_policy(self, shape_meta: dict[str, Any], normalizer: Normalizer) -> DiffusionPolicy:
-        return DiffusionPolicy(self.config, shape_meta, normalizer=normalizer)
-
-    def configure_callbacks(self) -> list[pl.Callback]:
-        hp = self.hparams
-        if not hp.get("ema", True):
-            return []
-        return [DiffusionEMA(power=hp["ema_power"], max_decay=hp["ema_max_decay"],
-                             update_after_step=hp["ema_update_after_step"])]
-
-    def metadata(self) -> dict[str, Any]:
-        meta = super().metadata()
-        # Which weights `state_dict` holds: inference tools need not know about the callback.
-        meta["state_dict_weights"] = "ema" if self.hparams.get("ema", True) else "raw"
-        return meta
+        return DiffusionPolicyModule
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
