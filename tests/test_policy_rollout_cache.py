@@ -45,17 +45,24 @@ def test_window_cache_and_last_only_act_give_the_full_computation(lift_hdf5_imag
     policy, shapes = _policy(frames, inject_at)
     reference = copy.deepcopy(policy)
     g = torch.randn(1, policy.latent_dim, generator=torch.Generator().manual_seed(5))  # guided, as GUIDES
-    fast = GuidablePolicyRollout(policy, shapes, guidance_fn=lambda obs, batch: g)
-    slow = GuidablePolicyRollout(reference, shapes, guidance_fn=lambda obs, batch: g, fast=False)
+    fast = GuidablePolicyRollout(policy, shapes)
+    slow = GuidablePolicyRollout(reference, shapes, fast=False)
+
+    def guided(rollout: GuidablePolicyRollout, obs: dict[str, np.ndarray]) -> np.ndarray:
+        window = rollout.observe(obs)
+        if window is not None:
+            rollout.plan(window, guidance=g)
+        return rollout.next_action()
+
     assert isinstance(policy.window_cache, WindowCache) and reference.window_cache is None
     for episode in range(2):
         fast.reset()
         slow.reset()
         for i, obs in enumerate(frames):
             torch.manual_seed(i)
-            a_fast = fast(obs)
+            a_fast = guided(fast, obs)
             torch.manual_seed(i)
-            a_slow = slow(obs)
+            a_slow = guided(slow, obs)
             np.testing.assert_allclose(a_fast, a_slow, rtol=0, atol=1e-5, err_msg=f"episode {episode} step {i}")
     # Per episode: the first window is computed, every later one reuses T-1 frames.
     assert policy.window_cache.hits == {"same": 0, "slide": 2 * (len(frames) - 1), "miss": 2}

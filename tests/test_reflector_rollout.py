@@ -44,9 +44,10 @@ def _run_steps(policy, n: int) -> None:
     from guides_pl.envs.factory import make_env
     from guides_pl.evaluation.specs import env_args_from_checkpoint
 
-    env = make_env(env_args_from_checkpoint(str(policy.guided.module.hparams["base_ckpt"])),
-                   camera=policy.cameras[0], image_size=policy.image_size, seed=0)
+    env = make_env(env_args_from_checkpoint(policy.guided.model.path), camera=list(policy.cameras),
+                   image_size=policy.image_size, seed=0)
     try:
+        policy.bind_env(env)  # the Instructor's camera is rendered through it, on query steps
         obs = env.reset(seed=0)
         policy.reset()
         for _ in range(n):

@@ -12,7 +12,9 @@ The protocol (docs/architecture.md, "Rollout policies"):
 * optional `end_episode(success: bool)`, called after the episode (a Reflector stores the
   (condition, action) pairs of successful episodes in its execution log);
 * optional `cameras: tuple[str, ...]` and `image_size: int`: camera observations the env must
-  produce.
+  produce at every step;
+* optional `lazy_cameras: tuple[str, ...]`: cameras the policy renders itself, on the steps it
+  needs them, through the env it gets from `bind_env(env)` (a guided policy's Instructor camera).
 
 `GuidablePolicyRollout` adapts a `GuidablePolicy` to it: an observation history of `obs_horizon`
 frames (padded by repeating the first frame, as the training windows are) and a queue of the
@@ -40,28 +42,20 @@ class RolloutPolicy(Protocol):
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray: ...
 
 
-def _obs_shapes_from(module: Any, checkpoint: str) -> dict[str, Sequence[int]]:
-    shape_meta = getattr(module, "shape_meta", None)
-    if not shape_meta:
-        from guides_pl.evaluation.specs import read_checkpoint_metadata
-
-        shape_meta = read_checkpoint_metadata(checkpoint).get("shape_meta") or {}
-    return dict(shape_meta.get("obs", {}))
-
-
 def from_checkpoint(
     checkpoint: str | None, n_action_steps: int | None = None, device: str = "cpu"
 ) -> GuidablePolicyRollout:
-    """Builder for `PolicySpec(entry="checkpoint")`: a base-policy checkpoint (ours or robomimic's)."""
+    """Builder for `PolicySpec(entry="checkpoint")`: a base-policy checkpoint (ours or robomimic's),
+    loaded without Lightning (`guides_pl.policies.inference`)."""
     if checkpoint is None:
         raise ValueError("PolicySpec(entry='checkpoint') needs a checkpoint path")
-    from guides_pl.policies.checkpoint import load_policy_module
+    from guides_pl.policies.inference import load_inference_policy
 
-    module = load_policy_module(checkpoint)
-    obs_shapes = _obs_shapes_from(module, checkpoint)
+    loaded = load_inference_policy(checkpoint)
+    obs_shapes = dict(loaded.shape_meta.get("obs") or {})
     if not obs_shapes:
         raise ValueError(f"{checkpoint}: no observation keys (field checkpoint['guides_pl']['shape_meta']['obs'])")
-    return GuidablePolicyRollout(module.policy, obs_shapes, n_action_steps=n_action_steps, device=device)
+    return GuidablePolicyRollout(loaded.policy, obs_shapes, n_action_steps=n_action_steps, device=device)
 
 
 class DemoReplayPolicy:

@@ -104,8 +104,9 @@ class EpisodeRunner:
 
         cameras = tuple(getattr(self.policy, "cameras", ()) or ())
         try:
-            # exactly the cameras the policy reads: an image dataset's cameras are not rendered
-            # every step for a low-dim policy (rendering dominates CPU rollouts)
+            # exactly the cameras the policy reads at every step: an image dataset's cameras are not
+            # rendered every step for a low-dim policy (rendering dominates CPU rollouts); its
+            # `lazy_cameras` it renders itself through `bind_env`, on the steps it needs them
             self.env = make_env(self.env_args, camera=list(cameras),
                                 image_size=int(getattr(self.policy, "image_size", 84)))
             self.env_error = None
@@ -213,8 +214,11 @@ class EpisodeRunner:
         if stats_fn is not None:
             stats = {k: float(v) for k, v in (stats_fn() or {}).items()}
             res.time_instructor_s = stats.get("instructor_time_s", 0.0)
-            # a shadow expert oracle's look-ahead is neither the policy's time nor the source's
-            res.time_policy_s = max(0.0, t_policy - res.time_instructor_s - stats.get("oracle_time_s", 0.0))
+            # a shadow expert oracle's look-ahead is neither the policy's time nor the source's;
+            # a lazily rendered camera is the env's time, as an eagerly rendered one is
+            lazy_render = stats.get("lazy_render_time_s", 0.0)
+            res.time_env_s += lazy_render
+            res.time_policy_s = max(0.0, t_policy - res.time_instructor_s - stats.get("oracle_time_s", 0.0) - lazy_render)
             res.guidance = stats or None
         steps_fn = getattr(policy, "episode_steps", None)
         if steps_fn is not None:  # per step: instruction given, expert-oracle label, agreement

@@ -139,20 +139,20 @@ def rollout_states(ckpt: str, n_episodes: int, horizon: int = 200, seed: int = 1
     from guides_pl.guidance.rollout_policy import from_spec
 
     policy = from_spec(ckpt, source="expert_oracle", device=device)
-    env_args = policy.module.base.metadata.get("env_args")
+    env_args = policy.model.metadata.get("env_args")
     if not env_args:
         raise ValueError(f"{ckpt}: no env_args in the checkpoint metadata: cannot roll it out")
     states: list[dict[str, Tensor]] = []
     instructions: list[str] = []
-    inner = policy.stepper.guidance_fn
+    plan = policy.stepper.plan
 
-    def capture(obs: Any, batch: dict[str, Tensor]) -> Tensor | None:
-        g = inner(obs, batch)
-        states.append({k: v.detach().clone() for k, v in batch.items()})
+    def capture(window: dict[str, Tensor], guidance: Tensor | None = None) -> None:
+        # each planning step's window, with the instruction the gate/source just gave
+        states.append({k: v.detach().clone() for k, v in window.items()})
         instructions.append(str(policy.instruction))
-        return g
+        plan(window, guidance=guidance)
 
-    policy.stepper.guidance_fn = capture
+    policy.stepper.plan = capture  # type: ignore[method-assign]
     env = make_env(env_args, camera=list(policy.cameras), image_size=policy.image_size)
     try:
         policy.bind_env(env)
@@ -166,7 +166,7 @@ def rollout_states(ckpt: str, n_episodes: int, horizon: int = 200, seed: int = 1
                     break
     finally:
         env.close()
-    return policy.module, states, instructions, [policy.task] * len(states)
+    return policy.model, states, instructions, [policy.task] * len(states)
 
 
 def states_leverage(module: Any, states: list[dict[str, Tensor]], instructions: list[str], tasks: list[str],

@@ -3,19 +3,29 @@
 Implements the rollout protocol of `guides_pl.evaluation` (docs/architecture.md, "Rollout
 policies": `reset()`, `__call__(obs) -> (A,)`, `episode_stats()`, `cameras`, `image_size`)
 without importing it (guidance sits below evaluation). Workers build it with
-`PolicySpec(entry="guided", checkpoint=<guidance .ckpt>, options={...})` → :func:`from_spec`.
+`PolicySpec(entry="guided", checkpoint=<guidance .ckpt>, options={...})` → :func:`from_spec`,
+which loads the checkpoint without Lightning (`guides_pl.guidance.guided_model`).
 
-Per planning step (every step for BC, every `n_action_steps` for Diffusion Policy):
+:meth:`GuidedRolloutPolicy.act` is the whole path, in order. Per planning step (every step for BC,
+every `n_action_steps` for Diffusion Policy):
 1. the similarity gate compares this frame with the previous planning frame (CLIP features of the
    gate camera, or φ features of the observation history);
 2. when s_t ≤ τ_sim (or on the first step) the instruction source is queried, else the previous
    instruction is reused;
-3. g_t = ψ_η(task, instruction), cached per instruction; the control arm (no ψ) passes g = None.
+3. g_t = ψ_η(text encoder(task, instruction)), cached per instruction; the control arm (no ψ)
+   passes g = None;
+4. the policy plans with `guidance=g_t` (`GuidablePolicyRollout.plan`: φ(x) + g → D).
 Time spent in the source is reported as `instructor_time_s`, so the runner books it apart.
 
-The expert oracle (`guides_pl.guidance.oracle`, source "expert_oracle") needs the live env: the
-runner hands it over through `bind_env(env)`. It is queried at every planning step (past the
-gate). With `record_oracle_agreement` it also runs as a shadow labeler beside any other source:
+Cameras: `cameras` are rendered by the env at every step (the policy's own, and the CLIP gate's);
+`lazy_cameras` (the Instructor's, when the gate decides from φ) are rendered on demand through the
+env the runner hands over with `bind_env(env)`, only on the steps the gate queries the source:
+`RobosuiteEnv.render` gives the same pixels as the env's camera observation (flipped alike;
+tests/test_guided_act.py checks it bitwise). Lazy render time is reported as `lazy_render_time_s`.
+
+The expert oracle (`guides_pl.guidance.oracle`, source "expert_oracle") needs the live env too
+(`bind_env`). It is queried at every planning step (past the gate). With
+`record_oracle_agreement` it also runs as a shadow labeler beside any other source:
 every step records the instruction the policy got, the oracle's label and whether they agree
 (`episode_steps()`; the runner stores them in `EpisodeResult.steps`), and `episode_stats()` has
 the episode's `instruction_agreement`. Shadow time is reported as `oracle_time_s`.
@@ -33,6 +43,7 @@ from torch import Tensor
 
 from guides_pl.data import schema
 from guides_pl.guidance.gate import DEFAULT_TAU_SIM, SimilarityGate, build_gate
+from guides_pl.guidance.guided_model import GuidedModel, load_guided_model
 from guides_pl.guidance.instructions import (
     FixedSource,
     InstructionSource,
@@ -49,15 +60,17 @@ SOURCES = ("instructor", "oracle", "expert_oracle", "random", "fixed", "none")
 
 
 class GuidedRolloutPolicy:
-    """A `GuidanceFinetune` module as a rollout policy.
+    """A trained GUIDES model (or control arm) as a rollout policy.
 
     Args:
-        module: the trained `GuidanceFinetune` (GUIDES or control arm).
+        model: a :class:`GuidedModel` (or an in-memory `GuidanceFinetune`, whose parts are used).
         source: where instructions come from (None for the control arm).
         task: the task description T_str given to ψ_η (default: the checkpoint's first one).
         gate: the similarity gate (default: φ features, τ_sim = 0.95).
+        gate_camera: the CLIP gate's camera.
         n_action_steps: actions executed per planning step (None: the whole chunk `act` returns).
-        extra_cameras: cameras the env must render for the source or the gate (beyond the policy's).
+        extra_cameras: cameras the env must render at every step (beyond the policy's): the CLIP gate's.
+        lazy_cameras: cameras only the source reads, rendered through the bound env on query steps.
         image_size: camera resolution when the policy itself reads no images.
         device: torch device.
         oracle: an expert oracle recording, at every step, its label beside the instruction the
@@ -66,47 +79,54 @@ class GuidedRolloutPolicy:
 
     def __init__(
         self,
-        module: Any,
+        model: GuidedModel | Any,
         source: InstructionSource | None,
         task: str | None = None,
         gate: SimilarityGate | None = None,
         gate_camera: str | None = None,
         n_action_steps: int | None = None,
         extra_cameras: Sequence[str] = (),
+        lazy_cameras: Sequence[str] = (),
         image_size: int = 84,
         device: str = "cpu",
         oracle: ExpertOracle | None = None,
     ) -> None:
         self.device = torch.device(device)
-        self.module = module.to(self.device).eval()
-        self.policy = module.policy
-        if module.aem is not None and source is None:
+        model = model if isinstance(model, GuidedModel) else GuidedModel.from_module(model)
+        self.model = model.to(self.device).eval()
+        self.policy = model.policy
+        if model.aem is not None and source is None:
             raise ValueError("a GUIDES checkpoint needs an instruction source (instructor, oracle, expert_oracle, "
                              "random or fixed)")
-        self.source = source if module.aem is not None else None
-        meta_tasks = list(getattr(module.base, "metadata", {}).get("task_descriptions") or [])
+        self.source = source if model.aem is not None else None
+        meta_tasks = list(model.metadata.get("task_descriptions") or [])
         self.task = task or (meta_tasks[0] if meta_tasks else "")
         self.gate = gate or build_gate(DEFAULT_TAU_SIM, backend="phi", policy=self.policy)
         self.gate_camera = gate_camera
-        shape_meta = module.base.metadata.get("shape_meta") or {}
+        shape_meta = model.metadata.get("shape_meta") or {}
         self.obs_shapes = {k: tuple(int(d) for d in v) for k, v in (shape_meta.get("obs") or {}).items()}
         if not self.obs_shapes:
             raise ValueError("the checkpoint has no observation keys (checkpoint['guides_pl']['shape_meta']['obs'])")
-        # observation history + action chunks; ψ_η's guidance is computed at each planning step
+        # observation history + action chunks (the policies/ stepping code, guidance given per plan)
         self.stepper = GuidablePolicyRollout(self.policy, self.obs_shapes, n_action_steps=n_action_steps,
-                                             device=str(self.device), guidance_fn=self._guidance)
+                                             device=str(self.device))
         self.cameras: tuple[str, ...] = tuple(dict.fromkeys([*self.stepper.cameras, *extra_cameras]))
+        self.lazy_cameras: tuple[str, ...] = tuple(c for c in dict.fromkeys(lazy_cameras) if c not in self.cameras)
         self.image_size: int = self.stepper.image_size if self.stepper.cameras else image_size
+        self._env: Any = None
         self._g_cache: dict[str, Tensor] = {}
         self.instruction: str | None = None
         self.instructions: list[str] = []
         self._time_source = 0.0
+        self._time_render = 0.0
         self.oracle = oracle if oracle is not None else (source if isinstance(source, ExpertOracle) else None)
         self._steps: dict[str, list] = {"instruction": [], "oracle": [], "agree": []}
 
     # ------------------------------------------------------------------ protocol
     def bind_env(self, env: Any) -> None:
-        """Called by the rollout runner with its env (the expert oracle looks ahead in it)."""
+        """Called by the rollout runner with its env: lazy cameras render through it, the expert
+        oracle looks ahead in it."""
+        self._env = env
         if self.oracle is not None:
             self.oracle.bind_env(env)
 
@@ -123,11 +143,35 @@ class GuidedRolloutPolicy:
         self.instruction = None
         self.instructions = []
         self._time_source = 0.0
+        self._time_render = 0.0
         if self.oracle is not None:
             self.oracle.reset()
         self._steps = {"instruction": [], "oracle": [], "agree": []}
 
-    def _guidance(self, obs: Mapping[str, np.ndarray], history: dict[str, Tensor]) -> Tensor | None:
+    # ------------------------------------------------------------------ one control step
+    def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
+        """The action (A,) for `obs`: gate → instruction source → text encoder + ψ_η → policy."""
+        if self.oracle is not None:
+            self.oracle.observe(obs)
+        window = self.stepper.observe(obs)  # {key: (1, T_o, ...)} when a plan is due, else None
+        if window is not None:
+            with torch.no_grad():
+                instruction = self._instruction(obs, window)
+                g = self._guidance(instruction)  # None, or (1, D)
+            self.stepper.plan(window, guidance=g)
+        action = self.stepper.next_action()
+        if self.oracle is not None and self.source is not None:
+            label = self.oracle.text()  # computed once per step: the source's own answer when it is the oracle
+            self._steps["instruction"].append(self.instruction)
+            self._steps["oracle"].append(label)
+            self._steps["agree"].append(instructions_agree(self.instruction, label, self.oracle.field))
+        return action
+
+    def __call__(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
+        return self.act(obs)
+
+    def _instruction(self, obs: Mapping[str, np.ndarray], window: dict[str, Tensor]) -> str | None:
+        """The gate decides whether the source is asked again; None for the control arm."""
         if self.source is None:
             return None
         if self.gate.backend == "clip":
@@ -136,30 +180,42 @@ class GuidedRolloutPolicy:
                 raise KeyError(f"the CLIP gate reads {key!r}; the env gives {sorted(obs)}")
             features = self.gate.features(np.asarray(obs[key]))
         else:
-            features = self.gate.features(history)
+            features = self.gate.features(window)
         opened = self.gate.step(features)
         if opened or self.instruction is None or getattr(self.source, "every_step", False):
+            seen = self._render_lazy(obs)
             t0 = time.perf_counter()
-            self.instruction = self.source(obs, self.task)
+            self.instruction = self.source(seen, self.task)
             self._time_source += time.perf_counter() - t0
             self.instructions.append(self.instruction)
-        g = self._g_cache.get(self.instruction)
+        return self.instruction
+
+    def _guidance(self, instruction: str | None) -> Tensor | None:
+        """g (1, D) = ψ_η(text encoder(task, instruction)), cached per instruction."""
+        if instruction is None or self.model.aem is None:
+            return None
+        g = self._g_cache.get(instruction)
         if g is None:
-            with torch.no_grad():
-                g = self.module.guidance_for([self.task], [self.instruction])
-            self._g_cache[self.instruction] = g
+            g = self.model.aem.embed_texts(self.model.text_encoder, [self.task], [instruction])
+            self._g_cache[instruction] = g
         return g
 
-    def __call__(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
-        if self.oracle is not None:
-            self.oracle.observe(obs)
-        action = self.stepper(dict(obs))
-        if self.oracle is not None and self.source is not None:
-            label = self.oracle.text()  # computed once per step: the source's own answer when it is the oracle
-            self._steps["instruction"].append(self.instruction)
-            self._steps["oracle"].append(label)
-            self._steps["agree"].append(instructions_agree(self.instruction, label, self.oracle.field))
-        return action
+    def _render_lazy(self, obs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
+        """`obs` with the lazy cameras' images (H, W, 3) uint8 added, rendered now through the bound env."""
+        missing = [c for c in self.lazy_cameras if f"{c}{schema.IMAGE_SUFFIX}" not in obs]
+        if not missing:
+            return obs
+        if self._env is None:
+            raise RuntimeError(
+                f"the instruction source reads camera(s) {missing}, rendered on demand through the env: call "
+                "bind_env(env) first, or build the env with cameras=policy.cameras + policy.lazy_cameras"
+            )
+        t0 = time.perf_counter()
+        out = dict(obs)
+        for cam in missing:
+            out[f"{cam}{schema.IMAGE_SUFFIX}"] = self._env.render(cam, self.image_size, self.image_size)
+        self._time_render += time.perf_counter() - t0
+        return out
 
     def start_episode(self, index: int, seed: int) -> None:
         """Lets a source seed itself per episode (e.g. `guidance.corrupt`); the env resets as usual."""
@@ -170,6 +226,8 @@ class GuidedRolloutPolicy:
     def episode_stats(self) -> dict[str, float]:
         """Read by the runner after each episode."""
         stats = {"instructor_time_s": self._time_source, "planning_steps": float(self.stepper.n_plans)}
+        if self.lazy_cameras:
+            stats["lazy_render_time_s"] = self._time_render
         if self.source is not None:
             g = self.gate.stats()
             stats.update({
@@ -186,13 +244,13 @@ class GuidedRolloutPolicy:
 
 
 def build_source(
-    kind: str, module: Any, field: str, instructor: Mapping[str, Any] | None, dataset: str | Sequence[str] | None,
+    kind: str, model: GuidedModel, field: str, instructor: Mapping[str, Any] | None, dataset: str | Sequence[str] | None,
     fixed_text: str | None, seed: int, device: str, oracle: Mapping[str, Any] | None = None,
 ) -> tuple[InstructionSource | None, tuple[str, ...]]:
     """(source, cameras it needs) for `kind` in SOURCES; `oracle` holds the expert oracle's
     options ({"horizon": k, "window": labeler window, "check_restore": bool})."""
     datasets = [dataset] if isinstance(dataset, str) else list(dataset or [])
-    if kind == "none" or module.aem is None:
+    if kind == "none" or model.aem is None:
         return None, ()
     if kind == "instructor":
         opts = dict(instructor or {})
@@ -201,7 +259,7 @@ def build_source(
     if kind == "oracle":
         if not datasets:
             raise ValueError("source 'oracle' needs options['dataset']: the labeled expert demos of the task")
-        env_name = (module.base.metadata.get("env_args") or {}).get("env_name", "")
+        env_name = (model.metadata.get("env_args") or {}).get("env_name", "")
         obj = slice(3, 6) if env_name == "Door" else slice(0, 3)
         return OracleSource(datasets, field=field, object_slice=obj), ()
     if kind == "expert_oracle":
@@ -288,11 +346,9 @@ def from_spec(
     """
     if checkpoint is None:
         raise ValueError("PolicySpec(entry='guided') needs the guidance checkpoint path")
-    from guides_pl.guidance.loading import load_guidance_module
-
-    module = load_guidance_module(checkpoint, map_location=device)
-    field = module.hparams["instruction_field"]
-    src, cams = build_source(source, module, field, instructor, dataset, instruction, seed, device, oracle=oracle)
+    model = load_guided_model(checkpoint, map_location=device)  # no Lightning in a rollout worker
+    field = model.instruction_field
+    src, lazy = build_source(source, model, field, instructor, dataset, instruction, seed, device, oracle=oracle)
     # A corrupted expert oracle still records the oracle's own label: the agreement rate is then
     # the instruction accuracy the sweep's x axis needs.
     shadow = src if isinstance(src, ExpertOracle) else None
@@ -302,9 +358,11 @@ def from_spec(
         src = corrupt_source(src, corrupt_p, dataset, seed)
     if shadow is None and record_oracle_agreement and src is not None:
         shadow = build_expert_oracle(oracle, field, dataset)
-    g = build_gate(tau_sim, backend=gate, clip_model=clip_model, policy=module.policy, device=device,
+    g = build_gate(tau_sim, backend=gate, clip_model=clip_model, policy=model.policy, device=device,
                    reference=gate_reference)
-    if g.backend == "clip":
-        cams = (*cams, gate_camera)
-    return GuidedRolloutPolicy(module, src, task=task, gate=g, gate_camera=gate_camera, n_action_steps=n_action_steps,
-                               extra_cameras=cams, image_size=image_size, device=device, oracle=shadow)
+    # The CLIP gate reads its camera at every planning step: rendered eagerly. The source's cameras
+    # are read only on the steps the gate queries: rendered lazily.
+    eager = (gate_camera,) if g.backend == "clip" else ()
+    return GuidedRolloutPolicy(model, src, task=task, gate=g, gate_camera=gate_camera, n_action_steps=n_action_steps,
+                               extra_cameras=eager, lazy_cameras=lazy, image_size=image_size, device=device,
+                               oracle=shadow)

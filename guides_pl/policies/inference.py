@@ -19,7 +19,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from guides_pl.policies.checkpoint_io import CheckpointError, epoch_from_filename, local_checkpoint, read_checkpoint
+from guides_pl.policies.checkpoint_io import (
+    CheckpointError,
+    epoch_from_filename,
+    local_checkpoint,
+    read_checkpoint,
+)
 from guides_pl.policies.guidable import GuidablePolicy
 from guides_pl.policies.normalizer import Normalizer
 

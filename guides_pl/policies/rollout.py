@@ -3,9 +3,11 @@
 Shared by every rollout policy (plain base policies in `guides_pl.evaluation`, guided ones in
 `guides_pl.guidance`): the history of `obs_horizon` frames is padded at an episode's start by
 repeating the first frame (as robomimic's frame stacking does), and a chunk of `n_action_steps`
-actions is executed before the policy plans again. An optional `guidance_fn(obs, batch)` is called
-at each planning step; what it returns (None, (1, D) or (1, T_o, D)) is passed as
-`policy.act(batch, guidance=...)`: the seam `decode(encode(obs) + g)`.
+actions is executed before the policy plans again. A base rollout calls it (`rollout(obs)`); a
+guided one (`guides_pl.guidance.rollout_policy.GuidedRolloutPolicy.act`) takes the three steps
+itself: `observe(obs)` gives the window when a plan is due, it computes g, then
+`plan(window, guidance=g)` runs `policy.act(window, guidance=g)` (the seam
+`decode(encode(obs) + g)`) and `next_action()` pops the queue.
 
 Two rollout-only speed-ups, taken when the policy offers them (the BC-Transformer does): its
 `window_cache` is switched on (per-frame encoder outputs of the previous window are reused, only
@@ -18,7 +20,7 @@ from __future__ import annotations
 
 import inspect
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -27,8 +29,6 @@ from torch import Tensor
 
 from guides_pl.data import schema
 from guides_pl.policies.frame_cache import WindowCache
-
-GuidanceFn = Callable[[dict[str, np.ndarray], dict[str, Tensor]], "Tensor | None"]
 
 
 def _image_size(shape: Sequence[int]) -> int:
@@ -44,8 +44,6 @@ class GuidablePolicyRollout:
         obs_shapes: {key: shape} the policy reads (its `shape_meta["obs"]`); images (3, H, W).
         n_action_steps: how many actions of each chunk to execute before replanning (None: all).
         device: torch device for the policy.
-        guidance_fn: called at each planning step with (raw obs, batch {key: (1, T_o, ...)});
-            returns the guidance g for `policy.act` (None: no guidance).
         fast: take the policy's rollout speed-ups when it has them (see the module docstring);
             False calls `policy.act(batch, guidance=g)` on the full window, nothing reused.
     """
@@ -56,7 +54,6 @@ class GuidablePolicyRollout:
         obs_shapes: dict[str, Sequence[int]],
         n_action_steps: int | None = None,
         device: str = "cpu",
-        guidance_fn: GuidanceFn | None = None,
         fast: bool = True,
     ) -> None:
         if not obs_shapes:
@@ -75,7 +72,6 @@ class GuidablePolicyRollout:
         if len(sizes) > 1:
             raise ValueError(f"cameras of different sizes are not supported: {sizes}")
         self.image_size: int = sizes.pop() if sizes else 84
-        self.guidance_fn = guidance_fn
         if fast and hasattr(policy, "window_cache") and policy.window_cache is None:
             policy.window_cache = WindowCache()
         takes_last_only = "last_only" in inspect.signature(policy.act).parameters
@@ -91,7 +87,7 @@ class GuidablePolicyRollout:
         if getattr(self.policy, "window_cache", None) is not None:
             self.policy.window_cache.clear()
 
-    def _frame(self, obs: dict[str, np.ndarray]) -> dict[str, Any]:
+    def _frame(self, obs: Mapping[str, np.ndarray]) -> dict[str, Any]:
         frame = {}
         for key in self.obs_shapes:
             if key not in obs:
@@ -104,20 +100,35 @@ class GuidablePolicyRollout:
             frame[key] = value
         return frame
 
-    def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+    def observe(self, obs: Mapping[str, np.ndarray]) -> dict[str, Tensor] | None:
+        """Add `obs` to the history; the window {key: (1, T_o, *shape)} on `device` when a plan is
+        due (the action queue is empty), else None."""
         frame = self._frame(obs)
         if not self._history:  # pad the first window by repeating the first frame
             self._history.extend([frame] * self.obs_horizon)
         else:
             self._history.append(frame)
-        if not self._queue:
-            batch = {k: torch.stack([f[k] for f in self._history])[None].to(self.device) for k in self.obs_shapes}
-            with torch.no_grad():
-                g = self.guidance_fn(obs, batch) if self.guidance_fn is not None else None
-                actions = self.policy.act(batch, guidance=g, **self._act_kwargs)
-            if actions.dim() != 3 or actions.shape[0] != 1:
-                raise ValueError(f"policy.act must return (1, n_action_steps, A), got {tuple(actions.shape)}")
-            n = actions.shape[1] if self.n_action_steps is None else min(self.n_action_steps, actions.shape[1])
-            self._queue.extend(actions[0, :n].detach().to("cpu", torch.float64).numpy())
-            self.n_plans += 1
+        if self._queue:
+            return None
+        return {k: torch.stack([f[k] for f in self._history])[None].to(self.device) for k in self.obs_shapes}
+
+    def plan(self, window: dict[str, Tensor], guidance: Tensor | None = None) -> None:
+        """Queue the next action chunk: `policy.act(window, guidance=g)`, g None, (1, D) or (1, T_o, D)."""
+        with torch.no_grad():
+            actions = self.policy.act(window, guidance=guidance, **self._act_kwargs)
+        if actions.dim() != 3 or actions.shape[0] != 1:
+            raise ValueError(f"policy.act must return (1, n_action_steps, A), got {tuple(actions.shape)}")
+        n = actions.shape[1] if self.n_action_steps is None else min(self.n_action_steps, actions.shape[1])
+        self._queue.extend(actions[0, :n].detach().to("cpu", torch.float64).numpy())
+        self.n_plans += 1
+
+    def next_action(self) -> np.ndarray:
+        """The next queued action (A,) float64."""
         return self._queue.popleft()
+
+    def __call__(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
+        """One control step of a base rollout (no guidance): the action (A,) to execute."""
+        window = self.observe(obs)
+        if window is not None:
+            self.plan(window)
+        return self.next_action()

@@ -27,8 +27,13 @@ class ReflectiveRolloutPolicy:
     def __init__(self, guided: GuidedRolloutPolicy, reflector: Reflector) -> None:
         self.guided, self.reflector = guided, reflector
         self.cameras = guided.cameras
+        self.lazy_cameras = guided.lazy_cameras
         self.image_size = guided.image_size
         self._before = reflector.stats.summary()
+
+    def bind_env(self, env: Any) -> None:
+        """The runner's env: the guided policy renders the Instructor's camera through it."""
+        self.guided.bind_env(env)
 
     def reset(self) -> None:
         self.reflector.reset()

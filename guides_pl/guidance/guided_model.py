@@ -1,0 +1,121 @@
+"""What a guided rollout needs from a `GuidanceFinetune` checkpoint, loaded without Lightning.
+
+A guided rollout reads the policy (with its `inject_at`), ψ_η (the AEM; None for the control arm),
+the name of the frozen text encoder, the instruction field and the base's metadata (shape_meta,
+env_args, task descriptions). :func:`load_guided_model` rebuilds exactly these from the checkpoint's
+`guides_pl` block, in the order `guidance.loading.load_guidance_module` builds them (base policy,
+injection point, text encoder, AEM, then the weights, strictly), through the lightning-free policy
+loader `guides_pl.policies.inference`: a rollout worker never imports Lightning.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from guides_pl.guidance.aem import AuxiliaryEncodingModule
+from guides_pl.guidance.text_encoder import DEFAULT_TEXT_ENCODER, TextEncoder, get_text_encoder
+from guides_pl.policies.checkpoint_io import CheckpointError, local_checkpoint, read_checkpoint
+from guides_pl.policies.guidable import GuidablePolicy
+from guides_pl.policies.inference import build_policy, load_state
+
+KIND = "guidance"  # as guides_pl.guidance.finetune.KIND (which imports Lightning)
+_AEM_PREFIX = "aem."
+
+
+@dataclass
+class GuidedModel:
+    """A trained GUIDES (or control-arm) model for inference.
+
+    Attributes:
+        policy: the `GuidablePolicy` (φ, D), eval mode, at the fine-tune's injection point.
+        aem: ψ_η; None for the control arm (no guidance).
+        text_encoder_name: the frozen sentence encoder ψ reads.
+        instruction_field: "next_action" or "condition" (what the instruction source answers).
+        metadata: the base checkpoint's `guides_pl` block (shape_meta, env_args, task_descriptions).
+        path: the checkpoint file (informational).
+    """
+
+    policy: GuidablePolicy
+    aem: AuxiliaryEncodingModule | None
+    text_encoder_name: str = DEFAULT_TEXT_ENCODER
+    instruction_field: str = "next_action"
+    metadata: dict[str, Any] = field(default_factory=dict)
+    path: str = ""
+
+    @classmethod
+    def from_module(cls, module: Any) -> GuidedModel:
+        """The same parts of an in-memory `GuidanceFinetune` (shared, not copied)."""
+        return cls(policy=module.policy, aem=module.aem, text_encoder_name=module.hparams["text_encoder"],
+                   instruction_field=module.hparams["instruction_field"], metadata=dict(module.base.metadata),
+                   path=str(module.hparams.get("base_ckpt") or ""))
+
+    @property
+    def text_encoder(self) -> TextEncoder:
+        """The process-wide cached encoder (`get_text_encoder`), as `GuidanceFinetune.text_encoder`."""
+        return get_text_encoder(self.text_encoder_name)
+
+    def guidance_for(self, tasks: Sequence[str], instructions: Sequence[str]) -> Tensor | None:
+        """g (B, D) for (task, instruction) pairs: text encoder → ψ_η; None for the control arm."""
+        if self.aem is None:
+            return None
+        return self.aem.embed_texts(self.text_encoder, tasks, instructions)
+
+    def to(self, device: str | torch.device) -> GuidedModel:
+        self.policy.to(device)
+        if self.aem is not None:
+            self.aem.to(device)
+        return self
+
+    def eval(self) -> GuidedModel:
+        self.policy.eval()
+        if self.aem is not None:
+            self.aem.eval()
+        return self
+
+
+def load_guided_model(ref: str, map_location: str | torch.device = "cpu") -> GuidedModel:
+    """A `GuidanceFinetune` checkpoint (ours or `zoo:NAME`) as a :class:`GuidedModel`, eval mode.
+
+    Same weights as `guides_pl.guidance.loading.load_guidance_module(ref)` (policy and ψ_η, loaded
+    strictly), without Lightning."""
+    path = local_checkpoint(ref)
+    ckpt = read_checkpoint(path, mmap=True)
+    meta = ckpt.get("guides_pl")
+    if not isinstance(meta, Mapping) or meta.get("kind") != KIND:
+        kind = meta.get("kind") if isinstance(meta, Mapping) else None
+        raise ValueError(f"{path}: not a guidance checkpoint (checkpoint['guides_pl']['kind'] = {kind!r})")
+    for name in ("base", "aem"):
+        if not isinstance(meta.get(name), Mapping):
+            raise CheckpointError(path, f"field 'guides_pl.{name}' is missing or not a dict")
+    if "state_dict" not in ckpt:
+        raise CheckpointError(path, "field 'state_dict' is missing")
+    hp = dict(ckpt.get("hyper_parameters") or {})
+    state_dict = ckpt["state_dict"]
+    unknown = sorted({k.split(".")[0] for k in state_dict} - {"policy", "aem"})
+    if unknown:
+        raise CheckpointError(path, f"field 'state_dict' has entries under {unknown}, beyond 'policy.*' and 'aem.*'")
+    policy = build_policy(meta["base"], path)
+    # Before the weights: the point may add D's own parameters (zero-initialised, then loaded).
+    policy.set_inject_at(meta.get("inject_at", hp.get("inject_at")))
+    guidance = meta.get("guidance", hp.get("guidance", "aem"))
+    model = GuidedModel(policy=policy, aem=None,
+                        text_encoder_name=str(meta.get("text_encoder") or hp.get("text_encoder") or DEFAULT_TEXT_ENCODER),
+                        instruction_field=str(meta.get("instruction_field") or hp.get("instruction_field") or "next_action"),
+                        metadata=dict(meta["base"]), path=str(path))
+    if guidance == "aem":
+        text_dim = int(model.text_encoder.dim)  # loaded now, as the fine-tune's constructor does
+        model.aem = AuxiliaryEncodingModule(text_dim, policy.latent_dim, **dict(meta["aem"]))
+        aem_state = {k[len(_AEM_PREFIX):]: v for k, v in state_dict.items() if k.startswith(_AEM_PREFIX)}
+        try:
+            model.aem.load_state_dict(aem_state, strict=True)
+        except RuntimeError as err:
+            raise CheckpointError(path, f"ψ_η's weights do not fit the AEM its 'guides_pl.aem' describes: {err}") from err
+    elif any(k.startswith(_AEM_PREFIX) for k in state_dict):
+        raise CheckpointError(path, f"field 'guides_pl.guidance' is {guidance!r} but 'state_dict' holds 'aem.*' weights")
+    load_state(policy, state_dict, path)
+    return model.to(map_location).eval()
