@@ -1,20 +1,22 @@
 """Per-step split of a guided rollout vs a base rollout, same steps, one process (for rollouts.py).
 
 Guided: `guidance.rollout_policy.from_spec` on the zoo GUIDES checkpoint (`lift-bct-guides`) with
-the zoo Instructor (`lift-instructor-tiny`, camera agentview) and the default φ gate; its env
-renders the cameras the guided policy declares (`policy.cameras`), as evaluation workers do.
+the zoo Instructor (`lift-instructor-tiny`, camera agentview) and the default φ gate, as evaluation
+workers run it: its env renders only `policy.cameras` at every step (none here: the policy is
+low-dim and the φ gate needs no image), and the Instructor's camera (`policy.lazy_cameras`) is
+rendered through `bind_env(env)` on the steps the gate queries.
 Base: `evaluation.rollout_policy.from_checkpoint` on the zoo base (`lift-bct-base`), low-dim env.
 
 Both step the same actions (the guided policy's) from the same seed, interleaved step by step, so
-load hits both alike. Components, ms per step:
+load hits both alike. Components, ms per step (means over the steps):
 
-* env physics: `step` of an env without cameras; camera render: `step` of the camera env minus it;
-* gate (`gate.features` + `gate.step`), Instructor (the source's calls), AEM (`guidance_for`),
-  policy (the guided policy's call minus those three);
-* base policy: the base rollout policy's call.
+* env physics: the guided env's `step`; lazy render: the policy's own renders (`lazy_render_time_s`);
+* gate (`gate.features` + `gate.step`), Instructor (the source's calls), AEM (text encoder + ψ_η,
+  `_guidance`), policy (the guided policy's call minus those four);
+* base: its env's `step` and its rollout policy's call.
 
-Lazy rendering (render the Instructor's camera only on the steps the gate queries) would save
-render × (1 − query rate) per step; printed as a projection, not measured.
+For reference, a third env with the Instructor's camera on steps the same actions: its `step`
+minus the guided env's is what eager rendering (the worker before lazy cameras) cost per step.
 """
 
 from __future__ import annotations
@@ -61,49 +63,62 @@ def main(steps: int = 120, seed: int = 0) -> int:
     t: dict[str, list[float]] = defaultdict(list)
     _timed(guided.gate, "features", t["gate"])
     _timed(guided.gate, "step", t["gate"])
-    _timed(guided.module, "guidance_for", t["aem"])
+    _timed(guided, "_guidance", t["aem"])
     env_args = env_args_from_checkpoint(str(guides_ckpt))
-    env_cam = make_env(env_args, camera=list(guided.cameras), image_size=guided.image_size, seed=seed)
-    env_phys = make_env(env_args, camera=[], seed=seed)
+    env_guided = make_env(env_args, camera=list(guided.cameras), image_size=guided.image_size, seed=seed)
+    env_base = make_env(env_args, camera=[], seed=seed)
+    env_eager = make_env(env_args, camera=[*guided.cameras, *guided.lazy_cameras], image_size=guided.image_size,
+                         seed=seed)
+    guided.bind_env(env_guided)
     guided.reset()
     base.reset()
-    obs_cam, obs_phys = env_cam.reset(seed=seed), env_phys.reset(seed=seed)
+    obs_g, obs_b = env_guided.reset(seed=seed), env_base.reset(seed=seed)
+    env_eager.reset(seed=seed)
     rows: dict[str, list[float]] = defaultdict(list)
     for _ in range(steps):
-        n_gate, n_aem, src0 = len(t["gate"]), len(t["aem"]), guided._time_source
+        n_gate, n_aem, src0, ren0 = len(t["gate"]), len(t["aem"]), guided._time_source, guided._time_render
         t0 = time.perf_counter()
-        action = guided(obs_cam)
+        action = guided(obs_g)
         rows["guided policy call"].append(time.perf_counter() - t0)
         rows["gate"].append(sum(t["gate"][n_gate:]))
         rows["aem"].append(sum(t["aem"][n_aem:]))
         rows["instructor"].append(guided._time_source - src0)
+        rows["lazy render"].append(guided._time_render - ren0)
         t0 = time.perf_counter()
-        base(obs_phys)
+        base(obs_b)
         rows["base policy"].append(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        obs_cam, _, _, _ = env_cam.step(action)
-        rows["env with camera"].append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        obs_phys, _, _, _ = env_phys.step(action)
+        obs_g, _, _, _ = env_guided.step(action)
         rows["env physics"].append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        obs_b, _, _, _ = env_base.step(action)
+        rows["base env"].append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        env_eager.step(action)
+        rows["env with camera"].append(time.perf_counter() - t0)
+    for env in (env_guided, env_base, env_eager):
+        env.close()
     ms = {k: 1e3 * float(np.mean(v)) for k, v in rows.items()}
-    ms["render"] = ms["env with camera"] - ms["env physics"]
-    ms["policy"] = ms["guided policy call"] - ms["gate"] - ms["aem"] - ms["instructor"]
-    q = guided.episode_stats().get("query_rate", float("nan"))
-    guided_step = ms["env with camera"] + ms["guided policy call"]
-    base_step = ms["env physics"] + ms["base policy"]
-    lazy_step = guided_step - ms["render"] * (1 - q)
-    print(f"\nguided vs base rollout step, Lift, {steps} steps, seed {seed}, 1 torch thread; gate query rate {q:.3f}; "
-          f"cameras {guided.cameras} at {guided.image_size}px; median base policy "
+    ms["policy"] = ms["guided policy call"] - ms["gate"] - ms["aem"] - ms["instructor"] - ms["lazy render"]
+    eager_render = ms["env with camera"] - ms["env physics"]
+    stats = guided.episode_stats()
+    q = stats.get("query_rate", float("nan"))
+    guided_step = ms["env physics"] + ms["guided policy call"]
+    base_step = ms["base env"] + ms["base policy"]
+    eager_step = guided_step - ms["lazy render"] + eager_render
+    print(f"\nguided vs base rollout step, Lift, {steps} steps, seed {seed}, 1 torch thread; gate query rate {q:.3f} "
+          f"({int(stats.get('instructor_queries', 0))} queries); every-step cameras {guided.cameras}, lazy "
+          f"{guided.lazy_cameras} at {guided.image_size}px; median base policy "
           f"{1e3 * statistics.median(rows['base policy']):.2f} ms")
     print("| component | guided ms/step | base ms/step |\n|---|---|---|")
-    for name, g, b in [("env physics", ms["env physics"], ms["env physics"]), ("camera render", ms["render"], 0.0),
+    for name, g, b in [("env physics", ms["env physics"], ms["base env"]),
+                       ("camera render (lazy, query steps only)", ms["lazy render"], 0.0),
                        ("policy", ms["policy"], ms["base policy"]), ("gate", ms["gate"], 0.0),
                        ("Instructor", ms["instructor"], 0.0), ("AEM", ms["aem"], 0.0),
                        ("**step**", guided_step, base_step)]:
         print(f"| {name} | {g:.2f} | {b:.2f} |")
-    print(f"ratio guided/base step: {guided_step / base_step:.2f}x (goal <= 1.3x); with lazy rendering "
-          f"(projected): {lazy_step / base_step:.2f}x")
+    print(f"ratio guided/base step: {guided_step / base_step:.2f}x (goal <= 1.3x); with the Instructor's camera "
+          f"rendered at every step instead (measured: {eager_render:.2f} ms/step): {eager_step / base_step:.2f}x")
     report("guided vs base rollout step", f"{guided_step:.1f} ms", f"base {base_step:.1f} ms",
            guided_step / base_step, "<= 1.3x")
     return 0

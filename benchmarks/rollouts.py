@@ -12,8 +12,9 @@ workers) shows whether the machine had free cores: on a saturated machine 2 work
 faster, whatever the runner does.
 
 `--guided-split` instead measures, in this process, the per-step split of a guided rollout
-(`guides_pl.guidance.rollout_policy.from_spec`: GUIDES checkpoint, Instructor source, φ gate)
-against a base rollout (the base checkpoint, low-dim env) over the same steps (`guided_split.py`).
+(`guides_pl.guidance.rollout_policy.from_spec`: GUIDES checkpoint, Instructor source, φ gate, the
+Instructor's camera rendered lazily on query steps, as workers run it) against a base rollout (the
+base checkpoint, low-dim env) over the same steps (`guided_split.py`).
 
     python benchmarks/rollouts.py --guided-split --steps 120
 """
