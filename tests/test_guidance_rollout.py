@@ -135,7 +135,8 @@ def test_instructor_source_in_the_loop(checkpoints, env, tmp_path) -> None:
     # The Instructor VLM without motion fine-tune (tiny, offline): the real generate() path.
     policy = from_spec(str(checkpoints["aem"]), source="instructor",
                        instructor={"zero_shot": True, "image_size": 32, "camera": "agentview"}, tau_sim=0.95, gate="phi")
-    assert "agentview" in policy.cameras
+    # φ gate: the Instructor's camera is rendered only on query steps (here the env renders it anyway)
+    assert policy.cameras == () and policy.lazy_cameras == ("agentview",)
     _episode(policy, env, 3)
     stats = policy.episode_stats()
     assert stats["instructor_queries"] >= 1 and stats["instructor_time_s"] > 0
