@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     from guides_pl.guidance.finetune import GuidanceFinetune
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+    from guides_pl.policies.lightning_modules import BCTransformerModule
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_finetune_"))
     data = labeled_demos(args.data, tmp, args.demos)

@@ -29,7 +29,7 @@ def _build(preset: str):
     from guides_pl.guidance.finetune import GuidanceFinetune
     from guides_pl.guidance.loading import BaseCheckpoint
     from guides_pl.policies.configuration_bc_transformer import BCTransformerConfig, cpu_small
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+    from guides_pl.policies.lightning_modules import BCTransformerModule
 
     config = BCTransformerConfig() if preset == "full" else cpu_small()
     shape_meta = {"obs": {"robot0_eef_pos": [3], "robot0_eef_quat": [4], "robot0_gripper_qpos": [2], "object": [10]},

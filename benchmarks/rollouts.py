@@ -12,8 +12,9 @@ workers) shows whether the machine had free cores: on a saturated machine 2 work
 faster, whatever the runner does.
 
 `--guided-split` instead measures, in this process, the per-step split of a guided rollout
-(`guides_pl.guidance.rollout_policy.from_spec`: GUIDES checkpoint, Instructor source, φ gate)
-against a base rollout (the base checkpoint, low-dim env) over the same steps (`guided_split.py`).
+(`guides_pl.guidance.rollout_policy.from_spec`: GUIDES checkpoint, Instructor source, φ gate, the
+Instructor's camera rendered lazily on query steps, as workers run it) against a base rollout (the
+base checkpoint, low-dim env) over the same steps (`guided_split.py`).
 
     python benchmarks/rollouts.py --guided-split --steps 120
 """
@@ -37,7 +38,7 @@ def train_tiny_bc(dataset: Path, out: Path) -> Path:
     import lightning.pytorch as pl
 
     from guides_pl.data import RobomimicDataModule
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+    from guides_pl.policies.lightning_modules import BCTransformerModule
 
     pl.seed_everything(0)
     dm = RobomimicDataModule(str(dataset), obs_keys=LOW_DIM, frame_stack=10, seq_length=1, batch_size=16)

@@ -45,7 +45,7 @@ def time_ours(data: Path, model_cfg: dict[str, Any], batch_size: int, warmup: in
 
     from guides_pl.data import RobomimicDataModule
     from guides_pl.policies.gpt_fast import compile_gpt
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+    from guides_pl.policies.lightning_modules import BCTransformerModule
 
     class Clock(pl.Callback):
         def __init__(self) -> None:
@@ -100,7 +100,7 @@ def interleaved(data: Path, model_cfg: dict[str, Any], batch_size: int, steps: i
     from robomimic_peer import bc_transformer_config, make_algo, train_loader
 
     from guides_pl.data import RobomimicDataModule
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+    from guides_pl.policies.lightning_modules import BCTransformerModule
 
     config = bc_transformer_config(data, model_cfg, batch_size, LOW_DIM)
     algo = make_algo(config)
@@ -141,7 +141,7 @@ def compile_ab(data: Path, model_cfg: dict[str, Any], batch_size: int, steps: in
 
     from guides_pl.data import RobomimicDataModule
     from guides_pl.policies.gpt_fast import compile_gpt
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+    from guides_pl.policies.lightning_modules import BCTransformerModule
 
     dm = RobomimicDataModule(str(data), obs_keys=LOW_DIM, frame_stack=model_cfg["context_length"], seq_length=1,
                              batch_size=batch_size)

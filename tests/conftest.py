@@ -52,7 +52,7 @@ def tiny_guides_ckpt(lift_hdf5: Path, tmp_path_factory: pytest.TempPathFactory) 
     from guides_pl.data import RobomimicDataModule
     from guides_pl.guidance.finetune import GuidanceFinetune
     from guides_pl.instructor.label_cli import main as label_main
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+    from guides_pl.policies.lightning_modules import BCTransformerModule
 
     root = tmp_path_factory.mktemp("guided")
     labeled = root / "lift_labeled.hdf5"

@@ -17,7 +17,7 @@ def base_ckpt(lift_hdf5: Path, tmp_path_factory: pytest.TempPathFactory) -> Path
     import lightning.pytorch as pl
 
     from guides_pl.data import RobomimicDataModule
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+    from guides_pl.policies.lightning_modules import BCTransformerModule
 
     out = tmp_path_factory.mktemp("base") / "base.ckpt"
     dm = RobomimicDataModule(str(lift_hdf5), obs_keys=LOW_DIM, frame_stack=4, batch_size=4)
@@ -60,7 +60,7 @@ def test_read_base_checkpoint_reads_the_file_once(base_ckpt: Path, monkeypatch: 
 def test_init_from_copies_the_weights_and_names_the_source(base_ckpt: Path, lift_hdf5: Path) -> None:
     from guides_pl.data import RobomimicDataModule
     from guides_pl.policies.checkpoint import load_policy_module
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+    from guides_pl.policies.lightning_modules import BCTransformerModule
 
     dm = RobomimicDataModule(str(lift_hdf5), obs_keys=LOW_DIM, frame_stack=4, batch_size=4)
     dm.setup("fit")
@@ -78,7 +78,7 @@ def test_init_from_copies_the_weights_and_names_the_source(base_ckpt: Path, lift
 def test_init_from_of_another_architecture_is_refused(base_ckpt: Path) -> None:
     from guides_pl.policies.checkpoint import CheckpointError
     from guides_pl.policies.checkpoint_build import load_weights_into
-    from guides_pl.policies.modeling_diffusion import DiffusionPolicyModule
+    from guides_pl.policies.lightning_modules import DiffusionPolicyModule
 
     module = DiffusionPolicyModule()
     with pytest.raises(CheckpointError, match=r"base\.ckpt.*init_from is a 'bc_transformer' checkpoint; "

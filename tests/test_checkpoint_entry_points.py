@@ -97,7 +97,7 @@ def test_every_loader_refuses(evil, entry: str, via: str) -> None:
     from guides_pl.evaluation.specs import read_checkpoint_metadata
     from guides_pl.guidance.loading import load_guidance_module, read_base_checkpoint
     from guides_pl.policies.checkpoint import load_policy_module, load_weights_into
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+    from guides_pl.policies.lightning_modules import BCTransformerModule
 
     marker, ckpt, url, _ = evil
     ref = str(ckpt) if via == "local" else url

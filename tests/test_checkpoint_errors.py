@@ -19,7 +19,7 @@ def ours_ckpt(lift_hdf5: Path, tmp_path_factory: pytest.TempPathFactory) -> Path
     import lightning.pytorch as pl
 
     from guides_pl.data import RobomimicDataModule
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+    from guides_pl.policies.lightning_modules import BCTransformerModule
 
     out = tmp_path_factory.mktemp("ckpt") / "model.ckpt"
     dm = RobomimicDataModule(str(lift_hdf5), obs_keys=LOW_DIM, frame_stack=4, batch_size=4)
@@ -82,7 +82,7 @@ def test_wrong_architecture_kind_and_unknown_obs_key(ours_ckpt: Path, tmp_path: 
 
 def test_init_from_with_other_obs_keys_is_refused(ours_ckpt: Path, lift_hdf5: Path) -> None:
     from guides_pl.data import RobomimicDataModule
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+    from guides_pl.policies.lightning_modules import BCTransformerModule
 
     dm = RobomimicDataModule(str(lift_hdf5), obs_keys=LOW_DIM[:3], frame_stack=4, batch_size=4)
     dm.setup("fit")

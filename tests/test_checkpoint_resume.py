@@ -36,7 +36,7 @@ def _trainer(tmp: Path, max_epochs: int, stop_after: int | None = None, **kw):
 
 
 def _module(**kw):
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+    from guides_pl.policies.lightning_modules import BCTransformerModule
 
     # Dropout on and a scheduler: resume must restore RNG, optimizer and scheduler state.
     return BCTransformerModule(config=dict(TINY), epoch_every_n_steps=3, lr=1e-3, lr_scheduler="cosine",
@@ -113,7 +113,7 @@ def test_resume_from_last_ckpt_is_exact(lift_hdf5: Path, tmp_path: Path) -> None
 
 
 def test_dataset_pass_epochs_when_disabled(lift_hdf5: Path, tmp_path: Path) -> None:
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+    from guides_pl.policies.lightning_modules import BCTransformerModule
 
     dm = _datamodule(lift_hdf5)
     module = BCTransformerModule(config=dict(TINY), epoch_every_n_steps=None)
@@ -128,7 +128,7 @@ def test_no_datamodule_and_no_policy_is_a_clear_error() -> None:
     import lightning.pytorch as pl
     from torch.utils.data import DataLoader
 
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+    from guides_pl.policies.lightning_modules import BCTransformerModule
 
     trainer = pl.Trainer(max_epochs=1, accelerator="cpu", logger=False, enable_progress_bar=False)
     with pytest.raises(RuntimeError, match="shape_meta"):

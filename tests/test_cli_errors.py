@@ -24,7 +24,7 @@ from guides_pl.cli import main
 SPEC = Spec(lengths=(5, 4), object_dim=3, dtype="float32", image=False, masks=False, next_obs=True,
             description=True, instructions=False)
 FIT = {
-    "model": {"class_path": "guides_pl.policies.modeling_bc_transformer.BCTransformerModule",
+    "model": {"class_path": "guides_pl.policies.lightning_modules.BCTransformerModule",
               "init_args": {"config": {"context_length": 2, "embed_dim": 16, "num_layers": 1, "num_heads": 2}}},
     "data": {"class_path": "guides_pl.data.RobomimicDataModule",
              "init_args": {"paths": "PATH", "frame_stack": 2, "batch_size": 4, "train_filter_key": None,

@@ -18,7 +18,7 @@ from guides_pl.cli import main
 BORING = {"model": {"class_path": "lightning.pytorch.demos.boring_classes.BoringModel"},
           "data": {"class_path": "lightning.pytorch.demos.boring_classes.BoringDataModule"},
           "trainer": {"max_epochs": 1, "logger": False, "enable_checkpointing": False}}
-BCT = {"class_path": "guides_pl.policies.modeling_bc_transformer.BCTransformerModule",
+BCT = {"class_path": "guides_pl.policies.lightning_modules.BCTransformerModule",
        "init_args": {"config": {"context_length": 2, "embed_dim": 16, "num_layers": 1, "num_heads": 2}}}
 
 

@@ -34,7 +34,7 @@ def test_convergence_of_a_tiny_run(lift_hdf5: Path, tmp_path: Path, capsys: pyte
     from lightning.pytorch.callbacks import ModelCheckpoint
 
     from guides_pl.data import RobomimicDataModule
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+    from guides_pl.policies.lightning_modules import BCTransformerModule
 
     pl.seed_everything(0)
     run = tmp_path / "run"

@@ -16,7 +16,7 @@ SCRIPT = textwrap.dedent(
     import lightning.pytorch as pl
 
     from guides_pl.data import RobomimicDataModule
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+    from guides_pl.policies.lightning_modules import BCTransformerModule
 
     torch.set_num_threads(1)
     hdf5, out = sys.argv[1], sys.argv[2]

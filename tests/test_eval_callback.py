@@ -18,7 +18,7 @@ def test_callback_logs_rollouts_to_wandb_offline_with_videos(lift_hdf5: Path, tm
 
     from guides_pl.data import RobomimicDataModule
     from guides_pl.evaluation.callback import RolloutEvaluation
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+    from guides_pl.policies.lightning_modules import BCTransformerModule
 
     monkeypatch.setenv("WANDB_MODE", "offline")
     monkeypatch.setenv("WANDB_DIR", str(tmp_path))

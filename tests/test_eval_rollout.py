@@ -35,7 +35,7 @@ def trained_ckpt(lift_hdf5: Path, tmp_path_factory: pytest.TempPathFactory) -> P
     import lightning.pytorch as pl
 
     from guides_pl.data import RobomimicDataModule
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+    from guides_pl.policies.lightning_modules import BCTransformerModule
 
     out = tmp_path_factory.mktemp("ckpt")
     pl.seed_everything(0)

@@ -98,7 +98,7 @@ def test_experiment_end_to_end(lift_hdf5: Path, tmp_path: Path) -> None:
     from guides_pl.data import RobomimicDataModule
     from guides_pl.experiments.experiment import run_experiment
     from guides_pl.instructor.label_cli import main as label_main
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+    from guides_pl.policies.lightning_modules import BCTransformerModule
 
     data = tmp_path / "lift.hdf5"
     shutil.copy(lift_hdf5, data)

@@ -44,12 +44,12 @@ def _labeled_copy(src: Path, dst: Path) -> Path:
 
 def _train_base(arch: str, data: Path, root: Path) -> Path:
     if arch == "bc_transformer":
-        from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+        from guides_pl.policies.lightning_modules import BCTransformerModule
 
         module = BCTransformerModule(config=TINY_BC, epoch_every_n_steps=1)
     else:
         from guides_pl.policies.configuration_diffusion import DiffusionConfig
-        from guides_pl.policies.modeling_diffusion import DiffusionPolicyModule
+        from guides_pl.policies.lightning_modules import DiffusionPolicyModule
 
         module = DiffusionPolicyModule(config=DiffusionConfig.cpu(**TINY_DP).to_dict(), epoch_every_n_steps=1,
                                        lr_warmup_steps=0)

@@ -133,7 +133,7 @@ def _kill_and_resume_fit(cfg: Path, tmp: Path, seed: int, max_delay: float) -> t
 
 
 BC = """\
-  class_path: guides_pl.policies.modeling_bc_transformer.BCTransformerModule
+  class_path: guides_pl.policies.lightning_modules.BCTransformerModule
   init_args:
     config: {context_length: 4, embed_dim: 16, num_layers: 1, num_heads: 2}
     lr: 1.0e-3

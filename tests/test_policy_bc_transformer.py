@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from guides_pl.policies.configuration_bc_transformer import BCTransformerConfig
-from guides_pl.policies.modeling_bc_transformer import BCTransformerModule, BCTransformerPolicy
+from guides_pl.policies.lightning_modules import BCTransformerModule
+from guides_pl.policies.modeling_bc_transformer import BCTransformerPolicy
 
 A = 7
 LOW = {"robot0_eef_pos": [3], "robot0_eef_quat": [4], "robot0_gripper_qpos": [2], "object": [10]}

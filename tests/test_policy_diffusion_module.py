@@ -14,7 +14,8 @@ from guides_pl.data import RobomimicDataModule
 from guides_pl.policies.checkpoint import load_policy_module
 from guides_pl.policies.configuration_diffusion import DiffusionConfig
 from guides_pl.policies.ema import WarmupEMA, ema_decay
-from guides_pl.policies.modeling_diffusion import DiffusionPolicy, DiffusionPolicyModule
+from guides_pl.policies.lightning_modules import DiffusionPolicyModule
+from guides_pl.policies.modeling_diffusion import DiffusionPolicy
 
 TINY = DiffusionConfig.cpu(down_dims=[16, 32], diffusion_step_embed_dim=16)
 

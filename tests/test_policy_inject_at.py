@@ -28,7 +28,7 @@ def test_zoo_files_act_as_before(name: str) -> None:
 
 
 def _bc_policy(point: str):
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+    from guides_pl.policies.lightning_modules import BCTransformerModule
 
     torch.manual_seed(0)
     module = BCTransformerModule(config={"embed_dim": 16, "num_layers": 1, "num_heads": 2, "context_length": 3})

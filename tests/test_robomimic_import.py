@@ -117,7 +117,7 @@ def test_robomimic_checkpoint_metadata_and_continue_training(lift_hdf5: Path, tm
 
     from guides_pl.data import RobomimicDataModule
     from guides_pl.policies.checkpoint import load_policy_module
-    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+    from guides_pl.policies.lightning_modules import BCTransformerModule
 
     ckpt = robomimic_train(lift_hdf5, tmp_path / "model_epoch_3.pth")
     imported = load_policy_module(ckpt)

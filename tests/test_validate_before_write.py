@@ -76,7 +76,7 @@ def test_fit_checks_the_action_width_against_env_args(tmp_path: Path, capsys, mo
     path = _with_action_width(tmp_path / f"lift_{width}.hdf5", width)
     cfg = tmp_path / "fit.yaml"
     cfg.write_text(yaml.safe_dump({
-        "model": {"class_path": "guides_pl.policies.modeling_bc_transformer.BCTransformerModule",
+        "model": {"class_path": "guides_pl.policies.lightning_modules.BCTransformerModule",
                   "init_args": {"config": {"context_length": 2, "embed_dim": 16, "num_layers": 1, "num_heads": 2}}},
         "data": {"class_path": "guides_pl.data.RobomimicDataModule",
                  "init_args": {"paths": str(path), "frame_stack": 2, "batch_size": 4}},

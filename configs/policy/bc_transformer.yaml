@@ -9,7 +9,7 @@
 # The data module must give `context_length` frames ending at the current step:
 # `frame_stack: 10`, `seq_length: 1` (configs/data/*.yaml).
 model:
-  class_path: guides_pl.policies.modeling_bc_transformer.BCTransformerModule
+  class_path: guides_pl.policies.lightning_modules.BCTransformerModule
   init_args:
     config:
       context_length: 10

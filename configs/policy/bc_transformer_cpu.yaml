@@ -6,7 +6,7 @@
 #
 # The data module must give `frame_stack: 10`, `seq_length: 1`.
 model:
-  class_path: guides_pl.policies.modeling_bc_transformer.BCTransformerModule
+  class_path: guides_pl.policies.lightning_modules.BCTransformerModule
   init_args:
     config:
       context_length: 10

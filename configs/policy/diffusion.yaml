@@ -11,7 +11,7 @@
 #
 # Data: frame_stack 2 and seq_length >= 15 (T >= 16), e.g. configs/data/lift_diffusion.yaml.
 model:
-  class_path: guides_pl.policies.modeling_diffusion.DiffusionPolicyModule
+  class_path: guides_pl.policies.lightning_modules.DiffusionPolicyModule
   init_args:
     config:
       obs_horizon: 2

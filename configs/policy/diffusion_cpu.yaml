@@ -20,7 +20,7 @@
 # episodes (val loss 0.115); after 1,000 steps 20/20 (val loss 0.079; 19 min wall). A run of a
 # few hundred steps (what 5 minutes gave before) does not learn Lift yet.
 model:
-  class_path: guides_pl.policies.modeling_diffusion.DiffusionPolicyModule
+  class_path: guides_pl.policies.lightning_modules.DiffusionPolicyModule
   init_args:
     config:
       obs_horizon: 2

@@ -32,8 +32,8 @@ from guides_pl.policies.module import BasePolicyModule
 
 # architecture name (checkpoint["guides_pl"]["architecture"]) -> "module:Class"
 ARCHITECTURES: dict[str, str] = {
-    "bc_transformer": "guides_pl.policies.modeling_bc_transformer:BCTransformerModule",
-    "diffusion_policy": "guides_pl.policies.modeling_diffusion:DiffusionPolicyModule",
+    "bc_transformer": "guides_pl.policies.lightning_modules:BCTransformerModule",
+    "diffusion_policy": "guides_pl.policies.lightning_modules:DiffusionPolicyModule",
 }
 
 

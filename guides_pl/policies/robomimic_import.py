@@ -131,7 +131,7 @@ def normalizer_from_robomimic(ckpt: Mapping[str, Any], shape_meta: Mapping[str, 
 
 
 def module_from_robomimic(ckpt: Mapping[str, Any], path: str | Path, module_class: type) -> Any:
-    """A `module_class` (:class:`~guides_pl.policies.modeling_bc_transformer.BCTransformerModule`
+    """A `module_class` (:class:`~guides_pl.policies.lightning_modules.BCTransformerModule`
     or a subclass; passed in, so this translator imports no module above it) carrying the
     robomimic checkpoint's weights."""
     path = Path(path)
