@@ -24,11 +24,13 @@ env the runner hands over with `bind_env(env)`, only on the steps the gate queri
 tests/test_guided_act.py checks it bitwise). Lazy render time is reported as `lazy_render_time_s`.
 
 The expert oracle (`guides_pl.guidance.oracle`, source "expert_oracle") needs the live env too
-(`bind_env`). It is queried at every planning step (past the gate). With
-`record_oracle_agreement` it also runs as a shadow labeler beside any other source:
-every step records the instruction the policy got, the oracle's label and whether they agree
-(`episode_steps()`; the runner stores them in `EpisodeResult.steps`), and `episode_stats()` has
-the episode's `instruction_agreement`. Shadow time is reported as `oracle_time_s`.
+(`bind_env`). It is queried at every planning step (past the gate), or, with the oracle option
+`every_step: false`, only when the gate asks, as the Instructor is (its look-ahead costs `horizon`
+env steps per query). With `record_oracle_agreement` it also runs as a shadow labeler beside any
+other source: every `agreement_every`-th step records the instruction the policy got, the
+oracle's label and whether they agree (`episode_steps()`, with the step index `t`; the runner
+stores them in `EpisodeResult.steps`), and `episode_stats()` has the episode's
+`instruction_agreement`. Shadow time is reported as `oracle_time_s`.
 """
 
 from __future__ import annotations
@@ -73,8 +75,10 @@ class GuidedRolloutPolicy:
         lazy_cameras: cameras only the source reads, rendered through the bound env on query steps.
         image_size: camera resolution when the policy itself reads no images.
         device: torch device.
-        oracle: an expert oracle recording, at every step, its label beside the instruction the
-            policy got (the source itself when that is the oracle).
+        oracle: an expert oracle recording its label beside the instruction the policy got (the
+            source itself when that is the oracle).
+        agreement_every: record that every k-th control step (1: every step; each record costs
+            one oracle look-ahead unless the source is the oracle and was just queried).
     """
 
     def __init__(
@@ -90,7 +94,11 @@ class GuidedRolloutPolicy:
         image_size: int = 84,
         device: str = "cpu",
         oracle: ExpertOracle | None = None,
+        agreement_every: int = 1,
     ) -> None:
+        if agreement_every < 1:
+            raise ValueError(f"agreement_every must be >= 1, got {agreement_every}")
+        self.agreement_every = int(agreement_every)
         self.device = torch.device(device)
         model = model if isinstance(model, GuidedModel) else GuidedModel.from_module(model)
         self.model = model.to(self.device).eval()
@@ -120,7 +128,8 @@ class GuidedRolloutPolicy:
         self._time_source = 0.0
         self._time_render = 0.0
         self.oracle = oracle if oracle is not None else (source if isinstance(source, ExpertOracle) else None)
-        self._steps: dict[str, list] = {"instruction": [], "oracle": [], "agree": []}
+        self._steps: dict[str, list] = {"t": [], "instruction": [], "oracle": [], "agree": []}
+        self._t = 0
 
     # ------------------------------------------------------------------ protocol
     def bind_env(self, env: Any) -> None:
@@ -146,7 +155,8 @@ class GuidedRolloutPolicy:
         self._time_render = 0.0
         if self.oracle is not None:
             self.oracle.reset()
-        self._steps = {"instruction": [], "oracle": [], "agree": []}
+        self._steps = {"t": [], "instruction": [], "oracle": [], "agree": []}
+        self._t = 0
 
     # ------------------------------------------------------------------ one control step
     def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -160,11 +170,13 @@ class GuidedRolloutPolicy:
                 g = self._guidance(instruction)  # None, or (1, D)
             self.stepper.plan(window, guidance=g)
         action = self.stepper.next_action()
-        if self.oracle is not None and self.source is not None:
+        if self.oracle is not None and self.source is not None and self._t % self.agreement_every == 0:
             label = self.oracle.text()  # computed once per step: the source's own answer when it is the oracle
+            self._steps["t"].append(self._t)
             self._steps["instruction"].append(self.instruction)
             self._steps["oracle"].append(label)
             self._steps["agree"].append(instructions_agree(self.instruction, label, self.oracle.field))
+        self._t += 1
         return action
 
     def __call__(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -234,6 +246,7 @@ class GuidedRolloutPolicy:
                 "instructor_queries": g["gate/n_queries"], "query_rate": g["gate/query_rate"],
                 "mean_similarity": g["gate/mean_similarity"],
                 "distinct_instructions": float(len(set(self.instructions))),
+                "source_calls": float(len(self.instructions)),  # > queries when the source answers every step
             })
             stats.update(getattr(self.source, "episode_stats", dict)() or {})  # a source's own counts
         if self.oracle is not None and self._steps["agree"]:
@@ -277,19 +290,22 @@ def build_source(
 
 def build_expert_oracle(options: Mapping[str, Any] | None, field: str,
                         dataset: str | Sequence[str] | None = None) -> ExpertOracle:
-    """An `ExpertOracle` from `{"window": 5, "horizon": None, "check_restore": true, "labeler": ...}`
-    (the window is the kinematic labeler's: the training labels' `guides-pl label --window`; the
-    labeler id defaults to the one `dataset`'s labels record, so the oracle says what they say)."""
+    """An `ExpertOracle` from `{"window": 5, "horizon": None, "check_restore": true, "labeler": ...,
+    "every_step": true}` (the window is the kinematic labeler's: the training labels' `guides-pl
+    label --window`; the labeler id defaults to the one `dataset`'s labels record, so the oracle
+    says what they say; `every_step: false` lets the gate decide when it is asked)."""
     from guides_pl.instructor.labelers import KinematicLabeler, kinematic_labeler_from_name
 
     opts = dict(options or {})
-    unknown = set(opts) - {"window", "horizon", "check_restore", "labeler"}
+    unknown = set(opts) - {"window", "horizon", "check_restore", "labeler", "every_step"}
     if unknown:
         raise ValueError(f"unknown expert oracle options {sorted(unknown)}; known: window, horizon, check_restore, "
-                         "labeler")
+                         "labeler, every_step")
     name = opts.get("labeler") or _recorded_labeler(dataset) or KinematicLabeler.name
-    return ExpertOracle(kinematic_labeler_from_name(name, window=int(opts.get("window", 5))),
-                        horizon=opts.get("horizon"), check_restore=bool(opts.get("check_restore", True)), field=field)
+    oracle = ExpertOracle(kinematic_labeler_from_name(name, window=int(opts.get("window", 5))),
+                          horizon=opts.get("horizon"), check_restore=bool(opts.get("check_restore", True)), field=field)
+    oracle.every_step = bool(opts.get("every_step", True))  # the class default: asked at every planning step
+    return oracle
 
 
 def _recorded_labeler(dataset: str | Sequence[str] | None) -> str | None:
@@ -326,6 +342,7 @@ def from_spec(
     device: str = "cpu",
     corrupt_p: float = 0.0,
     record_oracle_agreement: bool = False,
+    agreement_every: int = 1,
     oracle: Mapping[str, Any] | None = None,
 ) -> GuidedRolloutPolicy:
     """Builder for `PolicySpec(entry="guided", checkpoint=..., options={...})`.
@@ -342,6 +359,8 @@ def from_spec(
             `guides_pl.guidance.gate.build_gate`).
         record_oracle_agreement: run the expert oracle beside the source and record, per step,
             its label and whether the instruction agrees (always on for source "expert_oracle").
+        agreement_every: record the agreement every k-th control step (the shadow oracle's cost
+            is one look-ahead per record).
         oracle: the expert oracle's options (see `build_expert_oracle`).
     """
     if checkpoint is None:
@@ -365,4 +384,4 @@ def from_spec(
     eager = (gate_camera,) if g.backend == "clip" else ()
     return GuidedRolloutPolicy(model, src, task=task, gate=g, gate_camera=gate_camera, n_action_steps=n_action_steps,
                                extra_cameras=eager, lazy_cameras=lazy, image_size=image_size, device=device,
-                               oracle=shadow)
+                               oracle=shadow, agreement_every=agreement_every)
