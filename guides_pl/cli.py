@@ -53,6 +53,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("guides_pl.evaluation.evaluate_cli:main", "Roll out a checkpoint in robosuite; print a success table."),
     "experiment": ("guides_pl.experiments.experiment_cli:main", "Run base / control / GUIDES arms from one base checkpoint."),
     "analyze": ("guides_pl.experiments.analyze_cli:main", "Analyses of guidance embeddings (t-SNE plot)."),
+    "relabel-rollouts": ("guides_pl.experiments.dagger:main", "Roll out a policy; write its states with expert-oracle labels (DAgger)."),
     "memory": ("guides_pl.reflector.memory_cli:main", "Inspect the Reflector's execution log: stats|export|import|prune."),
     "zoo": ("guides_pl.zoo.cli:main", "Model zoo: list | info | download | verify."),
     "quickstart": ("guides_pl.quickstart:main", "The README main job: collect -> base -> GUIDES -> rollout table."),
@@ -60,14 +61,15 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 def _print_help() -> None:
+    width = max(12, 2 + max(len(n) for n in (*LIGHTNING_COMMANDS, *COMMANDS)))  # a space after the longest name
     print("usage: guides-pl <command> [options]\n")
     print("GUIDES for PyTorch Lightning: upgrade pre-trained robot policies with semantic guidance.\n")
     print("Lightning commands (configured with --config YAML files; see configs/):")
     for name, text in LIGHTNING_COMMANDS.items():
-        print(f"  {name:<12}{text}")
+        print(f"  {name:<{width}}{text}")
     print("\nguides-pl commands:")
     for name, (_, text) in COMMANDS.items():
-        print(f"  {name:<12}{text}")
+        print(f"  {name:<{width}}{text}")
     print("\nRun `guides-pl <command> --help` for a command's options.")
 
 

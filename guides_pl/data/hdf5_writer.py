@@ -80,13 +80,16 @@ class RobomimicWriter:
     def add_demo(self, actions: np.ndarray, obs: Mapping[str, np.ndarray], next_obs: Mapping[str, np.ndarray],
                  states: np.ndarray, rewards: np.ndarray, dones: np.ndarray, model_file: str = "",
                  extra: Mapping[str, np.ndarray | Sequence[str]] | None = None,
-                 attrs: Mapping[str, Any] | None = None) -> str:
+                 attrs: Mapping[str, Any] | None = None,
+                 group_attrs: Mapping[str, Mapping[str, Any]] | None = None) -> str:
         """Write one demo of N steps; returns its name (demo_0, demo_1, ...).
 
         Args:
             actions: (N, A). states: (N, S). rewards, dones: (N,).
             obs, next_obs: {key: (N, ...)}; images (N, H, W, 3) uint8.
-            extra: more per-step datasets under the demo, e.g. {"expert_phase": [str] * N}.
+            extra: more per-step datasets under the demo, e.g. {"expert_phase": [str] * N}; a key
+                with a "/" lands in a sub-group (e.g. "instructions/condition").
+            group_attrs: attributes of those sub-groups, e.g. {"instructions": {"labeler": "kinematic"}}.
         """
         if self._file is None:
             raise RuntimeError(f"{self.path}: writer is closed")
@@ -109,6 +112,10 @@ class RobomimicWriter:
                 raise ValueError(f"{self.path}: {name}/{key} has shape {arr.shape}, expected {n} steps")
             if np.issubdtype(arr.dtype, np.floating) and not np.isfinite(arr).all():
                 raise ValueError(f"{self.path}: {name}/{key} contains NaN or Inf")
+        subgroups = {k.rsplit("/", 1)[0] for k in (extra or {}) if "/" in k}
+        unknown = sorted(set(group_attrs or {}) - subgroups)
+        if unknown:  # checked before anything of the demo is written
+            raise ValueError(f"{self.path}: {name}: group_attrs for {unknown}, which no `extra` key creates")
         grp = self._data.create_group(name)
         for key, arr in per_step.items():
             grp.create_dataset(key, data=arr)
@@ -124,6 +131,9 @@ class RobomimicWriter:
         grp.attrs[schema.ATTR_MODEL_FILE] = model_file
         for key, value in (attrs or {}).items():
             grp.attrs[key] = value
+        for sub, sub_attrs in (group_attrs or {}).items():
+            for key, value in sub_attrs.items():
+                grp[sub].attrs[key] = value
         self.demos.append(name)
         self.total += n
         return name

@@ -1,0 +1,133 @@
+"""`guides-pl relabel-rollouts` (guides_pl.experiments.dagger): a tiny base policy's rollouts,
+labelled by the expert oracle, written as a labeled robomimic HDF5 the Instructor trains on."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from guides_pl.data import schema
+
+HORIZON = 15
+
+
+@pytest.fixture(scope="module")
+def base_and_demos(tiny_guides_ckpt, lift_hdf5_images, tmp_path_factory) -> tuple[Path, Path, Path]:
+    """(the tiny base checkpoint, its labeled low-dim demos, a labeled copy of the image demos)."""
+    from guides_pl.instructor.label_cli import main as label_main
+
+    guides, labeled = tiny_guides_ckpt
+    demos = tmp_path_factory.mktemp("dagger") / "lift_img_labeled.hdf5"
+    shutil.copy(lift_hdf5_images, demos)
+    assert label_main(["--data", str(demos)]) == 0
+    return guides.parent / "base.ckpt", labeled, demos
+
+
+@pytest.fixture(scope="module")
+def rollouts(base_and_demos, tmp_path_factory) -> tuple[Path, str]:
+    from guides_pl.experiments.dagger import main
+
+    base, labeled, _ = base_and_demos
+    out = tmp_path_factory.mktemp("dagger_out") / "rollouts.hdf5"
+    assert main(["--ckpt", str(base), "--like", str(labeled), "--episodes", "2", "--seed", "3",
+                 "--horizon", str(HORIZON), "--camera", "agentview", "--image-size", "32",
+                 "--out", str(out), "--quiet"]) == 0
+    with h5py.File(labeled, "r") as f:
+        labeler = f["data/demo_0/instructions"].attrs[schema.ATTR_LABELER]
+    return out, labeler
+
+
+def test_rollout_file_validates_with_images_and_labels_at_every_step(rollouts, base_and_demos):
+    from guides_pl.data.validate import validate_file
+    from guides_pl.instructor.demo_io import read_labels
+    from guides_pl.zoo.download import sha256_of
+
+    out, labeler = rollouts
+    base, _, _ = base_and_demos
+    meta = validate_file(out, rgb_keys=["agentview_image"], with_instructions=True)
+    assert list(meta.demos) == ["demo_0", "demo_1"]
+    with h5py.File(out, "r") as f:
+        for i, name in enumerate(meta.demos):
+            g = f["data"][name]
+            n = int(g.attrs["num_samples"])
+            assert 1 <= n <= HORIZON
+            assert g["obs/agentview_image"].shape == (n, 32, 32, 3)
+            assert g["obs/agentview_image"].dtype == np.uint8
+            assert g["obs/agentview_image"][()].std() > 0  # a rendered frame, not a blank buffer
+            assert g["instructions"].attrs[schema.ATTR_LABELER] == labeler
+            assert g.attrs["source"] == "rollout"
+            assert g.attrs["checkpoint_sha256"] == sha256_of(base)
+            assert g.attrs["seed"] == 3 + i
+            assert bool(g.attrs["success"]) in (True, False)
+            cond, act, parsed = read_labels(out, name)
+            assert len(cond) == len(act) == len(parsed) == n
+            assert parsed.all() and all(act)  # the kinematic oracle labels every step
+
+
+def test_stored_obs_is_the_state_the_policy_acted_on(rollouts):
+    """Replaying the stored states gives the stored observations, image included (flipped
+    right side up as collected images are); the next step's obs is the stored next_obs."""
+    from guides_pl.envs.factory import make_env
+    from guides_pl.evaluation.specs import env_args_from_dataset
+
+    out, _ = rollouts
+    with h5py.File(out, "r") as f:
+        g = f["data/demo_0"]
+        states, images = g["states"][()], g["obs/agentview_image"][()]
+        eef, next_eef = g["obs/robot0_eef_pos"][()], g["next_obs/robot0_eef_pos"][()]
+        model = g.attrs["model_file"]
+    np.testing.assert_allclose(next_eef[:-1], eef[1:])
+    with make_env(env_args_from_dataset(out), camera="agentview", image_size=32) as env:
+        for t in (0, len(states) - 1):
+            obs = env.reset_to({"model": model, "states": states[t]})
+            np.testing.assert_allclose(obs["robot0_eef_pos"], eef[t], atol=1e-6)
+            # the renderer matches to a few grey levels (the same GL context renders both)
+            assert np.abs(obs["agentview_image"].astype(int) - images[t].astype(int)).mean() < 2.0
+
+
+def test_labelling_does_not_perturb_the_rollout(base_and_demos):
+    """The oracle's look-ahead restores the env: the policy takes the same actions with and
+    without labelling, and visits the same states."""
+    from guides_pl.experiments.dagger import EpisodeRelabeler, RelabelConfig
+
+    base, labeled, _ = base_and_demos
+    relabeler = EpisodeRelabeler(RelabelConfig(checkpoint=str(base), like=str(labeled), horizon=8,
+                                               terminate_on_success=False))
+    try:
+        plain = relabeler.run(0, seed=5, label=False)
+        labelled = relabeler.run(0, seed=5, label=True)
+    finally:
+        relabeler.close()
+    assert plain.length == labelled.length == 8 and not plain.labels and len(labelled.labels) == 8
+    np.testing.assert_array_equal(np.stack(plain.actions), np.stack(labelled.actions))
+    np.testing.assert_array_equal(np.stack(plain.states), np.stack(labelled.states))
+
+
+def test_instructor_datamodule_loads_demos_and_rollouts(rollouts, base_and_demos):
+    from guides_pl.instructor.dataset import InstructorDataModule
+
+    out, _ = rollouts
+    _, _, demos = base_and_demos
+    dm = InstructorDataModule([str(demos), str(out)], image_key="agentview_image", batch_size=4)
+    dm.setup("fit")
+    files = {}
+    for ds in (*dm.train_set.datasets, *(dm.val_set.datasets if hasattr(dm.val_set, "datasets") else [dm.val_set])):
+        files[ds.path.name] = files.get(ds.path.name, 0) + len(ds)
+    assert files.get(demos.name, 0) > 0 and files.get(out.name, 0) > 0
+    batch = next(iter(dm.train_dataloader()))
+    assert batch["image"][0].shape == (32, 32, 3) and batch["answer"][0]
+
+
+def test_bad_input_is_a_clear_error(base_and_demos, tmp_path, capsys):
+    from guides_pl.experiments.dagger import main
+
+    base, _, _ = base_and_demos
+    assert main(["--ckpt", str(tmp_path / "missing.ckpt"), "--out", str(tmp_path / "o.hdf5")]) == 2
+    assert "missing.ckpt" in capsys.readouterr().err
+    assert main(["--ckpt", str(base), "--like", str(tmp_path / "no.hdf5"), "--out", str(tmp_path / "o.hdf5")]) == 2
+    assert "no.hdf5" in capsys.readouterr().err
+    assert not (tmp_path / "o.hdf5").exists()
