@@ -68,25 +68,33 @@ def test_rollout_file_validates_with_images_and_labels_at_every_step(rollouts, b
             assert parsed.all() and all(act)  # the kinematic oracle labels every step
 
 
-def test_stored_obs_is_the_state_the_policy_acted_on(rollouts):
-    """Replaying the stored states gives the stored observations, image included (flipped
-    right side up as collected images are); the next step's obs is the stored next_obs."""
+def test_stored_obs_is_what_the_policy_acted_on(rollouts, base_and_demos):
+    """A fresh policy fed the stored observations takes the stored actions; each step's obs is the
+    previous step's next_obs; the first image is the camera frame of the stored initial state,
+    right side up as collected images are."""
     from guides_pl.envs.factory import make_env
+    from guides_pl.evaluation.rollout_policy import from_checkpoint
     from guides_pl.evaluation.specs import env_args_from_dataset
 
     out, _ = rollouts
+    base, _, _ = base_and_demos
     with h5py.File(out, "r") as f:
         g = f["data/demo_0"]
-        states, images = g["states"][()], g["obs/agentview_image"][()]
-        eef, next_eef = g["obs/robot0_eef_pos"][()], g["next_obs/robot0_eef_pos"][()]
-        model = g.attrs["model_file"]
-    np.testing.assert_allclose(next_eef[:-1], eef[1:])
+        obs = {k: g["obs"][k][()] for k in g["obs"]}
+        next_eef = g["next_obs/robot0_eef_pos"][()]
+        actions, state0, model = g["actions"][()], g["states"][0], g.attrs["model_file"]
+    np.testing.assert_allclose(next_eef[:-1], obs["robot0_eef_pos"][1:])
+    policy = from_checkpoint(str(base))
+    policy.reset()
+    replayed = np.stack([policy({k: v[t] for k, v in obs.items()}) for t in range(len(actions))])
+    np.testing.assert_allclose(replayed, actions, atol=1e-6)
     with make_env(env_args_from_dataset(out), camera="agentview", image_size=32) as env:
-        for t in (0, len(states) - 1):
-            obs = env.reset_to({"model": model, "states": states[t]})
-            np.testing.assert_allclose(obs["robot0_eef_pos"], eef[t], atol=1e-6)
-            # the renderer matches to a few grey levels (the same GL context renders both)
-            assert np.abs(obs["agentview_image"].astype(int) - images[t].astype(int)).mean() < 2.0
+        first = env.reset_to({"model": model, "states": state0})
+    np.testing.assert_allclose(first["robot0_eef_pos"], obs["robot0_eef_pos"][0], atol=1e-6)
+    # the same scene rendered twice matches to a few grey levels; upside down it would not
+    diff = np.abs(first["agentview_image"].astype(int) - obs["agentview_image"][0].astype(int)).mean()
+    flipped = np.abs(first["agentview_image"][::-1].astype(int) - obs["agentview_image"][0].astype(int)).mean()
+    assert diff < 2.0 < flipped, (diff, flipped)
 
 
 def test_labelling_does_not_perturb_the_rollout(base_and_demos):
