@@ -75,6 +75,7 @@ def test_stored_obs_is_what_the_policy_acted_on(rollouts, base_and_demos):
     from guides_pl.envs.factory import make_env
     from guides_pl.evaluation.rollout_policy import from_checkpoint
     from guides_pl.evaluation.specs import env_args_from_dataset
+    from guides_pl.evaluation.worker import seed_everything
 
     out, _ = rollouts
     base, _, _ = base_and_demos
@@ -86,6 +87,7 @@ def test_stored_obs_is_what_the_policy_acted_on(rollouts, base_and_demos):
     np.testing.assert_allclose(next_eef[:-1], obs["robot0_eef_pos"][1:])
     policy = from_checkpoint(str(base))
     policy.reset()
+    seed_everything(3)  # the episode's seed: the policy samples its actions (torch RNG)
     replayed = np.stack([policy({k: v[t] for k, v in obs.items()}) for t in range(len(actions))])
     np.testing.assert_allclose(replayed, actions, atol=1e-6)
     with make_env(env_args_from_dataset(out), camera="agentview", image_size=32) as env:
