@@ -122,11 +122,17 @@ def test_random_source_is_reproducible_and_in_vocabulary(labeled) -> None:
 
 
 def test_control_arm_rollout_needs_no_source_and_zero_guidance_matches(checkpoints, env) -> None:
+    from guides_pl.policies.rollout import GuidablePolicyRollout
+
     control = from_spec(str(checkpoints["none"]), source="none")
     assert control.source is None
     torch.manual_seed(0)
-    _episode(control, env, 5)
+    guided = _episode(control, env, 5)
     assert "query_rate" not in control.episode_stats()
+    # g = None: the guided path acts exactly as the policy stepped on its own (the base rollout)
+    torch.manual_seed(0)
+    plain = _episode(GuidablePolicyRollout(control.policy, control.obs_shapes), env, 5)
+    np.testing.assert_array_equal(np.stack(guided), np.stack(plain))
     with pytest.raises(ValueError, match="instruction source"):
         from_spec(str(checkpoints["aem"]), source="none")
 
