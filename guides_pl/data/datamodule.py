@@ -17,6 +17,7 @@ from typing import Any, Literal
 
 import lightning.pytorch as pl
 import numpy as np
+import torch
 from torch.utils.data import DataLoader
 
 from guides_pl.data import schema
@@ -27,7 +28,7 @@ from guides_pl.data.dataset import (
     load_frames,
     uncache_low_dim,
 )
-from guides_pl.data.loader import ResumableDataLoader
+from guides_pl.data.loader import EpochSampler, ResumableDataLoader
 from guides_pl.data.normalization import NormalizationStats
 from guides_pl.data.validate import DatasetError, FileMeta, open_readonly, read_file_meta, split_demos
 
@@ -63,6 +64,13 @@ class RobomimicDataModule(pl.LightningDataModule):
         seed: seed of the training shuffle. The order depends only on (seed, epoch), so resume
             needs no sampler state; `seed_everything` does not change it: set both to vary a run
             (`guides-pl experiment` adds each training seed to it).
+
+    Attributes:
+        epoch_every_n_steps: robomimic's epoch: this many batches per process per training epoch,
+            drawn by an `EpochSampler` that repeats the shuffled training set as often as needed
+            (None: one pass). The LightningModule being fit sets it in its `setup` (its
+            `epoch_every_n_steps`, or the base checkpoint's for a fine-tune; see
+            `guides_pl.policies.epochs.define_epoch`), so checkpoints and data agree on the unit.
     """
 
     def __init__(
@@ -112,6 +120,7 @@ class RobomimicDataModule(pl.LightningDataModule):
         self.with_instructions_arg = with_instructions
         self.uint8_images = uint8_images
         self.collect_if_missing = collect_if_missing
+        self.epoch_every_n_steps: int | None = None
 
         self.stats: NormalizationStats | None = None
         self.shape_meta: dict[str, Any] = {}
@@ -220,12 +229,13 @@ class RobomimicDataModule(pl.LightningDataModule):
                 )
         return True
 
-    def _loader(self, dataset: WindowDataset, shuffle: bool) -> DataLoader:
+    def _loader(self, dataset: WindowDataset, shuffle: bool, **kwargs: Any) -> DataLoader:
         return ResumableDataLoader(
             dataset,
             batch_size=self.batch_size,
             shuffle=shuffle,
             seed=self.seed,
+            **kwargs,
             num_workers=self.num_workers,
             persistent_workers=self.persistent_workers and self.num_workers > 0,
             pin_memory=self.pin_memory,
@@ -238,7 +248,20 @@ class RobomimicDataModule(pl.LightningDataModule):
     def train_dataloader(self) -> DataLoader:
         if self.train_dataset is None:
             self.setup("fit")
-        return self._loader(self.train_dataset, shuffle=True)
+        steps = self.epoch_every_n_steps
+        if steps is None:
+            return self._loader(self.train_dataset, shuffle=True)
+        trainer = self.trainer
+        world = max(int(trainer.world_size), 1) if trainer is not None else 1
+        # Every process draws `steps` batches: under DDP Lightning's DistributedSamplerWrapper
+        # splits these indices across the ranks.
+        sampler = EpochSampler(len(self.train_dataset), shuffle=True, seed=self.seed,
+                               num_samples=steps * self.batch_size * world)
+        # An own generator (checkpointed with the RNG states): creating the iterator then draws
+        # its worker seed from here, not from the global RNG, whichever point Lightning creates
+        # it at on resume.
+        generator = torch.Generator().manual_seed(torch.initial_seed())
+        return self._loader(self.train_dataset, shuffle=True, sampler=sampler, generator=generator)
 
     def val_dataloader(self) -> DataLoader | list:
         if self.train_dataset is None:

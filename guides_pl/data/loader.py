@@ -19,10 +19,22 @@ class EpochSampler(Sampler[int]):
     """A permutation of range(n) drawn from (seed, epoch) (identity when `shuffle` is False).
 
     Lightning calls `set_epoch` at the start of every epoch (as for DistributedSampler).
+
+    With `num_samples`, an epoch is that many indices instead of one pass (robomimic's
+    `epoch_every_n_steps` × batch size): passes are drawn one after another, each a fresh
+    permutation, as robomimic's `run_epoch` restarts its exhausted loader iterator, and every
+    epoch starts a fresh pass. Pass p of epoch e is the permutation of (seed, e · P + p), P the
+    passes per epoch, so the order still depends only on (seed, epoch).
     """
 
-    def __init__(self, n: int, shuffle: bool = True, seed: int = 0) -> None:
+    def __init__(self, n: int, shuffle: bool = True, seed: int = 0, num_samples: int | None = None) -> None:
+        if num_samples is not None:
+            if num_samples <= 0:
+                raise ValueError(f"num_samples must be positive, got {num_samples}")
+            if n == 0:
+                raise ValueError("cannot draw an epoch of gradient steps from an empty training set")
         self.n, self.shuffle, self.seed = n, shuffle, seed
+        self.num_samples = None if num_samples is None else int(num_samples)
         self.epoch = 0
         self.skip = 0  # indices to drop from the start of the next pass (mid-epoch resume)
 
@@ -30,10 +42,17 @@ class EpochSampler(Sampler[int]):
         self.epoch = int(epoch)
 
     def __len__(self) -> int:
-        return self.n
+        return self.n if self.num_samples is None else self.num_samples
+
+    def _pass(self, number: int) -> np.ndarray:
+        return np.random.default_rng([self.seed, number]).permutation(self.n) if self.shuffle else np.arange(self.n)
 
     def __iter__(self) -> Iterator[int]:
-        order = np.random.default_rng([self.seed, self.epoch]).permutation(self.n) if self.shuffle else np.arange(self.n)
+        if self.num_samples is None:
+            order = self._pass(self.epoch)
+        else:
+            passes = -(-self.num_samples // self.n)
+            order = np.concatenate([self._pass(self.epoch * passes + p) for p in range(passes)])[: self.num_samples]
         skip, self.skip = self.skip, 0
         return iter(order[skip:].tolist())
 

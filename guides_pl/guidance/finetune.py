@@ -40,6 +40,7 @@ from guides_pl.guidance.loading import BaseCheckpoint, read_base_checkpoint
 from guides_pl.guidance.optim import base_optimizer, param_groups
 from guides_pl.guidance.schedule import GuidanceSchedule, compute_schedule
 from guides_pl.guidance.text_encoder import DEFAULT_TEXT_ENCODER, TextEncoder, get_text_encoder
+from guides_pl.policies.epochs import define_epoch, epoch_definition, epochs_trained
 from guides_pl.policies.rng import capture_training_rng, restore_training_rng
 
 log = logging.getLogger(__name__)
@@ -237,7 +238,7 @@ class GuidanceFinetune(pl.LightningModule):
                     mode=self.hparams["instruction_source"], mixed_p=self.hparams["mixed_p"])
             self._precompute_embeddings(dm)
         if stage == "fit":
-            self._wrap_epoch_definition(dm)
+            define_epoch(self.trainer, self.steps_per_epoch())
 
     def _precompute_embeddings(self, dm: Any) -> None:
         texts: list[str] = list(getattr(dm, "task_descriptions", []) or [])
@@ -256,29 +257,7 @@ class GuidanceFinetune(pl.LightningModule):
         return None if n is None else int(n)
 
     def epoch_definition(self) -> dict[str, Any]:
-        n = self.steps_per_epoch()
-        return {"kind": "dataset_pass"} if n is None else {"kind": "gradient_steps", "steps": n}
-
-    def _wrap_epoch_definition(self, dm: Any) -> None:
-        from guides_pl.policies.epochs import steps_per_epoch_loader
-
-        n = self.steps_per_epoch()
-        if n is None:
-            return
-        world = max(int(self.trainer.world_size), 1)
-        if dm is not None:
-            original = dm.train_dataloader
-            if getattr(original, "_guides_pl_steps", None) is None:
-
-                def train_dataloader() -> Any:
-                    return steps_per_epoch_loader(original(), n, world)
-
-                train_dataloader._guides_pl_steps = n  # type: ignore[attr-defined]
-                dm.train_dataloader = train_dataloader  # type: ignore[method-assign]
-            return
-        source = getattr(self.trainer.fit_loop, "_data_source", None)
-        if source is not None and isinstance(source.instance, torch.utils.data.DataLoader):
-            source.instance = steps_per_epoch_loader(source.instance, n, world)
+        return epoch_definition(self.steps_per_epoch())
 
     def on_fit_start(self) -> None:
         s = self.schedule
@@ -356,12 +335,7 @@ class GuidanceFinetune(pl.LightningModule):
 
     # ------------------------------------------------------------------ checkpoints
     def epochs_trained(self) -> int:
-        if self._trainer is None:
-            return 0
-        n = self.steps_per_epoch()
-        if n is not None:
-            return int(self.trainer.global_step) // n
-        return int(self.trainer.current_epoch) + int(bool(self.trainer.fit_loop.epoch_loop.done))
+        return epochs_trained(self._trainer, self.steps_per_epoch())
 
     def metadata(self) -> dict[str, Any]:
         """The ``checkpoint["guides_pl"]`` dict (JSON-able)."""

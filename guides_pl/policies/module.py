@@ -19,7 +19,6 @@ Checkpoint metadata (``checkpoint["guides_pl"]``, see docs/architecture.md)::
 from __future__ import annotations
 
 import dataclasses
-import warnings
 from collections.abc import Iterator, Mapping, Sequence
 from typing import Any, ClassVar
 
@@ -28,7 +27,7 @@ import torch
 from torch import nn
 
 from guides_pl.policies.base import GuidablePolicy
-from guides_pl.policies.epochs import find_steps_samplers, steps_per_epoch_loader
+from guides_pl.policies.epochs import define_epoch, epoch_definition, epochs_trained
 from guides_pl.policies.normalizer import Normalizer
 from guides_pl.policies.rng import capture_training_rng, restore_training_rng
 
@@ -173,49 +172,14 @@ class BasePolicyModule(pl.LightningModule):
 
     # ------------------------------------------------------------------ epochs
     def setup(self, stage: str) -> None:
-        n = self.hparams.get("epoch_every_n_steps")
-        if stage != "fit" or n is None:
-            return
-        trainer = self.trainer
-        world = max(int(trainer.world_size), 1)
-        dm = trainer.datamodule
-        if dm is not None:
-            # Wrap the data module's own method (once; a reused data module is re-wrapped from
-            # its original method, so the latest module's epoch length wins).
-            original = getattr(dm.train_dataloader, "_guides_pl_original", dm.train_dataloader)
-
-            def train_dataloader() -> Any:
-                return self._steps_loader(original(), n, world)
-
-            train_dataloader._guides_pl_original = original  # type: ignore[attr-defined]
-            dm.train_dataloader = train_dataloader  # type: ignore[method-assign]
-            return
-        source = getattr(trainer.fit_loop, "_data_source", None)
-        if source is not None and isinstance(source.instance, torch.utils.data.DataLoader):
-            source.instance = self._steps_loader(source.instance, n, world)
-
-    @staticmethod
-    def _steps_loader(loader: Any, n: int, world: int) -> Any:
-        out = steps_per_epoch_loader(loader, n, world)
-        if out is loader:
-            warnings.warn(
-                "epoch_every_n_steps: the training loader cannot be redefined (iterable dataset or custom "
-                "batch_sampler); an epoch is one pass over it", stacklevel=2
-            )
-        return out
+        if stage == "fit":
+            define_epoch(self.trainer, self.hparams.get("epoch_every_n_steps"))
 
     def epoch_definition(self) -> dict[str, Any]:
-        n = self.hparams.get("epoch_every_n_steps")
-        return {"kind": "dataset_pass"} if n is None else {"kind": "gradient_steps", "steps": int(n)}
+        return epoch_definition(self.hparams.get("epoch_every_n_steps"))
 
     def epochs_trained(self) -> int:
-        if self._trainer is None:
-            return 0
-        n = self.hparams.get("epoch_every_n_steps")
-        if n is not None:
-            return int(self.trainer.global_step) // int(n)
-        # Saved at the end of an epoch (the usual case) counts that epoch as trained.
-        return int(self.trainer.current_epoch) + int(bool(self.trainer.fit_loop.epoch_loop.done))
+        return epochs_trained(self._trainer, self.hparams.get("epoch_every_n_steps"))
 
     # ------------------------------------------------------------------ steps
     def _require_policy(self) -> GuidablePolicy:
@@ -317,10 +281,6 @@ class BasePolicyModule(pl.LightningModule):
         self._pending_rng = checkpoint.get(RNG_KEY)
 
     def on_train_epoch_start(self) -> None:
-        # Lightning's DistributedSamplerWrapper does not forward set_epoch to our sampler.
-        if self._trainer is not None:
-            for sampler in find_steps_samplers(self.trainer.train_dataloader):
-                sampler.set_epoch(self.current_epoch)
         if self._pending_rng is not None:
             restore_training_rng(self._trainer, self._pending_rng)
             self._pending_rng = None
