@@ -27,7 +27,7 @@ def _build(preset: str):
     import torch
 
     from guides_pl.guidance.finetune import GuidanceFinetune
-    from guides_pl.guidance.loading import BaseCheckpoint
+    from guides_pl.policies.base_checkpoint import BaseCheckpoint
     from guides_pl.policies.configuration_bc_transformer import BCTransformerConfig, cpu_small
     from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
 

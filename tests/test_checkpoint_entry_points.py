@@ -95,7 +95,8 @@ def test_evaluate_refuses_payload_and_url_and_writes_nothing(evil, capsys, tmp_p
 @pytest.mark.parametrize("entry", ["load_policy_module", "init_from", "base_ckpt", "guidance_module", "metadata"])
 def test_every_loader_refuses(evil, entry: str, via: str) -> None:
     from guides_pl.evaluation.specs import read_checkpoint_metadata
-    from guides_pl.guidance.loading import load_guidance_module, read_base_checkpoint
+    from guides_pl.guidance.loading import load_guidance_module
+    from guides_pl.policies.base_checkpoint import read_base_checkpoint
     from guides_pl.policies.checkpoint import load_policy_module, load_weights_into
     from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
 

@@ -17,10 +17,7 @@ checkpoint's `epochs_trained`. It is computed once, logged, stored in every chec
 restored on resume; :class:`FollowGuidanceSchedule` makes the Trainer's `max_epochs` follow it.
 The control arm counts the |η| of the AEM it would have had, so both arms train equally long.
 
-Checkpoint metadata (``checkpoint["guides_pl"]``): ``{"kind": "guidance", "format_version",
-"guidance", "base": <the base checkpoint's metadata>, "base_hparams", "base_ckpt", "schedule",
-"aem", "text_encoder", "instruction_source", "instruction_field", "epochs_trained",
-"epoch_definition", "env_args", "shape_meta", "task_descriptions", "architecture"}``;
+Checkpoint metadata (``checkpoint["guides_pl"]``): :mod:`guides_pl.guidance.finetune_checkpoint`;
 :func:`guides_pl.guidance.loading.load_guidance_module` rebuilds the module from it alone.
 """
 
@@ -36,19 +33,17 @@ import torch
 from torch import Tensor, nn
 
 from guides_pl.guidance.aem import AuxiliaryEncodingModule, count_aem_parameters
-from guides_pl.guidance.loading import BaseCheckpoint, read_base_checkpoint
+from guides_pl.guidance.finetune_checkpoint import check_kind, finetune_metadata
 from guides_pl.guidance.optim import base_optimizer, param_groups
 from guides_pl.guidance.schedule import GuidanceSchedule, compute_schedule
 from guides_pl.guidance.text_encoder import DEFAULT_TEXT_ENCODER, TextEncoder, get_text_encoder
+from guides_pl.policies.base_checkpoint import BaseCheckpoint, read_base_checkpoint
 from guides_pl.policies.epochs import define_epoch, epoch_definition, epochs_trained
+from guides_pl.policies.module import ADAMW_DEFAULTS, METADATA_KEY, RNG_KEY, adamw
 from guides_pl.policies.rng import capture_training_rng, restore_training_rng
 
 log = logging.getLogger(__name__)
 
-METADATA_KEY = "guides_pl"
-RNG_KEY = "guides_pl_rng"  # as BasePolicyModule: exact resume needs the generators' states
-KIND = "guidance"
-FORMAT_VERSION = 1
 AEM_DEFAULTS: dict[str, Any] = {"d_aem": 64, "n_heads": 4, "ffn_hidden": None, "use_task": True, "task_tokens": True,
                                 "dropout": 0.0}
 
@@ -102,11 +97,11 @@ class GuidanceFinetune(pl.LightningModule):
         instructor: dict[str, Any] | None = None,
         text_encoder: str = DEFAULT_TEXT_ENCODER,
         aem: dict[str, Any] | None = None,
-        lr: float = 1e-4,
+        lr: float = ADAMW_DEFAULTS["lr"],
         aem_lr: float | None = None,
-        weight_decay: float = 0.01,
+        weight_decay: float = ADAMW_DEFAULTS["weight_decay"],
         aem_weight_decay: float | None = None,
-        betas: Sequence[float] = (0.9, 0.999),
+        betas: Sequence[float] = ADAMW_DEFAULTS["betas"],
         base_epochs: int | None = None,
         schedule_override: int | None = None,
         schedule_fraction: float | None = None,
@@ -319,7 +314,7 @@ class GuidanceFinetune(pl.LightningModule):
             return base_optimizer(decoder + aem, self.base.hparams, int(self.base.epochs_trained or 0), base_steps,
                                   run_steps)
         groups = param_groups(decoder, aem, hp["lr"], hp["weight_decay"], hp["aem_lr"], hp["aem_weight_decay"])
-        return torch.optim.AdamW(groups, lr=hp["lr"], weight_decay=hp["weight_decay"], betas=tuple(hp["betas"]))
+        return adamw(groups, hp["lr"], hp["weight_decay"], hp["betas"])
 
     def configure_callbacks(self) -> list[pl.Callback]:
         callbacks: list[pl.Callback] = [FollowGuidanceSchedule()] if self.hparams["follow_schedule"] else []
@@ -339,19 +334,7 @@ class GuidanceFinetune(pl.LightningModule):
 
     def metadata(self) -> dict[str, Any]:
         """The ``checkpoint["guides_pl"]`` dict (JSON-able)."""
-        hp = self.hparams
-        base = self.base.metadata
-        return {
-            "kind": KIND, "format_version": FORMAT_VERSION, "guidance": hp["guidance"],
-            "inject_at": self.policy.inject_at, "trainable": hp["trainable"], "optimizer": hp["optimizer"],
-            "base": base, "base_hparams": self.base.hparams, "base_ckpt": self.base.path,
-            "schedule": self.schedule.to_dict(), "aem": dict(self.aem_config), "text_encoder": hp["text_encoder"],
-            "text_dim": self.text_dim, "instruction_source": hp["instruction_source"],
-            "instruction_field": hp["instruction_field"], "epochs_trained": self.epochs_trained(),
-            "epoch_definition": self.epoch_definition(), "env_args": base.get("env_args"),
-            "shape_meta": base.get("shape_meta"), "task_descriptions": base.get("task_descriptions", []),
-            "architecture": base.get("architecture"),
-        }
+        return finetune_metadata(self)
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         checkpoint[METADATA_KEY] = self.metadata()
@@ -359,8 +342,7 @@ class GuidanceFinetune(pl.LightningModule):
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         meta = checkpoint.get(METADATA_KEY) or {}
-        if meta.get("kind") != KIND:
-            raise ValueError(f"not a guidance checkpoint: checkpoint['{METADATA_KEY}']['kind'] = {meta.get('kind')!r}")
+        check_kind(meta)
         if "schedule" in meta:
             # Resume continues the stored schedule, whatever the base checkpoint or clamps say now.
             self.schedule = GuidanceSchedule.from_dict(meta["schedule"])

@@ -18,6 +18,8 @@ from typing import Any
 import torch
 from torch import nn
 
+from guides_pl.policies.module import ADAMW_DEFAULTS, adamw
+
 
 def param_groups(decoder: Sequence[nn.Parameter], aem: Sequence[nn.Parameter] | None, lr: float,
                  weight_decay: float, aem_lr: float | None = None,
@@ -53,10 +55,9 @@ def base_optimizer(params: Sequence[nn.Parameter], base_hparams: Mapping[str, An
     Returns:
         what Lightning's `configure_optimizers` returns.
     """
-    hp = dict(base_hparams)
-    lr = float(hp.get("lr", 1e-4))
-    opt = torch.optim.AdamW(list(params), lr=lr, weight_decay=float(hp.get("weight_decay", 0.01)),
-                            betas=tuple(hp.get("betas", (0.9, 0.999))))
+    hp = {**ADAMW_DEFAULTS, **base_hparams}
+    lr = float(hp["lr"])
+    opt = adamw(list(params), lr, float(hp["weight_decay"]), hp["betas"])
     name = hp.get("lr_scheduler")
     if name is None or name == "constant":
         return opt

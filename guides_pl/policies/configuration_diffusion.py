@@ -14,8 +14,10 @@ which is robomimic's windowing with `frame_stack = obs_horizon` and
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal
+
+from guides_pl.policies.config_fields import config_from_dict
 
 
 @dataclass
@@ -138,11 +140,7 @@ class DiffusionConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> DiffusionConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ValueError(f"DiffusionConfig has no field(s) {unknown}")
-        return cls(**d)
+        return config_from_dict(cls, d)
 
     def replace(self, **changes: Any) -> DiffusionConfig:
         return replace(self, **changes)

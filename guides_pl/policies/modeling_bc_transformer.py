@@ -30,7 +30,7 @@ from guides_pl.policies.base import GuidablePolicy, ObsDict, add_guidance
 from guides_pl.policies.configuration_bc_transformer import BCTransformerConfig
 from guides_pl.policies.frame_cache import WindowCache
 from guides_pl.policies.gpt_fast import gpt_forward, use_sdpa
-from guides_pl.policies.module import BasePolicyModule
+from guides_pl.policies.module import ADAMW_DEFAULTS, BasePolicyModule
 from guides_pl.policies.normalizer import Normalizer
 from guides_pl.policies.obs_encoder import (
     encoder_kwargs,
@@ -289,9 +289,9 @@ class BCTransformerModule(BasePolicyModule):
         config: BCTransformerConfig | None = None,
         *,
         policy: GuidablePolicy | None = None,
-        lr: float = 1e-4,
-        weight_decay: float = 0.01,
-        betas: Sequence[float] = (0.9, 0.999),
+        lr: float = ADAMW_DEFAULTS["lr"],
+        weight_decay: float = ADAMW_DEFAULTS["weight_decay"],
+        betas: Sequence[float] = ADAMW_DEFAULTS["betas"],
         lr_scheduler: str | None = None,
         lr_warmup_steps: int = 0,
         lr_milestones: Sequence[int] = (),

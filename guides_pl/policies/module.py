@@ -27,6 +27,7 @@ import torch
 from torch import nn
 
 from guides_pl.policies.base import GuidablePolicy
+from guides_pl.policies.config_fields import config_from_dict
 from guides_pl.policies.epochs import define_epoch, epoch_definition, epochs_trained
 from guides_pl.policies.normalizer import Normalizer
 from guides_pl.policies.rng import capture_training_rng, restore_training_rng
@@ -36,6 +37,22 @@ RNG_KEY = "guides_pl_rng"
 KIND = "base-policy"
 FORMAT_VERSION = 1
 LR_SCHEDULERS = ("constant", "constant_with_warmup", "linear", "cosine", "multistep")
+# AdamW of every training module (robomimic's bc_transformer template): the base policies' and
+# the guidance fine-tune's defaults, and those of a base checkpoint that does not say (robomimic's).
+ADAMW_DEFAULTS: dict[str, Any] = {"lr": 1e-4, "weight_decay": 0.01, "betas": (0.9, 0.999)}
+
+
+def adamw(params: Any, lr: float, weight_decay: float, betas: Sequence[float], *,
+          fused: bool = False) -> torch.optim.AdamW:
+    """AdamW over `params` (parameters or parameter groups). `fused`: one fused kernel per step
+    where the device has one (the same update rule as the for-each version, other rounding)."""
+    kwargs: dict[str, Any] = dict(lr=lr, weight_decay=weight_decay, betas=tuple(betas))
+    if fused:
+        try:
+            return torch.optim.AdamW(params, fused=True, **kwargs)
+        except (RuntimeError, ValueError):
+            pass
+    return torch.optim.AdamW(params, **kwargs)
 
 
 class BasePolicyModule(pl.LightningModule):
@@ -65,9 +82,9 @@ class BasePolicyModule(pl.LightningModule):
         config: Any = None,
         *,
         policy: GuidablePolicy | None = None,
-        lr: float = 1e-4,
-        weight_decay: float = 0.01,
-        betas: Sequence[float] = (0.9, 0.999),
+        lr: float = ADAMW_DEFAULTS["lr"],
+        weight_decay: float = ADAMW_DEFAULTS["weight_decay"],
+        betas: Sequence[float] = ADAMW_DEFAULTS["betas"],
         lr_scheduler: str | None = None,
         lr_warmup_steps: int = 0,
         lr_milestones: Sequence[int] = (),
@@ -103,11 +120,7 @@ class BasePolicyModule(pl.LightningModule):
         if isinstance(config, cls.config_class):
             return config
         if isinstance(config, Mapping):
-            known = {f.name for f in dataclasses.fields(cls.config_class)}
-            unknown = sorted(set(config) - known)
-            if unknown:
-                raise ValueError(f"{cls.config_class.__name__}: unknown fields {unknown}")
-            return cls.config_class(**config)
+            return config_from_dict(cls.config_class, config)
         raise TypeError(f"config must be a {cls.config_class.__name__} or a dict, got {type(config).__name__}")
 
     def make_policy(self, shape_meta: dict[str, Any], normalizer: Normalizer) -> GuidablePolicy:
@@ -215,12 +228,7 @@ class BasePolicyModule(pl.LightningModule):
 
     def configure_optimizers(self) -> Any:
         hp = self.hparams
-        params = list(self.trainable_parameters())
-        kwargs = dict(lr=hp["lr"], weight_decay=hp["weight_decay"], betas=tuple(hp["betas"]))
-        try:  # one fused kernel per step (CPU and CUDA); same update rule as the for-each version
-            opt = torch.optim.AdamW(params, fused=True, **kwargs)
-        except (RuntimeError, ValueError):
-            opt = torch.optim.AdamW(params, **kwargs)
+        opt = adamw(list(self.trainable_parameters()), hp["lr"], hp["weight_decay"], hp["betas"], fused=True)
         name = hp.get("lr_scheduler")
         if name is None or name == "constant":
             return opt
