@@ -1,7 +1,7 @@
 """Diffusion Policy (Chi et al. 2023) as a `GuidablePolicy`: `decode(encode(obs) + g)`.
 
-φ (`DiffusionObsEncoder`, :mod:`guides_pl.policies.diffusion_obs_encoder`) maps each observation frame to a latent, giving (B, T_o, D); guidance g
-((B, D) or (B, T_o, D)) is added there. D is the conditional 1-D UNet denoiser, conditioned on the
+φ (`DiffusionObsEncoder`, :mod:`guides_pl.policies.diffusion_obs_encoder`) maps each observation
+frame to a latent, giving (B, T_o, D); guidance g ((B, D) or (B, T_o, D)) is added there. D is the conditional 1-D UNet denoiser, conditioned on the
 flattened (φ(x) + g) of width T_o · D. Training uses diffusers' `DDPMScheduler` (ε-prediction on
 actions normalized to [-1, 1]); sampling uses `DDIMScheduler` (10 steps by default) or DDPM.
 
