@@ -1,7 +1,7 @@
 """robomimic's epoch (`epoch_every_n_steps` gradient steps) through the data module's sampler:
 exact step counts for the base fit and the guidance fine-tune, passes that wrap inside an epoch,
-no patched data-module methods, and a resume mid-epoch that sees the same batches (exact
-resume at epoch ends: tests/test_checkpoint_resume.py, test_kill_resume.py)."""
+no patched data-module methods, and a resume mid-epoch that sees the same batches and ends
+with the same weights (at epoch ends: tests/test_checkpoint_resume.py, test_kill_resume.py)."""
 
 from __future__ import annotations
 
@@ -102,7 +102,7 @@ def test_base_fit_and_finetune_epochs_are_exactly_the_steps(tiny_guides_ckpt: tu
     assert rec.steps_per_epoch() == [2] and dm.epoch_every_n_steps == 2
 
 
-def test_resume_mid_epoch_sees_the_same_batches(lift_hdf5: Path, tmp_path: Path) -> None:
+def test_resume_mid_epoch_sees_the_same_batches_and_ends_bit_exact(lift_hdf5: Path, tmp_path: Path) -> None:
     from lightning.pytorch.callbacks import ModelCheckpoint
 
     from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
@@ -110,22 +110,27 @@ def test_resume_mid_epoch_sees_the_same_batches(lift_hdf5: Path, tmp_path: Path)
     steps = _steps_that_wrap(lift_hdf5)
     stop = steps - 1  # mid-epoch, after the epoch's first pass ran out
 
-    def run(root: Path, ckpt: Path | None = None, seed: int = 0) -> Record:
+    def run(root: Path, ckpt: Path | None = None, seed: int = 0) -> tuple[Record, BCTransformerModule]:
         pl.seed_everything(seed)
         rec = Record()
         save = ModelCheckpoint(dirpath=root, every_n_train_steps=1, save_top_k=-1, filename="{step}")
-        # No diffusers LR schedule: its `estimated_stepping_batches` sets the loader up before
-        # Lightning restores the loader's state (a mid-epoch resume then restarts the epoch).
-        module = BCTransformerModule(config=dict(TINY), epoch_every_n_steps=steps, lr=1e-3)
+        # Dropout on, and a per-step cosine schedule, whose `estimated_stepping_batches` builds the
+        # loader before Lightning restores its position (found here: the epoch restarted).
+        module = BCTransformerModule(config=dict(TINY), epoch_every_n_steps=steps, lr=1e-3,
+                                     lr_scheduler="cosine", lr_warmup_steps=2)
         _trainer(root, [rec, save], max_epochs=2).fit(module, datamodule=_dm(lift_hdf5), ckpt_path=ckpt)
-        return rec
+        return rec, module
 
-    full = run(tmp_path / "full")
-    resumed = run(tmp_path / "resumed", ckpt=tmp_path / "full" / f"step={stop}.ckpt", seed=123)
+    full, straight = run(tmp_path / "full")
+    resumed, module = run(tmp_path / "resumed", ckpt=tmp_path / "full" / f"step={stop}.ckpt", seed=123)
     assert len(full.batches) == 2 * steps and len(resumed.batches) == 2 * steps - stop
     for (ea, a), (eb, b) in zip(full.batches[stop:], resumed.batches, strict=True):
         assert ea == eb
         torch.testing.assert_close(a, b, rtol=0, atol=0)
+    # The RNG is restored before the first resumed step (found here: a mid-epoch resume runs no
+    # on_train_epoch_start, so dropout drew from the new process's seed).
+    a, b = straight.state_dict(), module.state_dict()
+    assert [k for k in a if not torch.equal(a[k], b[k])] == []
     # Epochs are shuffled differently, and a pass wraps inside each epoch.
     assert not torch.equal(full.batches[0][1], full.batches[steps][1])
     assert np.isfinite([x.sum().item() for _, x in full.batches]).all()

@@ -121,6 +121,11 @@ class RobomimicDataModule(pl.LightningDataModule):
         self.uint8_images = uint8_images
         self.collect_if_missing = collect_if_missing
         self.epoch_every_n_steps: int | None = None
+        # Where the training loader stood when the checkpoint was written, applied to the next
+        # training loader: Lightning restores a loader's own state only when it builds the loader
+        # after the restore, not when `estimated_stepping_batches` (a per-step LR schedule) built it.
+        self._train_loader: ResumableDataLoader | None = None
+        self._pending_train_position: dict[str, int] | None = None
 
         self.stats: NormalizationStats | None = None
         self.shape_meta: dict[str, Any] = {}
@@ -229,7 +234,7 @@ class RobomimicDataModule(pl.LightningDataModule):
                 )
         return True
 
-    def _loader(self, dataset: WindowDataset, shuffle: bool, **kwargs: Any) -> DataLoader:
+    def _loader(self, dataset: WindowDataset, shuffle: bool, **kwargs: Any) -> ResumableDataLoader:
         return ResumableDataLoader(
             dataset,
             batch_size=self.batch_size,
@@ -248,7 +253,13 @@ class RobomimicDataModule(pl.LightningDataModule):
     def train_dataloader(self) -> DataLoader:
         if self.train_dataset is None:
             self.setup("fit")
-        steps = self.epoch_every_n_steps
+        loader = self._train_loader = self._train_loader_for(self.epoch_every_n_steps)
+        if self._pending_train_position:
+            loader.load_state_dict(self._pending_train_position)
+            self._pending_train_position = None
+        return loader
+
+    def _train_loader_for(self, steps: int | None) -> ResumableDataLoader:
         if steps is None:
             return self._loader(self.train_dataset, shuffle=True)
         trainer = self.trainer
@@ -279,6 +290,7 @@ class RobomimicDataModule(pl.LightningDataModule):
             "shape_meta": _jsonable(self.shape_meta),
             "env_args": self.env_args,
             "task_descriptions": list(self.task_descriptions),
+            "train_position": self._train_loader.state_dict() if self._train_loader is not None else {},
         }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
@@ -290,6 +302,7 @@ class RobomimicDataModule(pl.LightningDataModule):
             self.shape_meta = meta
         self.env_args = state_dict.get("env_args") or self.env_args
         self.task_descriptions = state_dict.get("task_descriptions") or self.task_descriptions
+        self._pending_train_position = dict(state_dict.get("train_position") or {}) or None
 
 
 def _jsonable(x: Any) -> Any:

@@ -356,6 +356,13 @@ class GuidanceFinetune(pl.LightningModule):
             restore_training_rng(self._trainer, self._pending_rng)
             self._pending_rng = None
 
+    def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
+        # A resume from a mid-epoch checkpoint starts no epoch (Lightning skips
+        # on_train_epoch_start): the RNG is restored before its first step instead.
+        if self._pending_rng is not None:
+            restore_training_rng(self._trainer, self._pending_rng)
+            self._pending_rng = None
+
 
 class FollowGuidanceSchedule(pl.Callback):
     """Set the Trainer's `max_epochs` to the module's E_η when fitting starts (also on resume,

@@ -293,6 +293,13 @@ class BasePolicyModule(pl.LightningModule):
             restore_training_rng(self._trainer, self._pending_rng)
             self._pending_rng = None
 
+    def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
+        # A resume from a mid-epoch checkpoint starts no epoch (Lightning skips
+        # on_train_epoch_start): the RNG is restored before its first step instead.
+        if self._pending_rng is not None:
+            restore_training_rng(self._trainer, self._pending_rng)
+            self._pending_rng = None
+
     @classmethod
     def from_checkpoint_dict(cls, checkpoint: Mapping[str, Any], strict: bool = True) -> BasePolicyModule:
         """Rebuild from a loaded checkpoint dict (ours), without a data module."""
