@@ -14,6 +14,7 @@ is reported with the ratio (goal ≥ 1.3×).
 
     python benchmarks/train_throughput.py --data data/lift.hdf5 --preset cpu --steps 100
     python benchmarks/train_throughput.py --quick          # collects 5 Lift demos first
+    python benchmarks/train_throughput.py --presets full --profile 2 --threads 1   # op tables
 """
 
 from __future__ import annotations
@@ -131,6 +132,51 @@ def interleaved(data: Path, model_cfg: dict[str, Any], batch_size: int, steps: i
     return {k: statistics.median(v) for k, v in times.items()}
 
 
+def profile_steps(data: Path, model_cfg: dict[str, Any], batch_size: int, steps: int, rows: int = 15) -> None:
+    """torch.profiler tables (self CPU time per op) of `steps` gradient steps of robomimic's
+    `train_on_batch` and of ours (as in :func:`interleaved`), after one warm-up step each."""
+    from robomimic_peer import bc_transformer_config, make_algo, train_loader
+    from torch.profiler import ProfilerActivity, profile
+
+    from guides_pl.data import RobomimicDataModule
+    from guides_pl.policies.modeling_bc_transformer import BCTransformerModule
+
+    def cycle(loader: Any) -> Any:
+        while True:
+            yield from loader
+
+    config = bc_transformer_config(data, model_cfg, batch_size, LOW_DIM)
+    algo = make_algo(config)
+    algo.set_train()
+    rm_batches = cycle(train_loader(config))
+    dm = RobomimicDataModule(str(data), obs_keys=LOW_DIM, frame_stack=model_cfg["context_length"], seq_length=1,
+                             batch_size=batch_size)
+    dm.setup("fit")
+    module = BCTransformerModule(config=model_cfg)
+    policy = module.build(dm.shape_meta, dm.stats).train()
+    opt = module.configure_optimizers()
+    opt = opt["optimizer"] if isinstance(opt, dict) else opt
+    ours_batches = cycle(dm.train_dataloader())
+
+    def robomimic_step() -> None:
+        b = algo.postprocess_batch_for_training(algo.process_batch_for_training(next(rm_batches)),
+                                                obs_normalization_stats=None)
+        algo.train_on_batch(b, epoch=1, validate=False)
+
+    def our_step() -> None:
+        opt.zero_grad(set_to_none=True)
+        policy.compute_loss(next(ours_batches))["loss"].backward()
+        opt.step()
+
+    for name, step in (("robomimic train_on_batch", robomimic_step), ("guides-pl step", our_step)):
+        step()
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            for _ in range(steps):
+                step()
+        print(f"\n{name}, {steps} steps:")
+        print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows))
+
+
 def compile_ab(data: Path, model_cfg: dict[str, Any], batch_size: int, steps: int) -> dict[str, float]:
     """Eager vs `compile_gpt` training steps of our policy in one process, interleaved step by step
     (same batches, same optimizer), so machine load hits both alike. Returns compile seconds (first
@@ -185,6 +231,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="also: robomimic's and our gradient steps interleaved one by one in one process")
     p.add_argument("--compile-ab", type=int, default=0, metavar="STEPS",
                    help="only: eager vs compile_gpt steps interleaved in one process, per preset")
+    p.add_argument("--profile", type=int, default=0, metavar="STEPS",
+                   help="only: torch.profiler tables of robomimic's and our steps, per preset")
+    p.add_argument("--threads", type=int, default=2, help="torch threads on CPU (robomimic's train.py: 2)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--quick", action="store_true", help="5 demos, 30 (full: 5) steps, 1 round")
     args = p.parse_args(argv)
@@ -194,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     if args.device == "cpu":
-        torch.set_num_threads(2)  # robomimic's train.py sets 2
+        torch.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory() as tmp:
         data = args.data
         if data is None:
@@ -202,13 +251,15 @@ def main(argv: list[str] | None = None) -> int:
 
             data = collect(task="Lift", n_episodes=args.collect, out_path=Path(tmp) / "lift.hdf5", seed=0,
                            workers=1, progress=False)
+        for preset in args.presets if args.profile else ():
+            profile_steps(data, PRESETS[preset], args.batch_size, args.profile)
         for preset in args.presets if args.compile_ab else ():
             r = compile_ab(data, PRESETS[preset], args.batch_size, args.compile_ab)
             print(f"compile_gpt A/B, preset {preset}, {args.compile_ab} interleaved steps: compile "
                   f"{r['compile_s']:.0f} s, step eager {r['eager_step_s']:.2f} s vs compiled "
                   f"{r['compiled_step_s']:.2f} s ({r['eager_step_s'] / r['compiled_step_s']:.2f}x); pays back after "
                   f"{r['compile_s'] / max(1e-9, r['eager_step_s'] - r['compiled_step_s']):.0f} steps")
-        for preset in args.presets if not args.compile_ab else ():
+        for preset in args.presets if not (args.compile_ab or args.profile) else ():
             cfg = PRESETS[preset]
             steps = args.full_steps if preset == "full" else args.steps
             runs: dict[str, list[float]] = {"ours": [], "robomimic": [], "compiled": []}
