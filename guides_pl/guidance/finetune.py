@@ -34,12 +34,12 @@ from torch import Tensor, nn
 
 from guides_pl.guidance.aem import AuxiliaryEncodingModule, count_aem_parameters
 from guides_pl.guidance.finetune_checkpoint import check_kind, finetune_metadata
-from guides_pl.guidance.optim import base_optimizer, param_groups
+from guides_pl.guidance.optim import finetune_optimizer
 from guides_pl.guidance.schedule import GuidanceSchedule, compute_schedule
 from guides_pl.guidance.text_encoder import DEFAULT_TEXT_ENCODER, TextEncoder, get_text_encoder
 from guides_pl.policies.base_checkpoint import BaseCheckpoint, read_base_checkpoint
 from guides_pl.policies.epochs import define_epoch, epoch_definition, epochs_trained
-from guides_pl.policies.module import ADAMW_DEFAULTS, METADATA_KEY, RNG_KEY, adamw
+from guides_pl.policies.module import ADAMW_DEFAULTS, METADATA_KEY, RNG_KEY
 from guides_pl.policies.rng import capture_training_rng, restore_training_rng
 
 log = logging.getLogger(__name__)
@@ -303,18 +303,7 @@ class GuidanceFinetune(pl.LightningModule):
                 self._ratio_batch = None
 
     def configure_optimizers(self) -> Any:
-        hp = self.hparams
-        decoder = [p for p in self.policy.parameters() if p.requires_grad]
-        aem = list(self.aem.parameters()) if self.aem is not None else []
-        if hp["optimizer"] == "base":
-            base_steps = int(self.base.metadata.get("global_step") or 0)
-            # FollowGuidanceSchedule sets max_epochs only after this: count E_η's steps ourselves.
-            n = self.steps_per_epoch()
-            run_steps = self.schedule.epochs * n if n else int(self.trainer.estimated_stepping_batches)
-            return base_optimizer(decoder + aem, self.base.hparams, int(self.base.epochs_trained or 0), base_steps,
-                                  run_steps)
-        groups = param_groups(decoder, aem, hp["lr"], hp["weight_decay"], hp["aem_lr"], hp["aem_weight_decay"])
-        return adamw(groups, hp["lr"], hp["weight_decay"], hp["betas"])
+        return finetune_optimizer(self)
 
     def configure_callbacks(self) -> list[pl.Callback]:
         callbacks: list[pl.Callback] = [FollowGuidanceSchedule()] if self.hparams["follow_schedule"] else []

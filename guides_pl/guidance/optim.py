@@ -21,6 +21,23 @@ from torch import nn
 from guides_pl.policies.module import ADAMW_DEFAULTS, adamw
 
 
+def finetune_optimizer(module: Any) -> Any:
+    """`GuidanceFinetune.configure_optimizers`: its `optimizer` arm over D's trainable parameters
+    (those with requires_grad: every policy parameter with `trainable="all"`) and ψ_η's."""
+    hp = module.hparams
+    decoder = [p for p in module.policy.parameters() if p.requires_grad]
+    aem = list(module.aem.parameters()) if module.aem is not None else []
+    if hp["optimizer"] == "base":
+        base = module.base
+        base_steps = int(base.metadata.get("global_step") or 0)
+        # FollowGuidanceSchedule sets max_epochs only after this: count E_η's steps ourselves.
+        n = module.steps_per_epoch()
+        run_steps = module.schedule.epochs * n if n else int(module.trainer.estimated_stepping_batches)
+        return base_optimizer(decoder + aem, base.hparams, int(base.epochs_trained or 0), base_steps, run_steps)
+    groups = param_groups(decoder, aem, hp["lr"], hp["weight_decay"], hp["aem_lr"], hp["aem_weight_decay"])
+    return adamw(groups, hp["lr"], hp["weight_decay"], hp["betas"])
+
+
 def param_groups(decoder: Sequence[nn.Parameter], aem: Sequence[nn.Parameter] | None, lr: float,
                  weight_decay: float, aem_lr: float | None = None,
                  aem_weight_decay: float | None = None) -> list[dict[str, Any]]:
