@@ -272,7 +272,9 @@ class RobomimicDataModule(pl.LightningDataModule):
         # its worker seed from here, not from the global RNG, whichever point Lightning creates
         # it at on resume.
         generator = torch.Generator().manual_seed(torch.initial_seed())
-        return self._loader(self.train_dataset, shuffle=True, sampler=sampler, generator=generator)
+        # shuffle=False: the sampler shuffles; Lightning reads the flag to decide whether its DDP
+        # sampler wrapper permutes these indices again (it must not: each rank takes its share).
+        return self._loader(self.train_dataset, shuffle=False, sampler=sampler, generator=generator)
 
     def val_dataloader(self) -> DataLoader | list:
         if self.train_dataset is None:
