@@ -62,7 +62,7 @@ def test_config_validation_names_the_field():
     cfg = DiffusionConfig()
     assert (cfg.obs_horizon, cfg.horizon, cfg.n_action_steps, cfg.seq_length) == (2, 16, 8, 15)
     assert DiffusionConfig.from_dict(cfg.to_dict()) == cfg
-    with pytest.raises(ValueError, match="no field"):
+    with pytest.raises(ValueError, match=r"DiffusionConfig: unknown fields \['horizonn'\]"):
         DiffusionConfig.from_dict({"horizonn": 3})
 
 
