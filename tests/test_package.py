@@ -103,33 +103,13 @@ def test_top_level_helpers_are_the_bottom_floor():
     assert helpers and not {k: v for k, v in offenders.items() if v}, offenders
 
 
-# Import circles other engineers remove this session (issue 19); each is expected to be there
-# until their branch is merged, then its xfail(strict) fails and the lead drops the marker.
-KNOWN_CYCLES = {
-    # "train" engineer: guidance checkpoint loading beside GuidanceFinetune, base loading in policies/.
-    "finetune-loading": {"guides_pl.guidance.finetune", "guides_pl.guidance.loading"},
-}
-
-
-def _cycles() -> list[set[str]]:
-    return strongly_connected(import_graph(PKG))
-
-
 def test_the_import_graph_has_no_cycle():
     """Every import of guides_pl/ (top-level, lazy, TYPE_CHECKING, and "guides_pl.x.y[:name]"
     strings) as a module graph: no module may reach itself (tests/import_graph.py)."""
     graph = import_graph(PKG)
     assert sum(map(len, graph.values())) > 200  # the reader sees the imports (289 edges on 19 Dec)
-    cycles = [c for c in strongly_connected(graph) if c not in KNOWN_CYCLES.values()]
+    cycles = strongly_connected(graph)
     assert not cycles, "import cycles:\n" + "\n".join(" -> ".join(a_cycle(graph, c)) for c in cycles)
-
-
-@pytest.mark.parametrize("name", [
-    pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=f"known cycle {name}, removed this session"))
-    for name in KNOWN_CYCLES
-])
-def test_known_cycle_is_gone(name):
-    assert KNOWN_CYCLES[name] not in _cycles()
 
 
 def test_the_cycle_check_sees_lazy_and_string_imports(tmp_path):

@@ -16,6 +16,7 @@ from typing import Any, Literal
 
 import lightning.pytorch as pl
 import numpy as np
+import torch
 from torch.utils.data import DataLoader
 
 from guides_pl.data import schema
@@ -26,7 +27,7 @@ from guides_pl.data.dataset import (
     load_frames,
     uncache_low_dim,
 )
-from guides_pl.data.loader import ResumableDataLoader
+from guides_pl.data.loader import EpochSampler, ResumableDataLoader
 from guides_pl.data.normalization import NormalizationStats
 from guides_pl.data.validate import DatasetError, FileMeta, open_readonly, read_file_meta, split_demos
 
@@ -60,6 +61,13 @@ class RobomimicDataModule(pl.LightningDataModule):
         seed: seed of the training shuffle. The order depends only on (seed, epoch), so resume
             needs no sampler state; `seed_everything` does not change it: set both to vary a run
             (`guides-pl experiment` adds each training seed to it).
+
+    Attributes:
+        epoch_every_n_steps: robomimic's epoch: this many batches per process per training epoch,
+            drawn by an `EpochSampler` that repeats the shuffled training set as often as needed
+            (None: one pass). The LightningModule being fit sets it in its `setup` (its
+            `epoch_every_n_steps`, or the base checkpoint's for a fine-tune; see
+            `guides_pl.policies.epochs.define_epoch`), so checkpoints and data agree on the unit.
     """
 
     def __init__(
@@ -111,6 +119,12 @@ class RobomimicDataModule(pl.LightningDataModule):
         self.pin_memory, self.seed = pin_memory, seed
         self.with_instructions_arg = with_instructions
         self.uint8_images = uint8_images
+        self.epoch_every_n_steps: int | None = None
+        # Where the training loader stood when the checkpoint was written, applied to the next
+        # training loader: Lightning restores a loader's own state only when it builds the loader
+        # after the restore, not when `estimated_stepping_batches` (a per-step LR schedule) built it.
+        self._train_loader: ResumableDataLoader | None = None
+        self._pending_train_position: dict[str, int] | None = None
 
         self.stats: NormalizationStats | None = None
         self.shape_meta: dict[str, Any] = {}
@@ -204,12 +218,13 @@ class RobomimicDataModule(pl.LightningDataModule):
                 )
         return True
 
-    def _loader(self, dataset: WindowDataset, shuffle: bool) -> DataLoader:
+    def _loader(self, dataset: WindowDataset, shuffle: bool, **kwargs: Any) -> ResumableDataLoader:
         return ResumableDataLoader(
             dataset,
             batch_size=self.batch_size,
             shuffle=shuffle,
             seed=self.seed,
+            **kwargs,
             num_workers=self.num_workers,
             persistent_workers=self.persistent_workers and self.num_workers > 0,
             pin_memory=self.pin_memory,
@@ -222,7 +237,28 @@ class RobomimicDataModule(pl.LightningDataModule):
     def train_dataloader(self) -> DataLoader:
         if self.train_dataset is None:
             self.setup("fit")
-        return self._loader(self.train_dataset, shuffle=True)
+        loader = self._train_loader = self._train_loader_for(self.epoch_every_n_steps)
+        if self._pending_train_position:
+            loader.load_state_dict(self._pending_train_position)
+            self._pending_train_position = None
+        return loader
+
+    def _train_loader_for(self, steps: int | None) -> ResumableDataLoader:
+        if steps is None:
+            return self._loader(self.train_dataset, shuffle=True)
+        trainer = self.trainer
+        world = max(int(trainer.world_size), 1) if trainer is not None else 1
+        # Every process draws `steps` batches: under DDP Lightning's DistributedSamplerWrapper
+        # splits these indices across the ranks.
+        sampler = EpochSampler(len(self.train_dataset), shuffle=True, seed=self.seed,
+                               num_samples=steps * self.batch_size * world)
+        # An own generator (checkpointed with the RNG states): creating the iterator then draws
+        # its worker seed from here, not from the global RNG, whichever point Lightning creates
+        # it at on resume.
+        generator = torch.Generator().manual_seed(torch.initial_seed())
+        # shuffle=False: the sampler shuffles; Lightning reads the flag to decide whether its DDP
+        # sampler wrapper permutes these indices again (it must not: each rank takes its share).
+        return self._loader(self.train_dataset, shuffle=False, sampler=sampler, generator=generator)
 
     def val_dataloader(self) -> DataLoader | list:
         if self.train_dataset is None:
@@ -240,6 +276,7 @@ class RobomimicDataModule(pl.LightningDataModule):
             "shape_meta": _jsonable(self.shape_meta),
             "env_args": self.env_args,
             "task_descriptions": list(self.task_descriptions),
+            "train_position": self._train_loader.state_dict() if self._train_loader is not None else {},
         }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
@@ -251,6 +288,7 @@ class RobomimicDataModule(pl.LightningDataModule):
             self.shape_meta = meta
         self.env_args = state_dict.get("env_args") or self.env_args
         self.task_descriptions = state_dict.get("task_descriptions") or self.task_descriptions
+        self._pending_train_position = dict(state_dict.get("train_position") or {}) or None
 
 
 def _jsonable(x: Any) -> Any:

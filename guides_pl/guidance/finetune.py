@@ -17,10 +17,7 @@ checkpoint's `epochs_trained`. It is computed once, logged, stored in every chec
 restored on resume; :class:`FollowGuidanceSchedule` makes the Trainer's `max_epochs` follow it.
 The control arm counts the |η| of the AEM it would have had, so both arms train equally long.
 
-Checkpoint metadata (``checkpoint["guides_pl"]``): ``{"kind": "guidance", "format_version",
-"guidance", "base": <the base checkpoint's metadata>, "base_hparams", "base_ckpt", "schedule",
-"aem", "text_encoder", "instruction_source", "instruction_field", "epochs_trained",
-"epoch_definition", "env_args", "shape_meta", "task_descriptions", "architecture"}``;
+Checkpoint metadata (``checkpoint["guides_pl"]``): :mod:`guides_pl.guidance.finetune_checkpoint`;
 :func:`guides_pl.guidance.loading.load_guidance_module` rebuilds the module from it alone.
 """
 
@@ -36,18 +33,17 @@ import torch
 from torch import Tensor, nn
 
 from guides_pl.guidance.aem import AuxiliaryEncodingModule, count_aem_parameters
-from guides_pl.guidance.loading import BaseCheckpoint, read_base_checkpoint
-from guides_pl.guidance.optim import base_optimizer, param_groups
+from guides_pl.guidance.finetune_checkpoint import check_kind, finetune_metadata
+from guides_pl.guidance.optim import finetune_optimizer
 from guides_pl.guidance.schedule import GuidanceSchedule, compute_schedule
 from guides_pl.guidance.text_encoder import DEFAULT_TEXT_ENCODER, TextEncoder, get_text_encoder
+from guides_pl.policies.base_checkpoint import BaseCheckpoint, read_base_checkpoint
+from guides_pl.policies.epochs import define_epoch, epoch_definition, epochs_trained
+from guides_pl.policies.module import ADAMW_DEFAULTS, METADATA_KEY, RNG_KEY
 from guides_pl.policies.rng import capture_training_rng, restore_training_rng
 
 log = logging.getLogger(__name__)
 
-METADATA_KEY = "guides_pl"
-RNG_KEY = "guides_pl_rng"  # as BasePolicyModule: exact resume needs the generators' states
-KIND = "guidance"
-FORMAT_VERSION = 1
 AEM_DEFAULTS: dict[str, Any] = {"d_aem": 64, "n_heads": 4, "ffn_hidden": None, "use_task": True, "task_tokens": True,
                                 "dropout": 0.0}
 
@@ -101,11 +97,11 @@ class GuidanceFinetune(pl.LightningModule):
         instructor: dict[str, Any] | None = None,
         text_encoder: str = DEFAULT_TEXT_ENCODER,
         aem: dict[str, Any] | None = None,
-        lr: float = 1e-4,
+        lr: float = ADAMW_DEFAULTS["lr"],
         aem_lr: float | None = None,
-        weight_decay: float = 0.01,
+        weight_decay: float = ADAMW_DEFAULTS["weight_decay"],
         aem_weight_decay: float | None = None,
-        betas: Sequence[float] = (0.9, 0.999),
+        betas: Sequence[float] = ADAMW_DEFAULTS["betas"],
         base_epochs: int | None = None,
         schedule_override: int | None = None,
         schedule_fraction: float | None = None,
@@ -237,7 +233,7 @@ class GuidanceFinetune(pl.LightningModule):
                     mode=self.hparams["instruction_source"], mixed_p=self.hparams["mixed_p"])
             self._precompute_embeddings(dm)
         if stage == "fit":
-            self._wrap_epoch_definition(dm)
+            define_epoch(self.trainer, self.steps_per_epoch())
 
     def _precompute_embeddings(self, dm: Any) -> None:
         texts: list[str] = list(getattr(dm, "task_descriptions", []) or [])
@@ -256,29 +252,7 @@ class GuidanceFinetune(pl.LightningModule):
         return None if n is None else int(n)
 
     def epoch_definition(self) -> dict[str, Any]:
-        n = self.steps_per_epoch()
-        return {"kind": "dataset_pass"} if n is None else {"kind": "gradient_steps", "steps": n}
-
-    def _wrap_epoch_definition(self, dm: Any) -> None:
-        from guides_pl.policies.epochs import steps_per_epoch_loader
-
-        n = self.steps_per_epoch()
-        if n is None:
-            return
-        world = max(int(self.trainer.world_size), 1)
-        if dm is not None:
-            original = dm.train_dataloader
-            if getattr(original, "_guides_pl_steps", None) is None:
-
-                def train_dataloader() -> Any:
-                    return steps_per_epoch_loader(original(), n, world)
-
-                train_dataloader._guides_pl_steps = n  # type: ignore[attr-defined]
-                dm.train_dataloader = train_dataloader  # type: ignore[method-assign]
-            return
-        source = getattr(self.trainer.fit_loop, "_data_source", None)
-        if source is not None and isinstance(source.instance, torch.utils.data.DataLoader):
-            source.instance = steps_per_epoch_loader(source.instance, n, world)
+        return epoch_definition(self.steps_per_epoch())
 
     def on_fit_start(self) -> None:
         s = self.schedule
@@ -329,18 +303,7 @@ class GuidanceFinetune(pl.LightningModule):
                 self._ratio_batch = None
 
     def configure_optimizers(self) -> Any:
-        hp = self.hparams
-        decoder = [p for p in self.policy.parameters() if p.requires_grad]
-        aem = list(self.aem.parameters()) if self.aem is not None else []
-        if hp["optimizer"] == "base":
-            base_steps = int(self.base.metadata.get("global_step") or 0)
-            # FollowGuidanceSchedule sets max_epochs only after this: count E_η's steps ourselves.
-            n = self.steps_per_epoch()
-            run_steps = self.schedule.epochs * n if n else int(self.trainer.estimated_stepping_batches)
-            return base_optimizer(decoder + aem, self.base.hparams, int(self.base.epochs_trained or 0), base_steps,
-                                  run_steps)
-        groups = param_groups(decoder, aem, hp["lr"], hp["weight_decay"], hp["aem_lr"], hp["aem_weight_decay"])
-        return torch.optim.AdamW(groups, lr=hp["lr"], weight_decay=hp["weight_decay"], betas=tuple(hp["betas"]))
+        return finetune_optimizer(self)
 
     def configure_callbacks(self) -> list[pl.Callback]:
         callbacks: list[pl.Callback] = [FollowGuidanceSchedule()] if self.hparams["follow_schedule"] else []
@@ -356,28 +319,11 @@ class GuidanceFinetune(pl.LightningModule):
 
     # ------------------------------------------------------------------ checkpoints
     def epochs_trained(self) -> int:
-        if self._trainer is None:
-            return 0
-        n = self.steps_per_epoch()
-        if n is not None:
-            return int(self.trainer.global_step) // n
-        return int(self.trainer.current_epoch) + int(bool(self.trainer.fit_loop.epoch_loop.done))
+        return epochs_trained(self._trainer, self.steps_per_epoch())
 
     def metadata(self) -> dict[str, Any]:
         """The ``checkpoint["guides_pl"]`` dict (JSON-able)."""
-        hp = self.hparams
-        base = self.base.metadata
-        return {
-            "kind": KIND, "format_version": FORMAT_VERSION, "guidance": hp["guidance"],
-            "inject_at": self.policy.inject_at, "trainable": hp["trainable"], "optimizer": hp["optimizer"],
-            "base": base, "base_hparams": self.base.hparams, "base_ckpt": self.base.path,
-            "schedule": self.schedule.to_dict(), "aem": dict(self.aem_config), "text_encoder": hp["text_encoder"],
-            "text_dim": self.text_dim, "instruction_source": hp["instruction_source"],
-            "instruction_field": hp["instruction_field"], "epochs_trained": self.epochs_trained(),
-            "epoch_definition": self.epoch_definition(), "env_args": base.get("env_args"),
-            "shape_meta": base.get("shape_meta"), "task_descriptions": base.get("task_descriptions", []),
-            "architecture": base.get("architecture"),
-        }
+        return finetune_metadata(self)
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         checkpoint[METADATA_KEY] = self.metadata()
@@ -385,8 +331,7 @@ class GuidanceFinetune(pl.LightningModule):
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         meta = checkpoint.get(METADATA_KEY) or {}
-        if meta.get("kind") != KIND:
-            raise ValueError(f"not a guidance checkpoint: checkpoint['{METADATA_KEY}']['kind'] = {meta.get('kind')!r}")
+        check_kind(meta)
         if "schedule" in meta:
             # Resume continues the stored schedule, whatever the base checkpoint or clamps say now.
             self.schedule = GuidanceSchedule.from_dict(meta["schedule"])
@@ -396,6 +341,13 @@ class GuidanceFinetune(pl.LightningModule):
         self._pending_rng = checkpoint.get(RNG_KEY)
 
     def on_train_epoch_start(self) -> None:
+        if self._pending_rng is not None:
+            restore_training_rng(self._trainer, self._pending_rng)
+            self._pending_rng = None
+
+    def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
+        # A resume from a mid-epoch checkpoint starts no epoch (Lightning skips
+        # on_train_epoch_start): the RNG is restored before its first step instead.
         if self._pending_rng is not None:
             restore_training_rng(self._trainer, self._pending_rng)
             self._pending_rng = None

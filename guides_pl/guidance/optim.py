@@ -18,6 +18,25 @@ from typing import Any
 import torch
 from torch import nn
 
+from guides_pl.policies.module import ADAMW_DEFAULTS, adamw
+
+
+def finetune_optimizer(module: Any) -> Any:
+    """`GuidanceFinetune.configure_optimizers`: its `optimizer` arm over D's trainable parameters
+    (those with requires_grad: every policy parameter with `trainable="all"`) and ψ_η's."""
+    hp = module.hparams
+    decoder = [p for p in module.policy.parameters() if p.requires_grad]
+    aem = list(module.aem.parameters()) if module.aem is not None else []
+    if hp["optimizer"] == "base":
+        base = module.base
+        base_steps = int(base.metadata.get("global_step") or 0)
+        # FollowGuidanceSchedule sets max_epochs only after this: count E_η's steps ourselves.
+        n = module.steps_per_epoch()
+        run_steps = module.schedule.epochs * n if n else int(module.trainer.estimated_stepping_batches)
+        return base_optimizer(decoder + aem, base.hparams, int(base.epochs_trained or 0), base_steps, run_steps)
+    groups = param_groups(decoder, aem, hp["lr"], hp["weight_decay"], hp["aem_lr"], hp["aem_weight_decay"])
+    return adamw(groups, hp["lr"], hp["weight_decay"], hp["betas"])
+
 
 def param_groups(decoder: Sequence[nn.Parameter], aem: Sequence[nn.Parameter] | None, lr: float,
                  weight_decay: float, aem_lr: float | None = None,
@@ -53,10 +72,9 @@ def base_optimizer(params: Sequence[nn.Parameter], base_hparams: Mapping[str, An
     Returns:
         what Lightning's `configure_optimizers` returns.
     """
-    hp = dict(base_hparams)
-    lr = float(hp.get("lr", 1e-4))
-    opt = torch.optim.AdamW(list(params), lr=lr, weight_decay=float(hp.get("weight_decay", 0.01)),
-                            betas=tuple(hp.get("betas", (0.9, 0.999))))
+    hp = {**ADAMW_DEFAULTS, **base_hparams}
+    lr = float(hp["lr"])
+    opt = adamw(list(params), lr, float(hp["weight_decay"]), hp["betas"])
     name = hp.get("lr_scheduler")
     if name is None or name == "constant":
         return opt

@@ -18,7 +18,7 @@ from guides_pl.policies.ema import DiffusionEMA
 from guides_pl.policies.guidable import GuidablePolicy
 from guides_pl.policies.modeling_bc_transformer import BCTransformerPolicy
 from guides_pl.policies.modeling_diffusion import DiffusionPolicy
-from guides_pl.policies.module import BasePolicyModule
+from guides_pl.policies.module import ADAMW_DEFAULTS, BasePolicyModule
 from guides_pl.policies.normalizer import Normalizer
 
 
@@ -34,9 +34,9 @@ class BCTransformerModule(BasePolicyModule):
         config: BCTransformerConfig | None = None,
         *,
         policy: GuidablePolicy | None = None,
-        lr: float = 1e-4,
-        weight_decay: float = 0.01,
-        betas: Sequence[float] = (0.9, 0.999),
+        lr: float = ADAMW_DEFAULTS["lr"],
+        weight_decay: float = ADAMW_DEFAULTS["weight_decay"],
+        betas: Sequence[float] = ADAMW_DEFAULTS["betas"],
         lr_scheduler: str | None = None,
         lr_warmup_steps: int = 0,
         lr_milestones: Sequence[int] = (),

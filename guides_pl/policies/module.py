@@ -19,7 +19,6 @@ Checkpoint metadata (``checkpoint["guides_pl"]``, see docs/architecture.md)::
 from __future__ import annotations
 
 import dataclasses
-import warnings
 from collections.abc import Iterator, Mapping, Sequence
 from typing import Any, ClassVar
 
@@ -28,7 +27,8 @@ import torch
 from torch import nn
 
 from guides_pl.policies.checkpoint_io import BASE_POLICY_KIND, METADATA_KEY
-from guides_pl.policies.epochs import find_steps_samplers, steps_per_epoch_loader
+from guides_pl.policies.config_fields import config_from_dict
+from guides_pl.policies.epochs import define_epoch, epoch_definition, epochs_trained
 from guides_pl.policies.guidable import GuidablePolicy
 from guides_pl.policies.normalizer import Normalizer
 from guides_pl.policies.rng import capture_training_rng, restore_training_rng
@@ -37,6 +37,22 @@ RNG_KEY = "guides_pl_rng"
 KIND = BASE_POLICY_KIND
 FORMAT_VERSION = 1
 LR_SCHEDULERS = ("constant", "constant_with_warmup", "linear", "cosine", "multistep")
+# AdamW of every training module (robomimic's bc_transformer template): the base policies' and
+# the guidance fine-tune's defaults, and those of a base checkpoint that does not say (robomimic's).
+ADAMW_DEFAULTS: dict[str, Any] = {"lr": 1e-4, "weight_decay": 0.01, "betas": (0.9, 0.999)}
+
+
+def adamw(params: Any, lr: float, weight_decay: float, betas: Sequence[float], *,
+          fused: bool = False) -> torch.optim.AdamW:
+    """AdamW over `params` (parameters or parameter groups). `fused`: one fused kernel per step
+    where the device has one (the same update rule as the for-each version, other rounding)."""
+    kwargs: dict[str, Any] = dict(lr=lr, weight_decay=weight_decay, betas=tuple(betas))
+    if fused:
+        try:
+            return torch.optim.AdamW(params, fused=True, **kwargs)
+        except (RuntimeError, ValueError):
+            pass
+    return torch.optim.AdamW(params, **kwargs)
 
 
 class BasePolicyModule(pl.LightningModule):
@@ -66,9 +82,9 @@ class BasePolicyModule(pl.LightningModule):
         config: Any = None,
         *,
         policy: GuidablePolicy | None = None,
-        lr: float = 1e-4,
-        weight_decay: float = 0.01,
-        betas: Sequence[float] = (0.9, 0.999),
+        lr: float = ADAMW_DEFAULTS["lr"],
+        weight_decay: float = ADAMW_DEFAULTS["weight_decay"],
+        betas: Sequence[float] = ADAMW_DEFAULTS["betas"],
         lr_scheduler: str | None = None,
         lr_warmup_steps: int = 0,
         lr_milestones: Sequence[int] = (),
@@ -104,11 +120,7 @@ class BasePolicyModule(pl.LightningModule):
         if isinstance(config, cls.config_class):
             return config
         if isinstance(config, Mapping):
-            known = {f.name for f in dataclasses.fields(cls.config_class)}
-            unknown = sorted(set(config) - known)
-            if unknown:
-                raise ValueError(f"{cls.config_class.__name__}: unknown fields {unknown}")
-            return cls.config_class(**config)
+            return config_from_dict(cls.config_class, config)
         raise TypeError(f"config must be a {cls.config_class.__name__} or a dict, got {type(config).__name__}")
 
     def make_policy(self, shape_meta: dict[str, Any], normalizer: Normalizer) -> GuidablePolicy:
@@ -173,49 +185,14 @@ class BasePolicyModule(pl.LightningModule):
 
     # ------------------------------------------------------------------ epochs
     def setup(self, stage: str) -> None:
-        n = self.hparams.get("epoch_every_n_steps")
-        if stage != "fit" or n is None:
-            return
-        trainer = self.trainer
-        world = max(int(trainer.world_size), 1)
-        dm = trainer.datamodule
-        if dm is not None:
-            # Wrap the data module's own method (once; a reused data module is re-wrapped from
-            # its original method, so the latest module's epoch length wins).
-            original = getattr(dm.train_dataloader, "_guides_pl_original", dm.train_dataloader)
-
-            def train_dataloader() -> Any:
-                return self._steps_loader(original(), n, world)
-
-            train_dataloader._guides_pl_original = original  # type: ignore[attr-defined]
-            dm.train_dataloader = train_dataloader  # type: ignore[method-assign]
-            return
-        source = getattr(trainer.fit_loop, "_data_source", None)
-        if source is not None and isinstance(source.instance, torch.utils.data.DataLoader):
-            source.instance = self._steps_loader(source.instance, n, world)
-
-    @staticmethod
-    def _steps_loader(loader: Any, n: int, world: int) -> Any:
-        out = steps_per_epoch_loader(loader, n, world)
-        if out is loader:
-            warnings.warn(
-                "epoch_every_n_steps: the training loader cannot be redefined (iterable dataset or custom "
-                "batch_sampler); an epoch is one pass over it", stacklevel=2
-            )
-        return out
+        if stage == "fit":
+            define_epoch(self.trainer, self.hparams.get("epoch_every_n_steps"))
 
     def epoch_definition(self) -> dict[str, Any]:
-        n = self.hparams.get("epoch_every_n_steps")
-        return {"kind": "dataset_pass"} if n is None else {"kind": "gradient_steps", "steps": int(n)}
+        return epoch_definition(self.hparams.get("epoch_every_n_steps"))
 
     def epochs_trained(self) -> int:
-        if self._trainer is None:
-            return 0
-        n = self.hparams.get("epoch_every_n_steps")
-        if n is not None:
-            return int(self.trainer.global_step) // int(n)
-        # Saved at the end of an epoch (the usual case) counts that epoch as trained.
-        return int(self.trainer.current_epoch) + int(bool(self.trainer.fit_loop.epoch_loop.done))
+        return epochs_trained(self._trainer, self.hparams.get("epoch_every_n_steps"))
 
     # ------------------------------------------------------------------ steps
     def _require_policy(self) -> GuidablePolicy:
@@ -251,12 +228,7 @@ class BasePolicyModule(pl.LightningModule):
 
     def configure_optimizers(self) -> Any:
         hp = self.hparams
-        params = list(self.trainable_parameters())
-        kwargs = dict(lr=hp["lr"], weight_decay=hp["weight_decay"], betas=tuple(hp["betas"]))
-        try:  # one fused kernel per step (CPU and CUDA); same update rule as the for-each version
-            opt = torch.optim.AdamW(params, fused=True, **kwargs)
-        except (RuntimeError, ValueError):
-            opt = torch.optim.AdamW(params, **kwargs)
+        opt = adamw(list(self.trainable_parameters()), hp["lr"], hp["weight_decay"], hp["betas"], fused=True)
         name = hp.get("lr_scheduler")
         if name is None or name == "constant":
             return opt
@@ -317,10 +289,13 @@ class BasePolicyModule(pl.LightningModule):
         self._pending_rng = checkpoint.get(RNG_KEY)
 
     def on_train_epoch_start(self) -> None:
-        # Lightning's DistributedSamplerWrapper does not forward set_epoch to our sampler.
-        if self._trainer is not None:
-            for sampler in find_steps_samplers(self.trainer.train_dataloader):
-                sampler.set_epoch(self.current_epoch)
+        if self._pending_rng is not None:
+            restore_training_rng(self._trainer, self._pending_rng)
+            self._pending_rng = None
+
+    def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
+        # A resume from a mid-epoch checkpoint starts no epoch (Lightning skips
+        # on_train_epoch_start): the RNG is restored before its first step instead.
         if self._pending_rng is not None:
             restore_training_rng(self._trainer, self._pending_rng)
             self._pending_rng = None
