@@ -54,6 +54,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "experiment": ("guides_pl.experiments.experiment_cli:main", "Run base / control / GUIDES arms from one base checkpoint."),
     "analyze": ("guides_pl.experiments.analyze_cli:main", "Analyses of guidance embeddings (t-SNE plot)."),
     "memory": ("guides_pl.reflector.memory.cli:main", "Inspect the Reflector's execution log: stats|export|import|prune."),
+    "reflector": ("guides_pl.reflector.cli:main", "Reflector tools: calibrate (tau for a target trigger rate)."),
     "zoo": ("guides_pl.zoo.cli:main", "Model zoo: list | info | download | verify."),
     "quickstart": ("guides_pl.quickstart:main", "The README main job: collect -> base -> GUIDES -> rollout table."),
 }
