@@ -281,10 +281,28 @@ def evaluate_arm(cfg: ExperimentConfig, arm: ArmConfig, checkpoint: str, out_dir
         entry = "reflective" if opts.get("reflector") else "guided"
         spec = specs.PolicySpec(entry=entry, checkpoint=checkpoint, options=opts)
     rcfg = rollout.RolloutConfig(**{**cfg.rollout, "video_dir": str(out_dir / "videos")})
+    store = _reflector_store(spec.options) if spec.entry == "reflective" else None
+    log_start = _log_size(store) if store else None
     result = _resolve(cfg.evaluator)(spec, env_args, rcfg, task=arm.name)
     data = result.to_dict()
+    if store:  # the execution log before and after the arm's episodes (the report's Reflector line)
+        data["reflector"] = {"store": store, "log_start": log_start, "log_end": _log_size(store)}
     atomic_write_bytes(result_path, json.dumps(data, indent=2, default=str).encode())
     return data
+
+
+def _reflector_store(options: dict[str, Any]) -> str:
+    """The execution-log path of a Reflector arm's options (a mapping, a YAML/JSON file or a store path)."""
+    from guides_pl.reflector.loop import ReflectorConfig
+
+    spec = options["reflector"]
+    return ReflectorConfig.load(dict(spec) if isinstance(spec, dict) else spec).store
+
+
+def _log_size(store: str) -> dict[str, Any]:
+    from guides_pl.reflector.memory.store import log_size
+
+    return log_size(store)
 
 
 # ---------------------------------------------------------------------------------------------- driver

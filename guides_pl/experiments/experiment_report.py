@@ -81,6 +81,7 @@ def build_report(cfg: Any, arms: Sequence[Any], records: dict[str, dict[int, dic
             # the instruction's on-policy accuracy (agreement with the expert oracle, pooled over steps)
             "instruction_agreement": _pooled_agreement(per_seed.values()),
             "leverage": _leverage_summary(first.get("leverage")),
+            "reflector": _reflector_summary(arm, per_seed),
         })
     total = {k: sum(r["cost"][k] for r in rows) for k in ("train_s", "rollout_s", "train_wall_s", "rollout_wall_s")}
     return {"name": cfg.name, "description": cfg.description, "config": cfg.source, "base_ckpt": cfg.base_ckpt,
@@ -95,6 +96,29 @@ def _pooled_agreement(records: Any) -> float | None:
             agree += summary["instruction_agreement"] * summary["oracle_steps"]
             n += summary["oracle_steps"]
     return agree / n if n else None
+
+
+def _reflector_summary(arm: Any, per_seed: dict[int, dict[str, Any]]) -> dict[str, Any] | None:
+    """A Reflector arm's trigger counts pooled over its episodes (the ReflectiveRolloutPolicy's
+    `reflector_*` episode stats; the rate is triggered / Instructor answers) and the execution
+    log's size before its first seed's and after its last seed's episodes; None for other arms."""
+    opts = getattr(arm, "rollout", None) or {}
+    if not opts.get("reflector"):
+        return None
+    counts = {"steps": 0.0, "triggered": 0.0, "reprompted": 0.0, "no_examples": 0.0}
+    logs = []
+    for seed in sorted(per_seed):
+        data = per_seed[seed].get("rollouts") or {}
+        for e in data.get("episodes") or []:
+            for k in counts:
+                counts[k] += float((e.get("guidance") or {}).get(f"reflector_{k}", 0.0))
+        if data.get("reflector"):
+            logs.append(data["reflector"])
+    spec = opts["reflector"]
+    return {**{k: int(v) for k, v in counts.items()},
+            "trigger_rate": counts["triggered"] / counts["steps"] if counts["steps"] else None,
+            "tau": spec.get("tau") if isinstance(spec, dict) else None,
+            "log_start": logs[0].get("log_start") if logs else None, "log_end": logs[-1].get("log_end") if logs else None}
 
 
 def _leverage_summary(lev: dict[str, Any] | None) -> dict[str, Any] | None:
@@ -137,6 +161,7 @@ def format_markdown(report: dict[str, Any]) -> str:
     lines += ["", f"Base checkpoint `{report['base_ckpt']}`, seeds {report['seeds']}, rollouts "
               f"{ {k: report['rollout'][k] for k in ('n_episodes', 'horizon', 'seed') if k in report['rollout']} }."]
     lines += _leverage_lines(report["rows"])
+    lines += _reflector_lines(report["rows"])
     c = report.get("cost")
     if c:
         lines += ["", f"Cost (wall seconds, summed over seeds; train = the fit, rollout = all episodes of the arm, as "
@@ -168,6 +193,25 @@ def _leverage_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
                  if loss else "—",
                  _pct(r.get("instruction_agreement"))]
         out.append("| " + " | ".join(cells) + " |")
+    return out
+
+
+def _reflector_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """Per Reflector arm: how often it fired and how the execution log grew over the arm."""
+    out = []
+    for r in rows:
+        rf = r.get("reflector")
+        if not rf:
+            continue
+
+        def size(s: dict[str, Any] | None) -> str:
+            return "n/a" if not s else f"{s['records']} records, {s['bytes'] / 1e6:.2f} MB"
+
+        tau = "" if rf.get("tau") is None else f" at tau {rf['tau']}"
+        out += ["", f"Reflector ({r['arm']}): fired on {rf['triggered']} of {rf['steps']} Instructor answers"
+                    f"{tau} (trigger rate {_pct(rf['trigger_rate'])}%), re-prompted {rf['reprompted']}, "
+                    f"{rf['no_examples']} with nothing to retrieve; execution log {size(rf.get('log_start'))} at the "
+                    f"start of the arm, {size(rf.get('log_end'))} at the end."]
     return out
 
 

@@ -17,7 +17,7 @@ from typing import Any
 
 _EXPORTS = {
     "AddReport": "schema", "ExecutionLogError": "schema", "Record": "schema", "SOURCES": "schema",
-    "text_hash": "dedup", "ExecutionLog": "store",
+    "text_hash": "dedup", "ExecutionLog": "store", "log_size": "store",
 }
 __all__ = sorted(_EXPORTS)
 

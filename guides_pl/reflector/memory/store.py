@@ -45,7 +45,7 @@ from guides_pl.reflector.memory.schema import (
     validate_store,
 )
 
-__all__ = ["AddReport", "ExecutionLog", "ExecutionLogError", "Record", "SOURCES", "text_hash"]
+__all__ = ["AddReport", "ExecutionLog", "ExecutionLogError", "Record", "SOURCES", "log_size", "text_hash"]
 
 _COLS = "r.id, t.name, r.condition, r.action, r.source, r.run_id, r.episode, r.step, r.created_at, r.last_seen, r.count"
 
@@ -366,3 +366,17 @@ class ExecutionLog(IndexSyncMixin):
     def prune(self, max_records: int | None = None, older_than_s: float | None = None, task: str | None = None,
               source: str | None = None, dry_run: bool = False) -> int:
         return _prune(self, max_records=max_records, older_than_s=older_than_s, task=task, source=source, dry_run=dry_run)
+
+
+def log_size(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """`{"records", "pairs_seen", "bytes"}` of the execution log at `path` (all 0 when it does not
+    exist yet: a Reflector arm's first run starts from an empty log). Opens it read-only."""
+    p = Path(path)
+    if not p.exists() or p.stat().st_size == 0:
+        return {"records": 0, "pairs_seen": 0, "bytes": 0}
+    log = ExecutionLog(p, embedder=None, read_only=True)
+    try:
+        st = log.stats()
+    finally:
+        log.close()
+    return {"records": st["records"], "pairs_seen": st["pairs_seen"], "bytes": st["bytes"]}
