@@ -94,6 +94,23 @@ def test_calibrate_cli_taus_reproduce_the_rates_through_the_reflector(labeled_an
             assert abs(row["rate"] - target) <= 0.5 / n + 1e-9
 
 
+def test_reflector_config_calibrates_tau_at_build(labeled_and_instructor, tmp_path: Path) -> None:
+    from guides_pl.instructor.inference import Instructor
+    from guides_pl.reflector.calibrate import held_out_frames, score_frames
+    from guides_pl.reflector.loop import ReflectorConfig
+
+    labeled, inst_dir = labeled_and_instructor
+    instructor = Instructor.from_pretrained(inst_dir, cache_size=0)
+    spec = {"quantile": 0.5, "data": [str(labeled)], "stride": 3}
+    cfg = ReflectorConfig.load({"store": str(tmp_path / "m.sqlite"), "tau": spec, "embedder": "hashing"})
+    refl = cfg.build(instructor)
+    conf = score_frames(instructor, held_out_frames([labeled], stride=3))["confidence"]
+    assert refl.trigger.tau == tau_for_rate(conf, 0.5)
+    bad = ReflectorConfig.load({"store": str(tmp_path / "m.sqlite"), "tau": {"rate": 0.5}, "embedder": "hashing"})
+    with pytest.raises(ValueError, match="m.sqlite.*tau must be a number or"):
+        bad.build(instructor)
+
+
 def test_calibrate_cli_names_a_missing_file(tmp_path: Path, capsys) -> None:
     from guides_pl.cli import main as cli
 
@@ -140,7 +157,7 @@ def test_reflector_arm_reports_trigger_rate_and_log_size(tiny_guides_ckpt, label
     assert rf["steps"] == 6 and rf["triggered"] == 6 and rf["trigger_rate"] == 1.0  # τ = 1 fires on every answer
     assert rf["tau"] == 1.0 and rf["log_start"] == before
     md = format_markdown(report)
-    assert "Reflector (guides_reflector): fired on 6 of 6 Instructor answers at tau 1.0 (trigger rate 100.0%)" in md
+    assert "Reflector (guides_reflector): fired on 6 of 6 Instructor answers at tau 1 (trigger rate 100.0%)" in md
     assert f"execution log 2 records, {before['bytes'] / 1e6:.2f} MB at the start of the arm" in md
 
 

@@ -106,18 +106,23 @@ def _reflector_summary(arm: Any, per_seed: dict[int, dict[str, Any]]) -> dict[st
     if not opts.get("reflector"):
         return None
     counts = {"steps": 0.0, "triggered": 0.0, "reprompted": 0.0, "no_examples": 0.0}
-    logs = []
+    logs, taus = [], []
     for seed in sorted(per_seed):
         data = per_seed[seed].get("rollouts") or {}
         for e in data.get("episodes") or []:
+            g = e.get("guidance") or {}
             for k in counts:
-                counts[k] += float((e.get("guidance") or {}).get(f"reflector_{k}", 0.0))
+                counts[k] += float(g.get(f"reflector_{k}", 0.0))
+            if "reflector_tau" in g:  # the τ the workers used (a calibrated one resolved to its number)
+                taus.append(float(g["reflector_tau"]))
         if data.get("reflector"):
             logs.append(data["reflector"])
     spec = opts["reflector"]
+    given = spec.get("tau") if isinstance(spec, dict) else None
     return {**{k: int(v) for k, v in counts.items()},
             "trigger_rate": counts["triggered"] / counts["steps"] if counts["steps"] else None,
-            "tau": spec.get("tau") if isinstance(spec, dict) else None,
+            "tau": _mean(taus) if taus else given if isinstance(given, int | float) else None,
+            "tau_quantile": given.get("quantile") if isinstance(given, dict) else None,
             "log_start": logs[0].get("log_start") if logs else None, "log_end": logs[-1].get("log_end") if logs else None}
 
 
@@ -207,7 +212,9 @@ def _reflector_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
         def size(s: dict[str, Any] | None) -> str:
             return "n/a" if not s else f"{s['records']} records, {s['bytes'] / 1e6:.2f} MB"
 
-        tau = "" if rf.get("tau") is None else f" at tau {rf['tau']}"
+        tau = "" if rf.get("tau") is None else f" at tau {rf['tau']:.4g}"
+        if rf.get("tau_quantile") is not None:
+            tau += f" (calibrated for a trigger rate of {_pct(rf['tau_quantile'])}%)"
         out += ["", f"Reflector ({r['arm']}): fired on {rf['triggered']} of {rf['steps']} Instructor answers"
                     f"{tau} (trigger rate {_pct(rf['trigger_rate'])}%), re-prompted {rf['reprompted']}, "
                     f"{rf['no_examples']} with nothing to retrieve; execution log {size(rf.get('log_start'))} at the "

@@ -24,7 +24,7 @@ from guides_pl.instructor.dataset import InstructionDataset, split_demos
 from guides_pl.instructor.labelers import action_verb
 from guides_pl.reflector.confidence import ConfidenceTrigger
 
-__all__ = ["calibrate_tau", "confidence_auroc", "held_out_frames", "score_frames", "tau_for_rate"]
+__all__ = ["calibrate_tau", "confidence_auroc", "held_out_frames", "resolve_tau", "score_frames", "tau_for_rate"]
 
 # What the rollout's InstructorSource passes as the robot state (guides_pl.guidance.instructions).
 ROLLOUT_STATE_KEYS = (schema.EEF_POS, schema.GRIPPER_QPOS)
@@ -149,3 +149,25 @@ def format_calibration(result: dict[str, Any]) -> str:
         lines.append(f"{target:>7} {r['tau']:>8.4f} {pct(r['rate']):>7} {r['fired']:>6} {pct(r['accuracy_fired']):>10} "
                      f"{pct(r['accuracy_kept']):>9}")
     return "\n".join(lines)
+
+
+CALIBRATION_KEYS = {"quantile", "data", "split", "camera", "stride", "max_frames"}
+
+
+def resolve_tau(spec: float | dict[str, Any], instructor: Any, source: str = "<reflector config>") -> tuple[float, dict[str, Any]]:
+    """τ from a number (as is) or from `{"quantile": r, "data": [labeled HDF5, ...]}` (optional
+    `split`, `camera`, `stride`, `max_frames` as in :func:`held_out_frames`): the τ at which the
+    Reflector fires on a share r of `instructor`'s answers on those frames. Returns (τ, the
+    calibration row: target/achieved rate, accuracy fired vs kept; {} for a number)."""
+    if not isinstance(spec, dict):
+        return float(spec), {}
+    unknown = sorted(set(spec) - CALIBRATION_KEYS)
+    if unknown or "quantile" not in spec or not spec.get("data"):
+        raise ValueError(f"{source}: tau must be a number or {{quantile: r, data: [labeled .hdf5, ...]}} "
+                         f"(optional {sorted(CALIBRATION_KEYS - {'quantile', 'data'})}); got {spec}")
+    data = [spec["data"]] if isinstance(spec["data"], str | Path) else list(spec["data"])
+    frames = held_out_frames(data, split=spec.get("split", "valid"), camera=spec.get("camera", "agentview"),
+                             stride=int(spec.get("stride", 1)), max_frames=spec.get("max_frames"))
+    result = calibrate_tau(score_frames(instructor, frames), rates=[float(spec["quantile"])])
+    row = {**result["thresholds"][0], "frames": result["frames"], "auroc": result["auroc"]}
+    return float(row["tau"]), row

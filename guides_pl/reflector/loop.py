@@ -224,10 +224,13 @@ class ReflectorConfig:
     `llm` is `template`, `local` (needs `llm_model`) or `openai` (needs `llm_base_url` and
     `llm_model`; the key, if any, is read from the environment variable `llm_api_key_env`).
     `embedder` is `minilm` (the packaged sentence encoder) or `hashing` (lexical, no model).
+    `tau` is a number, or `{quantile: r, data: [labeled .hdf5, ...]}`: calibrated at `build` on
+    the Instructor's answers to those files' held-out frames so the Reflector fires on a share r
+    (`guides_pl.reflector.calibrate.resolve_tau`; each rollout worker calibrates once).
     """
 
     store: str
-    tau: float = 0.7
+    tau: float | dict[str, Any] = 0.7
     k: int = 3
     max_iterations: int = 1
     same_task_only: bool = True
@@ -274,8 +277,15 @@ class ReflectorConfig:
 
         if self.embedder not in ("minilm", "hashing"):
             raise ValueError(f"ReflectorConfig.embedder must be 'minilm' or 'hashing', got {self.embedder!r}")
+        tau = self.tau
+        if isinstance(tau, dict):
+            from guides_pl.reflector.calibrate import resolve_tau
+
+            tau, row = resolve_tau(tau, instructor, source=f"Reflector config (store {self.store})")
+            log.info("Reflector: tau %.4f calibrated for trigger rate %.2f (%.2f on %d frames)", tau,
+                     row["target_rate"], row["rate"], row["frames"])
         memory = ExecutionLog(self.store, embedder=SentenceEncoder() if self.embedder == "minilm" else HashingEmbedder())
         llm = make_llm(self.llm, model=self.llm_model, base_url=self.llm_base_url, api_key_env=self.llm_api_key_env,
                        timeout_s=self.llm_timeout_s)
-        return Reflector(instructor, memory, llm=llm, tau=self.tau, k=self.k, max_iterations=self.max_iterations,
+        return Reflector(instructor, memory, llm=llm, tau=tau, k=self.k, max_iterations=self.max_iterations,
                          same_task_only=self.same_task_only, run_id=self.run_id)

@@ -54,6 +54,7 @@ class ReflectiveRolloutPolicy:
             stats["reflector_conf_before"] = float(np.nanmean(s.conf_before[trig_b:trig_a]))
             stats["reflector_conf_after"] = float(np.nanmean(s.conf_after[trig_b:trig_a]))
         stats["reflector_trigger_rate"] = (trig_a - trig_b) / (n_a - n_b) if n_a > n_b else 0.0
+        stats["reflector_tau"] = float(self.reflector.trigger.tau)  # the number, also when calibrated at build
         return stats
 
 
