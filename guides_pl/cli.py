@@ -55,6 +55,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "analyze": ("guides_pl.experiments.analyze_cli:main", "Analyses of guidance embeddings (t-SNE plot)."),
     "relabel-rollouts": ("guides_pl.experiments.dagger:main", "Roll out a policy; write its states with expert-oracle labels (DAgger)."),
     "memory": ("guides_pl.reflector.memory.cli:main", "Inspect the Reflector's execution log: stats|export|import|prune."),
+    "reflector": ("guides_pl.reflector.cli:main", "Reflector tools: calibrate (tau for a target trigger rate)."),
     "zoo": ("guides_pl.zoo.cli:main", "Model zoo: list | info | download | verify."),
     "quickstart": ("guides_pl.quickstart:main", "The README main job: collect -> base -> GUIDES -> rollout table."),
 }
