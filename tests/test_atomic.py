@@ -150,7 +150,7 @@ def test_the_file_is_synced_before_the_rename_and_the_folder_after(tmp_path: Pat
     if run.returncode != 0 and "ptrace" in run.stderr:
         pytest.skip(f"strace cannot trace here: {run.stderr.strip()[:200]}")
     assert run.returncode == 0, run.stderr
-    calls = [line.split(" ", 1)[1] for line in log.read_text().splitlines() if str(tmp_path) in line or "fsync(" in line]
+    calls = [line.split(None, 1)[1] for line in log.read_text().splitlines() if str(tmp_path) in line or "fsync(" in line]
     calls = calls[next(i for i, c in enumerate(calls) if ".t.bin.write-" in c):]  # from the temp file's creation on
     fds: dict[str, str] = {}  # fd -> path, as opened
     synced: list[str] = []

@@ -45,7 +45,7 @@ def _count_loads(monkeypatch: pytest.MonkeyPatch, path: Path) -> list[str]:
 
 
 def test_read_base_checkpoint_reads_the_file_once(base_ckpt: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from guides_pl.guidance.loading import read_base_checkpoint
+    from guides_pl.policies.base_checkpoint import read_base_checkpoint
     from guides_pl.policies.checkpoint import load_policy_module
 
     calls = _count_loads(monkeypatch, base_ckpt)
