@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from guides_pl.data.tasks import parent_task
 from guides_pl.envs.experts import EXPERTS, Style, get_expert
 from guides_pl.envs.experts.base import (
     down_rotation,
@@ -43,7 +44,8 @@ def test_style_variety() -> None:
 
 
 def test_registry() -> None:
-    assert set(EXPERTS) == {"Lift", "Stack", "PickPlaceCan", "Door", "NutAssemblySquare"}
+    assert set(EXPERTS) == {"Lift", "Stack", "PickPlaceCan", "Door", "NutAssemblySquare", "StackNarrow",
+                            "PickPlaceCanNarrow"}
     with pytest.raises(ValueError, match="no scripted expert for 'Wipe'"):
         get_expert("Wipe")
 
@@ -60,7 +62,7 @@ def test_expert_solves_its_task(task: str) -> None:
         "PickPlaceCan": ("approach", "descend", "grasp", "lift", "carry", "place", "release", "retreat"),
         "Door": ("approach", "reach", "grasp", "turn handle", "pull", "release"),
         "NutAssemblySquare": ("approach", "descend", "grasp", "lift", "carry", "place", "release", "retreat"),
-    }[task]
+    }[parent_task(task)]  # a narrow-placement variant runs its parent's expert
     for _, ep in iter_attempts(task, seed=0, n_attempts=2, record=False):
         assert ep.success, f"{task} failed on episode seed {ep.seed}"
         firsts = [ep.phases.index(p) for p in expected]
