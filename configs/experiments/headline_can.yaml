@@ -1,0 +1,95 @@
+# Issue 18's headline, PickPlaceCanNarrow: a blind base policy (proprioception only: EEF pose + gripper, no
+# object pose) trained to convergence on 40 demos; an Instructor that sees the 32x32 camera and was
+# trained on every demo of all three headline tasks (60 Lift + 80 StackNarrow + 80 PickPlaceCanNarrow
+# = 220 demos, 5.5x this policy's); instructions name the phase and the direction to the object
+# (`label --directions`). StackNarrow / PickPlaceCanNarrow: robosuite's Stack / PickPlaceCan with the
+# objects' start confined to Lift's +-3 cm (guides_pl/envs/variants.py), so that a blind policy is
+# mid-range. Every fine-tune arm trains 10% of the base's E = 50 epochs (5); 3 training seeds x 50
+# episode seeds per arm, the same episode seeds for every arm (paired statistics).
+# Run in one working folder (docs/results/headline.md lists the whole sequence):
+#   guides-pl collect --task PickPlaceCanNarrow --episodes 80 --out data/cann80_img.hdf5 --cameras agentview --image-size 32 --workers 2
+#   guides-pl label --data data/cann80_img.hdf5 --directions
+#   OMP_NUM_THREADS=1 guides-pl fit --config configs/data/lift_lowdim.yaml --config configs/policy/bc_transformer_cpu.yaml \
+#       --config configs/trainer/cpu.yaml --data.init_args.paths data/cann80_img.hdf5 --data.init_args.max_train_demos 40 \
+#       --data.init_args.obs_keys='[robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos]' --trainer.max_epochs 50 \
+#       --trainer.logger=CSVLogger --trainer.logger.save_dir=runs --trainer.logger.name=can --trainer.logger.version=base
+#   python benchmarks/convergence.py --run runs/can/base/checkpoints --points 5 --episodes 20 --horizon 400 \
+#       --seed 1000 --workers 2 --data data/cann80_img.hdf5 --out runs/can/convergence
+#   OMP_NUM_THREADS=1 guides-pl fit --config configs/instructor/tiny_headline.yaml   (once, for all three tasks)
+#   OMP_NUM_THREADS=1 guides-pl experiment --config configs/experiments/headline_can.yaml
+#   guides-pl analyze headline runs/experiments/headline_can/results.json
+#   guides-pl analyze sweep runs/experiments/headline_can/results.json --out docs/results/headline_can_sweep
+name: headline_can
+description: "PickPlaceCanNarrow, blind BC-Transformer (40 demos, E = 50), Instructor on 220 demos of 3 tasks; seed's control, control_frozen, GUIDES, expert oracle, random, accuracy sweep"
+base_ckpt: runs/can/base/checkpoints/last.ckpt
+output_dir: runs/experiments
+data:
+  class_path: guides_pl.data.RobomimicDataModule
+  init_args:
+    paths: data/cann80_img.hdf5
+    obs_keys: [robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos]
+    max_train_demos: 40
+    frame_stack: 10
+    seq_length: 1
+    batch_size: 100
+    with_instructions: true
+finetune:
+  aem: {d_aem: 8, n_heads: 2}
+  lr: 1.0e-4
+  weight_decay: 0.01
+  min_epochs: 5
+  eta_budget: 0.05
+trainer:
+  accelerator: cpu
+  devices: 1
+  log_every_n_steps: 10
+  num_sanity_val_steps: 0
+seeds: [0, 1, 2]
+rollout:
+  n_episodes: 50
+  horizon: 400
+  seed: 1000
+  n_workers: 2
+  startup_timeout_s: 1800
+  episode_timeout_s: 1800
+rollout_policy:
+  source: instructor
+  instructor: {checkpoint: runs/instructor/tiny_headline, camera: agentview}
+  record_oracle_agreement: true   # the Instructor's on-policy accuracy (agreement with the expert oracle)
+  agreement_every: 4              # ... on every 4th step (each record costs one oracle look-ahead)
+  oracle: {every_step: false, check_restore: false}   # the oracle answers when the gate asks, as the Instructor does
+  tau_sim: 0.95
+  gate_reference: last_query
+  gate: auto
+  clip_model: null
+  image_size: 32
+arms:
+  - {name: base, kind: base, description: "base checkpoint (E = 50), no fine-tune"}
+  - name: control
+    guidance: none
+    finetune: {trainable: all, optimizer: base}
+    description: "seed's control: the base trains 5 more epochs (all parameters, base optimizer)"
+  - {name: control_frozen, guidance: none, finetune: {inject_at: tokens}, description: "GUIDES' trainable parameters (phi frozen), no guidance"}
+  # GUIDES at the seed's split (phi = observation encoders + token embedding, frozen; D = GPT + GMM
+  # head) with psi at 10x the rate: the pilot's setting with the most leverage (docs/results/pilot_leverage.md)
+  - name: guides
+    finetune: {inject_at: tokens, aem_lr: 1.0e-3, aem_weight_decay: 0.0}
+    description: "GUIDES (inject_at tokens, psi lr 1e-3), Instructor"
+  # the hardest task only: GUIDES + Reflector, tau = the Instructor's 20% confidence quantile on the
+  # held-out demo frames (guides-pl reflector calibrate), so that it fires on ~1 answer in 5
+  - name: guides_reflector
+    train_from: guides
+    description: "GUIDES + Reflector (template LLM, MiniLM retrieval from the execution log)"
+    rollout: {reflector: {store: runs/memory/headline_can.sqlite, tau: {quantile: 0.2, data: [data/cann80_img.hdf5]}, k: 3, llm: template, embedder: minilm}}
+  - name: expert_oracle
+    train_from: guides
+    description: "GUIDES checkpoint, the expert oracle answers the gate's queries"
+    rollout: {source: expert_oracle}
+  - name: random_guidance
+    train_from: guides
+    description: "GUIDES checkpoint, a random label of the task's vocabulary at each query"
+    rollout: {source: random, record_oracle_agreement: false}
+  # instruction-accuracy sweep: the oracle's answer replaced by a wrong label with probability p
+  - {name: oracle_p10, train_from: guides, rollout: {source: expert_oracle, corrupt_p: 0.1}}
+  - {name: oracle_p25, train_from: guides, rollout: {source: expert_oracle, corrupt_p: 0.25}}
+  - {name: oracle_p50, train_from: guides, rollout: {source: expert_oracle, corrupt_p: 0.5}}
