@@ -12,7 +12,6 @@ read through `guides_pl.policies.robomimic_import`'s translation. Nothing here i
 
 from __future__ import annotations
 
-import dataclasses
 import importlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -26,6 +25,7 @@ from guides_pl.policies.checkpoint_io import (
     local_checkpoint,
     read_checkpoint,
 )
+from guides_pl.policies.config_fields import config_from_dict
 from guides_pl.policies.guidable import GuidablePolicy
 from guides_pl.policies.normalizer import Normalizer
 
@@ -71,11 +71,10 @@ def _config(config_class: type, config: Any, path: str | Path) -> Any:
         return config
     if not isinstance(config, Mapping):
         raise CheckpointError(path, f"field 'guides_pl.config' is a {type(config).__name__}, not a dict")
-    known = {f.name for f in dataclasses.fields(config_class)}
-    unknown = sorted(set(config) - known)
-    if unknown:
-        raise CheckpointError(path, f"field 'guides_pl.config' has unknown fields {unknown} for {config_class.__name__}")
-    return config_class(**config)
+    try:
+        return config_from_dict(config_class, config)  # the one unknown-field check (policies/config_fields.py)
+    except ValueError as err:
+        raise CheckpointError(path, f"field 'guides_pl.config': {err}") from None
 
 
 def _shape_meta(shape_meta: Mapping[str, Any]) -> dict[str, Any]:
