@@ -91,13 +91,9 @@ def time_robomimic(data: Path, model_cfg: dict[str, Any], batch_size: int, warmu
     return steps * batch_size / (time.perf_counter() - t0)
 
 
-def interleaved(data: Path, model_cfg: dict[str, Any], batch_size: int, steps: int) -> dict[str, float]:
-    """Gradient steps of robomimic's algo and of ours interleaved one by one in one process (load
-    hits both alike): robomimic = next batch of train.py's loader, `process_batch_for_training`,
-    `postprocess_batch_for_training`, `train_on_batch` (run_epoch's body); ours = next batch of
-    our loader, `training_step`'s `compute_loss`, backward, the module's `configure_optimizers`
-    AdamW step (Lightning's loop around it left out). Returns median seconds per step of each."""
-
+def _both_trainers(data: Path, model_cfg: dict[str, Any], batch_size: int) -> tuple[Any, Any, Any, Any, Any]:
+    """(robomimic algo, its train loader, our policy in train mode, our optimizer, our train
+    loader) on the same file and model config, each built as its own training script builds it."""
     from robomimic_peer import bc_transformer_config, make_algo, train_loader
 
     from guides_pl.data import RobomimicDataModule
@@ -106,7 +102,6 @@ def interleaved(data: Path, model_cfg: dict[str, Any], batch_size: int, steps: i
     config = bc_transformer_config(data, model_cfg, batch_size, LOW_DIM)
     algo = make_algo(config)
     algo.set_train()
-    rm_batches = iter(train_loader(config))
     dm = RobomimicDataModule(str(data), obs_keys=LOW_DIM, frame_stack=model_cfg["context_length"], seq_length=1,
                              batch_size=batch_size)
     dm.setup("fit")
@@ -114,7 +109,17 @@ def interleaved(data: Path, model_cfg: dict[str, Any], batch_size: int, steps: i
     policy = module.build(dm.shape_meta, dm.stats).train()
     opt = module.configure_optimizers()
     opt = opt["optimizer"] if isinstance(opt, dict) else opt
-    ours_batches = iter(dm.train_dataloader())
+    return algo, train_loader(config), policy, opt, dm.train_dataloader()
+
+
+def interleaved(data: Path, model_cfg: dict[str, Any], batch_size: int, steps: int) -> dict[str, float]:
+    """Gradient steps of robomimic's algo and of ours interleaved one by one in one process (load
+    hits both alike): robomimic = next batch of train.py's loader, `process_batch_for_training`,
+    `postprocess_batch_for_training`, `train_on_batch` (run_epoch's body); ours = next batch of
+    our loader, `training_step`'s `compute_loss`, backward, the module's `configure_optimizers`
+    AdamW step (Lightning's loop around it left out). Returns median seconds per step of each."""
+    algo, rm_loader, policy, opt, ours_loader = _both_trainers(data, model_cfg, batch_size)
+    rm_batches, ours_batches = iter(rm_loader), iter(ours_loader)
     times: dict[str, list[float]] = {"robomimic": [], "ours": []}
     for i in range(steps + 1):
         t0 = time.perf_counter()
@@ -135,28 +140,14 @@ def interleaved(data: Path, model_cfg: dict[str, Any], batch_size: int, steps: i
 def profile_steps(data: Path, model_cfg: dict[str, Any], batch_size: int, steps: int, rows: int = 15) -> None:
     """torch.profiler tables (self CPU time per op) of `steps` gradient steps of robomimic's
     `train_on_batch` and of ours (as in :func:`interleaved`), after one warm-up step each."""
-    from robomimic_peer import bc_transformer_config, make_algo, train_loader
     from torch.profiler import ProfilerActivity, profile
-
-    from guides_pl.data import RobomimicDataModule
-    from guides_pl.policies.lightning_modules import BCTransformerModule
 
     def cycle(loader: Any) -> Any:
         while True:
             yield from loader
 
-    config = bc_transformer_config(data, model_cfg, batch_size, LOW_DIM)
-    algo = make_algo(config)
-    algo.set_train()
-    rm_batches = cycle(train_loader(config))
-    dm = RobomimicDataModule(str(data), obs_keys=LOW_DIM, frame_stack=model_cfg["context_length"], seq_length=1,
-                             batch_size=batch_size)
-    dm.setup("fit")
-    module = BCTransformerModule(config=model_cfg)
-    policy = module.build(dm.shape_meta, dm.stats).train()
-    opt = module.configure_optimizers()
-    opt = opt["optimizer"] if isinstance(opt, dict) else opt
-    ours_batches = cycle(dm.train_dataloader())
+    algo, rm_loader, policy, opt, ours_loader = _both_trainers(data, model_cfg, batch_size)
+    rm_batches, ours_batches = cycle(rm_loader), cycle(ours_loader)
 
     def robomimic_step() -> None:
         b = algo.postprocess_batch_for_training(algo.process_batch_for_training(next(rm_batches)),
