@@ -41,6 +41,27 @@ def lift_hdf5_images(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def tiny_base_ckpt(lift_hdf5: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real base checkpoint (tiny BC-Transformer on object-state obs) written by Lightning after
+    one gradient step."""
+    import lightning.pytorch as pl
+
+    from guides_pl.data import RobomimicDataModule
+    from guides_pl.policies.lightning_modules import BCTransformerModule
+
+    out = tmp_path_factory.mktemp("tiny_base") / "model.ckpt"
+    obs = ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"]
+    dm = RobomimicDataModule(str(lift_hdf5), obs_keys=obs, frame_stack=4, batch_size=4)
+    module = BCTransformerModule(config=dict(context_length=4, embed_dim=16, num_layers=1, num_heads=2),
+                                 epoch_every_n_steps=1)
+    trainer = pl.Trainer(max_epochs=1, accelerator="cpu", logger=False, enable_checkpointing=False,
+                         enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0)
+    trainer.fit(module, datamodule=dm)
+    trainer.save_checkpoint(out)
+    return out
+
+
+@pytest.fixture(scope="session")
 def tiny_guides_ckpt(lift_hdf5: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """(a GUIDES checkpoint fine-tuned for 4 steps from a 3-step tiny BC-Transformer base, the
     kinematically labeled copy of `lift_hdf5`). The base sits beside it as `base.ckpt`."""

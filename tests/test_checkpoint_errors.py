@@ -14,22 +14,9 @@ LOW_DIM = ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"]
 
 
 @pytest.fixture(scope="module")
-def ours_ckpt(lift_hdf5: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A real checkpoint written by Lightning after one gradient step."""
-    import lightning.pytorch as pl
-
-    from guides_pl.data import RobomimicDataModule
-    from guides_pl.policies.lightning_modules import BCTransformerModule
-
-    out = tmp_path_factory.mktemp("ckpt") / "model.ckpt"
-    dm = RobomimicDataModule(str(lift_hdf5), obs_keys=LOW_DIM, frame_stack=4, batch_size=4)
-    module = BCTransformerModule(config=dict(context_length=4, embed_dim=16, num_layers=1, num_heads=2),
-                                 epoch_every_n_steps=1)
-    trainer = pl.Trainer(max_epochs=1, accelerator="cpu", logger=False, enable_checkpointing=False,
-                         enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0)
-    trainer.fit(module, datamodule=dm)
-    trainer.save_checkpoint(out)
-    return out
+def ours_ckpt(tiny_base_ckpt: Path) -> Path:
+    """A real checkpoint written by Lightning after one gradient step (tests/conftest.py)."""
+    return tiny_base_ckpt
 
 
 def test_truncated_file(ours_ckpt: Path, tmp_path: Path) -> None:
