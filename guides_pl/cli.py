@@ -49,6 +49,7 @@ LIGHTNING_COMMANDS: dict[str, str] = {
 # an exit code. Modules live in the layer that owns the behaviour, never here.
 COMMANDS: dict[str, tuple[str, str]] = {
     "collect": ("guides_pl.envs.collect_cli:main", "Collect scripted-expert demos into a robomimic HDF5."),
+    "object-keys": ("guides_pl.envs.object_keys:main", "Split obs/object into robosuite's named object observables."),
     "label": ("guides_pl.instructor.label_cli:main", "Write per-step Condition/Next Action labels into an HDF5."),
     "evaluate": ("guides_pl.evaluation.evaluate_cli:main", "Roll out a checkpoint in robosuite; print a success table."),
     "experiment": ("guides_pl.experiments.experiment_cli:main", "Run base / control / GUIDES arms from one base checkpoint."),

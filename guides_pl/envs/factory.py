@@ -8,7 +8,8 @@ module re-implements the part of it we need on top of robosuite directly:
   and a robomimic file's `env_args` rebuilds its env here.
 * Observations: every `robot0_*` key robosuite gives (except the concatenated proprio-state),
   `object` (= robosuite's `object-state`) and `<camera>_image` uint8 (H, W, 3), flipped right
-  side up as robomimic does.
+  side up as robomimic does; besides, each object observable under robosuite's name
+  (`cubeA_pos`, ...), the named parts of `object` (robomimic keeps only the whole).
 * `get_state()` / `reset_to()` use the flattened MuJoCo state `[time, qpos, qvel]` that robomimic
   stores in `data/demo_i/states`.
 """
@@ -215,6 +216,10 @@ class RobosuiteEnv:
                 img = np.asarray(value)
                 obs[key] = np.ascontiguousarray(img[::-1] if self._flip else img)
             elif key.startswith("robot0_") and not key.endswith("proprio-state"):
+                obs[key] = np.array(value, dtype=np.float64)
+            elif not key.endswith("-state") and not key.startswith("robot"):
+                # the object observables under robosuite's names (cubeA_pos, ...): the parts of
+                # `object` a partly blind policy may be given (see envs/object_keys.py)
                 obs[key] = np.array(value, dtype=np.float64)
         if "object-state" in raw:
             obs[OBJECT] = np.array(raw["object-state"], dtype=np.float64)

@@ -1,0 +1,120 @@
+"""Split a file's `object` observation into robosuite's named object observables.
+
+robomimic (and our collector before this module) stores robosuite's `object-state` as one vector
+`obs/object` (D_obj,), the concatenation of the task's object observables in the order robosuite
+registers them, e.g. Stack's `cubeA_pos (3) | cubeA_quat (4) | cubeB_pos (3) | cubeB_quat (4) |
+cubeA_to_cubeB (3) | gripper_to_cubeA (3) | gripper_to_cubeB (3)`. A policy that may see part
+of the scene (a *partly blind* policy: the cube it picks, not the cube it stacks on) needs those
+parts as keys of their own. `RobosuiteEnv` gives them at rollout time under robosuite's names;
+`add_object_keys` writes the same slices into an existing file, for `obs` and `next_obs` of every
+demo, so a policy trained on them finds the same keys in the env.
+
+The layout is read from the env itself (robosuite's active observables of modality "object", in
+registration order) and checked against `object-state` on a reset, so a task whose observables
+do not concatenate to `object` is refused rather than sliced wrongly.
+
+    guides-pl object-keys --data stack.hdf5 [--keys cubeA_pos cubeA_quat gripper_to_cubeA]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from guides_pl.atomic import atomic_edit
+from guides_pl.data.schema import OBJECT
+
+__all__ = ["add_object_keys", "object_layout"]
+
+
+def object_layout(env_args: dict, seed: int = 0) -> dict[str, tuple[int, int]]:
+    """{observable name: (start, stop)} of robosuite's `object-state` for the env `env_args` builds.
+
+    Raises ValueError when the named observables do not concatenate to `object-state` (then the
+    file's `object` cannot be split by name)."""
+    from guides_pl.envs.factory import make_env
+
+    env = make_env(env_args, camera=None, seed=seed)
+    try:
+        env.reset(seed=seed)
+        raw = env.env._get_observations(force_update=True)
+        names = [name for name, ob in env.env._observables.items()
+                 if ob.modality == "object" and ob.is_enabled() and ob.is_active()]
+        layout: dict[str, tuple[int, int]] = {}
+        start = 0
+        for name in names:
+            size = int(np.asarray(raw[name]).size)
+            layout[name] = (start, start + size)
+            start += size
+        whole = np.asarray(raw["object-state"], dtype=np.float64)
+        parts = np.concatenate([np.asarray(raw[n], dtype=np.float64).reshape(-1) for n in names]) if names else whole[:0]
+        if parts.shape != whole.shape or not np.array_equal(parts, whole):
+            raise ValueError(f"{env.env_name}: the object observables {names} do not concatenate to object-state "
+                             f"({parts.size} vs {whole.size} values)")
+        return layout
+    finally:
+        env.close()
+
+
+def add_object_keys(path: str | Path, keys: Sequence[str] | None = None) -> list[str]:
+    """Write `obs/<name>` and `next_obs/<name>` (T, d) float64 for each object observable `name`
+    (all of them, or `keys`) into every demo of the robomimic HDF5 at `path`.
+
+    The file is edited through a copy and renamed over the original when done, so a failure
+    leaves the original as it was. Keys already present with the same values are left alone.
+    Returns the names written."""
+    path = Path(path)
+    with h5py.File(path, "r") as f:
+        if "data" not in f or "env_args" not in f["data"].attrs:
+            raise ValueError(f"{path}: no data/@env_args (not a robomimic dataset)")
+        env_args = json.loads(f["data"].attrs["env_args"])
+        demos = sorted(f["data"].keys(), key=lambda d: (len(d), d))
+        widths: dict[str, int] = {}
+        for demo in demos:
+            if f"data/{demo}/obs/{OBJECT}" not in f:
+                raise ValueError(f"{path}: data/{demo}/obs/{OBJECT} is missing (nothing to split)")
+            widths[demo] = f[f"data/{demo}/obs/{OBJECT}"].shape[-1]
+    full = object_layout(env_args)
+    layout = full
+    if keys is not None:
+        unknown = [k for k in keys if k not in layout]
+        if unknown:
+            raise ValueError(f"{path}: {env_args['env_name']} has no object observable {unknown}; it has {list(layout)}")
+        layout = {k: layout[k] for k in keys}
+    total = max((stop for _, stop in full.values()), default=0)
+    for demo, width in widths.items():
+        if width != total:
+            raise ValueError(f"{path}: data/{demo}/obs/{OBJECT} has {width} values per step, {env_args['env_name']}'s "
+                             f"object-state has {total}: the file was not written by this env")
+    with atomic_edit(path, tag="object-keys") as tmp, h5py.File(tmp, "r+") as f:
+        for demo in demos:
+            for group in ("obs", "next_obs"):
+                if f"data/{demo}/{group}/{OBJECT}" not in f:
+                    continue
+                g = f[f"data/{demo}/{group}"]
+                whole = g[OBJECT][()]
+                for name, (a, b) in layout.items():
+                    part = np.ascontiguousarray(whole[:, a:b], dtype=np.float64)
+                    if name in g:
+                        if g[name].shape == part.shape and np.array_equal(g[name][()], part):
+                            continue
+                        del g[name]
+                    g.create_dataset(name, data=part)
+    return list(layout)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="guides-pl object-keys", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", required=True, nargs="+", help="robomimic HDF5 file(s) to edit in place (atomically)")
+    p.add_argument("--keys", nargs="*", default=None, help="observables to write (default: all of the task's)")
+    args = p.parse_args(argv)
+    for path in args.data:
+        names = add_object_keys(path, args.keys)
+        print(f"{path}: wrote obs/next_obs keys {', '.join(names)}")
+    return 0
