@@ -117,6 +117,17 @@ class AuxiliaryEncodingModule(nn.Module):
             return self(inst, task.to(device), pad.to(device))
         return self(inst, encoder.encode(tasks).to(device))
 
+    def precompute_task(self, encoder: TextEncoder, task: str) -> None:
+        """Put in `encoder`'s caches what :meth:`embed_texts` reads for `task` (its token or
+        sentence embeddings; nothing without `use_task`), so a rollout's first query embeds only
+        the instruction. The encoder caches by text, so the bits are those of a later call."""
+        if not self.use_task:
+            return
+        if self.task_tokens:
+            encoder.encode_tokens(task)
+        else:
+            encoder.encode([task])
+
     def num_parameters(self) -> int:
         """|η|."""
         return sum(p.numel() for p in self.parameters())

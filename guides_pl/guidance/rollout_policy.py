@@ -12,10 +12,17 @@ every `n_action_steps` for Diffusion Policy):
    gate camera, or φ features of the observation history);
 2. when s_t ≤ τ_sim (or on the first step) the instruction source is queried, else the previous
    instruction is reused;
-3. g_t = ψ_η(text encoder(task, instruction)), cached per instruction; the control arm (no ψ)
-   passes g = None;
+3. g_t = ψ_η(text encoder(task, instruction)), cached per (task, instruction) while ψ_η's
+   parameters are unchanged (their `_version` counters, as `policies.frame_cache` guards φ); the
+   control arm (no ψ) passes g = None;
 4. the policy plans with `guidance=g_t` (`GuidablePolicyRollout.plan`: φ(x) + g → D).
 Time spent in the source is reported as `instructor_time_s`, so the runner books it apart.
+
+The φ gate and the plan read one φ pass: the gate's `encode` of the window runs the GPT, and
+`act` on the same window gets it from the policy's window cache (`policies.frame_cache`); the
+planning step runs inside `WindowCache.pinned` (nothing in it updates the policy's parameters),
+so their versions are summed once, not at each φ call. The task description's text embeddings
+(what ψ_η attends over; they depend on the task only) are computed when the policy is built.
 
 Cameras: `cameras` are rendered by the env at every step (the policy's own, and the CLIP gate's);
 `lazy_cameras` (the Instructor's, when the gate decides from φ) are rendered on demand through the
@@ -37,6 +44,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
+from contextlib import nullcontext
 from typing import Any
 
 import numpy as np
@@ -122,7 +130,10 @@ class GuidedRolloutPolicy:
         self.lazy_cameras: tuple[str, ...] = tuple(c for c in dict.fromkeys(lazy_cameras) if c not in self.cameras)
         self.image_size: int = self.stepper.image_size if self.stepper.cameras else image_size
         self._env: Any = None
-        self._g_cache: dict[str, Tensor] = {}
+        self._g_cache: dict[tuple[str, str], Tensor] = {}
+        self._g_version: tuple[int, int] | None = None  # (id(ψ), sum of its parameters' versions)
+        if self.source is not None and model.aem is not None:
+            model.aem.precompute_task(model.text_encoder, self.task)
         self.instruction: str | None = None
         self.instructions: list[str] = []
         self._time_source = 0.0
@@ -165,10 +176,12 @@ class GuidedRolloutPolicy:
             self.oracle.observe(obs)
         window = self.stepper.observe(obs)  # {key: (1, T_o, ...)} when a plan is due, else None
         if window is not None:
-            with torch.no_grad():
+            cache = getattr(self.policy, "window_cache", None)
+            # The gate's φ and act's φ of this window: one parameter-version walk (see the docstring).
+            with torch.no_grad(), (cache.pinned() if cache is not None else nullcontext()):
                 instruction = self._instruction(obs, window)
                 g = self._guidance(instruction)  # None, or (1, D)
-            self.stepper.plan(window, guidance=g)
+                self.stepper.plan(window, guidance=g)
         action = self.stepper.next_action()
         if self.oracle is not None and self.source is not None and self._t % self.agreement_every == 0:
             label = self.oracle.text()  # computed once per step: the source's own answer when it is the oracle
@@ -203,13 +216,20 @@ class GuidedRolloutPolicy:
         return self.instruction
 
     def _guidance(self, instruction: str | None) -> Tensor | None:
-        """g (1, D) = ψ_η(text encoder(task, instruction)), cached per instruction."""
-        if instruction is None or self.model.aem is None:
+        """g (1, D) = ψ_η(text encoder(task, instruction)), cached per (task, instruction) and
+        dropped when ψ_η (the module or any parameter's `_version`) changes."""
+        aem = self.model.aem
+        if instruction is None or aem is None:
             return None
-        g = self._g_cache.get(instruction)
+        version = (id(aem), sum(p._version for p in aem.parameters()))
+        if version != self._g_version:
+            self._g_cache.clear()
+            self._g_version = version
+        key = (self.task, instruction)
+        g = self._g_cache.get(key)
         if g is None:
-            g = self.model.aem.embed_texts(self.model.text_encoder, [self.task], [instruction])
-            self._g_cache[instruction] = g
+            g = aem.embed_texts(self.model.text_encoder, [self.task], [instruction])
+            self._g_cache[key] = g
         return g
 
     def _render_lazy(self, obs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:

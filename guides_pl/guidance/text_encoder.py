@@ -251,6 +251,10 @@ class TextEncoder:
     def cached(self, text: str) -> bool:
         return text in self._cache
 
+    def cached_tokens(self, text: str) -> bool:
+        """Whether `encode_tokens(text)` would be served from the cache."""
+        return text in self._token_cache
+
     def __len__(self) -> int:
         return len(self._cache)
 

@@ -16,11 +16,18 @@ It is only consulted where reuse is safe: eval mode, no autograd, batch ≤ `max
 are batch 1), and parameters not modified since the entry was stored (their `_version` counters,
 bumped by every in-place update such as an optimizer step or `load_state_dict`). Stored inputs are
 copies, so a caller mutating its buffers in place cannot make the cache stale.
+
+Summing the parameters' versions walks the module tree (~0.15 ms for the BC-Transformer, as much
+as the rest of a cache hit). A caller that calls φ several times for one decision and knows that
+nothing can update the parameters in between (a guided rollout's gate, then `act`, at one planning
+step) wraps the calls in :meth:`WindowCache.pinned`: the versions are summed once, at the first
+call inside.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 
 import torch
 from torch import Tensor, nn
@@ -37,6 +44,9 @@ class WindowCache:
         self.max_batch = max_batch
         self.clear()
         self.hits = {"same": 0, "slide": 0, "miss": 0}
+        self.version_walks = 0  # how many times the parameters' versions were summed
+        self._pin_depth = 0
+        self._pinned_version: int | None = None
 
     def clear(self) -> None:
         self._inputs: dict[str, Tensor] | None = None
@@ -52,8 +62,9 @@ class WindowCache:
                compute: Callable[[dict[str, Tensor]], Tensor]) -> tuple[Tensor, bool]:
         """Per-frame outputs for `inputs` {key: (B, T, *shape)} → ((B, T, E), same_window).
 
-        `compute(inputs)` maps {key: (B, T', *shape)} to (B, T', E), frame by frame."""
-        version = sum(p._version for p in params)
+        `compute(inputs)` maps {key: (B, T', *shape)} to (B, T', E), frame by frame. Inside
+        :meth:`pinned`, `params` is read at the first call only."""
+        version = self._version_of(params)
         prev = self._inputs
         same = slide = False
         if prev is not None and self._version == version and prev.keys() == inputs.keys() and all(
@@ -75,6 +86,28 @@ class WindowCache:
         self._inputs = {k: v.clone() for k, v in inputs.items()}
         self._frames, self._version, self._memo = out, version, {}
         return out, False
+
+    def _version_of(self, params: Iterable[nn.Parameter]) -> int:
+        if self._pin_depth and self._pinned_version is not None:
+            return self._pinned_version  # `params` (a lazy generator) is never walked
+        self.version_walks += 1
+        version = sum(p._version for p in params)
+        if self._pin_depth:
+            self._pinned_version = version
+        return version
+
+    @contextmanager
+    def pinned(self) -> Iterator[None]:
+        """A block in which the caller guarantees no parameter is updated: the parameters'
+        versions are summed at the first `frames` call inside and reused by the later ones.
+        Nests; the versions are read afresh at the first call after the outermost block."""
+        self._pin_depth += 1
+        try:
+            yield
+        finally:
+            self._pin_depth -= 1
+            if not self._pin_depth:
+                self._pinned_version = None
 
     def memo(self, key: object, same_window: bool, compute: Callable[[], Tensor]) -> Tensor:
         """`compute()` for the current window, reused while the window stays the same (`key`
