@@ -8,7 +8,11 @@ rendered through `bind_env(env)` on the steps the gate queries.
 Base: `evaluation.rollout_policy.from_checkpoint` on the zoo base (`lift-bct-base`), low-dim env.
 
 Both step the same actions (the guided policy's) from the same seed, interleaved step by step, so
-load hits both alike. Components, ms per step (means over the steps):
+load hits both alike; which arm goes first alternates from step to step (the second of two
+identical `env.step`s runs on warm caches). robosuite's controller loads its numba-compiled
+functions at the first `env.step` of a process (~0.1 s, once per worker, not per episode); the
+reference env below takes that step before the measured loop, so neither arm is charged it.
+Components, ms per step (means over the steps):
 
 * env physics: the guided env's `step`; lazy render: the policy's own renders (`lazy_render_time_s`);
 * gate (`gate.features` + `gate.step`), Instructor (the source's calls), AEM (text encoder + ψ_η,
@@ -17,6 +21,8 @@ load hits both alike. Components, ms per step (means over the steps):
 
 For reference, a third env with the Instructor's camera on steps the same actions: its `step`
 minus the guided env's is what eager rendering (the worker before lazy cameras) cost per step.
+Also printed: the cost of one query (render + Instructor + AEM, mean over the query steps) and the
+median guided and base step over the steps without a query.
 """
 
 from __future__ import annotations
@@ -70,34 +76,45 @@ def main(steps: int = 120, seed: int = 0) -> int:
     env_eager = make_env(env_args, camera=[*guided.cameras, *guided.lazy_cameras], image_size=guided.image_size,
                          seed=seed)
     guided.bind_env(env_guided)
+    env_eager.reset(seed=seed)
+    env_eager.step(np.zeros(env_eager.action_dim))  # the process's first env.step (see the docstring)
     guided.reset()
     base.reset()
     obs_g, obs_b = env_guided.reset(seed=seed), env_base.reset(seed=seed)
     env_eager.reset(seed=seed)
+    torch.manual_seed(seed)  # the policies sample their GMM: the same trajectory (and queries) every run
     rows: dict[str, list[float]] = defaultdict(list)
-    for _ in range(steps):
+    for i in range(steps):
         n_gate, n_aem, src0, ren0 = len(t["gate"]), len(t["aem"]), guided._time_source, guided._time_render
-        t0 = time.perf_counter()
-        action = guided(obs_g)
-        rows["guided policy call"].append(time.perf_counter() - t0)
+        n_q = guided.gate.n_queries
+        out: dict[str, Any] = {}
+        for arm in (("guided", "base") if i % 2 == 0 else ("base", "guided")):
+            t0 = time.perf_counter()
+            out[arm] = guided(obs_g) if arm == "guided" else base(obs_b)
+            rows[f"{arm} policy"].append(time.perf_counter() - t0)
+        action = out["guided"]
         rows["gate"].append(sum(t["gate"][n_gate:]))
         rows["aem"].append(sum(t["aem"][n_aem:]))
         rows["instructor"].append(guided._time_source - src0)
         rows["lazy render"].append(guided._time_render - ren0)
-        t0 = time.perf_counter()
-        base(obs_b)
-        rows["base policy"].append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        obs_g, _, _, _ = env_guided.step(action)
-        rows["env physics"].append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        obs_b, _, _, _ = env_base.step(action)
-        rows["base env"].append(time.perf_counter() - t0)
+        rows["query"].append(float(guided.gate.n_queries > n_q))
+        for arm in (("guided", "base") if i % 2 == 0 else ("base", "guided")):
+            t0 = time.perf_counter()
+            if arm == "guided":
+                obs_g, _, _, _ = env_guided.step(action)
+            else:
+                obs_b, _, _, _ = env_base.step(action)
+            rows[f"{arm} env"].append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         env_eager.step(action)
         rows["env with camera"].append(time.perf_counter() - t0)
     for env in (env_guided, env_base, env_eager):
         env.close()
+    rows["guided policy call"], rows["env physics"] = rows.pop("guided policy"), rows.pop("guided env")
+    query = np.asarray(rows.pop("query"), dtype=bool)
+    per_query = {k: 1e3 * float(np.sum(rows[k])) / max(1, int(query.sum())) for k in ("lazy render", "instructor", "aem")}
+    step_g = 1e3 * (np.asarray(rows["env physics"]) + np.asarray(rows["guided policy call"]))
+    step_b = 1e3 * (np.asarray(rows["base env"]) + np.asarray(rows["base policy"]))
     ms = {k: 1e3 * float(np.mean(v)) for k, v in rows.items()}
     ms["policy"] = ms["guided policy call"] - ms["gate"] - ms["aem"] - ms["instructor"] - ms["lazy render"]
     eager_render = ms["env with camera"] - ms["env physics"]
@@ -119,6 +136,10 @@ def main(steps: int = 120, seed: int = 0) -> int:
         print(f"| {name} | {g:.2f} | {b:.2f} |")
     print(f"ratio guided/base step: {guided_step / base_step:.2f}x (goal <= 1.3x); with the Instructor's camera "
           f"rendered at every step instead (measured: {eager_render:.2f} ms/step): {eager_step / base_step:.2f}x")
+    print(f"one query ({int(query.sum())}): render {per_query['lazy render']:.1f} + Instructor "
+          f"{per_query['instructor']:.1f} + AEM {per_query['aem']:.1f} ms; steps without a query ({int((~query).sum())}), "
+          f"median: guided {np.median(step_g[~query]):.2f} ms, base {np.median(step_b[~query]):.2f} ms, "
+          f"{np.median(step_g[~query]) / np.median(step_b[~query]):.2f}x")
     report("guided vs base rollout step", f"{guided_step:.1f} ms", f"base {base_step:.1f} ms",
            guided_step / base_step, "<= 1.3x")
     return 0
