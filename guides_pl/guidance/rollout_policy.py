@@ -18,11 +18,9 @@ every `n_action_steps` for Diffusion Policy):
 4. the policy plans with `guidance=g_t` (`GuidablePolicyRollout.plan`: φ(x) + g → D).
 Time spent in the source is reported as `instructor_time_s`, so the runner books it apart.
 
-The φ gate and the plan read one φ pass: the gate's `encode` of the window runs the GPT, and
-`act` on the same window gets it from the policy's window cache (`policies.frame_cache`); the
-planning step runs inside `WindowCache.pinned` (nothing in it updates the policy's parameters),
-so their versions are summed once, not at each φ call. The task description's text embeddings
-(what ψ_η attends over; they depend on the task only) are computed when the policy is built.
+The φ gate's `encode` runs the GPT and `act` reads that pass from the window cache; the planning
+step runs in `WindowCache.pinned` (nothing in it updates the policy), so the parameter versions
+are summed once. The task's text embeddings (ψ_η's keys) are computed when the policy is built.
 
 Cameras: `cameras` are rendered by the env at every step (the policy's own, and the CLIP gate's);
 `lazy_cameras` (the Instructor's, when the gate decides from φ) are rendered on demand through the
