@@ -1,34 +1,36 @@
-# Issue 18's headline, PickPlaceCanNarrow: a blind base policy (proprioception only: EEF pose + gripper, no
-# object pose) trained to convergence on 40 demos; an Instructor that sees the 32x32 camera and was
-# trained on every demo of all three headline tasks (60 Lift + 80 StackNarrow + 80 PickPlaceCanNarrow
-# = 220 demos, 5.5x this policy's); instructions name the phase and the direction to the object
-# (`label --directions`). StackNarrow / PickPlaceCanNarrow: robosuite's Stack / PickPlaceCan with the
-# objects' start confined to Lift's +-3 cm (guides_pl/envs/variants.py), so that a blind policy is
-# mid-range. Every fine-tune arm trains 10% of the base's E = 50 epochs (5); 3 training seeds x 50
-# episode seeds per arm, the same episode seeds for every arm (paired statistics).
-# Run in one working folder (docs/results/headline.md lists the whole sequence):
+# Issue 18's headline, PickPlaceCanNarrow: a base policy that sees the object pose (EEF pose +
+# gripper + robosuite's object-state) but is given few demos, 15 of 80; an Instructor that sees
+# the 32x32 camera and was trained on every demo of all three headline tasks (60 Lift + 80
+# StackNarrow + 80 PickPlaceCanNarrow = 220 demos: 80 of this task, 5.3x this policy's).
+# The gap here is data, not sight: a blind can policy is not mid-range (40 demos: 0-20%, 80 demos:
+# 0-30%, falling to 5% at E = 50; docs/results/headline_blind.md), so this task limits demos as
+# the issue suggests for PickPlaceCan (10-15). Instructions name the phase and the direction to
+# the object (`label --directions`). PickPlaceCanNarrow: the can's start confined to Lift's +-3 cm
+# (guides_pl/envs/variants.py). Every fine-tune arm trains 10% of the base's E = 50 epochs (5);
+# 3 training seeds x 50 episode seeds per arm, the same episode seeds for every arm.
+# Run in one working folder (docs/results/headline_blind.md lists the whole sequence):
 #   guides-pl collect --task PickPlaceCanNarrow --episodes 80 --out data/cann80_img.hdf5 --cameras agentview --image-size 32 --workers 2
 #   guides-pl label --data data/cann80_img.hdf5 --directions
 #   OMP_NUM_THREADS=1 guides-pl fit --config configs/data/lift_lowdim.yaml --config configs/policy/bc_transformer_cpu.yaml \
-#       --config configs/trainer/cpu.yaml --data.init_args.paths data/cann80_img.hdf5 --data.init_args.max_train_demos 40 \
-#       --data.init_args.obs_keys='[robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos]' --trainer.max_epochs 50 \
-#       --trainer.logger=CSVLogger --trainer.logger.save_dir=runs --trainer.logger.name=can --trainer.logger.version=base
-#   python benchmarks/convergence.py --run runs/can/base/checkpoints --points 5 --episodes 20 --horizon 400 \
-#       --seed 1000 --workers 2 --data data/cann80_img.hdf5 --out runs/can/convergence
+#       --config configs/trainer/cpu.yaml --data.init_args.paths data/cann80_img.hdf5 --data.init_args.max_train_demos 15 \
+#       --data.init_args.obs_keys='[robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos, object]' --trainer.max_epochs 50 \
+#       --trainer.logger=CSVLogger --trainer.logger.save_dir=runs --trainer.logger.name=can15 --trainer.logger.version=base
+#   python benchmarks/convergence.py --run runs/can15/base/checkpoints --points 5 --episodes 20 --horizon 400 \
+#       --seed 1000 --workers 2 --data data/cann80_img.hdf5 --out runs/can15/convergence
 #   OMP_NUM_THREADS=1 guides-pl fit --config configs/instructor/tiny_headline.yaml   (once, for all three tasks)
 #   OMP_NUM_THREADS=1 guides-pl experiment --config configs/experiments/headline_can.yaml
 #   guides-pl analyze headline runs/experiments/headline_can/results.json
 #   guides-pl analyze sweep runs/experiments/headline_can/results.json --out docs/results/headline_can_sweep
 name: headline_can
-description: "PickPlaceCanNarrow, blind BC-Transformer (40 demos, E = 50), Instructor on 220 demos of 3 tasks; seed's control, control_frozen, GUIDES, expert oracle, random, accuracy sweep"
-base_ckpt: runs/can/base/checkpoints/last.ckpt
+description: "PickPlaceCanNarrow, BC-Transformer with object pose (15 demos, E = 50), Instructor on 220 demos of 3 tasks; seed's control, control_frozen, GUIDES, expert oracle, random, accuracy sweep"
+base_ckpt: runs/can15/base/checkpoints/last.ckpt
 output_dir: runs/experiments
 data:
   class_path: guides_pl.data.RobomimicDataModule
   init_args:
     paths: data/cann80_img.hdf5
-    obs_keys: [robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos]
-    max_train_demos: 40
+    obs_keys: [robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos, object]
+    max_train_demos: 15
     frame_stack: 10
     seq_length: 1
     batch_size: 100
