@@ -30,7 +30,8 @@ CORE = [
     ("train_full", "train_throughput.py", ["--presets", "full", "--rounds", "1", "--full-steps", "3",
                                            "--interleaved", "4"], True,
      "BC-T training, embed 512 x 6 layers, vs robomimic run_epoch"),
-    ("diffusion_sampling", "diffusion_sampling.py", [], False, "DP action chunk: DDIM-10 vs DDPM-100"),
+    ("diffusion_sampling", "diffusion_sampling.py", [], False,
+     "DP action chunk vs LeRobot's port of the reference UNet ($DP_PEER_PATH); DDIM-10 vs DDPM-100"),
     ("policy_latency", "policy_latency.py", [], True, "BC-T ms per action vs robomimic RolloutPolicy"),
     ("guided_split", "rollouts.py", ["--guided-split"], False, "guided vs base rollout step"),
 ]
