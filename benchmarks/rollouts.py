@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.guided_split:
         from guided_split import main as split_main
 
-        return split_main(steps=30 if args.quick else args.steps, seed=args.seed)
+        return split_main(steps=min(args.steps, 60) if args.quick else args.steps, seed=args.seed)
     if args.quick:
         args.episodes, args.horizon = 6, 60
 

@@ -33,7 +33,8 @@ CORE = [
     ("diffusion_sampling", "diffusion_sampling.py", [], False,
      "DP action chunk vs LeRobot's port of the reference UNet ($DP_PEER_PATH); DDIM-10 vs DDPM-100"),
     ("policy_latency", "policy_latency.py", [], True, "BC-T ms per action vs robomimic RolloutPolicy"),
-    ("guided_split", "rollouts.py", ["--guided-split"], False, "guided vs base rollout step"),
+    # 200 steps: one whole Lift episode (its horizon), so the per-episode first query is weighted as in a rollout
+    ("guided_split", "rollouts.py", ["--guided-split", "--steps", "200"], False, "guided vs base rollout step"),
 ]
 EXTRA = [
     ("rollouts", "rollouts.py", [], False, "rollout episodes/s: 2 workers vs 1"),
