@@ -112,6 +112,12 @@ def _both_trainers(data: Path, model_cfg: dict[str, Any], batch_size: int) -> tu
     return algo, train_loader(config), policy, opt, dm.train_dataloader()
 
 
+def _cycle(loader: Any) -> Any:
+    """The loader's batches, epoch after epoch."""
+    while True:
+        yield from loader
+
+
 def interleaved(data: Path, model_cfg: dict[str, Any], batch_size: int, steps: int) -> dict[str, float]:
     """Gradient steps of robomimic's algo and of ours interleaved one by one in one process (load
     hits both alike): robomimic = next batch of train.py's loader, `process_batch_for_training`,
@@ -119,7 +125,8 @@ def interleaved(data: Path, model_cfg: dict[str, Any], batch_size: int, steps: i
     our loader, `training_step`'s `compute_loss`, backward, the module's `configure_optimizers`
     AdamW step (Lightning's loop around it left out). Returns median seconds per step of each."""
     algo, rm_loader, policy, opt, ours_loader = _both_trainers(data, model_cfg, batch_size)
-    rm_batches, ours_batches = iter(rm_loader), iter(ours_loader)
+    # Cycled: a small file's loader (drop_last) holds fewer batches than the steps asked for.
+    rm_batches, ours_batches = _cycle(rm_loader), _cycle(ours_loader)
     times: dict[str, list[float]] = {"robomimic": [], "ours": []}
     for i in range(steps + 1):
         t0 = time.perf_counter()
@@ -142,12 +149,8 @@ def profile_steps(data: Path, model_cfg: dict[str, Any], batch_size: int, steps:
     `train_on_batch` and of ours (as in :func:`interleaved`), after one warm-up step each."""
     from torch.profiler import ProfilerActivity, profile
 
-    def cycle(loader: Any) -> Any:
-        while True:
-            yield from loader
-
     algo, rm_loader, policy, opt, ours_loader = _both_trainers(data, model_cfg, batch_size)
-    rm_batches, ours_batches = cycle(rm_loader), cycle(ours_loader)
+    rm_batches, ours_batches = _cycle(rm_loader), _cycle(ours_loader)
 
     def robomimic_step() -> None:
         b = algo.postprocess_batch_for_training(algo.process_batch_for_training(next(rm_batches)),
