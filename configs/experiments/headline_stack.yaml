@@ -1,33 +1,36 @@
-# Issue 18's headline, StackNarrow: a blind base policy (proprioception only: EEF pose + gripper, no
-# object pose) trained to convergence on 40 demos; an Instructor that sees the 32x32 camera and was
-# trained on every demo of all three headline tasks (60 Lift + 80 StackNarrow + 80 PickPlaceCanNarrow
-# = 220 demos, 5.5x this policy's); instructions name the phase and the direction to the object
-# (`label --directions`). StackNarrow / PickPlaceCanNarrow: robosuite's Stack / PickPlaceCan with the
-# objects' start confined to Lift's +-3 cm (guides_pl/envs/variants.py), so that a blind policy is
-# mid-range. Every fine-tune arm trains 10% of the base's E = 50 epochs (5); 3 training seeds x 50
-# episode seeds per arm, the same episode seeds for every arm (paired statistics).
-# Run in one working folder (docs/results/headline.md lists the whole sequence):
+# Issue 18's headline, StackNarrow: a base policy that sees the object pose (EEF pose + gripper +
+# robosuite's object-state) trained on 40 of 80 demos to E = 100 (its validation loss flattens at
+# E = 90-100: -23.14, -23.12; success over epochs 60-100: 40/35/5/10/25%, 20 rollouts each); an
+# Instructor that sees the 32x32 camera and was trained on every demo of all three headline tasks
+# (60 Lift + 80 StackNarrow + 80 PickPlaceCanNarrow = 220 demos, 5.5x this policy's, 2x of this
+# task). The gap here is data, not sight: neither a blind (0-5%) nor a partly blind base (sees cubeA,
+# not cubeB: 0-30%) is mid-range (docs/results/headline_blind.md). Instructions name the phase and
+# the direction to the object (`label --directions`). StackNarrow: robosuite's Stack with the cubes'
+# start confined to Lift's +-3 cm (guides_pl/envs/variants.py). Every fine-tune arm trains 10% of
+# the base's E = 100 epochs (10); 3 training seeds x 50 episode seeds per arm, the same episode
+# seeds for every arm (paired statistics).
+# Run in one working folder (docs/results/headline_blind.md lists the whole sequence):
 #   guides-pl collect --task StackNarrow --episodes 80 --out data/stackn80_img.hdf5 --cameras agentview --image-size 32 --workers 2
 #   guides-pl label --data data/stackn80_img.hdf5 --directions
 #   OMP_NUM_THREADS=1 guides-pl fit --config configs/data/lift_lowdim.yaml --config configs/policy/bc_transformer_cpu.yaml \
 #       --config configs/trainer/cpu.yaml --data.init_args.paths data/stackn80_img.hdf5 --data.init_args.max_train_demos 40 \
-#       --data.init_args.obs_keys='[robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos]' --trainer.max_epochs 50 \
-#       --trainer.logger=CSVLogger --trainer.logger.save_dir=runs --trainer.logger.name=stack --trainer.logger.version=base
-#   python benchmarks/convergence.py --run runs/stack/base/checkpoints --points 5 --episodes 20 --horizon 300 \
-#       --seed 1000 --workers 2 --data data/stackn80_img.hdf5 --out runs/stack/convergence
+#       --data.init_args.obs_keys='[robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos, object]' --trainer.max_epochs 100 \
+#       --trainer.logger=CSVLogger --trainer.logger.save_dir=runs --trainer.logger.name=stackfs --trainer.logger.version=base
+#   python benchmarks/convergence.py --run runs/stackfs/base/checkpoints --points 10 --episodes 20 --horizon 300 \
+#       --seed 1000 --workers 2 --data data/stackn80_img.hdf5 --out runs/stackfs/convergence
 #   OMP_NUM_THREADS=1 guides-pl fit --config configs/instructor/tiny_headline.yaml   (once, for all three tasks)
 #   OMP_NUM_THREADS=1 guides-pl experiment --config configs/experiments/headline_stack.yaml
 #   guides-pl analyze headline runs/experiments/headline_stack/results.json
 #   guides-pl analyze sweep runs/experiments/headline_stack/results.json --out docs/results/headline_stack_sweep
 name: headline_stack
-description: "StackNarrow, blind BC-Transformer (40 demos, E = 50), Instructor on 220 demos of 3 tasks; seed's control, control_frozen, GUIDES, expert oracle, random, accuracy sweep"
-base_ckpt: runs/stack/base/checkpoints/last.ckpt
+description: "StackNarrow, BC-Transformer with object pose (40 demos, E = 100), Instructor on 220 demos of 3 tasks; seed's control, control_frozen, GUIDES, expert oracle, random, accuracy sweep"
+base_ckpt: runs/stackfs/base/checkpoints/last.ckpt
 output_dir: runs/experiments
 data:
   class_path: guides_pl.data.RobomimicDataModule
   init_args:
     paths: data/stackn80_img.hdf5
-    obs_keys: [robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos]
+    obs_keys: [robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos, object]
     max_train_demos: 40
     frame_stack: 10
     seq_length: 1
@@ -37,7 +40,7 @@ finetune:
   aem: {d_aem: 8, n_heads: 2}
   lr: 1.0e-4
   weight_decay: 0.01
-  min_epochs: 5
+  min_epochs: 10
   eta_budget: 0.05
 trainer:
   accelerator: cpu
@@ -64,11 +67,11 @@ rollout_policy:
   clip_model: null
   image_size: 32
 arms:
-  - {name: base, kind: base, description: "base checkpoint (E = 50), no fine-tune"}
+  - {name: base, kind: base, description: "base checkpoint (E = 100), no fine-tune"}
   - name: control
     guidance: none
     finetune: {trainable: all, optimizer: base}
-    description: "seed's control: the base trains 5 more epochs (all parameters, base optimizer)"
+    description: "seed's control: the base trains 10 more epochs (all parameters, base optimizer)"
   - {name: control_frozen, guidance: none, finetune: {inject_at: tokens}, description: "GUIDES' trainable parameters (phi frozen), no guidance"}
   # GUIDES at the seed's split (phi = observation encoders + token embedding, frozen; D = GPT + GMM
   # head) with psi at 10x the rate: the pilot's setting with the most leverage (docs/results/pilot_leverage.md)
