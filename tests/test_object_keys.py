@@ -72,7 +72,9 @@ def test_only_the_asked_keys_and_idempotent(lift_hdf5: Path, tmp_path: Path) -> 
     with h5py.File(path, "r") as f:
         assert "cube_pos" in f["data/demo_0/obs"] and "cube_quat" not in f["data/demo_0/obs"]
         before = f["data/demo_0/obs/cube_pos"][()]
+    inode = path.stat().st_ino
     add_object_keys(path, ["cube_pos"])
+    assert path.stat().st_ino == inode  # nothing to write: the file is not copied and renamed
     with h5py.File(path, "r") as f:
         np.testing.assert_array_equal(f["data/demo_0/obs/cube_pos"][()], before)
 

@@ -91,21 +91,33 @@ def add_object_keys(path: str | Path, keys: Sequence[str] | None = None) -> list
         if width != total:
             raise ValueError(f"{path}: data/{demo}/obs/{OBJECT} has {width} values per step, {env_args['env_name']}'s "
                              f"object-state has {total}: the file was not written by this env")
+    with h5py.File(path, "r") as f:
+        todo = [(demo, group) for demo in demos for group in ("obs", "next_obs")
+                if f"data/{demo}/{group}/{OBJECT}" in f and not _holds(f[f"data/{demo}/{group}"], layout)]
+    if not todo:  # every key already there with the right values: no copy of the file
+        return list(layout)
     with atomic_edit(path, tag="object-keys") as tmp, h5py.File(tmp, "r+") as f:
-        for demo in demos:
-            for group in ("obs", "next_obs"):
-                if f"data/{demo}/{group}/{OBJECT}" not in f:
-                    continue
-                g = f[f"data/{demo}/{group}"]
-                whole = g[OBJECT][()]
-                for name, (a, b) in layout.items():
-                    part = np.ascontiguousarray(whole[:, a:b], dtype=np.float64)
-                    if name in g:
-                        if g[name].shape == part.shape and np.array_equal(g[name][()], part):
-                            continue
-                        del g[name]
-                    g.create_dataset(name, data=part)
+        for demo, group in todo:
+            g = f[f"data/{demo}/{group}"]
+            whole = g[OBJECT][()]
+            for name, (a, b) in layout.items():
+                part = np.ascontiguousarray(whole[:, a:b], dtype=np.float64)
+                if name in g:
+                    if _equal(g[name], part):
+                        continue
+                    del g[name]
+                g.create_dataset(name, data=part)
     return list(layout)
+
+
+def _equal(dataset: h5py.Dataset, part: np.ndarray) -> bool:
+    return dataset.shape == part.shape and np.array_equal(dataset[()], part)
+
+
+def _holds(group: h5py.Group, layout: dict[str, tuple[int, int]]) -> bool:
+    """Whether `group` already has every named slice of its `object` with the same values."""
+    whole = group[OBJECT][()]
+    return all(name in group and _equal(group[name], whole[:, a:b]) for name, (a, b) in layout.items())
 
 
 def main(argv: Sequence[str] | None = None) -> int:
