@@ -187,3 +187,29 @@ def test_guided_rollouts_record_instruction_oracle_and_agreement(tiny_guides_ckp
 
     plain = run_rollouts(PolicySpec("guided", str(ckpt), {"source": "random", "dataset": str(data)}), env_args, config)
     assert plain.episodes[0].steps is None and "instruction_agreement" not in plain.summary()
+
+
+def test_agreement_recording_leaves_the_rollout_unchanged(tiny_guides_ckpt) -> None:
+    """Recording the on-policy agreement runs the oracle's look-ahead and restores the env; the
+    episode must be the one the policy makes without it, whatever `agreement_every` is (the headline
+    configs record every 4th or 10th step)."""
+    from guides_pl.evaluation.rollout import RolloutConfig, run_rollouts
+    from guides_pl.evaluation.specs import PolicySpec
+
+    ckpt, data = tiny_guides_ckpt
+    env_args = default_env_args("Lift")
+    config = RolloutConfig(n_episodes=1, horizon=24, seed=3, n_workers=0)
+
+    def run(**opts):
+        spec = PolicySpec("guided", str(ckpt), {"source": "random", "dataset": str(data), **opts})
+        return run_rollouts(spec, env_args, config).episodes[0]
+
+    every1 = run(record_oracle_agreement=True, agreement_every=1)
+    every5 = run(record_oracle_agreement=True, agreement_every=5)
+    plain = run()
+    assert every1.length == every5.length == plain.length == 24, (every1.length, every5.length, plain.length)
+    assert every1.episode_return == every5.episode_return == plain.episode_return
+    assert len(every1.steps["instruction"]) == 24 and len(every5.steps["instruction"]) == 5
+    # the instruction the policy held at steps 0, 5, 10, ... is the same with either recording rate
+    assert every5.steps["instruction"] == every1.steps["instruction"][::5]
+    assert every5.steps["oracle"] == every1.steps["oracle"][::5]

@@ -59,7 +59,9 @@ rollout_policy:
   source: instructor
   instructor: {checkpoint: runs/instructor/tiny_headline, camera: agentview}
   record_oracle_agreement: true   # the Instructor's on-policy accuracy (agreement with the expert oracle)
-  agreement_every: 4              # ... on every 4th step (each record costs one oracle look-ahead)
+  agreement_every: 10             # ... on every 10th step: each record costs a 5-step oracle look-ahead,
+                                  # at every 4th (Lift's) it was over half of a guided arm's time; the env is
+                                  # restored after it, so the rollout's actions do not depend on this
   oracle: {every_step: false, check_restore: false}   # the oracle answers when the gate asks, as the Instructor does
   tau_sim: 0.95
   gate_reference: last_query
