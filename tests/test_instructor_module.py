@@ -156,6 +156,21 @@ def test_lora_on_the_tiny_model_is_merged_on_save(labeled: Path, tmp_path: Path)
     torch.testing.assert_close(got, ref, atol=1e-4, rtol=1e-4)
 
 
+def test_a_loaded_checkpoint_trains_in_train_mode(tmp_path: Path) -> None:
+    """HF `from_pretrained` returns eval mode and Lightning keeps submodules' modes at fit start,
+    so a loaded VLM (here a saved tiny one) would fine-tune with dropout off, LoRA's included."""
+    from guides_pl.instructor.models import build_tiny_vlm
+
+    base, processor = build_tiny_vlm(image_size=16, vision_hidden=32, vision_layers=1, text_hidden=64, text_layers=1)
+    base.save_pretrained(tmp_path / "base")
+    processor.save_pretrained(tmp_path / "base")
+    for finetune in ("full", "lora"):
+        m = InstructorModule(model_name_or_path=str(tmp_path / "base"), finetune=finetune, lora_r=4, lora_alpha=8,
+                             lora_dropout=0.1)
+        in_eval = [n for n, mod in m.model.named_modules() if not mod.training]
+        assert not in_eval, f"{finetune}: {len(in_eval)} modules in eval mode, e.g. {in_eval[:3]}"
+
+
 @pytest.mark.slow
 def test_fit_from_config_via_guides_pl_cli(labeled: Path, tmp_path: Path) -> None:
     from guides_pl.cli import main as cli_main

@@ -113,6 +113,9 @@ class InstructorModule(pl.LightningModule):
                                "use finetune='full' for it (LoRA is for pre-trained checkpoints).")
         else:
             model, self.processor = load_vlm(model_name_or_path, dtype=dtype)
+            # from_pretrained returns the model in eval mode, and Lightning keeps submodules' modes at
+            # fit start: without this, dropout (LoRA's too) would be off for the whole fine-tune
+            model.train()
         if gradient_checkpointing:
             # non-reentrant: gradients reach the LoRA adapters although the frozen embeddings'
             # outputs do not require grad (the reentrant variant would silently drop them)
