@@ -44,6 +44,22 @@ def test_shipped_configs_have_both_arms_and_every_ablation(path: Path) -> None:
     assert len(SHIPPED) >= 3
 
 
+from guides_pl.guidance.rollout_policy import SOURCES  # noqa: E402
+
+ALL_SHIPPED = sorted((ROOT / "configs" / "experiments").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("path", ALL_SHIPPED, ids=[p.stem for p in ALL_SHIPPED])
+def test_every_shipped_experiment_config_parses(path: Path) -> None:
+    """The headline configs too (their runs take hours, so nothing else reads them in the suite)."""
+    cfg = load_experiment_config(path)
+    names = [a.name for a in cfg.arms]
+    assert len(names) == len(set(names)) and "control" in names and "guides" in names
+    for arm in cfg.arms:  # an instruction-source override names a source the rollout policy knows
+        source = arm.rollout.get("source", cfg.rollout_policy.get("source"))
+        assert source is None or source in SOURCES, (arm.name, source)
+
+
 def test_config_errors_name_the_file_and_field(tmp_path: Path) -> None:
     base = {"base_ckpt": "b.ckpt", "data": {"class_path": "x.Y"}, "arms": [{"name": "guides"}]}
     with pytest.raises(ExperimentConfigError, match="exp.yaml: unknown top-level fields \\['seed'\\]"):

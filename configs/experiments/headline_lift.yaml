@@ -16,7 +16,7 @@
 #   python benchmarks/convergence.py --run runs/lift/base/checkpoints --points 5 --episodes 20 --horizon 200 \
 #       --seed 1000 --workers 2 --data data/lift60_img.hdf5 --out runs/lift/convergence
 #   OMP_NUM_THREADS=1 guides-pl fit --config configs/instructor/tiny_headline.yaml   (once, for all three tasks)
-#   (DAgger arm) the two commands in the header of configs/instructor/tiny_headline_dagger_lift.yaml
+#   (DAgger arm) the two commands in the header of configs/instructor/dagger_headline_lift.yaml
 #   OMP_NUM_THREADS=1 guides-pl experiment --config configs/experiments/headline_lift.yaml
 #   guides-pl analyze headline runs/experiments/headline_lift/results.json
 #   guides-pl analyze sweep runs/experiments/headline_lift/results.json --out docs/results/headline_lift_sweep
@@ -77,7 +77,7 @@ arms:
     finetune: {inject_at: tokens, aem_lr: 1.0e-3, aem_weight_decay: 0.0}
     description: "GUIDES (inject_at tokens, psi lr 1e-3), Instructor"
   # DAgger: the same GUIDES weights, queried with an Instructor also trained on the base policy's own
-  # states labeled by the expert oracle (configs/instructor/tiny_headline_dagger_lift.yaml)
+  # states labeled by the expert oracle (configs/instructor/dagger_headline_lift.yaml)
   - name: guides_dagger
     train_from: guides
     description: "GUIDES checkpoint, DAgger Instructor (+ 40 relabeled base-policy rollouts)"

@@ -5,7 +5,7 @@
 # frames). Rollout episode seeds 5000-5039; the headline evaluates on 1000-1049.
 #   guides-pl relabel-rollouts --ckpt runs/lift/base/checkpoints/last.ckpt --like data/lift60_img.hdf5 \
 #       --episodes 40 --seed 5000 --horizon 200 --camera agentview --image-size 32 --out data/lift_dagger40.hdf5
-#   OMP_NUM_THREADS=1 guides-pl fit --config configs/instructor/tiny_headline_dagger_lift.yaml
+#   OMP_NUM_THREADS=1 guides-pl fit --config configs/instructor/dagger_headline_lift.yaml
 model:
   class_path: guides_pl.instructor.module.InstructorModule
   init_args:
