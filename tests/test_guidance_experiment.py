@@ -21,6 +21,7 @@ from guides_pl.experiments.experiment_report import (
     wilson_interval,
     write_report,
 )
+from guides_pl.guidance.rollout_policy import SOURCES
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = sorted((ROOT / "configs" / "experiments").glob("*_guides_vs_control.yaml"))
@@ -43,8 +44,6 @@ def test_shipped_configs_have_both_arms_and_every_ablation(path: Path) -> None:
     assert arms["oracle"].rollout == {"source": "oracle", "tau_sim": 1.0}
     assert len(SHIPPED) >= 3
 
-
-from guides_pl.guidance.rollout_policy import SOURCES  # noqa: E402
 
 ALL_SHIPPED = sorted((ROOT / "configs" / "experiments").glob("*.yaml"))
 
