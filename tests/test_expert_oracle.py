@@ -150,6 +150,44 @@ def test_oracle_label_at_demo_states_matches_the_demo_labels(labeled: Path) -> N
     assert total > 100 and agree / total >= 0.93, f"oracle agrees with the demo labels on {agree}/{total} steps"
 
 
+def test_a_recovering_oracle_labels_the_new_attempt_after_a_drop() -> None:
+    """Lift: the nominal expert grasps and lifts the cube, then the gripper opens and the cube
+    falls. The expert, resumed, goes back to the cube; the whole-history label still says
+    "Retreat" (the labeler's grasp history: once released, always released), the recovering
+    oracle says what the expert does. Before the drop both oracles give the same labels."""
+    env = make_env(default_env_args("Lift"), camera=[])
+    try:
+        obs = env.reset(seed=3)
+        expert = get_expert("Lift")
+        expert.reset(env, 3)
+        whole, recovering = ExpertOracle(check_restore=False), ExpertOracle(check_restore=False, recover=True)
+        for o in (whole, recovering):
+            o.bind_env(env)
+            o.reset()
+        for _ in range(200):
+            for o in (whole, recovering):
+                o.observe(obs)
+            assert whole.text() == recovering.text()
+            obs, *_ = env.step(expert.act())
+            if expert.phase == "lift" and obs["object"][2] > 0.9:
+                break
+        else:
+            pytest.fail("the expert did not lift the cube in 200 steps")
+        assert recovering.n_recovered == 0
+        for _ in range(15):  # open the gripper, rising a little: the cube drops to the table
+            obs, *_ = env.step(np.array([0, 0, 0.2, 0, 0, 0, -1.0]))
+        assert obs["object"][2] < 0.85
+        for o in (whole, recovering):
+            o.observe(obs)
+        assert action_verb(whole.text()) == "retreat"
+        label = recovering.text()
+        assert recovering.resumed_phase in ("approach", "descend")
+        assert action_verb(label) == recovering.resumed_phase
+        assert recovering.n_recovered == 1
+    finally:
+        env.close()
+
+
 def test_agreement_is_by_phase_verb() -> None:
     assert instructions_agree("Lift the cube vertically.", "Lift the cube vertically.")
     assert instructions_agree("raise the cube", "Lift the cube vertically.")

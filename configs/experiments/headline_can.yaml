@@ -89,6 +89,12 @@ arms:
     train_from: guides
     description: "GUIDES checkpoint, the expert oracle answers the gate's queries"
     rollout: {source: expert_oracle}
+  # the oracle that follows the expert's recovery: after a dropped object it labels the new attempt
+  # (approach, descend) instead of the whole-history "Retreat" (ExpertOracle(recover=True))
+  - name: expert_oracle_recover
+    train_from: guides
+    description: "GUIDES checkpoint, the recovering expert oracle answers the gate's queries"
+    rollout: {source: expert_oracle, oracle: {recover: true}}
   - name: random_guidance
     train_from: guides
     description: "GUIDES checkpoint, a random label of the task's vocabulary at each query"

@@ -9,6 +9,13 @@ the `KinematicLabeler`, k = its look-ahead window. The label at the current step
 instruction: it means exactly what a training label means, because it is the same function of
 the same quantities (the motion of the next k steps, the grasp history, the object's start).
 
+The labeler reads the episode's grasp history (an object once grasped and then released stays
+released: "Retreat" for every later move), which is right on a demo and wrong where a rollout
+dropped the object and the expert starts over. With `recover=True` the oracle labels a fresh
+attempt when the resumed expert's first phase is a pre-grasp one (`PRE_GRASP_PHASES`): the
+labeler's grasp history then starts at the current step (`label_demo(attempt_start=t)`), so the
+label says what the expert does next (approach, descend), not what the earlier attempt implies.
+
 Used two ways: as an instruction source (`rollout_policy: {source: expert_oracle}`, queried every
 step), and as a shadow labeler beside any other source (`record_oracle_agreement: true`), which
 measures how often the instruction the policy got agrees with the expert's (the Instructor's
@@ -32,6 +39,8 @@ from guides_pl.instructor.parser import ParsedInstruction
 
 #: the observation keys the kinematic labeler reads
 LABEL_KEYS = (schema.EEF_POS, schema.EEF_QUAT, schema.GRIPPER_QPOS, schema.OBJECT)
+#: the experts' phases before a grasp: a resumed expert in one of them starts a new attempt
+PRE_GRASP_PHASES = ("approach", "descend", "reach")
 
 
 class ExpertOracle:
@@ -43,19 +52,24 @@ class ExpertOracle:
         check_restore: verify every restore against the snapshot's per-value digests (raises
             RuntimeError on any difference).
         field: which part of the label `__call__` returns ("next_action" or "condition").
+        recover: label a new attempt without the earlier grasp history when the resumed expert
+            starts over (see the module docstring); False labels every step with the whole episode.
 
     Use: `bind_env(env)` once per env, `reset()` per episode, `observe(obs)` at every step, then
     `label()` (or `oracle(obs, task)` as an instruction source) for the current step.
     """
 
     def __init__(self, labeler: KinematicLabeler | None = None, horizon: int | None = None,
-                 check_restore: bool = True, field: str = schema.KEY_NEXT_ACTION) -> None:
+                 check_restore: bool = True, field: str = schema.KEY_NEXT_ACTION, recover: bool = False) -> None:
         self.labeler = labeler or KinematicLabeler()
         self.horizon = int(horizon if horizon is not None else self.labeler.window)
         if self.horizon < 1:
             raise ValueError(f"expert oracle: horizon must be >= 1, got {self.horizon}")
         self.check_restore = check_restore
         self.field = field
+        self.recover = bool(recover)
+        self.resumed_phase: str | None = None  # the expert's phase at the first look-ahead step
+        self.n_recovered = 0  # answers a new attempt changed (recover), this episode
         self.env: Any = None
         self.expert: Any = None
         self.history: list[dict[str, np.ndarray]] = []
@@ -74,6 +88,7 @@ class ExpertOracle:
         self._label = None
         self.time_s = 0.0
         self.n_queries = 0
+        self.n_recovered = 0
 
     def observe(self, obs: Mapping[str, np.ndarray]) -> None:
         """Record the observation of a new step (before its action)."""
@@ -93,8 +108,10 @@ class ExpertOracle:
         try:
             with cameras_off(self.env):
                 self.expert.resume(self.env)
-                for _ in range(self.horizon):
+                for i in range(self.horizon):
                     obs, *_ = self.env.step(self.expert.act())
+                    if i == 0:
+                        self.resumed_phase = self.expert.phase
                     future.append({k: np.array(obs[k], dtype=np.float64) for k in LABEL_KEYS})
         finally:
             restore(self.env, snap)
@@ -108,9 +125,15 @@ class ExpertOracle:
             raise RuntimeError("expert oracle: observe(obs) the current step first")
         t0 = time.perf_counter()
         steps = self.history + self.lookahead()
+        now = len(self.history) - 1
+        # a new attempt: the earlier grasp and release are not this one's (the gripper's open
+        # width is still read from the whole episode)
+        fresh = self.recover and now > 0 and self.resumed_phase in PRE_GRASP_PHASES
         demo = DemoSteps(name="expert_oracle", env_name=self.env.env_name, task="",
                          obs={k: np.stack([s[k] for s in steps]) for k in LABEL_KEYS})
-        self._label = self.labeler.label_demo(demo)[len(self.history) - 1]
+        self._label = self.labeler.label_demo(demo, attempt_start=now if fresh else 0)[now]
+        if fresh:  # counted where the new attempt changes the answer (before any grasp it does not)
+            self.n_recovered += int(self._label.next_action != self.labeler.label_demo(demo)[now].next_action)
         self.time_s += time.perf_counter() - t0
         self.n_queries += 1
         return self._label

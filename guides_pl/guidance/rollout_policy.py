@@ -271,6 +271,8 @@ class GuidedRolloutPolicy:
             stats["instruction_agreement"] = float(np.mean(self._steps["agree"]))
             if self.oracle is not self.source:  # shadow time: neither the policy's nor the source's
                 stats["oracle_time_s"] = self.oracle.time_s
+        if self.oracle is not None and self.oracle.recover:  # answers changed by a new attempt (a dropped object)
+            stats["oracle_recovered"] = float(self.oracle.n_recovered)
         return stats
 
 
@@ -309,19 +311,21 @@ def build_source(
 def build_expert_oracle(options: Mapping[str, Any] | None, field: str,
                         dataset: str | Sequence[str] | None = None) -> ExpertOracle:
     """An `ExpertOracle` from `{"window": 5, "horizon": None, "check_restore": true, "labeler": ...,
-    "every_step": true}` (the window is the kinematic labeler's: the training labels' `guides-pl
-    label --window`; the labeler id defaults to the one `dataset`'s labels record, so the oracle
-    says what they say; `every_step: false` lets the gate decide when it is asked)."""
+    "every_step": true, "recover": false}` (the window is the kinematic labeler's: the training
+    labels' `guides-pl label --window`; the labeler id defaults to the one `dataset`'s labels
+    record, so the oracle says what they say; `every_step: false` lets the gate decide when it is
+    asked; `recover: true` labels a new attempt after a dropped object, see `ExpertOracle`)."""
     from guides_pl.instructor.labelers import KinematicLabeler, kinematic_labeler_from_name
 
     opts = dict(options or {})
-    unknown = set(opts) - {"window", "horizon", "check_restore", "labeler", "every_step"}
+    known = ("window", "horizon", "check_restore", "labeler", "every_step", "recover")
+    unknown = set(opts) - set(known)
     if unknown:
-        raise ValueError(f"unknown expert oracle options {sorted(unknown)}; known: window, horizon, check_restore, "
-                         "labeler, every_step")
+        raise ValueError(f"unknown expert oracle options {sorted(unknown)}; known: {', '.join(known)}")
     name = opts.get("labeler") or _recorded_labeler(dataset) or KinematicLabeler.name
     oracle = ExpertOracle(kinematic_labeler_from_name(name, window=int(opts.get("window", 5))),
-                          horizon=opts.get("horizon"), check_restore=bool(opts.get("check_restore", True)), field=field)
+                          horizon=opts.get("horizon"), check_restore=bool(opts.get("check_restore", True)), field=field,
+                          recover=bool(opts.get("recover", False)))
     oracle.every_step = bool(opts.get("every_step", True))  # the class default: asked at every planning step
     return oracle
 

@@ -147,7 +147,10 @@ class KinematicLabeler(Labeler):
         self.near = near
         self.xy_aligned = xy_aligned
 
-    def label_demo(self, demo: DemoSteps) -> list[ParsedInstruction]:
+    def label_demo(self, demo: DemoSteps, attempt_start: int = 0) -> list[ParsedInstruction]:
+        """One label per step. From step `attempt_start` on, the grasp history (grasped, released)
+        and the object's start height (lifted) are those of a new attempt: the expert oracle's
+        labels after a rollout dropped the object (`ExpertOracle(recover=True)`)."""
         spec = OBJECT_SPECS.get(parent_task(demo.env_name), ObjectSpec("object"))
         motion = demo.motion().smoothed(self.window)
         eef = demo.obs[schema.EEF_POS].astype(np.float64)
@@ -161,7 +164,10 @@ class KinematicLabeler(Labeler):
         out: list[ParsedInstruction] = []
         grasped = released = False
         for t in range(n):
-            phase, cond = self._step(t, spec, eef, obj_pos, anchor, motion, width, open_width, grasped, released)
+            if t == attempt_start:
+                grasped = released = False
+            phase, cond = self._step(t, spec, eef, obj_pos, anchor, motion, width, open_width, grasped, released,
+                                     start=attempt_start if t >= attempt_start else 0)
             grasped |= phase in ("lift", "carry", "place", "pull", "push", "hold_object")
             released |= grasped and phase in ("release", "retreat")
             action = self._action_text(phase, spec)
@@ -171,7 +177,7 @@ class KinematicLabeler(Labeler):
         return out
 
     # --- one step -------------------------------------------------------------------------------
-    def _step(self, t, spec, eef, obj_pos, anchor, motion, width, open_width, grasped, released):  # noqa: ANN001
+    def _step(self, t, spec, eef, obj_pos, anchor, motion, width, open_width, grasped, released, start=0):  # noqa: ANN001
         dp = motion.dpos[t]
         dxy, dz = float(np.linalg.norm(dp[:2])), float(dp[2])
         speed = float(np.linalg.norm(dp))
@@ -189,7 +195,7 @@ class KinematicLabeler(Labeler):
             height = float(-rel[2])  # EEF height above the object
         at_object = dist < (self.near * (1.7 if spec.articulated else 1.0))
         holding = (not is_open) and at_object and not opening
-        lifted = obj_pos is not None and obj_pos[t, 2] > obj_pos[0, 2] + 0.01
+        lifted = obj_pos is not None and obj_pos[t, 2] > obj_pos[start, 2] + 0.01
         grip_word = "open" if is_open else "closed"
 
         # Condition: gripper state + spatial relation to the object, in words.
