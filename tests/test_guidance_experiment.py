@@ -219,6 +219,60 @@ def test_cached_rollouts_with_errored_episodes_are_rolled_out_again(tiny_guides_
     assert evaluate_arm(cfg, cfg.arms[0], cfg.base_ckpt, out) == result  # a clean result is reused
 
 
+def test_cached_rollouts_made_from_other_options_are_rolled_out_again(tiny_guides_ckpt: tuple[Path, Path],
+                                                                      tmp_path: Path) -> None:
+    """The cache was keyed by file existence: an arm whose options changed after it finished
+    (here the horizon) kept its old episodes under the new config. A setting that does not
+    decide outcomes (the number of workers) still reuses them; the old result is kept aside."""
+    from guides_pl.experiments.experiment import evaluate_arm
+
+    guides_ckpt, labeled = tiny_guides_ckpt
+    spec = {
+        "name": "keyed", "base_ckpt": str(guides_ckpt.parent / "base.ckpt"),
+        "data": {"class_path": "guides_pl.data.RobomimicDataModule", "init_args": {"paths": str(labeled)}},
+        "rollout": {"n_episodes": 1, "horizon": 3, "seed": 7, "n_workers": 0},
+        "arms": [{"name": "base", "kind": "base"}],
+    }
+    out = tmp_path / "base"
+    first = evaluate_arm(parse_experiment_config(spec), parse_experiment_config(spec).arms[0], spec["base_ckpt"], out)
+    assert first["summary"]["steps"] == 3 and first["inputs_digest"]
+    cfg = parse_experiment_config({**spec, "rollout": {**spec["rollout"], "episode_timeout_s": 600}})
+    assert evaluate_arm(cfg, cfg.arms[0], spec["base_ckpt"], out) == first  # not an outcome setting
+    cfg = parse_experiment_config({**spec, "rollout": {**spec["rollout"], "horizon": 4}})
+    again = evaluate_arm(cfg, cfg.arms[0], spec["base_ckpt"], out)
+    assert again["summary"]["steps"] == 4 and again["inputs_digest"] != first["inputs_digest"]
+    stale = list(out.glob("rollouts.stale-*.json"))
+    assert len(stale) == 1 and json.loads(stale[0].read_text()) == first
+    assert json.loads((out / "rollouts.json").read_text())["summary"]["steps"] == 4
+
+
+def test_a_finished_arm_is_retrained_when_its_finetune_options_change(tiny_guides_ckpt: tuple[Path, Path],
+                                                                     tmp_path: Path) -> None:
+    """`final.ckpt` existed, so an arm whose fine-tune arguments changed was not retrained."""
+    from guides_pl.experiments.experiment import run_experiment
+
+    guides_ckpt, labeled = tiny_guides_ckpt
+    spec = {
+        "name": "retrain", "base_ckpt": str(guides_ckpt.parent / "base.ckpt"), "output_dir": str(tmp_path / "runs"),
+        "data": {"class_path": "guides_pl.data.RobomimicDataModule",
+                 "init_args": {"paths": str(labeled), "frame_stack": 4, "batch_size": 16, "train_filter_key": None,
+                               "valid_filter_key": None}},
+        "finetune": {"eta_budget": None, "min_epochs": 1},
+        "trainer": {"accelerator": "cpu", "enable_model_summary": False},
+        "arms": [{"name": "control", "guidance": "none", "match_epochs": "control"}],
+    }
+    run_experiment(parse_experiment_config(spec), skip_rollouts=True)
+    arm = tmp_path / "runs" / "retrain" / "control" / "seed_0"
+    first = json.loads((arm / "train.json").read_text())
+    run_experiment(parse_experiment_config(spec), skip_rollouts=True)  # the same inputs: reused
+    assert json.loads((arm / "train.json").read_text()) == first and not list(arm.glob("*.stale-*"))
+    run_experiment(parse_experiment_config({**spec, "finetune": {"eta_budget": None, "min_epochs": 6}}),
+                   skip_rollouts=True)
+    again = json.loads((arm / "train.json").read_text())
+    assert again["inputs_digest"] != first["inputs_digest"] and again["epochs_trained"] == 6 != first["epochs_trained"]
+    assert sorted(p.suffix for p in arm.glob("*.stale-*")) == [".ckpt", ".json"]
+
+
 def test_base_arm_is_rolled_out_once_whatever_the_number_of_seeds(tiny_guides_ckpt: tuple[Path, Path],
                                                                  tmp_path: Path) -> None:
     """With `seeds: [0, 1]` the base arm was rolled out per seed: the same checkpoint on the

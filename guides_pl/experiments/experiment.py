@@ -41,6 +41,7 @@ import yaml
 
 from guides_pl.atomic import atomic_output, atomic_write_bytes
 from guides_pl.experiments.ablations import apply_ablation
+from guides_pl.experiments.cache import DIGEST_KEY, file_sha256, inputs_digest, reusable, rollout_settings
 
 log = logging.getLogger(__name__)
 
@@ -230,11 +231,16 @@ def train_arm(cfg: ExperimentConfig, arm: ArmConfig, seed: int, out_dir: Path,
         args["instructor"] = instructor_options_for_training(args.get("instructor"), _deep_merge(cfg.rollout_policy, arm.rollout))
     if schedule_override is not None:
         args["schedule_override"] = schedule_override
+    from guides_pl.zoo.resolve import resolve_path
+
+    data_spec = data_spec_for_seed(cfg.data, seed)
+    digest = inputs_digest({"finetune": args, "seed": seed, "base": file_sha256(resolve_path(cfg.base_ckpt)),
+                            "data": data_spec, "trainer": cfg.trainer})
     pl.seed_everything(seed, workers=True)
     module = GuidanceFinetune(cfg.base_ckpt, **args)
     record = {"checkpoint": str(ckpt), "schedule": module.schedule.to_dict(), "eta_params": module.eta_params,
-              "theta_params": module.theta_params, "guidance": arm.guidance, "seed": seed}
-    if ckpt.is_file():
+              "theta_params": module.theta_params, "guidance": arm.guidance, "seed": seed, DIGEST_KEY: digest}
+    if reusable([ckpt], out_dir / "train.json", digest):
         log.info("%s seed %d: %s exists, not retrained", arm.name, seed, ckpt)
         record["train_time_s"] = json.loads((out_dir / "train.json").read_text()).get("train_time_s") if (
             out_dir / "train.json").is_file() else None
@@ -245,7 +251,7 @@ def train_arm(cfg: ExperimentConfig, arm: ArmConfig, seed: int, out_dir: Path,
     trainer_kwargs.pop("max_epochs", None)  # E_η decides (the module's FollowGuidanceSchedule)
     trainer = pl.Trainer(**trainer_kwargs, default_root_dir=str(out_dir), logger=CSVLogger(str(out_dir), name="logs"),
                          max_epochs=module.schedule.epochs)
-    dm = _instantiate(data_spec_for_seed(cfg.data, seed))
+    dm = _instantiate(data_spec)
     t0 = time.perf_counter()
     trainer.fit(module, dm)
     record["train_time_s"] = time.perf_counter() - t0
@@ -260,13 +266,6 @@ def train_arm(cfg: ExperimentConfig, arm: ArmConfig, seed: int, out_dir: Path,
 def evaluate_arm(cfg: ExperimentConfig, arm: ArmConfig, checkpoint: str, out_dir: Path) -> dict[str, Any]:
     """Roll out one arm's checkpoint on the experiment's episode seeds; returns the result dict."""
     result_path = out_dir / "rollouts.json"
-    if result_path.is_file():
-        cached = json.loads(result_path.read_text())
-        errors = int((cached.get("summary") or {}).get("errors", 0))
-        if not errors:
-            return cached
-        # crashed / timed-out episodes are not failures of the policy: roll the arm out again
-        log.warning("%s: %d of its cached episodes errored; rolling the arm out again", result_path, errors)
     specs = importlib.import_module(_SPECS_MODULE)
     rollout = importlib.import_module(_ROLLOUT_MODULE)
     from guides_pl.zoo.resolve import resolve_path
@@ -280,6 +279,16 @@ def evaluate_arm(cfg: ExperimentConfig, arm: ArmConfig, checkpoint: str, out_dir
         # "reflector" options switch the arm to GUIDES + Reflector (entry in the evaluation layer)
         entry = "reflective" if opts.get("reflector") else "guided"
         spec = specs.PolicySpec(entry=entry, checkpoint=checkpoint, options=opts)
+    digest = inputs_digest({"entry": spec.entry, "checkpoint": file_sha256(spec.checkpoint) if spec.checkpoint else None,
+                            "options": spec.options,
+                            "rollout": rollout_settings(cfg.rollout)})
+    if reusable([result_path], result_path, digest):
+        cached = json.loads(result_path.read_text())
+        errors = int((cached.get("summary") or {}).get("errors", 0))
+        if not errors:
+            return cached
+        # crashed / timed-out episodes are not failures of the policy: roll the arm out again
+        log.warning("%s: %d of its cached episodes errored; rolling the arm out again", result_path, errors)
     rcfg = rollout.RolloutConfig(**{**cfg.rollout, "video_dir": str(out_dir / "videos")})
     store = _reflector_store(spec.options) if spec.entry == "reflective" else None
     log_start = _log_size(store) if store else None
@@ -287,6 +296,7 @@ def evaluate_arm(cfg: ExperimentConfig, arm: ArmConfig, checkpoint: str, out_dir
     data = result.to_dict()
     if store:  # the execution log before and after the arm's episodes (the report's Reflector line)
         data["reflector"] = {"store": store, "log_start": log_start, "log_end": _log_size(store)}
+    data[DIGEST_KEY] = digest
     atomic_write_bytes(result_path, json.dumps(data, indent=2, default=str).encode())
     return data
 

@@ -1,0 +1,85 @@
+"""What a cached experiment stage was made from: a digest of its inputs stored beside its output.
+
+`guides-pl experiment` reuses an arm's `final.ckpt` and `rollouts.json` across runs (hours of
+rollouts on a CPU). Reuse by file existence alone kept a finished arm after its options changed
+(an arm's `rollout: {oracle: ...}` edited, a retrained checkpoint): the table then mixed results of
+two configurations under one name. Each stage now records `inputs_digest` (sha256 of its resolved
+options and of the checkpoint file it starts from) and is run again when the digest differs; the
+old output is kept beside it as `<name>.stale-<digest>.<ext>`, never overwritten.
+
+What the digest covers: the fine-tune arguments, training seed, data spec and base checkpoint
+content (training); the policy entry, the checkpoint content, the rollout-policy options and the
+rollout settings that decide outcomes (rollouts). Data files and Instructor folders enter by
+path, not content. Outputs written before digests were recorded are reused, with a log line.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+#: rollout settings that change how episodes are run, not what happens in them
+OUTCOME_FREE_ROLLOUT_KEYS = frozenset({
+    "n_workers", "episode_timeout_s", "startup_timeout_s", "max_attempts", "mujoco_gl",
+    "video_episodes", "video_dir", "video_camera", "video_size", "video_fps",
+})
+DIGEST_KEY = "inputs_digest"
+
+
+def file_sha256(path: str | os.PathLike[str]) -> str:
+    """sha256 of a file's bytes ('missing:<path>' when there is no such file)."""
+    p = Path(path)
+    if not p.is_file():
+        return f"missing:{p}"
+    h = hashlib.sha256()
+    with open(p, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def inputs_digest(inputs: Mapping[str, Any]) -> str:
+    """sha256 of `inputs` as canonical JSON (sorted keys; paths and other objects as strings)."""
+    return hashlib.sha256(json.dumps(inputs, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def rollout_settings(rollout: Mapping[str, Any]) -> dict[str, Any]:
+    """The rollout settings that decide outcomes (episodes, horizon, seeds, ...)."""
+    return {k: v for k, v in rollout.items() if k not in OUTCOME_FREE_ROLLOUT_KEYS}
+
+
+def recorded_digest(record: Path) -> str | None:
+    """The `inputs_digest` a stage's JSON record holds (None: no record, or one written before)."""
+    if not record.is_file():
+        return None
+    try:
+        return json.loads(record.read_text()).get(DIGEST_KEY)
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def reusable(outputs: list[Path], record: Path, digest: str) -> bool:
+    """Whether a stage's cached `outputs` (its record among them or beside them) were made from
+    the same inputs. On a mismatch the outputs are moved aside (`<stem>.stale-<old digest>`) and
+    False is returned: the caller runs the stage again. Missing outputs: False."""
+    if not all(p.is_file() for p in outputs):
+        return False
+    old = recorded_digest(record)
+    if old is None:
+        log.info("%s: written before inputs were recorded; reused as it is", record if record.is_file() else outputs[0])
+        return True
+    if old == digest:
+        return True
+    for p in dict.fromkeys([*outputs, record]):
+        if p.is_file():
+            p.replace(p.with_name(f"{p.stem}.stale-{old[:12]}{p.suffix}"))
+    log.warning("%s: made from other inputs (digest %s, now %s); kept as *.stale-%s and run again",
+                outputs[0], old[:12], digest[:12], old[:12])
+    return False
