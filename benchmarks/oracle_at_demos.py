@@ -17,9 +17,8 @@ import json
 import h5py
 import numpy as np
 
-from guides_pl.envs.experts import get_expert
 from guides_pl.envs.factory import make_env
-from guides_pl.guidance.oracle import LABEL_KEYS, ExpertOracle
+from guides_pl.guidance.oracle import LABEL_KEYS, ExpertOracle, replay_with_oracle
 from guides_pl.instructor.demo_io import existing_labeler
 from guides_pl.instructor.labelers import action_verb, kinematic_labeler_from_name
 
@@ -29,6 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", required=True, help="labeled robomimic HDF5 with demo seeds (guides-pl collect + label)")
     ap.add_argument("--demos", type=int, default=2, help="the first N demos")
     ap.add_argument("--window", type=int, default=5, help="the labeler's window (guides-pl label --window)")
+    ap.add_argument("--recover", action="store_true", help="the recovering oracle (ExpertOracle(recover=True))")
     args = ap.parse_args(argv)
     with h5py.File(args.data, "r") as f:
         env_args = json.loads(f["data"].attrs["env_args"])
@@ -37,27 +37,20 @@ def main(argv: list[str] | None = None) -> int:
         demos = [(int(f["data"][d].attrs["seed"]), {k: f["data"][d]["obs"][k][()] for k in LABEL_KEYS},
                   [s.decode() for s in f["data"][d]["instructions/next_action"][()]]) for d in names]
     env = make_env(env_args, camera=[])
-    oracle = ExpertOracle(kinematic_labeler_from_name(labeler, window=args.window), check_restore=False)
-    oracle.bind_env(env)
+    oracle = ExpertOracle(kinematic_labeler_from_name(labeler, window=args.window), check_restore=False,
+                          recover=args.recover)
     verb = text = total = 0
     drift = 0.0
     try:
         for seed, stored, labels in demos:
-            obs = env.reset(seed=seed)
-            expert = get_expert(env.env_name)
-            expert.reset(env, seed)
-            oracle.reset()
-            for t, label in enumerate(labels):
+            for t, obs, answer in replay_with_oracle(env, oracle, seed, len(labels)):
                 drift = max(drift, max(float(np.abs(obs[k] - stored[k][t]).max()) for k in LABEL_KEYS))
-                oracle.observe(obs)
-                answer = oracle.text()
-                verb += action_verb(answer) == action_verb(label)
-                text += answer == label
+                verb += action_verb(answer) == action_verb(labels[t])
+                text += answer == labels[t]
                 total += 1
-                obs, *_ = env.step(expert.act())
     finally:
         env.close()
-    print(f"{args.data}: labeler {labeler}; {len(demos)} demos, {total} steps: verb agreement {verb / total:.3f}, "
+    print(f"{args.data}: labeler {labeler}{' (recovering oracle)' if args.recover else ''}; {len(demos)} demos, {total} steps: verb agreement {verb / total:.3f}, "
           f"exact text {text / total:.3f}, max replay drift {drift:.2e}")
     return 0
 

@@ -13,7 +13,7 @@ import pytest
 from guides_pl.envs.experts import get_expert
 from guides_pl.envs.factory import default_env_args, make_env
 from guides_pl.envs.snapshot import cameras_off, fingerprint, restore, snapshot
-from guides_pl.guidance.oracle import LABEL_KEYS, ExpertOracle, instructions_agree
+from guides_pl.guidance.oracle import LABEL_KEYS, ExpertOracle, instructions_agree, replay_with_oracle
 from guides_pl.instructor.labelers import action_verb
 
 
@@ -129,21 +129,14 @@ def test_oracle_label_at_demo_states_matches_the_demo_labels(labeled: Path) -> N
                           [s.decode() for s in g["instructions/next_action"][()]]))
     env = make_env(env_args, camera=[])
     oracle = ExpertOracle()
-    oracle.bind_env(env)
     agree = total = 0
     try:
         for seed, stored, labels in demos:
-            obs = env.reset(seed=seed)
-            expert = get_expert("Lift")
-            expert.reset(env, seed)
-            oracle.reset()
-            for t in range(len(labels)):
+            for t, obs, answer in replay_with_oracle(env, oracle, seed, len(labels)):
                 for k in LABEL_KEYS:
                     np.testing.assert_allclose(obs[k], stored[k][t], atol=1e-9)
-                oracle.observe(obs)
-                agree += action_verb(oracle.text()) == action_verb(labels[t])
+                agree += action_verb(answer) == action_verb(labels[t])
                 total += 1
-                obs, *_ = env.step(expert.act())
             assert oracle.n_queries == len(labels)
     finally:
         env.close()

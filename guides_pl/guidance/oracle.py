@@ -25,7 +25,7 @@ on-policy accuracy).
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 import numpy as np
@@ -161,3 +161,19 @@ def instructions_agree(instruction: str | None, oracle: str, field: str = schema
         verb = action_verb(oracle)
         return verb is not None and action_verb(instruction) == verb
     return instruction.strip().lower() == oracle.strip().lower()
+
+
+def replay_with_oracle(env: Any, oracle: ExpertOracle, seed: int, n_steps: int) -> Iterator[tuple[int, dict, str]]:
+    """Replay a collected demo (its task's scripted expert from its episode `seed`) in `env` with
+    `oracle` bound to it; yields `(t, obs, answer)` for each of the first `n_steps` steps, the
+    observation before step t's action and the oracle's answer there (how the oracle is checked
+    against the stored training labels: `benchmarks/oracle_at_demos.py`, the slow test)."""
+    oracle.bind_env(env)
+    obs = env.reset(seed=seed)
+    expert = get_expert(env.env_name)
+    expert.reset(env, seed)
+    oracle.reset()
+    for t in range(n_steps):
+        oracle.observe(obs)
+        yield t, obs, oracle.text()
+        obs, *_ = env.step(expert.act())
