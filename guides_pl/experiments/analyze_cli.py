@@ -1,6 +1,7 @@
 """`guides-pl analyze tsne --ckpt guided.ckpt --data lift.hdf5 [--data can.hdf5 ...] --out tsne.png`;
 `guides-pl analyze headline runs/experiments/*/results.json --out docs/results/headline [--pair guides:control]`;
-`guides-pl analyze sweep runs/experiments/<name>/results.json --out docs/results/<name>_sweep`."""
+`guides-pl analyze sweep runs/experiments/<name>/results.json --out docs/results/<name>_sweep`;
+`guides-pl analyze agreement runs/experiments/<name>/<arm>/seed_*/rollouts.json --out F`."""
 
 from __future__ import annotations
 
@@ -28,6 +29,10 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--source", default="expert_oracle", help="the rollout source of the sweep's arms")
     w.add_argument("--reference", default="control", help="arm drawn as a horizontal band")
     w.add_argument("--out", default="sweep", help="output prefix (writes .png, .json, .md)")
+    a = sub.add_parser("agreement", help="where the instruction and the expert oracle disagree on-policy: "
+                                         "confusion of phase verbs (JSON, MD)")
+    a.add_argument("rollouts", nargs="+", help="rollouts.json of guided arms run with record_oracle_agreement")
+    a.add_argument("--out", default="agreement", help="output prefix (writes .json, .md)")
     return p
 
 
@@ -73,6 +78,22 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         paths = write_sweep(sweep, args.out)
         print(format_sweep(sweep))
+        print("written: " + ", ".join(str(p) for p in paths.values()))
+    elif args.analysis == "agreement":
+        from guides_pl.experiments.agreement import (
+            agreement_table,
+            format_agreement,
+            load_steps,
+            write_agreement,
+        )
+
+        try:
+            table = agreement_table(load_steps(args.rollouts))
+        except ValueError as err:
+            print(f"guides-pl analyze agreement: {err}", file=sys.stderr)
+            return 2
+        paths = write_agreement(table, args.out)
+        print(format_agreement(table))
         print("written: " + ", ".join(str(p) for p in paths.values()))
     return 0
 
