@@ -181,6 +181,36 @@ def test_a_recovering_oracle_labels_the_new_attempt_after_a_drop() -> None:
         env.close()
 
 
+def test_a_hindsight_oracle_gives_the_training_label_of_the_step_k_back(labeled: Path) -> None:
+    """`hindsight=True`: fed a demo's stored observations step by step, the label at step t is
+    the stored training label of step t - k (k = the labeler's window), text for text, and the
+    env is never stepped."""
+    import h5py
+
+    with h5py.File(labeled, "r") as f:
+        env_args = json.loads(f["data"].attrs["env_args"])
+        g = f["data"]["demo_0"]
+        stored = {k: g["obs"][k][()] for k in LABEL_KEYS}
+        labels = [s.decode() for s in g["instructions/next_action"][()]]
+    env = make_env(env_args, camera=[])
+    try:
+        env.reset(seed=0)
+        before = fingerprint(env)
+        oracle = ExpertOracle(hindsight=True)
+        oracle.bind_env(env)
+        oracle.reset()
+        k = oracle.horizon
+        answers = []
+        for t in range(len(labels)):
+            oracle.observe({key: v[t] for key, v in stored.items()})
+            answers.append(oracle.text())
+        assert fingerprint(env) == before
+    finally:
+        env.close()
+    assert len(labels) > 3 * k and answers[k:] == labels[: len(labels) - k]
+    assert all(action_verb(a) for a in answers[:k])  # before k steps: step 0 from a partial window
+
+
 def test_agreement_is_by_phase_verb() -> None:
     assert instructions_agree("Lift the cube vertically.", "Lift the cube vertically.")
     assert instructions_agree("raise the cube", "Lift the cube vertically.")
@@ -218,6 +248,15 @@ def test_guided_rollouts_record_instruction_oracle_and_agreement(tiny_guides_ckp
 
     plain = run_rollouts(PolicySpec("guided", str(ckpt), {"source": "random", "dataset": str(data)}), env_args, config)
     assert plain.episodes[0].steps is None and "instruction_agreement" not in plain.summary()
+
+    # a hindsight source is not the expert: a look-ahead oracle beside it records the agreement,
+    # and the source still sees every step (every_step: its history is the episode's)
+    late = run_rollouts(PolicySpec("guided", str(ckpt), {"source": "expert_oracle", "record_oracle_agreement": True,
+                                                         "oracle": {"hindsight": True}}), env_args, config)
+    ep = late.episodes[0]
+    assert ep.reason in ("horizon", "success"), ep.reason
+    assert ep.guidance["oracle_time_s"] > 0  # a shadow of its own
+    assert all(action_verb(s) for s in ep.steps["instruction"] + ep.steps["oracle"])
 
 
 def test_agreement_recording_leaves_the_rollout_unchanged(tiny_guides_ckpt) -> None:

@@ -9,7 +9,7 @@ import pytest
 from guides_pl.envs.factory import default_env_args
 from guides_pl.evaluation.rollout import RolloutConfig, run_rollouts
 from guides_pl.evaluation.specs import PolicySpec
-from guides_pl.guidance.rollout_policy import build_expert_oracle
+from guides_pl.guidance.oracle import build_expert_oracle
 
 
 def _run(ckpt, options, horizon=6):

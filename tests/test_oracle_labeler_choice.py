@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from guides_pl.guidance.rollout_policy import build_expert_oracle
+from guides_pl.guidance.oracle import build_expert_oracle
 from guides_pl.instructor.label_cli import main as label_main
 
 

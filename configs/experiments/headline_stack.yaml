@@ -90,6 +90,13 @@ arms:
     train_from: guides
     description: "GUIDES checkpoint, the recovering expert oracle answers the gate's queries"
     rollout: {source: expert_oracle, oracle: {recover: true}}
+  # the training labeler on the policy's own motion, 5 steps late, no expert: "the phase the hand
+  # is in" (what the Instructor answers on the stack), against the oracle's "the phase the expert
+  # would start from here"
+  - name: hindsight_label
+    train_from: guides
+    description: "GUIDES checkpoint, the kinematic label of the rollout's own step k = 5 back (no look-ahead)"
+    rollout: {source: expert_oracle, oracle: {hindsight: true}}
   - name: random_guidance
     train_from: guides
     description: "GUIDES checkpoint, a random label of the task's vocabulary at each query"

@@ -102,7 +102,7 @@ class EpisodeRelabeler:
         from guides_pl.envs.factory import make_env
         from guides_pl.evaluation.rollout_policy import from_checkpoint
         from guides_pl.evaluation.specs import env_args_from_checkpoint
-        from guides_pl.guidance.rollout_policy import build_expert_oracle
+        from guides_pl.guidance.oracle import build_expert_oracle
 
         self.config = config
         self.env_args = env_args_from_checkpoint(config.checkpoint)

@@ -16,6 +16,11 @@ attempt when the resumed expert's first phase is a pre-grasp one (`PRE_GRASP_PHA
 labeler's grasp history then starts at the current step (`label_demo(attempt_start=t)`), so the
 label says what the expert does next (approach, descend), not what the earlier attempt implies.
 
+With `hindsight=True` there is no expert: the label is the labeler's label of the step k back,
+from the policy's own motion since (`label_demo(history)[t - k]`, exactly a training label of
+this rollout, k steps late). It answers "which phase was the hand in" where the look-ahead
+answers "which phase would the expert start from here"; no env steps are taken.
+
 Used two ways: as an instruction source (`rollout_policy: {source: expert_oracle}`, queried every
 step), and as a shadow labeler beside any other source (`record_oracle_agreement: true`), which
 measures how often the instruction the policy got agrees with the expert's (the Instructor's
@@ -25,7 +30,7 @@ on-policy accuracy).
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -34,7 +39,7 @@ from guides_pl.data import schema
 from guides_pl.envs.experts import get_expert
 from guides_pl.envs.snapshot import cameras_off, restore, snapshot
 from guides_pl.instructor.demo_io import DemoSteps
-from guides_pl.instructor.labelers import KinematicLabeler, action_verb
+from guides_pl.instructor.labelers import KinematicLabeler, action_verb, kinematic_labeler_from_name
 from guides_pl.instructor.parser import ParsedInstruction
 
 #: the observation keys the kinematic labeler reads
@@ -54,13 +59,15 @@ class ExpertOracle:
         field: which part of the label `__call__` returns ("next_action" or "condition").
         recover: label a new attempt without the earlier grasp history when the resumed expert
             starts over (see the module docstring); False labels every step with the whole episode.
+        hindsight: label the step `horizon` back from the rollout's own motion, no look-ahead.
 
     Use: `bind_env(env)` once per env, `reset()` per episode, `observe(obs)` at every step, then
     `label()` (or `oracle(obs, task)` as an instruction source) for the current step.
     """
 
     def __init__(self, labeler: KinematicLabeler | None = None, horizon: int | None = None,
-                 check_restore: bool = True, field: str = schema.KEY_NEXT_ACTION, recover: bool = False) -> None:
+                 check_restore: bool = True, field: str = schema.KEY_NEXT_ACTION, recover: bool = False,
+                 hindsight: bool = False) -> None:
         self.labeler = labeler or KinematicLabeler()
         self.horizon = int(horizon if horizon is not None else self.labeler.window)
         if self.horizon < 1:
@@ -68,6 +75,7 @@ class ExpertOracle:
         self.check_restore = check_restore
         self.field = field
         self.recover = bool(recover)
+        self.hindsight = bool(hindsight)
         self.resumed_phase: str | None = None  # the expert's phase at the first look-ahead step
         self.n_recovered = 0  # answers a new attempt changed (recover), this episode
         self.env: Any = None
@@ -124,6 +132,15 @@ class ExpertOracle:
         if not self.history:
             raise RuntimeError("expert oracle: observe(obs) the current step first")
         t0 = time.perf_counter()
+        if self.hindsight:  # the training label of the step `horizon` back: its window [t - k, t] is all seen
+            if self.env is None:
+                raise RuntimeError("expert oracle: no env bound (its task names the objects in the label)")
+            demo = DemoSteps(name="hindsight", env_name=self.env.env_name, task="",
+                             obs={k: np.stack([s[k] for s in self.history]) for k in LABEL_KEYS})
+            self._label = self.labeler.label_demo(demo)[max(0, len(self.history) - 1 - self.horizon)]
+            self.time_s += time.perf_counter() - t0
+            self.n_queries += 1
+            return self._label
         steps = self.history + self.lookahead()
         now = len(self.history) - 1
         # a new attempt: the earlier grasp and release are not this one's (the gripper's open
@@ -149,6 +166,42 @@ class ExpertOracle:
         if not self.history:
             self.observe(obs)
         return self.text()
+
+
+def build_expert_oracle(options: Mapping[str, Any] | None, field: str,
+                        dataset: str | Sequence[str] | None = None) -> ExpertOracle:
+    """An `ExpertOracle` from `{"window": 5, "horizon": None, "check_restore": true, "labeler": ...,
+    "every_step": true, "recover": false}` (the window is the kinematic labeler's: the training
+    labels' `guides-pl label --window`; the labeler id defaults to the one `dataset`'s labels
+    record, so the oracle says what they say; `every_step: false` lets the gate decide when it is
+    asked; `recover: true` labels a new attempt after a dropped object, `hindsight: true` the
+    rollout's own step k back without look-ahead: see `ExpertOracle`)."""
+    opts = dict(options or {})
+    known = ("window", "horizon", "check_restore", "labeler", "every_step", "recover", "hindsight")
+    unknown = set(opts) - set(known)
+    if unknown:
+        raise ValueError(f"unknown expert oracle options {sorted(unknown)}; known: {', '.join(known)}")
+    name = opts.get("labeler") or recorded_labeler(dataset) or KinematicLabeler.name
+    oracle = ExpertOracle(kinematic_labeler_from_name(name, window=int(opts.get("window", 5))),
+                          horizon=opts.get("horizon"), check_restore=bool(opts.get("check_restore", True)), field=field,
+                          recover=bool(opts.get("recover", False)), hindsight=bool(opts.get("hindsight", False)))
+    oracle.every_step = bool(opts.get("every_step", True))  # the class default: asked at every planning step
+    return oracle
+
+
+def recorded_labeler(dataset: str | Sequence[str] | None) -> str | None:
+    """The labeler id of the first labeled demo of `dataset` (an HDF5 path or a list of them)."""
+    import h5py
+
+    from guides_pl.instructor.demo_io import existing_labeler
+
+    for path in [dataset] if isinstance(dataset, str) else list(dataset or []):
+        with h5py.File(path, "r") as f:
+            for name in f[schema.DATA_GROUP]:
+                found = existing_labeler(f, name)
+                if found:
+                    return found
+    return None
 
 
 def instructions_agree(instruction: str | None, oracle: str, field: str = schema.KEY_NEXT_ACTION) -> bool:

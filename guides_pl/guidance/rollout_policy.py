@@ -61,7 +61,7 @@ from guides_pl.guidance.instructions import (
     load_instructor,
     read_label_vocabulary,
 )
-from guides_pl.guidance.oracle import ExpertOracle, instructions_agree
+from guides_pl.guidance.oracle import ExpertOracle, build_expert_oracle, instructions_agree
 from guides_pl.policies.rollout import GuidablePolicyRollout
 
 SOURCES = ("instructor", "oracle", "expert_oracle", "random", "fixed", "none")
@@ -137,6 +137,10 @@ class GuidedRolloutPolicy:
         self._time_source = 0.0
         self._time_render = 0.0
         self.oracle = oracle if oracle is not None else (source if isinstance(source, ExpertOracle) else None)
+        # every expert oracle that needs each step's observation: the shadow, and the source's own
+        # (the source itself or the one a CorruptedSource wraps) when it is another one
+        inner = getattr(source, "inner", source)
+        self._oracles = [o for o in dict.fromkeys([self.oracle, inner]) if isinstance(o, ExpertOracle)]
         self._steps: dict[str, list] = {"t": [], "instruction": [], "oracle": [], "agree": []}
         self._t = 0
 
@@ -145,8 +149,8 @@ class GuidedRolloutPolicy:
         """Called by the rollout runner with its env: lazy cameras render through it, the expert
         oracle looks ahead in it."""
         self._env = env
-        if self.oracle is not None:
-            self.oracle.bind_env(env)
+        for o in self._oracles:
+            o.bind_env(env)
 
     def episode_steps(self) -> dict[str, list] | None:
         """Per step of the last episode: the instruction the policy got, the oracle's label, agree."""
@@ -162,16 +166,16 @@ class GuidedRolloutPolicy:
         self.instructions = []
         self._time_source = 0.0
         self._time_render = 0.0
-        if self.oracle is not None:
-            self.oracle.reset()
+        for o in self._oracles:
+            o.reset()
         self._steps = {"t": [], "instruction": [], "oracle": [], "agree": []}
         self._t = 0
 
     # ------------------------------------------------------------------ one control step
     def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
         """The action (A,) for `obs`: gate → instruction source → text encoder + ψ_η → policy."""
-        if self.oracle is not None:
-            self.oracle.observe(obs)
+        for o in self._oracles:
+            o.observe(obs)
         window = self.stepper.observe(obs)  # {key: (1, T_o, ...)} when a plan is due, else None
         if window is not None:
             cache = getattr(self.policy, "window_cache", None)
@@ -308,44 +312,6 @@ def build_source(
     raise ValueError(f"unknown instruction source {kind!r}; choose from {SOURCES}")
 
 
-def build_expert_oracle(options: Mapping[str, Any] | None, field: str,
-                        dataset: str | Sequence[str] | None = None) -> ExpertOracle:
-    """An `ExpertOracle` from `{"window": 5, "horizon": None, "check_restore": true, "labeler": ...,
-    "every_step": true, "recover": false}` (the window is the kinematic labeler's: the training
-    labels' `guides-pl label --window`; the labeler id defaults to the one `dataset`'s labels
-    record, so the oracle says what they say; `every_step: false` lets the gate decide when it is
-    asked; `recover: true` labels a new attempt after a dropped object, see `ExpertOracle`)."""
-    from guides_pl.instructor.labelers import KinematicLabeler, kinematic_labeler_from_name
-
-    opts = dict(options or {})
-    known = ("window", "horizon", "check_restore", "labeler", "every_step", "recover")
-    unknown = set(opts) - set(known)
-    if unknown:
-        raise ValueError(f"unknown expert oracle options {sorted(unknown)}; known: {', '.join(known)}")
-    name = opts.get("labeler") or _recorded_labeler(dataset) or KinematicLabeler.name
-    oracle = ExpertOracle(kinematic_labeler_from_name(name, window=int(opts.get("window", 5))),
-                          horizon=opts.get("horizon"), check_restore=bool(opts.get("check_restore", True)), field=field,
-                          recover=bool(opts.get("recover", False)))
-    oracle.every_step = bool(opts.get("every_step", True))  # the class default: asked at every planning step
-    return oracle
-
-
-def _recorded_labeler(dataset: str | Sequence[str] | None) -> str | None:
-    """The labeler id of the first labeled demo of `dataset` (an HDF5 path or a list of them)."""
-    import h5py
-
-    from guides_pl.data import schema
-    from guides_pl.instructor.demo_io import existing_labeler
-
-    for path in [dataset] if isinstance(dataset, str) else list(dataset or []):
-        with h5py.File(path, "r") as f:
-            for name in f[schema.DATA_GROUP]:
-                found = existing_labeler(f, name)
-                if found:
-                    return found
-    return None
-
-
 def from_spec(
     checkpoint: str | None,
     source: str = "instructor",
@@ -392,13 +358,14 @@ def from_spec(
     src, lazy = build_source(source, model, field, instructor, dataset, instruction, seed, device, oracle=oracle)
     # A corrupted expert oracle still records the oracle's own label: the agreement rate is then
     # the instruction accuracy the sweep's x axis needs.
-    shadow = src if isinstance(src, ExpertOracle) else None
+    # (a hindsight oracle is not the expert's: the agreement is then measured by a look-ahead one)
+    shadow = src if isinstance(src, ExpertOracle) and not src.hindsight else None
     if corrupt_p:
         from guides_pl.guidance.corrupt import corrupt_source
 
         src = corrupt_source(src, corrupt_p, dataset, seed)
     if shadow is None and record_oracle_agreement and src is not None:
-        shadow = build_expert_oracle(oracle, field, dataset)
+        shadow = build_expert_oracle({**(oracle or {}), "hindsight": False}, field, dataset)
     g = build_gate(tau_sim, backend=gate, clip_model=clip_model, policy=model.policy, device=device,
                    reference=gate_reference)
     # The CLIP gate reads its camera at every planning step: rendered eagerly. The source's cameras
