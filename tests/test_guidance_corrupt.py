@@ -122,7 +122,9 @@ def test_sweep_figure(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Non
         _row("control", 20, 50, {}), _row("guides", 25, 50, {}),
         _row("expert_oracle", 40, 50, {"source": "expert_oracle", "tau_sim": 1.0}),
         _row("expert_oracle_p50", 22, 50, {"source": "expert_oracle", "corrupt_p": 0.5}, corrupt_rate=0.48),
-        _row("expert_oracle_p10", 36, 50, {"source": "expert_oracle", "corrupt_p": 0.1})]}
+        _row("expert_oracle_p10", 36, 50, {"source": "expert_oracle", "corrupt_p": 0.1}),
+        # another oracle (its own options) is not a point of the sweep: it plotted at 100% accuracy
+        _row("hindsight_label", 45, 50, {"source": "expert_oracle", "oracle": {"hindsight": True}})]}
     path = tmp_path / "results.json"
     path.write_text(json.dumps(rep))
     assert main(["analyze", "sweep", str(path), "--out", str(tmp_path / "fig" / "sweep")]) == 0

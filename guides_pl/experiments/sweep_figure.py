@@ -19,11 +19,13 @@ from guides_pl.experiments.experiment_report import _clean, save_figure
 
 
 def sweep_points(report: dict[str, Any], source: str = "expert_oracle") -> list[dict[str, Any]]:
-    """One point per arm rolled out with `source`, sorted by accuracy."""
+    """One point per arm rolled out with `source`, sorted by accuracy. An arm that changes the
+    oracle itself (its own `rollout: {oracle: {recover | hindsight ...}}`) is another source, not
+    a point of the sweep: the sweep varies `corrupt_p` alone."""
     points = []
     for r in report.get("rows", []):
         ro = r.get("rollout") or {}
-        if ro.get("source") != source or not r.get("episodes"):
+        if ro.get("source") != source or not r.get("episodes") or ro.get("oracle"):
             continue
         p = float(ro.get("corrupt_p") or 0.0)
         measured = (r.get("guidance_stats") or {}).get("corrupt_rate")
