@@ -126,3 +126,18 @@ def test_zoo_entry_with_a_wrong_checksum_is_never_unpickled(evil, tmp_path, monk
         read_checkpoint("zoo:evil-model")
     assert not marker.exists() and not any((tmp_path / "cache").rglob("*.ckpt"))
     assert not os.path.exists(tmp_path / "torch_home")
+
+
+@pytest.mark.parametrize("payload", [b"J", b"K", b"M\x00"], ids=["BININT", "BININT1", "BININT2"])
+def test_a_pickle_cut_inside_an_integer_is_a_checkpoint_error(payload: bytes, tmp_path) -> None:
+    """Found by the fuzz test: a file of one pickle opcode whose argument is missing made the
+    legacy reader raise `struct.error` ("unpack requires a buffer of 4 bytes"), a traceback for
+    the user instead of a one-line error naming the file."""
+    from guides_pl.policies.checkpoint_io import read_checkpoint
+
+    path = tmp_path / "cut.ckpt"
+    path.write_bytes(payload)
+    with pytest.raises(CheckpointError, match="cut.ckpt"):
+        read_checkpoint(path)
+    with pytest.raises(CheckpointError, match="cut.ckpt"):
+        read_checkpoint(path, mmap=True)

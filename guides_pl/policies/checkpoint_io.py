@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import pickle
 import re
+import struct
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -110,7 +111,7 @@ def read_checkpoint(ref: str | Path, map_location: Any = "cpu", mmap: bool = Fal
             path, f"holds objects outside the weights-only allow-list ({found.group(1)}); refusing to unpickle it"
         ) from err
     except (RuntimeError, EOFError, zipfile.BadZipFile, ValueError, OSError, KeyError, AttributeError,
-            UnicodeDecodeError, IndexError, TypeError) as err:
+            UnicodeDecodeError, IndexError, TypeError, struct.error) as err:
         raise CheckpointError(path, f"cannot be read: truncated or not a torch checkpoint ({_first_line(err)})") from err
     if not isinstance(ckpt, Mapping):
         raise CheckpointError(path, f"holds a {type(ckpt).__name__}, not a checkpoint dict")
