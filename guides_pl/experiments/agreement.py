@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from guides_pl.atomic import atomic_write_bytes
+from guides_pl.experiments.inputs import read_json
 from guides_pl.instructor.labelers import action_verb
 
 UNPARSED = "(none)"  # an instruction or label with no known phase verb
@@ -34,12 +35,7 @@ def load_steps(paths: Sequence[str | Path]) -> list[dict[str, Any]]:
     episodes = []
     for p in paths:
         path = Path(p)
-        try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError as err:
-            raise ValueError(f"{path}: no such rollouts file") from err
-        except json.JSONDecodeError as err:
-            raise ValueError(f"{path}: not JSON ({err})") from err
+        data = read_json(path, "rollouts")
         eps = [e for e in (data.get("episodes") or []) if isinstance(e.get("steps"), dict)]
         if not eps:
             raise ValueError(f"{path}: field 'episodes[].steps' missing: no per-step record of the oracle "

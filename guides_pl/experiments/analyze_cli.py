@@ -8,6 +8,8 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from collections.abc import Callable
+from typing import Any
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -43,6 +45,20 @@ def _pair(text: str) -> tuple[str, str]:
     return a, b
 
 
+def _table(name: str, build: Callable[[], Any], write: Callable[[Any, str], dict[str, Any]],
+           fmt: Callable[[Any], str], out: str) -> int:
+    """Build an analysis (a ValueError is a bad input: one line, exit 2), write it, print it."""
+    try:
+        result = build()
+    except ValueError as err:
+        print(f"guides-pl analyze {name}: {err}", file=sys.stderr)
+        return 2
+    paths = write(result, out)
+    print(fmt(result))
+    print("written: " + ", ".join(str(p) for p in paths.values()))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -56,45 +72,25 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         print(f"wrote {rec['png']} ({len(rec['points'])} (task, instruction) pairs)")
     elif args.analysis == "headline":
-        from guides_pl.experiments.headline import format_markdown, load_reports, summarize, write_summary
+        from guides_pl.experiments import headline
 
-        try:
+        def build() -> Any:  # a malformed --pair is a bad input too
             pairs = None if args.pair is None else [_pair(x) for x in args.pair]
-            summary = summarize(load_reports(args.results), pairs=pairs)
-        except ValueError as err:
-            print(f"guides-pl analyze headline: {err}", file=sys.stderr)
-            return 2
-        paths = write_summary(summary, args.out)
-        print(format_markdown(summary))
-        print("written: " + ", ".join(str(p) for p in paths.values()))
+            return headline.summarize(headline.load_reports(args.results), pairs=pairs)
+
+        return _table("headline", build, headline.write_summary, headline.format_markdown, args.out)
     elif args.analysis == "sweep":
+        from guides_pl.experiments import sweep_figure
         from guides_pl.experiments.headline import load_reports
-        from guides_pl.experiments.sweep_figure import build_sweep, format_sweep, write_sweep
 
-        try:
-            sweep = build_sweep(load_reports([args.results])[0], source=args.source, reference=args.reference)
-        except ValueError as err:
-            print(f"guides-pl analyze sweep: {err}", file=sys.stderr)
-            return 2
-        paths = write_sweep(sweep, args.out)
-        print(format_sweep(sweep))
-        print("written: " + ", ".join(str(p) for p in paths.values()))
+        return _table("sweep", lambda: sweep_figure.build_sweep(load_reports([args.results])[0], source=args.source,
+                                                                 reference=args.reference),
+                      sweep_figure.write_sweep, sweep_figure.format_sweep, args.out)
     elif args.analysis == "agreement":
-        from guides_pl.experiments.agreement import (
-            agreement_table,
-            format_agreement,
-            load_steps,
-            write_agreement,
-        )
+        from guides_pl.experiments import agreement
 
-        try:
-            table = agreement_table(load_steps(args.rollouts))
-        except ValueError as err:
-            print(f"guides-pl analyze agreement: {err}", file=sys.stderr)
-            return 2
-        paths = write_agreement(table, args.out)
-        print(format_agreement(table))
-        print("written: " + ", ".join(str(p) for p in paths.values()))
+        return _table("agreement", lambda: agreement.agreement_table(agreement.load_steps(args.rollouts)),
+                      agreement.write_agreement, agreement.format_agreement, args.out)
     return 0
 
 

@@ -22,6 +22,7 @@ from typing import Any
 
 from guides_pl.atomic import atomic_write_bytes
 from guides_pl.experiments.experiment_report import _clean, save_figure
+from guides_pl.experiments.inputs import read_json
 from guides_pl.experiments.paired import PAIRED_HEADER, format_paired, paired_comparisons
 from guides_pl.stats import Z_95
 
@@ -44,12 +45,7 @@ def load_reports(paths: Sequence[str | Path]) -> list[dict[str, Any]]:
     out = []
     for p in paths:
         path = Path(p)
-        try:
-            report = json.loads(path.read_text())
-        except FileNotFoundError as err:
-            raise ValueError(f"{path}: no such results file") from err
-        except json.JSONDecodeError as err:
-            raise ValueError(f"{path}: not JSON ({err})") from err
+        report = read_json(path, "results")
         if not isinstance(report, dict) or not isinstance(report.get("rows"), list):
             raise ValueError(f"{path}: field 'rows' missing; expected an experiment results.json")
         report["_path"] = str(path)
