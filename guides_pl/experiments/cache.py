@@ -15,6 +15,7 @@ path, not content. Outputs written before digests were recorded are reused, with
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -34,15 +35,20 @@ DIGEST_KEY = "inputs_digest"
 
 
 def file_sha256(path: str | os.PathLike[str]) -> str:
-    """sha256 of a file's bytes ('missing:<path>' when there is no such file)."""
+    """sha256 of a file's bytes ('missing:<path>' when there is no such file). Hashed once per
+    (path, size, mtime): every arm and seed of a run digests the same base checkpoint."""
     p = Path(path)
     if not p.is_file():
         return f"missing:{p}"
-    h = hashlib.sha256()
-    with open(p, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+    st = p.stat()
+    return _sha256(str(p.resolve()), st.st_size, st.st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=256)
+def _sha256(path: str, size: int, mtime_ns: int) -> str:
+    from guides_pl.zoo.download import sha256_of  # the zoo's verifier: one file hasher in the project
+
+    return sha256_of(Path(path))
 
 
 def inputs_digest(inputs: Mapping[str, Any]) -> str:

@@ -133,19 +133,14 @@ class ExpertOracle:
             raise RuntimeError("expert oracle: observe(obs) the current step first")
         t0 = time.perf_counter()
         if self.hindsight:  # the training label of the step `horizon` back: its window [t - k, t] is all seen
-            if self.env is None:
-                raise RuntimeError("expert oracle: no env bound (its task names the objects in the label)")
-            demo = DemoSteps(name="hindsight", env_name=self.env.env_name, task="",
-                             obs={k: np.stack([s[k] for s in self.history]) for k in LABEL_KEYS})
-            self._label = self.labeler.label_demo(demo)[max(0, len(self.history) - 1 - self.horizon)]
-            self.time_s += time.perf_counter() - t0
-            self.n_queries += 1
-            return self._label
-        steps = self.history + self.lookahead()
-        now = len(self.history) - 1
-        # a new attempt: the earlier grasp and release are not this one's (the gripper's open
-        # width is still read from the whole episode)
-        fresh = self.recover and now > 0 and self.resumed_phase in PRE_GRASP_PHASES
+            steps, now, fresh = self.history, max(0, len(self.history) - 1 - self.horizon), False
+        else:
+            steps, now = self.history + self.lookahead(), len(self.history) - 1
+            # a new attempt: the earlier grasp and release are not this one's (the gripper's open
+            # width is still read from the whole episode)
+            fresh = self.recover and now > 0 and self.resumed_phase in PRE_GRASP_PHASES
+        if self.env is None:
+            raise RuntimeError("expert oracle: no env bound (its task names the objects in the label)")
         demo = DemoSteps(name="expert_oracle", env_name=self.env.env_name, task="",
                          obs={k: np.stack([s[k] for s in steps]) for k in LABEL_KEYS})
         self._label = self.labeler.label_demo(demo, attempt_start=now if fresh else 0)[now]
