@@ -97,6 +97,19 @@ arms:
     train_from: guides
     description: "GUIDES checkpoint, the kinematic label of the rollout's own step k = 5 back (no look-ahead)"
     rollout: {source: expert_oracle, oracle: {hindsight: true}}
+  # what the Instructor's text carries: its approach / align answers drop the labeler's direction
+  # clause ("Approach the red cube with the gripper open, and."); every other answer it gives is a
+  # training label verbatim. The oracle's answers in that same form (guides_pl.guidance.rewrite)
+  - name: expert_oracle_nodir
+    train_from: guides
+    description: "GUIDES checkpoint, the expert oracle's answers with the direction clause replaced as the Instructor says it"
+    rollout: {source: expert_oracle, rewrite: [[', moving [a-z]+( and [a-z]+)*\.$', ', and.']]}
+  # the hardest task (lowest base and control success) also gets the Reflector; tau = the
+  # Instructor's 20% confidence quantile on the held-out demo frames, so that it fires on ~1 in 5
+  - name: guides_reflector
+    train_from: guides
+    description: "GUIDES + Reflector (template LLM, MiniLM retrieval from the execution log)"
+    rollout: {reflector: {store: runs/memory/headline_stack.sqlite, tau: {quantile: 0.2, data: [data/stackn80_img.hdf5]}, k: 3, llm: template, embedder: minilm}}
   - name: random_guidance
     train_from: guides
     description: "GUIDES checkpoint, a random label of the task's vocabulary at each query"

@@ -139,7 +139,9 @@ class GuidedRolloutPolicy:
         self.oracle = oracle if oracle is not None else (source if isinstance(source, ExpertOracle) else None)
         # every expert oracle that needs each step's observation: the shadow, and the source's own
         # (the source itself or the one a CorruptedSource wraps) when it is another one
-        inner = getattr(source, "inner", source)
+        inner = source
+        while getattr(inner, "inner", None) is not None:  # wrappers: corrupted, rewritten, ...
+            inner = inner.inner
         self._oracles = [o for o in dict.fromkeys([self.oracle, inner]) if isinstance(o, ExpertOracle)]
         self._steps: dict[str, list] = {"t": [], "instruction": [], "oracle": [], "agree": []}
         self._t = 0
@@ -332,6 +334,7 @@ def from_spec(
     record_oracle_agreement: bool = False,
     agreement_every: int = 1,
     oracle: Mapping[str, Any] | None = None,
+    rewrite: Sequence[Sequence[str]] | None = None,
 ) -> GuidedRolloutPolicy:
     """Builder for `PolicySpec(entry="guided", checkpoint=..., options={...})`.
 
@@ -350,6 +353,8 @@ def from_spec(
         agreement_every: record the agreement every k-th control step (the shadow oracle's cost
             is one look-ahead per record).
         oracle: the expert oracle's options (see `build_expert_oracle`).
+        rewrite: `[[pattern, replacement], ...]` regex substitutions applied to every answer
+            (`guides_pl.guidance.rewrite`, after `corrupt_p`): what the text carries beyond its verb.
     """
     if checkpoint is None:
         raise ValueError("PolicySpec(entry='guided') needs the guidance checkpoint path")
@@ -364,6 +369,10 @@ def from_spec(
         from guides_pl.guidance.corrupt import corrupt_source
 
         src = corrupt_source(src, corrupt_p, dataset, seed)
+    if rewrite:
+        from guides_pl.guidance.rewrite import rewrite_source
+
+        src = rewrite_source(src, rewrite)
     if shadow is None and record_oracle_agreement and src is not None:
         shadow = build_expert_oracle({**(oracle or {}), "hindsight": False}, field, dataset)
     g = build_gate(tau_sim, backend=gate, clip_model=clip_model, policy=model.policy, device=device,

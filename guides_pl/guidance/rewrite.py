@@ -1,0 +1,101 @@
+"""Instruction rewriting: an instruction source whose answers pass through regex substitutions.
+
+An ablation tool for what an instruction's *text* carries beyond its phase. On StackNarrow the
+tiny Instructor's approach answers drop the labeler's direction clause ("Approach the red cube
+with the gripper open, and." where the training label says "..., moving forward and right.");
+the arm below gives the expert oracle's answers the same form, so the oracle's phase timing
+meets the Instructor's text::
+
+    - {name: expert_oracle_nodir, train_from: guides,
+       rollout: {source: expert_oracle, rewrite: [[', moving [a-z]+( and [a-z]+)*\\.$', ', and.']]}}
+
+Substitutions are `re.sub(pattern, replacement, text)` applied in order, to every answer the
+wrapped source gives (the gate still decides when it is asked). Each episode's `guidance` stats
+count the answers a rule changed (`rewritten_rate`). Agreement with the expert oracle is scored
+on the phase verb (`guidance.oracle.instructions_agree`), so a rewrite that keeps the verb keeps it.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from guides_pl.guidance.instructions import InstructionSource
+
+
+def compile_rules(rules: Sequence[Sequence[str]] | Mapping[str, str]) -> list[tuple[re.Pattern[str], str]]:
+    """`[[pattern, replacement], ...]` (or {pattern: replacement}) as compiled rules, in order.
+
+    Raises ValueError naming the rule for a malformed entry or an invalid regex."""
+    items = list(rules.items()) if isinstance(rules, Mapping) else list(rules)
+    out: list[tuple[re.Pattern[str], str]] = []
+    for i, rule in enumerate(items):
+        if isinstance(rule, (str, bytes)) or len(rule) != 2 or not all(isinstance(x, str) for x in rule):
+            raise ValueError(f"rewrite rule {i}: expected [pattern, replacement] (two strings), got {rule!r}")
+        try:
+            out.append((re.compile(rule[0]), rule[1]))
+        except re.error as err:
+            raise ValueError(f"rewrite rule {i}: invalid regex {rule[0]!r}: {err}") from err
+    if not out:
+        raise ValueError("rewrite: no rules given")
+    return out
+
+
+class RewrittenSource:
+    """`inner`'s answer with `rules` applied (`re.sub`, in order).
+
+    Args:
+        inner: the wrapped instruction source (the Instructor, the expert oracle, a corrupted one).
+        rules: `[[pattern, replacement], ...]`, see :func:`compile_rules`.
+    """
+
+    def __init__(self, inner: InstructionSource, rules: Sequence[Sequence[str]] | Mapping[str, str]) -> None:
+        self.inner = inner
+        self.rules = compile_rules(rules)
+        self.queries = self.rewritten = 0
+        self.last_true: str | None = None  # the wrapped source's answer at the last query
+
+    def rewrite(self, text: str) -> str:
+        for pattern, replacement in self.rules:
+            text = pattern.sub(replacement, text)
+        return text
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self.queries = self.rewritten = 0
+
+    def start_episode(self, index: int, seed: int) -> None:
+        hook = getattr(self.inner, "start_episode", None)
+        if hook is not None:
+            hook(index, seed)
+
+    def __call__(self, obs: Mapping[str, np.ndarray], task: str) -> str:
+        text = self.inner(obs, task)
+        self.last_true = text
+        out = self.rewrite(text)
+        self.queries += 1
+        self.rewritten += int(out != text)
+        return out
+
+    def episode_stats(self) -> dict[str, float]:
+        stats = dict(getattr(self.inner, "episode_stats", dict)() or {})
+        stats.update({"rewritten_queries": float(self.rewritten),
+                      "rewritten_rate": self.rewritten / self.queries if self.queries else 0.0})
+        return stats
+
+    def __getattr__(self, name: str) -> Any:
+        # the wrapped source's own attributes (e.g. an Instructor source's `last_output`)
+        if name == "inner":
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
+
+def rewrite_source(source: InstructionSource | None,
+                   rules: Sequence[Sequence[str]] | Mapping[str, str] | None) -> InstructionSource | None:
+    """The hook of `rollout_policy.from_spec`: `source` wrapped when rules are given."""
+    if source is None or not rules:
+        return source
+    return RewrittenSource(source, rules)
