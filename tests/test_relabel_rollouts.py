@@ -141,3 +141,74 @@ def test_bad_input_is_a_clear_error(base_and_demos, tmp_path, capsys):
     assert main(["--ckpt", str(base), "--like", str(tmp_path / "no.hdf5"), "--out", str(tmp_path / "o.hdf5")]) == 2
     assert "no.hdf5" in capsys.readouterr().err
     assert not (tmp_path / "o.hdf5").exists()
+
+
+# -- a DAgger round on the guided policy's states: `--entry guided` -------------------------------
+FILES = Path(__file__).resolve().parents[1] / "model_zoo" / "files"
+GUIDED = {"source": "instructor", "instructor": {"checkpoint": str(FILES / "lift-instructor-tiny.tar.gz"),
+                                                 "camera": "agentview"},
+          "gate": "phi", "tau_sim": 0.999, "image_size": 32}
+
+
+def test_guided_policy_states_are_relabelled_without_perturbing_the_rollout(base_and_demos):
+    """The shipped Lift GUIDES policy, guided by its Instructor (camera rendered through the env),
+    acts the same with and without the oracle labelling each step; the Instructor is asked."""
+    from guides_pl.experiments.dagger import EpisodeRelabeler, RelabelConfig
+
+    _, labeled, _ = base_and_demos
+    relabeler = EpisodeRelabeler(RelabelConfig(checkpoint=str(FILES / "lift-bct-guides.ckpt"), like=str(labeled),
+                                               horizon=8, terminate_on_success=False, entry="guided",
+                                               options=GUIDED))
+    try:
+        assert relabeler.policy.lazy_cameras == ("agentview",)
+        plain = relabeler.run(0, seed=5, label=False)
+        queries = relabeler.policy.episode_stats()["instructor_queries"]
+        labelled = relabeler.run(0, seed=5, label=True)
+    finally:
+        relabeler.close()
+    assert queries >= 1 and len(labelled.labels) == 8 and all(x.parsed for x in labelled.labels)
+    np.testing.assert_array_equal(np.stack(plain.actions), np.stack(labelled.actions))
+    np.testing.assert_array_equal(np.stack(plain.states), np.stack(labelled.states))
+
+
+def test_guided_relabel_cli_writes_the_guided_checkpoint(base_and_demos, tmp_path):
+    import json
+
+    from guides_pl.data.validate import validate_file
+    from guides_pl.experiments.dagger import main
+    from guides_pl.zoo.download import sha256_of
+
+    _, labeled, _ = base_and_demos
+    opts = tmp_path / "guided.yaml"
+    opts.write_text(json.dumps(GUIDED))
+    out = tmp_path / "guided_rollouts.hdf5"
+    ckpt = FILES / "lift-bct-guides.ckpt"
+    assert main(["--ckpt", str(ckpt), "--entry", "guided", "--options", str(opts), "--like", str(labeled),
+                 "--episodes", "1", "--seed", "7", "--horizon", "6", "--out", str(out), "--quiet"]) == 0
+    validate_file(out, rgb_keys=["agentview_image"], with_instructions=True)
+    with h5py.File(out, "r") as f:
+        assert f["data/demo_0"].attrs["checkpoint_sha256"] == sha256_of(ckpt)
+        assert json.loads(f["data"].attrs["relabel_config"])["options"]["source"] == "instructor"
+
+
+def test_bad_guided_options_are_clear_errors(base_and_demos, tmp_path, capsys):
+    from guides_pl.experiments.dagger import main
+
+    base, _, _ = base_and_demos
+    out = tmp_path / "o.hdf5"
+    common = ["--ckpt", str(base), "--out", str(out)]
+    assert main([*common, "--options", "{not json"]) == 2
+    assert "--options" in capsys.readouterr().err
+    assert main([*common, "--options", str(tmp_path / "missing.yaml")]) == 2
+    assert "missing.yaml: no such file" in capsys.readouterr().err
+    (tmp_path / "list.yaml").write_text("- 1\n- 2\n")
+    assert main([*common, "--options", str(tmp_path / "list.yaml")]) == 2
+    assert "expected a mapping" in capsys.readouterr().err
+    (tmp_path / "bad.yaml").write_text("source: [unclosed\n")
+    assert main([*common, "--options", str(tmp_path / "bad.yaml")]) == 2
+    assert "bad.yaml: not valid YAML/JSON" in capsys.readouterr().err
+    assert main([*common, "--entry", "no_such_entry"]) == 2
+    assert "no_such_entry" in capsys.readouterr().err
+    assert main([*common, "--entry", "no_such_module:f"]) == 2
+    assert "no_such_module" in capsys.readouterr().err
+    assert not out.exists()

@@ -95,6 +95,13 @@ arms:
     train_from: guides
     description: "GUIDES checkpoint, the recovering expert oracle answers the gate's queries"
     rollout: {source: expert_oracle, oracle: {recover: true}}
+  # DAgger on the guided policy's states: the same GUIDES weights, queried with an Instructor also
+  # trained on 30 seed-0 GUIDES rollouts (guided by the headline Instructor) labeled by the expert
+  # oracle (configs/instructor/dagger_headline_can.yaml)
+  - name: guides_dagger
+    train_from: guides
+    description: "GUIDES checkpoint, DAgger Instructor (+ 30 relabeled guided rollouts)"
+    rollout: {instructor: {checkpoint: runs/instructor/tiny_headline_dagger_can}}
   - name: random_guidance
     train_from: guides
     description: "GUIDES checkpoint, a random label of the task's vocabulary at each query"

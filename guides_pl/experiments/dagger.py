@@ -2,7 +2,9 @@
 the expert oracle, and write them as a labeled robomimic HDF5 (`guides-pl relabel-rollouts`).
 
 The Instructor is trained on expert demos but queried on the states a weaker policy visits. This
-tool runs a base-policy checkpoint (no guidance) in robosuite and stores, at every step, the
+tool runs a policy in robosuite — a base-policy checkpoint, or (`--entry guided --options ...`)
+a GUIDES checkpoint guided by its Instructor, the states the guided policy meets at test time —
+and stores, at every step, the
 observation the policy acted on (with the `<camera>_image` of that same state, right side up as
 collected images are) and the expert oracle's label there (`guides_pl.guidance.oracle`: the
 scripted expert resumed from the live state for k steps, the env restored bitwise, labeled by the
@@ -15,6 +17,8 @@ Each demo records `source = "rollout"`, `checkpoint_sha256`, `success` and its e
 
     guides-pl relabel-rollouts --ckpt base.ckpt --like data/lift_labeled.hdf5 --episodes 20 \\
         --horizon 200 --camera agentview --image-size 32 --out data/lift_rollouts.hdf5
+    # a DAgger round on the guided policy's states (options as an experiment's rollout_policy)
+    guides-pl relabel-rollouts --ckpt guides.ckpt --entry guided --options guided.yaml ...
 """
 
 from __future__ import annotations
@@ -53,6 +57,8 @@ class RelabelConfig:
         horizon: step limit of an episode; `terminate_on_success` stops it at success.
         camera, image_size: the `<camera>_image` (image_size, image_size, 3) stored per step.
         window: the kinematic labeler's look-ahead window (`guides-pl label --window`).
+        entry, options: the policy's builder and options, as a rollout's `PolicySpec`
+            ("checkpoint": the base policy; "guided": a GUIDES checkpoint with an instruction source).
     """
 
     checkpoint: str
@@ -63,6 +69,8 @@ class RelabelConfig:
     window: int = 5
     device: str = "cpu"
     terminate_on_success: bool = True
+    entry: str = "checkpoint"
+    options: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -91,30 +99,36 @@ class RolloutEpisode:
 
 
 class EpisodeRelabeler:
-    """One env, the base policy and the expert oracle; runs relabelled episodes by (index, seed).
+    """One env, the policy and the expert oracle; runs relabelled episodes by (index, seed).
 
-    The policy is built by the evaluation layer's `from_checkpoint` (what `guides-pl evaluate`
-    rolls out for a base checkpoint), the env from the checkpoint's `env_args` with the policy's
-    cameras plus `config.camera`, the oracle by `build_expert_oracle` from `config.like`'s labeler.
+    The policy is what a rollout worker builds from `PolicySpec(config.entry, config.checkpoint,
+    config.options)` (for "checkpoint", what `guides-pl evaluate` rolls out for a base checkpoint),
+    bound to the env as the worker binds it; the env is built from the checkpoint's `env_args` with
+    the policy's cameras plus `config.camera`, the oracle by `build_expert_oracle` from
+    `config.like`'s labeler.
     """
 
     def __init__(self, config: RelabelConfig) -> None:
         from guides_pl.envs.factory import make_env
-        from guides_pl.evaluation.rollout_policy import from_checkpoint
-        from guides_pl.evaluation.specs import env_args_from_checkpoint
+        from guides_pl.evaluation.specs import PolicySpec, build_policy, env_args_from_checkpoint
         from guides_pl.guidance.oracle import build_expert_oracle
 
         self.config = config
         self.env_args = env_args_from_checkpoint(config.checkpoint)
-        self.policy = from_checkpoint(config.checkpoint, device=config.device)
+        self.policy = build_policy(PolicySpec(entry=config.entry, checkpoint=config.checkpoint,
+                                              options={"device": config.device, **config.options}))
         policy_cameras = tuple(getattr(self.policy, "cameras", ()) or ())
-        if policy_cameras and int(getattr(self.policy, "image_size", config.image_size)) != config.image_size:
+        reads_images = policy_cameras or tuple(getattr(self.policy, "lazy_cameras", ()) or ())
+        if reads_images and int(getattr(self.policy, "image_size", config.image_size)) != config.image_size:
             raise ValueError(f"{config.checkpoint}: the policy reads {self.policy.image_size}px images, "
                              f"--image-size is {config.image_size} (one env renders one size)")
         cameras = list(dict.fromkeys([*policy_cameras, config.camera]))
         self.env = make_env(self.env_args, camera=cameras, image_size=config.image_size)
         self.oracle = build_expert_oracle({"window": config.window}, schema.KEY_NEXT_ACTION, config.like)
         self.oracle.bind_env(self.env)
+        bind = getattr(self.policy, "bind_env", None)
+        if bind is not None:  # a guided policy renders its Instructor's camera through the env
+            bind(self.env)
         self.labeler_name: str = self.oracle.labeler.name
 
     def run(self, index: int, seed: int, label: bool = True) -> RolloutEpisode:
@@ -126,8 +140,11 @@ class EpisodeRelabeler:
         start = time.perf_counter()
         seed_everything(seed)
         obs = self.env.reset(seed=seed)
-        ep.model_file = self.env.get_model_xml()
         self.policy.reset()
+        start_episode = getattr(self.policy, "start_episode", None)  # as the rollout worker calls it
+        if start_episode is not None and (state := start_episode(index, seed)) is not None:
+            obs = self.env.reset_to(state)
+        ep.model_file = self.env.get_model_xml()
         self.oracle.reset()
         for t in range(cfg.horizon):
             state = self.env.get_state()
@@ -284,7 +301,13 @@ def relabel_rollouts(config: RelabelConfig, out: str | Path, episodes: int, seed
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="guides-pl relabel-rollouts", description=__doc__.split("\n\n")[0])
-    p.add_argument("--ckpt", required=True, help="base-policy checkpoint path or zoo:NAME")
+    p.add_argument("--ckpt", required=True, help="policy checkpoint path or zoo:NAME (base, or GUIDES with --entry guided)")
+    p.add_argument("--entry", default="checkpoint",
+                   help="the policy's builder, as a rollout's PolicySpec: checkpoint (a base policy), guided, "
+                        "reflective, or module:function")
+    p.add_argument("--options", metavar="JSON|FILE",
+                   help="the builder's options: inline JSON or a .json/.yaml file (for guided: an experiment's "
+                        "rollout_policy mapping: source, instructor, tau_sim, ...)")
     p.add_argument("--like", metavar="HDF5", help="the labeled demos: the oracle uses their labeler and task text")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--seed", type=int, default=0, help="episode i uses seed + i")
@@ -301,6 +324,30 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def read_options(spec: str | None) -> dict[str, Any]:
+    """`--options`: None → {}; a .json/.yaml/.yml file; else inline JSON. Must be a mapping."""
+    if not spec:
+        return {}
+    path = Path(spec)
+    if path.suffix.lower() in (".json", ".yaml", ".yml"):
+        if not path.is_file():
+            raise ValueError(f"--options {spec}: no such file")
+        import yaml
+
+        try:
+            value = yaml.safe_load(path.read_text())  # YAML is a superset of JSON
+        except yaml.YAMLError as err:
+            raise ValueError(f"--options {spec}: not valid YAML/JSON: {err}") from err
+    else:
+        try:
+            value = json.loads(spec)
+        except json.JSONDecodeError as err:
+            raise ValueError(f"--options: neither a .json/.yaml file nor inline JSON ({err})") from err
+    if not isinstance(value, dict):
+        raise ValueError(f"--options {spec}: expected a mapping of builder options, got {type(value).__name__}")
+    return value
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from guides_pl.policies.checkpoint_io import local_checkpoint
@@ -313,9 +360,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.like and not Path(args.like).is_file():
         print(f"guides-pl relabel-rollouts: --like {args.like}: no such file", file=sys.stderr)
         return 2
+    try:
+        options = read_options(args.options)
+        from guides_pl.evaluation.specs import resolve_entry
+
+        resolve_entry(args.entry)  # an unknown builder fails here, not in a worker
+    except (ValueError, ImportError) as err:
+        print(f"guides-pl relabel-rollouts: {err}", file=sys.stderr)
+        return 2
     config = RelabelConfig(checkpoint=ckpt, like=args.like, horizon=args.horizon, camera=args.camera,
                            image_size=args.image_size, window=args.window, device=args.device,
-                           terminate_on_success=not args.no_terminate_on_success)
+                           terminate_on_success=not args.no_terminate_on_success, entry=args.entry, options=options)
     with contextlib.redirect_stdout(sys.stderr):
         s = relabel_rollouts(config, args.out, args.episodes, seed=args.seed, workers=args.workers,
                              valid_fraction=args.valid_fraction, progress=not args.quiet)
