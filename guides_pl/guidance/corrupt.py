@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from guides_pl.data import schema
-from guides_pl.guidance.instructions import InstructionSource
+from guides_pl.guidance.instructions import InstructionSource, WrappedSource
 
 SWEEP_P = (0.1, 0.25, 0.5)
 
@@ -54,7 +54,7 @@ def task_vocabularies(paths: Sequence[str | Path], field: str = schema.KEY_NEXT_
     return vocab
 
 
-class CorruptedSource:
+class CorruptedSource(WrappedSource):
     """`inner`'s instruction, replaced by a different vocabulary label with probability `p`.
 
     Args:
@@ -83,7 +83,7 @@ class CorruptedSource:
         self.last_true: str | None = None  # the wrapped source's answer at the last query
 
     def reset(self) -> None:
-        self.inner.reset()
+        super().reset()
         # without start_episode (a runner that does not call it), episodes count from 0
         self._rng = np.random.default_rng([self.seed, self._episode])
         self._episode += 1
@@ -92,9 +92,7 @@ class CorruptedSource:
     def start_episode(self, index: int, seed: int) -> None:
         """Seed this episode's RNG from the episode seed (called after `reset`)."""
         self._rng = np.random.default_rng([self.seed, int(seed)])
-        hook = getattr(self.inner, "start_episode", None)
-        if hook is not None:
-            hook(index, seed)
+        super().start_episode(index, seed)
 
     def __call__(self, obs: Mapping[str, np.ndarray], task: str) -> str:
         text = self.inner(obs, task)
@@ -109,17 +107,9 @@ class CorruptedSource:
         self.corrupted += 1
         return wrong[min(len(wrong) - 1, int(u_label * len(wrong)))]
 
-    def episode_stats(self) -> dict[str, float]:
-        stats = dict(getattr(self.inner, "episode_stats", dict)() or {})
-        stats.update({"corrupt_queries": float(self.corrupted),
-                      "corrupt_rate": self.corrupted / self.queries if self.queries else 0.0})
-        return stats
-
-    def __getattr__(self, name: str) -> Any:
-        # the wrapped source's own attributes (e.g. an Instructor source's `last_output`)
-        if name == "inner":
-            raise AttributeError(name)
-        return getattr(self.inner, name)
+    def _own_stats(self) -> dict[str, float]:
+        return {"corrupt_queries": float(self.corrupted),
+                "corrupt_rate": self.corrupted / self.queries if self.queries else 0.0}
 
 
 def corrupt_source(source: InstructionSource | None, p: float, dataset: str | Sequence[str] | None,

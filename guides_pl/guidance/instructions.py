@@ -32,6 +32,35 @@ class InstructionSource(Protocol):
     def __call__(self, obs: Mapping[str, np.ndarray], task: str) -> str: ...
 
 
+class WrappedSource:
+    """Base of a source that wraps another (`guidance.corrupt`, `guidance.rewrite`): the episode
+    hooks are forwarded, the stats merged, other attributes read from `inner` (e.g. an
+    Instructor source's `last_output`). Subclasses set `inner` and give `_own_stats()`."""
+
+    inner: InstructionSource
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def start_episode(self, index: int, seed: int) -> None:
+        hook = getattr(self.inner, "start_episode", None)
+        if hook is not None:
+            hook(index, seed)
+
+    def _own_stats(self) -> dict[str, float]:
+        return {}
+
+    def episode_stats(self) -> dict[str, float]:
+        stats = dict(getattr(self.inner, "episode_stats", dict)() or {})
+        stats.update(self._own_stats())
+        return stats
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "inner":  # not set yet (e.g. during unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
+
 def read_label_vocabulary(paths: Sequence[str | Path], field: str = schema.KEY_NEXT_ACTION) -> list[str]:
     """Distinct stored labels (`data/demo_*/instructions/<field>`) of the given HDF5 files, sorted."""
     import h5py

@@ -19,11 +19,10 @@ from __future__ import annotations
 
 import re
 from collections.abc import Mapping, Sequence
-from typing import Any
 
 import numpy as np
 
-from guides_pl.guidance.instructions import InstructionSource
+from guides_pl.guidance.instructions import InstructionSource, WrappedSource
 
 
 def compile_rules(rules: Sequence[Sequence[str]] | Mapping[str, str]) -> list[tuple[re.Pattern[str], str]]:
@@ -44,7 +43,7 @@ def compile_rules(rules: Sequence[Sequence[str]] | Mapping[str, str]) -> list[tu
     return out
 
 
-class RewrittenSource:
+class RewrittenSource(WrappedSource):
     """`inner`'s answer with `rules` applied (`re.sub`, in order).
 
     Args:
@@ -64,13 +63,8 @@ class RewrittenSource:
         return text
 
     def reset(self) -> None:
-        self.inner.reset()
+        super().reset()
         self.queries = self.rewritten = 0
-
-    def start_episode(self, index: int, seed: int) -> None:
-        hook = getattr(self.inner, "start_episode", None)
-        if hook is not None:
-            hook(index, seed)
 
     def __call__(self, obs: Mapping[str, np.ndarray], task: str) -> str:
         text = self.inner(obs, task)
@@ -80,17 +74,9 @@ class RewrittenSource:
         self.rewritten += int(out != text)
         return out
 
-    def episode_stats(self) -> dict[str, float]:
-        stats = dict(getattr(self.inner, "episode_stats", dict)() or {})
-        stats.update({"rewritten_queries": float(self.rewritten),
-                      "rewritten_rate": self.rewritten / self.queries if self.queries else 0.0})
-        return stats
-
-    def __getattr__(self, name: str) -> Any:
-        # the wrapped source's own attributes (e.g. an Instructor source's `last_output`)
-        if name == "inner":
-            raise AttributeError(name)
-        return getattr(self.inner, name)
+    def _own_stats(self) -> dict[str, float]:
+        return {"rewritten_queries": float(self.rewritten),
+                "rewritten_rate": self.rewritten / self.queries if self.queries else 0.0}
 
 
 def rewrite_source(source: InstructionSource | None,
