@@ -18,6 +18,9 @@
 #   python benchmarks/convergence.py --run runs/can15/base/checkpoints --points 5 --episodes 20 --horizon 400 \
 #       --seed 1000 --workers 2 --data data/cann80_img.hdf5 --out runs/can15/convergence
 #   OMP_NUM_THREADS=1 guides-pl fit --config configs/instructor/tiny_headline.yaml   (once, for all three tasks)
+#   OMP_NUM_THREADS=1 guides-pl experiment --config configs/experiments/headline_can.yaml --arms base control guides
+#   (DAgger arm, from the guides arm's seed-0 checkpoint) the two commands in the header of
+#       configs/instructor/dagger_headline_can.yaml
 #   OMP_NUM_THREADS=1 guides-pl experiment --config configs/experiments/headline_can.yaml
 #   guides-pl analyze headline runs/experiments/headline_can/results.json
 #   guides-pl analyze sweep runs/experiments/headline_can/results.json --out docs/results/headline_can_sweep
