@@ -138,9 +138,9 @@ class GuidedRolloutPolicy:
         self._time_render = 0.0
         self.oracle = oracle if oracle is not None else (source if isinstance(source, ExpertOracle) else None)
         # every expert oracle that needs each step's observation: the shadow, and the source's own
-        # (the source itself or the one a CorruptedSource wraps) when it is another one
+        # (the source itself or the one under its wrappers: corrupted, rewritten) when it is another one
         inner = source
-        while getattr(inner, "inner", None) is not None:  # wrappers: corrupted, rewritten, ...
+        while getattr(inner, "inner", None) is not None:
             inner = inner.inner
         self._oracles = [o for o in dict.fromkeys([self.oracle, inner]) if isinstance(o, ExpertOracle)]
         self._steps: dict[str, list] = {"t": [], "instruction": [], "oracle": [], "agree": []}
