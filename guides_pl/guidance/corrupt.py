@@ -74,30 +74,27 @@ class CorruptedSource(WrappedSource):
         union = sorted({x for v in vocab.values() for x in v})
         if len(union) < 2:
             raise ValueError(f"a wrong instruction needs a vocabulary of >= 2 labels, got {union}")
-        self.inner, self.p, self.seed = inner, float(p), int(seed)
+        super().__init__(inner)
+        self.p, self.seed = float(p), int(seed)
         self.field = getattr(inner, "field", schema.KEY_NEXT_ACTION)
         self._vocab, self._union = vocab, union
         self._episode = 0
         self._rng = np.random.default_rng([self.seed, 0])
-        self.queries = self.corrupted = 0
-        self.last_true: str | None = None  # the wrapped source's answer at the last query
+        self.corrupted = 0
 
     def reset(self) -> None:
         super().reset()
         # without start_episode (a runner that does not call it), episodes count from 0
         self._rng = np.random.default_rng([self.seed, self._episode])
         self._episode += 1
-        self.queries = self.corrupted = 0
+        self.corrupted = 0
 
     def start_episode(self, index: int, seed: int) -> None:
         """Seed this episode's RNG from the episode seed (called after `reset`)."""
         self._rng = np.random.default_rng([self.seed, int(seed)])
         super().start_episode(index, seed)
 
-    def __call__(self, obs: Mapping[str, np.ndarray], task: str) -> str:
-        text = self.inner(obs, task)
-        self.last_true = text
-        self.queries += 1
+    def _answer(self, text: str, task: str) -> str:
         # two uniform draws per query whatever p is and whether it corrupts: the sweep's arms
         # share one stream, so a query corrupted at p = 0.1 is also corrupted at p = 0.25
         u_corrupt, u_label = self._rng.random(2)

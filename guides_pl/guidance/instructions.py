@@ -33,14 +33,28 @@ class InstructionSource(Protocol):
 
 
 class WrappedSource:
-    """Base of a source that wraps another (`guidance.corrupt`, `guidance.rewrite`): the episode
-    hooks are forwarded, the stats merged, other attributes read from `inner` (e.g. an
-    Instructor source's `last_output`). Subclasses set `inner` and give `_own_stats()`."""
+    """Base of a source that wraps another (`guidance.corrupt`, `guidance.rewrite`): each query
+    asks `inner` and passes its answer through `_answer`; the episode hooks are forwarded, the
+    stats merged, other attributes read from `inner` (e.g. an Instructor source's `last_output`).
+    Subclasses give `_answer()` and `_own_stats()`."""
 
-    inner: InstructionSource
+    def __init__(self, inner: InstructionSource) -> None:
+        self.inner = inner
+        self.queries = 0
+        self.last_true: str | None = None  # the wrapped source's answer at the last query
+
+    def __call__(self, obs: Mapping[str, np.ndarray], task: str) -> str:
+        text = self.inner(obs, task)
+        self.last_true = text
+        self.queries += 1
+        return self._answer(text, task)
+
+    def _answer(self, text: str, task: str) -> str:
+        return text
 
     def reset(self) -> None:
         self.inner.reset()
+        self.queries = 0
 
     def start_episode(self, index: int, seed: int) -> None:
         hook = getattr(self.inner, "start_episode", None)

@@ -20,8 +20,6 @@ from __future__ import annotations
 import re
 from collections.abc import Mapping, Sequence
 
-import numpy as np
-
 from guides_pl.guidance.instructions import InstructionSource, WrappedSource
 
 
@@ -52,10 +50,9 @@ class RewrittenSource(WrappedSource):
     """
 
     def __init__(self, inner: InstructionSource, rules: Sequence[Sequence[str]] | Mapping[str, str]) -> None:
-        self.inner = inner
+        super().__init__(inner)
         self.rules = compile_rules(rules)
-        self.queries = self.rewritten = 0
-        self.last_true: str | None = None  # the wrapped source's answer at the last query
+        self.rewritten = 0
 
     def rewrite(self, text: str) -> str:
         for pattern, replacement in self.rules:
@@ -64,13 +61,10 @@ class RewrittenSource(WrappedSource):
 
     def reset(self) -> None:
         super().reset()
-        self.queries = self.rewritten = 0
+        self.rewritten = 0
 
-    def __call__(self, obs: Mapping[str, np.ndarray], task: str) -> str:
-        text = self.inner(obs, task)
-        self.last_true = text
+    def _answer(self, text: str, task: str) -> str:
         out = self.rewrite(text)
-        self.queries += 1
         self.rewritten += int(out != text)
         return out
 
