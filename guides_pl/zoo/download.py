@@ -9,6 +9,7 @@ refused.
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import shutil
 from collections.abc import Iterator
@@ -19,6 +20,8 @@ from guides_pl.zoo.manifest import ZooEntry, ZooFile, load_zoo
 
 CACHE_ENV = "GUIDES_PL_CACHE"
 _CHUNK = 1 << 20
+
+log = logging.getLogger(__name__)
 
 
 class ZooError(RuntimeError):
@@ -58,7 +61,9 @@ def _progress(total: int, initial: int, desc: str, enabled: bool):
     return ProgressBar(desc, total, initial=initial, bytes_=True, enabled=enabled, transient=True)
 
 
-def _http_download(url: str, part: Path, zfile: ZooFile, timeout: float, progress: bool) -> None:
+def _http_download(url: str, part: Path, zfile: ZooFile, timeout: float, progress: bool) -> bool:
+    """Fetch `url` into `part`, resuming it; never writes past the manifest's size. Returns True when
+    the server had more to send than the declared size (the excess was not written)."""
     import requests
 
     have = part.stat().st_size if part.exists() else 0
@@ -66,8 +71,9 @@ def _http_download(url: str, part: Path, zfile: ZooFile, timeout: float, progres
         part.unlink()
         have = 0
     if have == zfile.size:
-        return
+        return False
     headers = {"Range": f"bytes={have}-"} if have else {}
+    overran = False
     try:
         with requests.get(url, headers=headers, stream=True, timeout=timeout) as resp:
             if resp.status_code == 404:
@@ -77,10 +83,17 @@ def _http_download(url: str, part: Path, zfile: ZooFile, timeout: float, progres
             if have and resp.status_code == 200:  # server ignored the range: start over
                 have = 0
             mode = "ab" if have else "wb"
+            left = zfile.size - have
             with open(part, mode) as f, _progress(zfile.size, have, zfile.name, progress) as bar:
                 for chunk in resp.iter_content(_CHUNK):
+                    if len(chunk) > left:  # the manifest's size is the cap: stop reading there
+                        overran = True
+                        chunk = chunk[:left]
                     f.write(chunk)
+                    left -= len(chunk)
                     bar.advance(len(chunk))
+                    if overran:
+                        break
     except requests.Timeout as err:
         raise ZooError(f"{url}: timed out after {timeout:g} s (partial download kept for resume)") from err
     except (requests.ConnectionError, requests.exceptions.ChunkedEncodingError) as err:
@@ -88,6 +101,20 @@ def _http_download(url: str, part: Path, zfile: ZooFile, timeout: float, progres
     got = part.stat().st_size
     if got != zfile.size:
         raise ZooError(f"{url}: got {got} of {zfile.size} bytes (truncated; rerun to resume)")
+    return overran
+
+
+def _copy_capped(src: Path, part: Path, size: int) -> bool:
+    """Copy at most `size` bytes of `src` into `part`; True when `src` is longer than that."""
+    with open(src, "rb") as fin, open(part, "wb") as fout:
+        left = size
+        while left > 0:
+            chunk = fin.read(min(_CHUNK, left))
+            if not chunk:
+                break
+            fout.write(chunk)
+            left -= len(chunk)
+        return bool(fin.read(1))
 
 
 def _local_source(url: str, entry: ZooEntry) -> Path:
@@ -120,21 +147,30 @@ def download_file(entry: ZooEntry, zfile: ZooFile, root: Path | None = None, tim
     url = zfile.url
     scheme = urlparse(url).scheme
     if scheme in ("http", "https"):
-        _http_download(url, part, zfile, timeout, progress)
+        overran = _http_download(url, part, zfile, timeout, progress)
     elif scheme == "hf":
         _hf_download(url, part)
+        overran = part.stat().st_size > zfile.size
     else:
         src = _local_source(url, entry)
         if not src.is_file():
             raise ZooError(f"zoo entry {entry.name!r}: file {zfile.name!r}: {src} does not exist")
-        shutil.copyfile(src, part)
+        overran = _copy_capped(src, part, zfile.size)
+    where = f"zoo entry {entry.name!r}: file {zfile.name!r} from {url}"
+    if overran:
+        if part.stat().st_size > zfile.size:  # a whole-file fetch (hf://): nothing to keep
+            part.unlink()
+            raise ZooError(f"{where}: larger than the manifest's size of {zfile.size} bytes; refused and deleted")
     digest = sha256_of(part)
     if digest != zfile.sha256:
         part.unlink()
+        cut = f" (cut at the manifest's size of {zfile.size} bytes: the source sent more)" if overran else ""
         raise ZooError(
-            f"zoo entry {entry.name!r}: file {zfile.name!r} from {url}: sha256 {digest} does not match "
-            f"the manifest's {zfile.sha256}; refused and deleted"
+            f"{where}: sha256 {digest}{cut} does not match the manifest's {zfile.sha256}; refused and deleted"
         )
+    if overran:
+        log.warning("%s: the source holds more than the manifest's size of %d bytes; stopped there, the "
+                    "excess was not written", where, zfile.size)
     dest.parent.mkdir(parents=True, exist_ok=True)
     os.replace(part, dest)
     return dest
