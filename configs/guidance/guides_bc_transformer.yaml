@@ -3,8 +3,10 @@
 #                 --config configs/trainer/cpu.yaml --model.base_ckpt runs/.../last.ckpt
 # The data must carry per-step labels (`guides-pl label --data data/lift.hdf5`).
 #
-# φ (observation encoder + GPT backbone) is frozen; the GMM head D and ψ_η train on the policy's
-# own NLL with φ(x) + g. The schedule is E_η = |η|/|θ| · E with E the base checkpoint's
+# The headline's recipe (configs/experiments/headline_*.yaml, arm `guides`; tests/test_guidance_recipe.py
+# keeps them equal): g joins the tokens (inject_at: tokens), so φ (observation encoders + token
+# embedding) is frozen and D (GPT + GMM head) and ψ_η (at 10x the lr, no weight decay) train on the
+# policy's own NLL with φ(x) + g. The schedule is E_η = |η|/|θ| · E with E the base checkpoint's
 # `epochs_trained` (min_epochs clamps it); the module's FollowGuidanceSchedule callback makes
 # the Trainer train exactly E_η epochs, whatever trainer.max_epochs says.
 #
@@ -18,7 +20,7 @@ model:
   init_args:
     base_ckpt: runs/lift_bc_transformer/checkpoints/last.ckpt
     guidance: aem
-    inject_at: null                 # null: transformer_output (g on the GPT's output); or tokens (before the GPT)
+    inject_at: tokens               # the headline's split: phi = obs encoders + token embedding; or null (transformer_output)
     trainable: decoder              # φ frozen; `all` trains every parameter
     instruction_source: labels      # or `instructor` (+ instructor: {checkpoint: ..., camera: agentview})
     instruction_field: next_action
@@ -26,8 +28,8 @@ model:
     aem: {d_aem: 64, n_heads: 4, ffn_hidden: null, use_task: true, task_tokens: true, dropout: 0.0}
     lr: 1.0e-4
     weight_decay: 0.01
-    aem_lr: null                    # null: lr
-    aem_weight_decay: null          # null: weight_decay
+    aem_lr: 1.0e-3                  # psi_eta at 10x the rate of D (null: lr)
+    aem_weight_decay: 0.0           # (null: weight_decay)
     base_epochs: null               # null: the checkpoint's epochs_trained
     schedule_override: null         # e.g. 100 for the seed's fixed schedule
     schedule_fraction: null         # e.g. 0.1 for 10% of E

@@ -1,4 +1,5 @@
-# GUIDES fine-tune of the CPU BC-Transformer preset (configs/policy/bc_transformer_cpu.yaml).
+# GUIDES fine-tune of the CPU BC-Transformer preset (configs/policy/bc_transformer_cpu.yaml), with
+# the recipe of configs/experiments/headline_lift.yaml's `guides` arm (tests/test_guidance_recipe.py).
 #   guides-pl fit --config configs/data/lift_lowdim.yaml --config configs/guidance/guides_bc_transformer_cpu.yaml \
 #                 --config configs/trainer/cpu.yaml --model.base_ckpt runs/.../last.ckpt
 # |η| = 4,616 with d_aem 8 vs |θ| = 106,635: 4.3% (the 384-d text projection alone is 3,080
@@ -9,7 +10,7 @@ model:
   init_args:
     base_ckpt: runs/lift_bc_transformer/checkpoints/last.ckpt
     guidance: aem
-    inject_at: null                 # null: transformer_output (g on the GPT's output); or tokens (before the GPT)
+    inject_at: tokens               # the headline's split: phi = obs encoders + token embedding; or null (transformer_output)
     trainable: decoder              # φ frozen; `all` trains every parameter
     instruction_source: labels      # or `instructor` (+ instructor: {checkpoint: ..., camera: agentview})
     instruction_field: next_action
@@ -17,8 +18,8 @@ model:
     aem: {d_aem: 8, n_heads: 2, ffn_hidden: null, use_task: true, task_tokens: true, dropout: 0.0}
     lr: 1.0e-4
     weight_decay: 0.01
-    aem_lr: null                    # null: lr
-    aem_weight_decay: null          # null: weight_decay
+    aem_lr: 1.0e-3                  # psi_eta at 10x the rate of D (null: lr)
+    aem_weight_decay: 0.0           # (null: weight_decay)
     base_epochs: null               # null: the checkpoint's epochs_trained
     schedule_override: null         # e.g. 100 for the seed's fixed schedule
     schedule_fraction: null         # e.g. 0.1 for 10% of E
