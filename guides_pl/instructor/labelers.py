@@ -258,7 +258,22 @@ class KinematicLabeler(Labeler):
             words.append("forward" if rel[0] > 0 else "back")
         if abs(rel[1]) > self.direction_eps:
             words.append("left" if rel[1] > 0 else "right")
+        # the clause's every form is listed by `action_texts` (the tiny vocabulary's source)
         return f"{action[:-1]}, moving {' and '.join(words)}." if words else action
+
+    @classmethod
+    def action_texts(cls, spec: ObjectSpec) -> list[str]:
+        """Every Next Action either kinematic labeler can write for `spec`'s task: each phase's
+        text and, for approach/align, each direction clause `_with_direction` can append."""
+        texts = [cls._action_text(phase, spec) for phase in (*ACTION_VERBS, "hold_object")]
+        clauses = [[a, b] for a in ("forward", "back", None) for b in ("left", "right", None)]
+        for phase in ("approach", "align"):
+            base = cls._action_text(phase, spec)
+            for words in clauses:
+                words = [w for w in words if w]
+                if words:
+                    texts.append(f"{base[:-1]}, moving {' and '.join(words)}.")
+        return texts
 
     @staticmethod
     def _action_text(phase: str, spec: ObjectSpec) -> str:

@@ -32,7 +32,9 @@ _WORD_RE = re.compile(r"\d|[^\W\d_]+|[^\w\s]|_", re.UNICODE)
 
 def default_corpus() -> list[str]:
     """Texts whose words make up the tiny tokenizer's vocabulary: the prompts (with every labeler
-    template and object name) and the kinematic labeler's phrases for every known task."""
+    template and object name) and every Next Action the kinematic labelers (`kinematic-v1` and
+    its direction-naming `kinematic-v1-dir`) can write for every known task. `fit` adds the
+    training files' own labels on top (`InstructorModule.setup`)."""
     from guides_pl.instructor.labelers import ACTION_VERBS, OBJECT_SPECS, KinematicLabeler
     from guides_pl.instructor.prompt import (
         EXAMPLES_SENTENCE,
@@ -47,8 +49,7 @@ def default_corpus() -> list[str]:
              "translation rotation axis-angle angle dx dy dz m rad unchanged closing opening + -"]
     texts += [" ".join(ACTION_VERBS), " ".join(ACTION_VERBS).title()]
     for spec in OBJECT_SPECS.values():
-        for phase in (*ACTION_VERBS, "hold_object"):
-            texts.append(KinematicLabeler._action_text(phase, spec))
+        texts += KinematicLabeler.action_texts(spec)
         texts.append(f"{spec.name} {spec.target}")
     texts.append("The gripper is open closed and holding in the air at its start position around directly "
                  "above near far from which has been released")
@@ -60,7 +61,6 @@ def build_tiny_tokenizer(corpus: Iterable[str] | None = None) -> Any:
 
     Digits are single tokens; punctuation is split off; unknown words become `<unk>`."""
     from tokenizers import Regex, Tokenizer, decoders, models, normalizers, pre_tokenizers
-    from transformers import PreTrainedTokenizerFast
 
     words: set[str] = {str(d) for d in range(10)} | {"\n"}
     for text in corpus if corpus is not None else default_corpus():
@@ -78,6 +78,19 @@ def build_tiny_tokenizer(corpus: Iterable[str] | None = None) -> Any:
         pre_tokenizers.Digits(individual_digits=True),
     ])
     tok.decoder = decoders.WordPiece(prefix="##", cleanup=True)  # words joined by spaces, " ." → "."
+    return _wrap(tok)
+
+
+def tiny_tokenizer_from_json(text: str) -> Any:
+    """The tiny tokenizer saved as `tokenizers` JSON (`backend_tokenizer.to_str()`)."""
+    from tokenizers import Tokenizer
+
+    return _wrap(Tokenizer.from_str(text))
+
+
+def _wrap(tok: Any) -> Any:
+    from transformers import PreTrainedTokenizerFast
+
     return PreTrainedTokenizerFast(
         tokenizer_object=tok,
         pad_token="<pad>",

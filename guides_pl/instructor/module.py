@@ -28,25 +28,24 @@ from guides_pl.instructor.models import (
     default_corpus,
     language_model_linear_targets,
     load_vlm,
+    tiny_tokenizer_from_json,
 )
 from guides_pl.instructor.processing import encode_training
 from guides_pl.instructor.prompt import build_messages
+from guides_pl.instructor.vocabulary import answers_by_file, check_round_trip, labels_corpus
 
 
-def _labels_corpus(paths: list[str]) -> list[str]:
-    import h5py
+def _instruction_sets(datamodule: Any) -> list[Any]:
+    """The `InstructionDataset`s (train and valid) of an `InstructorDataModule` after its setup."""
+    from torch.utils.data import ConcatDataset
 
-    from guides_pl.instructor.demo_io import demo_names, read_labels
-
-    texts: list[str] = []
-    for p in paths:
-        with h5py.File(p, "r") as f:
-            names = demo_names(f)
-        for n in names:
-            lab = read_labels(p, n)
-            if lab is not None:
-                texts += sorted(set(lab[0]) | set(lab[1]))
-    return texts
+    out = []
+    for ds in (getattr(datamodule, "train_set", None), getattr(datamodule, "val_set", None)):
+        if isinstance(ds, ConcatDataset):
+            out += list(ds.datasets)
+        elif ds is not None and hasattr(ds, "samples"):
+            out.append(ds)
+    return out
 
 
 class InstructorModule(pl.LightningModule):
@@ -59,7 +58,10 @@ class InstructorModule(pl.LightningModule):
         lora_target_modules: module names/regex; None = all Linear layers of the language model.
         image_size: tiny model's image side (images are resized by the processor).
         tiny_text_hidden, tiny_text_layers, tiny_vision_hidden, tiny_vision_layers: tiny sizes.
-        vocab_from: labeled HDF5s whose label words join the tiny tokenizer's vocabulary.
+        vocab_from: labeled HDF5s whose label words join the tiny tokenizer's vocabulary; None
+            (the default): the training files' own labels, read when `fit` sets up the data.
+            Either way `fit` refuses a training label the tokenizer cannot reproduce exactly
+            (`guides_pl.instructor.vocabulary.check_round_trip`).
         lr, weight_decay, warmup_steps, lr_schedule: AdamW, linear warmup, then cosine decay to
             10% over the run (or constant).
         max_length: truncate prompt+answer to this many tokens (None: no limit).
@@ -103,11 +105,8 @@ class InstructorModule(pl.LightningModule):
         super().__init__()
         self.save_hyperparameters()
         if model_name_or_path is None:
-            corpus = default_corpus() + (_labels_corpus(vocab_from) if vocab_from else [])
-            model, self.processor = build_tiny_vlm(
-                build_tiny_tokenizer(corpus), image_size=image_size, vision_hidden=tiny_vision_hidden,
-                vision_layers=tiny_vision_layers, text_hidden=tiny_text_hidden, text_layers=tiny_text_layers,
-            )
+            corpus = default_corpus() + (labels_corpus(vocab_from) if vocab_from else [])
+            model, self.processor = self._build_tiny(build_tiny_tokenizer(corpus))
             if finetune == "lora":
                 rank_zero_info("InstructorModule: LoRA on the random-init tiny VLM cannot learn much; "
                                "use finetune='full' for it (LoRA is for pre-trained checkpoints).")
@@ -134,6 +133,50 @@ class InstructorModule(pl.LightningModule):
         self.trainable_fraction = trainable / max(total, 1)
         rank_zero_info(f"InstructorModule ({finetune}): {trainable:,} / {total:,} parameters trainable "
                        f"({100 * self.trainable_fraction:.3f}%)")
+
+    def _build_tiny(self, tokenizer: Any) -> tuple[torch.nn.Module, Any]:
+        h = self.hparams
+        return build_tiny_vlm(tokenizer, image_size=h.image_size, vision_hidden=h.tiny_vision_hidden,
+                              vision_layers=h.tiny_vision_layers, text_hidden=h.tiny_text_hidden,
+                              text_layers=h.tiny_text_layers)
+
+    def _replace_tiny_tokenizer(self, tokenizer: Any) -> None:
+        """Rebuild the (random-init, untrained) tiny VLM around `tokenizer`'s vocabulary."""
+        model, self.processor = self._build_tiny(tokenizer)
+        self.model = model.train()
+        self.trainable_params, self.total_params = count_parameters(model)
+        self.trainable_fraction = self.trainable_params / max(self.total_params, 1)
+
+    # --- the text path ----------------------------------------------------------------------------
+    def setup(self, stage: str) -> None:
+        """Before the first step of `fit`: the tiny vocabulary takes the training files' labels
+        (vocab_from None), then every training label must round-trip through the tokenizer.
+
+        Lightning calls this after the data module's setup and before restoring a checkpoint or
+        building the optimizer, so rebuilding the untrained tiny model here loses nothing."""
+        if stage != "fit" or self._trainer is None:
+            return
+        sets = _instruction_sets(self.trainer.datamodule)
+        if not sets:
+            return
+        answers = answers_by_file(sets)
+        if self.hparams.model_name_or_path is None and self.hparams.vocab_from is None:
+            corpus = default_corpus() + sorted({a for texts in answers.values() for a in texts})
+            tokenizer = build_tiny_tokenizer(corpus)
+            if tokenizer.get_vocab() != self.processor.tokenizer.get_vocab():
+                self._replace_tiny_tokenizer(tokenizer)
+        n = check_round_trip(self.processor.tokenizer, answers, self.hparams.max_new_tokens)
+        rank_zero_info(f"InstructorModule: all {n} distinct training labels round-trip through the tokenizer "
+                       f"({len(self.processor.tokenizer)} tokens)")
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        # A tiny Instructor's vocabulary is the one it was trained with (saved beside its weights),
+        # which may be larger than the one this module was constructed with.
+        saved = (checkpoint.get("guides_pl") or {}).get("tokenizer_json")
+        if saved and self.hparams.model_name_or_path is None:
+            tokenizer = tiny_tokenizer_from_json(saved)
+            if tokenizer.get_vocab() != self.processor.tokenizer.get_vocab():
+                self._replace_tiny_tokenizer(tokenizer)
 
     # --- steps ----------------------------------------------------------------------------------
     def _encode(self, batch: dict[str, list[Any]]) -> dict[str, torch.Tensor]:

@@ -1,0 +1,165 @@
+"""The Instructor's text path: every label it trains on comes back out of its tokenizer unchanged.
+
+Before this check the headline Instructor's word-level vocabulary lacked "moving", "forward",
+"back", "left" and "right": every direction clause of a `--directions` label decoded to
+"... open, and." and a phase-verb metric could not see it."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import pytest
+import yaml
+
+from guides_pl.instructor.demo_io import demo_names, read_labels
+from guides_pl.instructor.label_cli import main as label_main
+from guides_pl.instructor.labelers import OBJECT_SPECS, KinematicLabeler
+from guides_pl.instructor.models import build_tiny_tokenizer, default_corpus
+from guides_pl.instructor.prompt import format_answer
+from guides_pl.instructor.vocabulary import LabelVocabularyError, check_round_trip, round_trip
+
+ROOT = Path(__file__).resolve().parents[1]
+LABELERS = {"kinematic-v1": [], "kinematic-v1-dir": ["--directions"]}
+
+
+def _labeled_copy(src: Path, dst: Path, labeler: str) -> Path:
+    shutil.copy(src, dst)
+    assert label_main(["--data", str(dst), *LABELERS[labeler]]) == 0
+    return dst
+
+
+def _stored_labels(path: Path) -> set[tuple[str, str]]:
+    with h5py.File(path, "r") as f:
+        names = demo_names(f)
+    pairs: set[tuple[str, str]] = set()
+    for n in names:
+        cond, act, ok = read_labels(path, n)
+        pairs |= {(c, a) for c, a, k in zip(cond, act, ok, strict=True) if k}
+    return pairs
+
+
+def test_default_vocabulary_says_every_kinematic_next_action() -> None:
+    tok = build_tiny_tokenizer(default_corpus())
+    cond = "The gripper is open and far from the cube."
+    for spec in OBJECT_SPECS.values():
+        for action in KinematicLabeler.action_texts(spec):
+            assert round_trip(tok, format_answer(cond, action))[1] == action
+    # the audit's example, which used to come back as "... open, and."
+    action = "Approach the red cube with the gripper open, moving forward and right."
+    assert round_trip(tok, format_answer(cond, action))[1] == action
+
+
+def test_check_names_the_file_and_the_lost_word() -> None:
+    tok = build_tiny_tokenizer(default_corpus())
+    answer = format_answer("The gripper is open.", "Approach the cube, moving diagonally.")
+    with pytest.raises(LabelVocabularyError, match=r"demos\.hdf5: .*'diagonally'"):
+        check_round_trip(tok, {"demos.hdf5": [answer]})
+    with pytest.raises(LabelVocabularyError, match="max_new_tokens"):
+        check_round_trip(tok, {"demos.hdf5": [format_answer("The gripper is open.", "Lift the cube vertically.")]},
+                         max_new_tokens=5)
+
+
+def _fit(module, paths: list[Path]):  # noqa: ANN001, ANN202
+    import lightning.pytorch as pl
+
+    from guides_pl.instructor.dataset import InstructorDataModule
+
+    dm = InstructorDataModule(data_path=[str(p) for p in paths], image_key=None, batch_size=8, stride=8)
+    trainer = pl.Trainer(max_steps=1, accelerator="cpu", logger=False, enable_checkpointing=False,
+                         enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0)
+    trainer.fit(module, datamodule=dm)
+    return trainer
+
+
+def test_fit_builds_the_vocabulary_from_the_training_labels(lift_hdf5: Path, tmp_path: Path) -> None:
+    """A label word outside every shipped phrase: `fit` (vocab_from None) learns to say it; a
+    vocabulary fixed from other files makes `fit` refuse before the first step."""
+    from guides_pl.instructor.module import InstructorModule
+
+    data = _labeled_copy(lift_hdf5, tmp_path / "odd.hdf5", "kinematic-v1-dir")
+    plain = _labeled_copy(lift_hdf5, tmp_path / "plain.hdf5", "kinematic-v1")
+    with h5py.File(data, "r+") as f:
+        ds = f["data/demo_0/instructions/next_action"]
+        ds[0] = "Approach the cube diagonally, moving forward."
+    module = InstructorModule(max_new_tokens=48)
+    _fit(module, [data])
+    tok = module.processor.tokenizer
+    for cond, act in _stored_labels(data):
+        assert round_trip(tok, format_answer(cond, act))[:2] == (cond, act)
+    # the trained vocabulary travels with the checkpoint and is restored on load
+    trainer = _fit(module, [data])
+    trainer.save_checkpoint(tmp_path / "instructor.ckpt")
+    loaded = InstructorModule.load_from_checkpoint(tmp_path / "instructor.ckpt", weights_only=False)
+    assert loaded.processor.tokenizer.get_vocab() == tok.get_vocab()
+
+    with pytest.raises(LabelVocabularyError, match=r"odd\.hdf5: .*'diagonally'"):
+        _fit(InstructorModule(vocab_from=[str(plain)], max_new_tokens=48), [data])
+
+
+def test_fit_command_refuses_an_unreproducible_label_in_one_line(lift_hdf5: Path, tmp_path: Path) -> None:
+    data = _labeled_copy(lift_hdf5, tmp_path / "odd.hdf5", "kinematic-v1")
+    plain = _labeled_copy(lift_hdf5, tmp_path / "plain.hdf5", "kinematic-v1")
+    with h5py.File(data, "r+") as f:
+        f["data/demo_1/instructions/next_action"][2] = "Lift the cube gingerly."
+    cmd = [sys.executable, "-m", "guides_pl.cli", "fit", "--config", str(ROOT / "configs/instructor/tiny_lift.yaml"),
+           "--data.init_args.data_path", str(data), "--data.init_args.image_key", "null",
+           f"--model.init_args.vocab_from=[{plain}]", "--model.init_args.save_dir", "null",
+           "--trainer.max_steps", "1", "--trainer.default_root_dir", str(tmp_path / "runs")]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    err = [line for line in proc.stderr.splitlines() if "gingerly" in line]
+    assert len(err) == 1 and "odd.hdf5" in err[0], proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr
+
+
+def _shipped_configs() -> list[Path]:
+    """Every shipped Instructor config whose model builds offline: the tiny VLM, or a saved tiny
+    Instructor (the DAgger configs). `lora_qwen2vl.yaml` names a Hub VLM and needs a download."""
+    out = []
+    for p in sorted((ROOT / "configs/instructor").glob("*.yaml")):
+        name = yaml.safe_load(p.read_text())["model"]["init_args"].get("model_name_or_path")
+        if name is None or str(name).startswith("runs/instructor/"):
+            out.append(p)
+    return out
+
+
+@pytest.fixture(scope="module")
+def three_task_files(lift_hdf5: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, list[Path]]:
+    """Lift, StackNarrow and PickPlaceCanNarrow demos, each labeled by each kinematic labeler."""
+    from guides_pl.envs.collect import collect
+
+    root = tmp_path_factory.mktemp("three_tasks")
+    raw = {"lift": lift_hdf5}
+    for task in ("StackNarrow", "PickPlaceCanNarrow"):
+        raw[task] = collect(task=task, n_episodes=1, out_path=root / f"{task}.hdf5", seed=0, workers=1, progress=False)
+    return {lab: [_labeled_copy(p, root / f"{k}_{lab}.hdf5", lab) for k, p in raw.items()] for lab in LABELERS}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("labeler", sorted(LABELERS))
+@pytest.mark.parametrize("config", _shipped_configs(), ids=lambda p: p.stem)
+def test_every_shipped_config_round_trips_every_label(config: Path, labeler: str, three_task_files, tmp_path: Path,
+                                                      tmp_path_factory: pytest.TempPathFactory) -> None:
+    from guides_pl.instructor.module import InstructorModule
+
+    files = three_task_files[labeler]
+    args = dict(yaml.safe_load(config.read_text())["model"]["init_args"])
+    args["save_dir"] = None
+    if args.get("model_name_or_path"):  # a DAgger config starts from a saved headline Instructor
+        headline = dict(yaml.safe_load((ROOT / "configs/instructor/tiny_headline.yaml").read_text())["model"]["init_args"])
+        headline["save_dir"] = str(tmp_path / "headline")
+        _fit(InstructorModule(**headline), files)
+        args["model_name_or_path"] = str(tmp_path / "headline")
+    module = InstructorModule(**args)
+    _fit(module, files)
+    tok = module.processor.tokenizer
+    n = 0
+    for path in files:
+        for cond, act in _stored_labels(path):
+            assert round_trip(tok, format_answer(cond, act))[:2] == (cond, act), (config.name, path.name)
+            n += 1
+    assert n > 10
