@@ -25,6 +25,7 @@ DEBUG_ENV = "GUIDES_PL_DEBUG"
 USER_ERRORS: tuple[str, ...] = (
     "guides_pl.policies.checkpoint_io:CheckpointError",
     "guides_pl.data.validate:DatasetError",
+    "guides_pl.instructor.vocabulary:LabelVocabularyError",
     "guides_pl.zoo.download:ZooError",
     "guides_pl.zoo.manifest:ManifestError",
     "guides_pl.zoo.archive:ArchiveError",
@@ -59,12 +60,13 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "reflector": ("guides_pl.reflector.cli:main", "Reflector tools: calibrate (tau for a target trigger rate)."),
     "zoo": ("guides_pl.zoo.cli:main", "Model zoo: list | info | download | verify."),
     "quickstart": ("guides_pl.quickstart:main", "The README main job: collect -> base -> GUIDES -> rollout table."),
+    "render": ("guides_pl.envs.render_cli:main", "Render camera images into an HDF5 from its demos' simulator states."),
 }
 
 
 def _print_help() -> None:
     width = max(12, 2 + max(len(n) for n in (*LIGHTNING_COMMANDS, *COMMANDS)))  # a space after the longest name
-    print("usage: guides-pl <command> [options]\n")
+    print("usage: guides-pl <command> [options]    (guides-pl --version)\n")
     print("GUIDES for PyTorch Lightning: upgrade pre-trained robot policies with semantic guidance.\n")
     print("Lightning commands (configured with --config YAML files; see configs/):")
     for name, text in LIGHTNING_COMMANDS.items():
@@ -155,10 +157,43 @@ def _class_path_of(err: BaseException) -> str:
     return f" (while building {m.group(1)})" if m else ""
 
 
+def _shipped_configs(args: list[str]) -> list[str]:
+    """`--config configs/...` names the shipped copy when the path is not there: the docs' commands
+    run from any folder once the package is installed (its configs are package data)."""
+    from pathlib import Path
+
+    from guides_pl.shipped import shipped_config
+
+    out = list(args)
+    for i, arg in enumerate(out):
+        flag, eq, value = arg.partition("=")
+        if flag != "--config":
+            continue
+        if not eq:
+            if i + 1 >= len(out):
+                break
+            value = out[i + 1]
+        if Path(value).parts[:1] != ("configs",) or Path(value).exists():
+            continue
+        found = shipped_config(value)
+        if found is not None:
+            if eq:
+                out[i] = f"--config={found}"
+            else:
+                out[i + 1] = str(found)
+    return out
+
+
 def _dispatch(args: list[str]) -> int:
     if not args or args[0] in ("-h", "--help", "help"):
         _print_help()
         return 0
+    if args[0] == "--version":
+        from guides_pl import __version__
+
+        print(f"guides-pl {__version__}")
+        return 0
+    args = _shipped_configs(args)
     name, rest = args[0], args[1:]
     if name in LIGHTNING_COMMANDS:
         return _run_lightning(args)
