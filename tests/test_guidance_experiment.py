@@ -45,7 +45,8 @@ def test_shipped_configs_have_both_arms_and_every_ablation(path: Path) -> None:
     assert len(SHIPPED) >= 3
 
 
-ALL_SHIPPED = sorted((ROOT / "configs" / "experiments").glob("*.yaml"))
+# `*_base.yaml` files are what several experiments share (named by their `__base__`), not experiments
+ALL_SHIPPED = sorted(p for p in (ROOT / "configs" / "experiments").glob("*.yaml") if not p.stem.endswith("_base"))
 
 
 @pytest.mark.parametrize("path", ALL_SHIPPED, ids=[p.stem for p in ALL_SHIPPED])
@@ -321,3 +322,17 @@ def test_training_seeds_change_the_batches_the_arms_see(tiny_guides_ckpt: tuple[
           for s in (0, 1)]
     diff = max((sd[0][k].float() - sd[1][k].float()).abs().max().item() for k in sd[0] if sd[0][k].is_floating_point())
     assert diff > 0
+
+
+@pytest.mark.parametrize("task", ["lift", "can", "stack"])
+def test_headline_configs_share_one_base(task: str) -> None:
+    """The three headline configs name headline_base.yaml and set only what differs."""
+    import yaml
+
+    path = ROOT / "configs" / "experiments" / f"headline_{task}.yaml"
+    own = yaml.safe_load(path.read_text())
+    assert own["__base__"] == "headline_base.yaml" and "trainer" not in own and "output_dir" not in own
+    cfg = load_experiment_config(path)
+    assert cfg.trainer["accelerator"] == "cpu" and cfg.finetune["aem"] == {"d_aem": 8, "n_heads": 2}
+    assert cfg.data["init_args"]["frame_stack"] == 10 and cfg.data_paths == [own["data"]["init_args"]["paths"]]
+    assert cfg.rollout["horizon"] == own["rollout"]["horizon"] and cfg.rollout["n_episodes"] == 50

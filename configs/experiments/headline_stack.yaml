@@ -22,52 +22,22 @@
 #   OMP_NUM_THREADS=1 guides-pl experiment --config configs/experiments/headline_stack.yaml
 #   guides-pl analyze headline runs/experiments/headline_stack/results.json
 #   guides-pl analyze sweep runs/experiments/headline_stack/results.json --out docs/results/headline_stack_sweep
+# Composed with headline_base.yaml (`__base__` below: what the three headline tasks share; this
+# file's keys override it, mappings merge key by key, lists replace); the composed config:
+#   guides-pl experiment --print_config --config configs/experiments/headline_stack.yaml
+__base__: headline_base.yaml
 name: headline_stack
 description: "StackNarrow, BC-Transformer with object pose (40 demos, E = 100), Instructor on 220 demos of 3 tasks; seed's control, control_frozen, GUIDES, expert oracle, random, accuracy sweep"
 base_ckpt: runs/stackfs/base/checkpoints/last.ckpt
-output_dir: runs/experiments
 data:
-  class_path: guides_pl.data.RobomimicDataModule
   init_args:
     paths: data/stackn80_img.hdf5
     obs_keys: [robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos, object]
     max_train_demos: 40
-    frame_stack: 10
-    seq_length: 1
-    batch_size: 100
-    with_instructions: true
 finetune:
-  aem: {d_aem: 8, n_heads: 2}
-  lr: 1.0e-4
-  weight_decay: 0.01
   min_epochs: 10
-  eta_budget: 0.05
-trainer:
-  accelerator: cpu
-  devices: 1
-  log_every_n_steps: 10
-  num_sanity_val_steps: 0
-seeds: [0, 1, 2]
 rollout:
-  n_episodes: 50
   horizon: 300
-  seed: 1000
-  n_workers: 2
-  startup_timeout_s: 1800
-  episode_timeout_s: 1800
-rollout_policy:
-  source: instructor
-  instructor: {checkpoint: runs/instructor/tiny_headline, camera: agentview}
-  record_oracle_agreement: true   # the Instructor's on-policy accuracy (agreement with the expert oracle)
-  agreement_every: 10             # ... on every 10th step: each record costs a 5-step oracle look-ahead,
-                                  # at every 4th (Lift's) it was over half of a guided arm's time; the env is
-                                  # restored after it, so the rollout's actions do not depend on this
-  oracle: {every_step: false, check_restore: false}   # the oracle answers when the gate asks, as the Instructor does
-  tau_sim: 0.95
-  gate_reference: last_query
-  gate: auto
-  clip_model: null
-  image_size: 32
 arms:
   - {name: base, kind: base, description: "base checkpoint (E = 100), no fine-tune"}
   - name: control

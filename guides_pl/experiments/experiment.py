@@ -160,11 +160,28 @@ def load_experiment_config(path: str | Path) -> ExperimentConfig:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"experiment config not found: {path}")
+    return parse_experiment_config(read_experiment_yaml(path), path)
+
+
+BASE_KEY = "__base__"
+
+
+def read_experiment_yaml(path: str | Path, _seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """An experiment YAML as a mapping, composed with the file its `__base__` names (relative to
+    it, read first; this file's keys override, mappings merge, lists replace)."""
+    path = Path(path)
+    if path.resolve() in _seen:
+        raise ExperimentConfigError(path, f"{BASE_KEY} names a file already being read (a cycle)")
     try:
         raw = yaml.safe_load(path.read_text())
     except yaml.YAMLError as err:
         raise ExperimentConfigError(path, f"invalid YAML: {err}") from err
-    return parse_experiment_config(raw, path)
+    if isinstance(raw, dict) and BASE_KEY in raw:
+        base = path.parent / str(raw.pop(BASE_KEY))
+        if not base.is_file():
+            raise ExperimentConfigError(path, f"{BASE_KEY}: no such file {base}")
+        raw = _deep_merge(read_experiment_yaml(base, (*_seen, path.resolve())), raw)
+    return raw
 
 
 def _deep_merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
