@@ -96,3 +96,74 @@ def test_an_oracle_under_two_wrappers_still_observes_every_step() -> None:
     nested = RewrittenSource(CorruptedSource(policy.source.inner, 0.5, ["A.", "B."]), NODIR)
     policy2 = type(policy)(policy.model, nested, gate=policy.gate)
     assert policy2._oracles == [policy.source.inner]
+
+
+# ------------------------------------------------------------------ issue 33.3: checked and bounded
+
+
+@pytest.mark.parametrize("rule, says", [
+    (["(a)", r"\2"], r"rule 1: replacement '\\\\2' refers to group 2, but the pattern has 1 group"),
+    (["(?P<noun>cube)", r"\g<verb>"], r"refers to group 'verb', which the pattern does not name \(named groups: noun\)"),
+    (["a", r"\q"], r"bad escape \\q"),
+    (["a", "x\\"], "lone backslash"),
+    (["a", r"\g<1"], "bad group reference"),
+    (["(?=a)b", "x"], "not valid for RE2"),
+    ([r"(a)\1", "x"], "not valid for RE2"),
+])
+def test_replacements_and_patterns_are_checked_when_compiled(rule, says, capfd) -> None:
+    """Before, `\\2` or `\\g<verb>` compiled and raised IndexError at the first query."""
+    with pytest.raises(ValueError, match=says) as err:
+        compile_rules([["x", "y"], rule] if rule[0] == "(a)" else [rule], option="rollout.rewrite")
+    assert "\n" not in str(err.value) and "rollout.rewrite rule" in str(err.value)
+    assert capfd.readouterr().err == ""  # RE2's C++ logging is off: the error is the only word
+
+
+def test_a_catastrophic_pattern_on_a_long_answer_returns_at_once() -> None:
+    """`(a+)+$` backtracks exponentially in Python's re (32 characters took minutes); RE2 is linear."""
+    import time
+
+    src = RewrittenSource(FixedSource("a" * 40 + "!"), [[r"(a+)+$", "x"]])
+    t0 = time.perf_counter()
+    assert src({}, "t") == "a" * 40 + "!"
+    long = RewrittenSource(FixedSource("a" * 4000 + "!"), [[r"(a+)+$", "x"], [r"(a|aa)+b", "y"]])
+    assert long({}, "t") == "a" * 4000 + "!"
+    assert time.perf_counter() - t0 < 2.0
+
+
+def test_an_answer_over_the_cap_passes_through_and_is_counted() -> None:
+    from guides_pl.guidance.rewrite import MAX_TEXT_CHARS
+
+    src = RewrittenSource(FixedSource("Grasp " * MAX_TEXT_CHARS), [["Grasp", "Hold"]])
+    src.reset()
+    assert src({}, "t") == "Grasp " * MAX_TEXT_CHARS
+    assert src.episode_stats() == {"rewritten_queries": 0.0, "rewritten_rate": 0.0, "rewrite_skipped_queries": 1.0}
+
+
+def test_non_ascii_replacements_survive() -> None:
+    """RE2's own `sub` runs the literal text through unicode_escape (é became Ã©); ours does not."""
+    assert RewrittenSource(FixedSource("Grasp it."), [["(?P<v>Grasp)", r"→ \g<v> é\n"]])({}, "t") == "→ Grasp é\n it."
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_TEMPLATE_BITS = ["\\", "g", "<", ">", "0", "1", "2", "3", "7", "8", "9", "a", "n", "q", ".", "é", "verb", "x"]
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.lists(st.sampled_from(_TEMPLATE_BITS), max_size=10).map("".join),
+       st.text(alphabet="abx é\n", max_size=20))
+def test_replacements_mean_what_they_mean_in_python_re(template: str, text: str) -> None:
+    """Fuzz: every replacement Python's `re.sub` accepts gives its text here, every one it refuses is
+    refused when compiled (one line), never at a query."""
+    import re
+
+    pattern = "(?P<verb>a)(b)?"
+    try:
+        want = re.sub(pattern, template, text)
+    except (re.error, IndexError):
+        with pytest.raises(ValueError) as err:
+            compile_rules([[pattern, template]])
+        assert "\n" not in str(err.value)
+        return
+    assert RewrittenSource(FixedSource(text), [[pattern, template]])({}, "t") == want
