@@ -35,6 +35,7 @@ USER_ERRORS: tuple[str, ...] = (
     "guides_pl.evaluation.specs:MissingEnvMetadata",
     "guides_pl.openai_client:ChatUnavailableError",
     "guides_pl.reflector.llm:LLMUnavailableError",
+    "guides_pl.guidance.rewrite:RewriteRuleError",
     "jsonargparse:ArgumentError",
     "argparse:ArgumentError",
 )
