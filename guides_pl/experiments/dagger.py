@@ -324,30 +324,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def read_options(spec: str | None) -> dict[str, Any]:
-    """`--options`: None → {}; a .json/.yaml/.yml file; else inline JSON. Must be a mapping."""
-    if not spec:
-        return {}
-    path = Path(spec)
-    if path.suffix.lower() in (".json", ".yaml", ".yml"):
-        if not path.is_file():
-            raise ValueError(f"--options {spec}: no such file")
-        import yaml
-
-        try:
-            value = yaml.safe_load(path.read_text())  # YAML is a superset of JSON
-        except yaml.YAMLError as err:
-            raise ValueError(f"--options {spec}: not valid YAML/JSON: {err}") from err
-    else:
-        try:
-            value = json.loads(spec)
-        except json.JSONDecodeError as err:
-            raise ValueError(f"--options: neither a .json/.yaml file nor inline JSON ({err})") from err
-    if not isinstance(value, dict):
-        raise ValueError(f"--options {spec}: expected a mapping of builder options, got {type(value).__name__}")
-    return value
-
-
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from guides_pl.policies.checkpoint_io import local_checkpoint
@@ -361,10 +337,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"guides-pl relabel-rollouts: --like {args.like}: no such file", file=sys.stderr)
         return 2
     try:
-        options = read_options(args.options)
-        from guides_pl.evaluation.specs import resolve_entry
+        from guides_pl.experiments.policy_options import check_entry, check_options, read_options
 
-        resolve_entry(args.entry)  # an unknown builder fails here, not in a worker
+        options = read_options(args.options)
+        builder = check_entry(args.entry)  # an unknown builder fails here, not in a worker
+        check_options(args.entry, builder, options, where=f"--options {args.options}" if args.options else "--options")
     except (ValueError, ImportError) as err:
         print(f"guides-pl relabel-rollouts: {err}", file=sys.stderr)
         return 2
