@@ -21,9 +21,10 @@ from pathlib import Path
 import yaml
 
 from guides_pl.atomic import atomic_write_bytes
+from guides_pl.shipped import shipped_dir
 
-ROOT = Path(__file__).resolve().parents[1]
-CONFIGS = ROOT / "configs"
+# the shipped configs: package data of an installed wheel, or a checkout's top-level configs/
+CONFIGS = shipped_dir("configs") or Path("configs")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from guides_pl.zoo.download import ZooError, cache_dir, download_file, get_entry, verify
-from guides_pl.zoo.manifest import ManifestError, load_zoo
+from guides_pl.zoo.manifest import MANIFEST_ENV, ManifestError, load_zoo
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -29,6 +29,10 @@ def main(argv: list[str]) -> int:
     try:
         if args.action == "list":
             entries = load_zoo(args.manifest)
+            if not entries:
+                print("guides-pl zoo: no entries: this installation ships no model_zoo/manifest.yaml and "
+                      f"--manifest / ${MANIFEST_ENV} name none", file=sys.stderr)
+                return 1
             print(f"{'name':<28}{'kind':<14}{'architecture':<20}{'tasks':<22}{'epochs':>7}  metric")
             for e in entries.values():
                 m = e.metrics[0] if e.metrics else None

@@ -32,6 +32,8 @@ from typing import Any
 
 import yaml
 
+from guides_pl.shipped import shipped_dir
+
 KINDS = ("base-policy", "guidance", "instructor", "memory")
 SCHEMA_VERSION = 1
 MANIFEST_ENV = "GUIDES_PL_MANIFEST"
@@ -205,12 +207,13 @@ def load_manifest(path: str | Path) -> dict[str, ZooEntry]:
 
 
 def default_manifest_paths(extra: list[str | Path] | None = None) -> list[Path]:
-    """The shipped manifest, then `$GUIDES_PL_MANIFEST` (os.pathsep-separated), then `extra`.
-    Later manifests override earlier entries of the same name."""
+    """The shipped manifest (package data of a wheel, or a checkout's `model_zoo/`), then
+    `$GUIDES_PL_MANIFEST` (os.pathsep-separated), then `extra`. Later manifests override earlier
+    entries of the same name."""
     paths: list[Path] = []
-    shipped = Path(__file__).resolve().parents[2] / "model_zoo" / "manifest.yaml"
-    if shipped.is_file():
-        paths.append(shipped)
+    zoo = shipped_dir("model_zoo")
+    if zoo is not None and (zoo / "manifest.yaml").is_file():
+        paths.append(zoo / "manifest.yaml")
     for p in os.environ.get(MANIFEST_ENV, "").split(os.pathsep):
         if p:
             paths.append(Path(p))
