@@ -27,182 +27,49 @@ swap the runner and `import guides_pl.experiments.experiment` does not load robo
 
 from __future__ import annotations
 
-import copy
 import importlib
 import inspect
 import json
 import logging
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from guides_pl.atomic import atomic_output, atomic_write_bytes
-from guides_pl.experiments.ablations import apply_ablation
+from guides_pl.experiments.ablations import merged
 from guides_pl.experiments.cache import DIGEST_KEY, file_sha256, inputs_digest, reusable, rollout_settings
+from guides_pl.experiments.experiment_config import (
+    ArmConfig,
+    ExperimentConfig,
+    ExperimentConfigError,
+    load_experiment,
+    parse_experiment_config,
+    resolve_evaluator,
+)
+
+# the config's names, here too: `guides_pl.cli.USER_ERRORS` names the error by this module
+__all__ = ["ArmConfig", "ExperimentConfig", "ExperimentConfigError", "evaluate_arm", "load_experiment",
+           "load_experiment_config", "parse_experiment_config", "run_experiment", "train_arm"]
 
 log = logging.getLogger(__name__)
 
-DEFAULT_EVALUATOR = "guides_pl.evaluation.rollout:run_rollouts"
 _SPECS_MODULE = "guides_pl.evaluation.specs"
 _ROLLOUT_MODULE = "guides_pl.evaluation.rollout"
-ARM_KEYS = {"name", "kind", "guidance", "finetune", "train_from", "match_epochs", "rollout", "description"}
-# An arm may instead name an ablation (guides_pl.experiments.ablations) and the arm it builds on.
-ARM_SHORTHAND = {"ablation", "reference"}
-TOP_KEYS = {"name", "base_ckpt", "data", "finetune", "trainer", "seeds", "rollout", "rollout_policy", "arms",
-            "output_dir", "evaluator", "description"}
-
-
-class ExperimentConfigError(ValueError):
-    def __init__(self, path: str | Path, message: str) -> None:
-        super().__init__(f"{path}: {message}")
-
-
-@dataclass
-class ArmConfig:
-    name: str
-    kind: str = "finetune"
-    guidance: str = "aem"
-    finetune: dict[str, Any] = field(default_factory=dict)
-    train_from: str | None = None
-    match_epochs: str | None = None
-    rollout: dict[str, Any] = field(default_factory=dict)
-    description: str = ""
-
-    @property
-    def trains(self) -> bool:
-        return self.kind == "finetune" and self.train_from is None
-
-
-@dataclass
-class ExperimentConfig:
-    name: str
-    base_ckpt: str
-    data: dict[str, Any]
-    arms: list[ArmConfig]
-    finetune: dict[str, Any] = field(default_factory=dict)
-    trainer: dict[str, Any] = field(default_factory=dict)
-    seeds: list[int] = field(default_factory=lambda: [0])
-    rollout: dict[str, Any] = field(default_factory=dict)
-    rollout_policy: dict[str, Any] = field(default_factory=dict)
-    output_dir: str = "runs/experiments"
-    evaluator: str = DEFAULT_EVALUATOR
-    description: str = ""
-    source: str = "<dict>"
-
-    def arm(self, name: str) -> ArmConfig:
-        for a in self.arms:
-            if a.name == name:
-                return a
-        raise KeyError(name)
-
-    @property
-    def data_paths(self) -> list[str]:
-        paths = self.data.get("init_args", {}).get("paths", [])
-        return [paths] if isinstance(paths, str) else list(paths)
-
-
-def parse_experiment_config(raw: dict[str, Any], source: str | Path = "<dict>") -> ExperimentConfig:
-    """Validate an experiment dict; errors name the file and the field."""
-    if not isinstance(raw, dict):
-        raise ExperimentConfigError(source, "the experiment config must be a mapping")
-    unknown = sorted(set(raw) - TOP_KEYS)
-    if unknown:
-        raise ExperimentConfigError(source, f"unknown top-level fields {unknown}; known: {sorted(TOP_KEYS)}")
-    for key in ("base_ckpt", "data", "arms"):
-        if key not in raw:
-            raise ExperimentConfigError(source, f"missing field '{key}'")
-    if "class_path" not in raw["data"]:
-        raise ExperimentConfigError(source, "field 'data' needs class_path and init_args (a LightningDataModule)")
-    arms = []
-    for i, a in enumerate(raw["arms"]):
-        if not isinstance(a, dict) or "name" not in a:
-            raise ExperimentConfigError(source, f"arms[{i}] needs a 'name'")
-        bad = sorted(set(a) - ARM_KEYS - ARM_SHORTHAND)
-        if bad:
-            raise ExperimentConfigError(source, f"arms[{i}] ({a['name']}): unknown fields {bad}; known: {sorted(ARM_KEYS)}")
-        try:
-            a = apply_ablation(a)
-        except ValueError as err:
-            raise ExperimentConfigError(source, f"arms[{i}].ablation: {err}") from err
-        bad = sorted(set(a) - ARM_KEYS)
-        if bad:
-            raise ExperimentConfigError(source, f"arms[{i}] ({a['name']}): unknown fields {bad}; known: {sorted(ARM_KEYS)}")
-        arm = ArmConfig(**a)
-        if arm.kind not in ("finetune", "base"):
-            raise ExperimentConfigError(source, f"arms[{i}].kind must be 'finetune' or 'base', got {arm.kind!r}")
-        if arm.guidance not in ("aem", "none"):
-            raise ExperimentConfigError(source, f"arms[{i}].guidance must be 'aem' or 'none', got {arm.guidance!r}")
-        arms.append(arm)
-    names = [a.name for a in arms]
-    if len(set(names)) != len(names):
-        raise ExperimentConfigError(source, f"arm names must be unique: {names}")
-    for i, arm in enumerate(arms):
-        for ref_field in ("train_from", "match_epochs"):
-            ref = getattr(arm, ref_field)
-            if ref is not None and (ref not in names or not next(a for a in arms if a.name == ref).trains):
-                raise ExperimentConfigError(source, f"arms[{i}].{ref_field}={ref!r} is not a training arm of this experiment")
-    seeds = raw.get("seeds", [0])
-    cfg = ExperimentConfig(
-        name=str(raw.get("name", Path(str(source)).stem)), base_ckpt=str(raw["base_ckpt"]), data=raw["data"], arms=arms,
-        finetune=dict(raw.get("finetune") or {}), trainer=dict(raw.get("trainer") or {}),
-        seeds=[int(s) for s in (seeds if isinstance(seeds, list) else [seeds])], rollout=dict(raw.get("rollout") or {}),
-        rollout_policy=dict(raw.get("rollout_policy") or {}), output_dir=str(raw.get("output_dir", "runs/experiments")),
-        evaluator=str(raw.get("evaluator", DEFAULT_EVALUATOR)), description=str(raw.get("description", "")),
-        source=str(source),
-    )
-    return cfg
 
 
 def load_experiment_config(path: str | Path) -> ExperimentConfig:
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"experiment config not found: {path}")
-    return parse_experiment_config(read_experiment_yaml(path), path)
-
-
-BASE_KEY = "__base__"
-
-
-def read_experiment_yaml(path: str | Path, _seen: tuple[Path, ...] = ()) -> dict[str, Any]:
-    """An experiment YAML as a mapping, composed with the file its `__base__` names (relative to
-    it, read first; this file's keys override, mappings merge, lists replace)."""
-    path = Path(path)
-    if path.resolve() in _seen:
-        raise ExperimentConfigError(path, f"{BASE_KEY} names a file already being read (a cycle)")
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as err:
-        raise ExperimentConfigError(path, f"invalid YAML: {err}") from err
-    if isinstance(raw, dict) and BASE_KEY in raw:
-        base = path.parent / str(raw.pop(BASE_KEY))
-        if not base.is_file():
-            raise ExperimentConfigError(path, f"{BASE_KEY}: no such file {base}")
-        raw = _deep_merge(read_experiment_yaml(base, (*_seen, path.resolve())), raw)
-    return raw
-
-
-def _deep_merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
-    out = copy.deepcopy(a)
-    for k, v in (b or {}).items():
-        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
-    return out
+    """The experiment one YAML (and the `__base__` chain it names) describes."""
+    return load_experiment([path])
 
 
 def _class_of(spec: dict[str, Any]) -> type:
+    # `spec` passed the config parser: its class_path is allow-listed and names a LightningDataModule
     module_name, cls_name = spec["class_path"].rsplit(".", 1)
     return getattr(importlib.import_module(module_name), cls_name)
 
 
 def _instantiate(spec: dict[str, Any]) -> Any:
     return _class_of(spec)(**(spec.get("init_args") or {}))
-
-
-def _resolve(target: str) -> Any:
-    module_name, func = target.split(":")
-    return getattr(importlib.import_module(module_name), func)
 
 
 # ---------------------------------------------------------------------------------------------- training
@@ -242,10 +109,10 @@ def train_arm(cfg: ExperimentConfig, arm: ArmConfig, seed: int, out_dir: Path,
 
     out_dir.mkdir(parents=True, exist_ok=True)
     ckpt = out_dir / "final.ckpt"
-    args = _deep_merge(cfg.finetune, arm.finetune)
+    args = merged(cfg.finetune, arm.finetune)
     args["guidance"] = arm.guidance
     if args.get("instruction_source") in ("instructor", "mixed"):
-        args["instructor"] = instructor_options_for_training(args.get("instructor"), _deep_merge(cfg.rollout_policy, arm.rollout))
+        args["instructor"] = instructor_options_for_training(args.get("instructor"), merged(cfg.rollout_policy, arm.rollout))
     if schedule_override is not None:
         args["schedule_override"] = schedule_override
     from guides_pl.zoo.resolve import resolve_path
@@ -292,7 +159,7 @@ def evaluate_arm(cfg: ExperimentConfig, arm: ArmConfig, checkpoint: str, out_dir
     if arm.kind == "base":
         spec = specs.PolicySpec(entry="checkpoint", checkpoint=base, options={})
     else:
-        opts = _deep_merge({"dataset": cfg.data_paths}, _deep_merge(cfg.rollout_policy, arm.rollout))
+        opts = merged({"dataset": cfg.data_paths}, merged(cfg.rollout_policy, arm.rollout))
         # "reflector" options switch the arm to GUIDES + Reflector (entry in the evaluation layer)
         entry = "reflective" if opts.get("reflector") else "guided"
         spec = specs.PolicySpec(entry=entry, checkpoint=checkpoint, options=opts)
@@ -309,7 +176,7 @@ def evaluate_arm(cfg: ExperimentConfig, arm: ArmConfig, checkpoint: str, out_dir
     rcfg = rollout.RolloutConfig(**{**cfg.rollout, "video_dir": str(out_dir / "videos")})
     store = _reflector_store(spec.options) if spec.entry == "reflective" else None
     log_start = _log_size(store) if store else None
-    result = _resolve(cfg.evaluator)(spec, env_args, rcfg, task=arm.name)
+    result = resolve_evaluator(cfg.evaluator, cfg.source)(spec, env_args, rcfg, task=arm.name)
     data = result.to_dict()
     if store:  # the execution log before and after the arm's episodes (the report's Reflector line)
         data["reflector"] = {"store": store, "log_start": log_start, "log_end": _log_size(store)}
@@ -336,17 +203,10 @@ def _log_size(store: str) -> dict[str, Any]:
 def arm_leverage(cfg: ExperimentConfig, checkpoint: str, out_dir: Path) -> dict[str, Any]:
     """How much the arm's instruction steers its action on validation windows
     (`guides_pl.guidance.leverage.guidance_leverage`), cached in `out_dir/leverage.json` beside
-    the checkpoint it was measured on."""
-    from guides_pl.guidance.leverage import guidance_leverage
+    the checkpoint it was measured on, keyed by the checkpoint's and data's content."""
+    from guides_pl.guidance.leverage import cached_guidance_leverage
 
-    path = out_dir / "leverage.json"
-    if path.is_file():
-        cached = json.loads(path.read_text())
-        if cached.get("ckpt") == str(checkpoint):
-            return cached
-    result = guidance_leverage(str(checkpoint), cfg.data_paths)
-    atomic_write_bytes(path, json.dumps(result, indent=2).encode())
-    return result
+    return cached_guidance_leverage(out_dir / "leverage.json", str(checkpoint), cfg.data_paths)
 
 
 def run_experiment(cfg: ExperimentConfig, arms: list[str] | None = None, skip_rollouts: bool = False) -> dict[str, Any]:

@@ -18,11 +18,17 @@ instruction should matter most).
 
 `guidance_leverage(ckpt, data, rollouts=N)` is the entry point (the experiment report's per-arm
 numbers, `benchmarks/guidance_leverage.py`); `format_leverage` prints its result as markdown.
+`cached_guidance_leverage` keeps a result in a JSON file keyed by what it was computed from (the
+checkpoint's and data files' sha256 and the options), never by path: an arm retrained in place
+(another learning rate, the same `final.ckpt` path) is measured again.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -225,6 +231,40 @@ def guidance_leverage(ckpt: str, data: str | Sequence[str], rollouts: int = 0, h
         _, states, instructions, tasks = rollout_states(ckpt, rollouts, horizon=horizon, seed=rollout_seed, device=device)
         out["rollout"] = states_leverage(module, states, instructions, tasks, seed=seed)
     return out
+
+
+LEVERAGE_DIGEST_KEY = "inputs_digest"
+
+
+def leverage_inputs(ckpt: str, data: str | Sequence[str], **options: Any) -> dict[str, Any]:
+    """What a leverage result is computed from: the checkpoint's and data files' sha256 (content,
+    not path) and the options of `guidance_leverage`."""
+    from guides_pl.zoo.download import sha256_of
+
+    paths = [data] if isinstance(data, str) else list(data)
+    return {"ckpt_sha256": sha256_of(Path(ckpt)), "data_sha256": [sha256_of(Path(p)) for p in paths],
+            "options": {k: options[k] for k in sorted(options)}}
+
+
+def cached_guidance_leverage(cache: str | Path, ckpt: str, data: str | Sequence[str], **options: Any) -> dict[str, Any]:
+    """`guidance_leverage(ckpt, data, **options)`, reused from the JSON file `cache` only when it
+    was computed from the same content (:func:`leverage_inputs`); else computed and written there
+    (atomically) with its `inputs` and `inputs_digest`."""
+    from guides_pl.atomic import atomic_write_bytes
+
+    cache = Path(cache)
+    inputs = leverage_inputs(ckpt, data, **options)
+    digest = hashlib.sha256(json.dumps(inputs, sort_keys=True, default=str).encode()).hexdigest()
+    if cache.is_file():
+        try:
+            cached = json.loads(cache.read_text())
+        except (OSError, ValueError):
+            cached = None
+        if isinstance(cached, dict) and cached.get(LEVERAGE_DIGEST_KEY) == digest:
+            return cached
+    result = {**guidance_leverage(str(ckpt), data, **options), "inputs": inputs, LEVERAGE_DIGEST_KEY: digest}
+    atomic_write_bytes(cache, json.dumps(result, indent=2).encode())
+    return result
 
 
 def format_leverage(result: Mapping[str, Any]) -> str:
