@@ -14,6 +14,7 @@ import pytest
 import torch
 
 from guides_pl.evaluation.report import format_table
+from guides_pl.evaluation.results import RolloutConfigError
 from guides_pl.evaluation.rollout import RolloutConfig, run_rollouts
 from guides_pl.evaluation.specs import (
     MissingEnvMetadata,
@@ -130,13 +131,24 @@ def test_bad_input_fails_episodes_with_reasons(trained_ckpt: Path, tmp_path: Pat
     assert [(e.success, e.length) for e in res.episodes] == [(False, 0)] * 2
     assert all(e.reason == "nan_action: non-finite action at step 0" for e in res.episodes)
 
-    res = run_rollouts(PolicySpec("checkpoint", str(trained_ckpt)), {**env_args, "env_name": "NoSuchEnv"}, cfg)
+    # A policy or env that cannot be built is a configuration error: by default the run stops at
+    # the first episode; recorded per episode only when asked for.
+    record = RolloutConfig(n_episodes=2, horizon=20, n_workers=0, stop_on_config_error=False)
+    res = run_rollouts(PolicySpec("checkpoint", str(trained_ckpt)), {**env_args, "env_name": "NoSuchEnv"}, record)
     assert all(e.reason.startswith("env_error: ValueError: unknown robosuite environment 'NoSuchEnv'")
-               for e in res.episodes)
+               and e.config_error for e in res.episodes)
     assert res.summary()["errors"] == 2
+    with pytest.raises(RolloutConfigError, match=r"episode 0 \(seed 0\) could not run: env_error.*'NoSuchEnv'"):
+        run_rollouts(PolicySpec("checkpoint", str(trained_ckpt)), {**env_args, "env_name": "NoSuchEnv"}, cfg)
 
-    res = run_rollouts(PolicySpec("checkpoint", str(tmp_path / "missing.ckpt")), env_args, cfg)
+    res = run_rollouts(PolicySpec("checkpoint", str(tmp_path / "missing.ckpt")), env_args, record)
     assert all(e.reason.startswith("policy_error: FileNotFoundError") for e in res.episodes)
+    started: list[int] = []
+    with pytest.raises(RolloutConfigError, match="policy_error: FileNotFoundError"):  # workers stop too
+        run_rollouts(PolicySpec("checkpoint", str(tmp_path / "missing.ckpt")), env_args,
+                     RolloutConfig(n_episodes=6, horizon=20, n_workers=1),
+                     on_episode_start=lambda w, pid, i: started.append(i))
+    assert started == [0]
 
     def drop_env(ckpt: dict) -> None:
         ckpt["guides_pl"]["env_args"] = None
@@ -144,8 +156,10 @@ def test_bad_input_fails_episodes_with_reasons(trained_ckpt: Path, tmp_path: Pat
     bare = _variant(trained_ckpt, tmp_path / "bare.ckpt", drop_env)
     with pytest.raises(MissingEnvMetadata, match=r"bare\.ckpt.*checkpoint\['guides_pl'\]\['env_args'\]"):
         env_args_from_checkpoint(bare)
-    res = run_rollouts(PolicySpec("checkpoint", str(bare)), None, cfg)
+    res = run_rollouts(PolicySpec("checkpoint", str(bare)), None, record)
     assert [e.reason for e in res.episodes] == ["no_env_metadata"] * 2
+    with pytest.raises(RolloutConfigError, match="no env metadata"):
+        run_rollouts(PolicySpec("checkpoint", str(bare)), None, cfg)
 
 
 def test_evaluate_cli_prints_the_same_table_twice(trained_ckpt: Path, tmp_path: Path, capsys) -> None:

@@ -3,6 +3,12 @@
     guides-pl evaluate --ckpt runs/lift/last.ckpt --episodes 50 --workers 2 --horizon 400 --out out/
     guides-pl evaluate --ckpt guides.ckpt --instructor INSTRUCTOR --tau-sim 0.95 --out out/
     guides-pl evaluate --replay data/lift.hdf5 --episodes 4 --out out/     # env sanity check
+    guides-pl evaluate --ckpt base.ckpt guides.ckpt control.ckpt::control.yaml --instructor INSTRUCTOR
+
+Base and GUIDES checkpoints share one table: the guidance options apply to the GUIDES ones, and
+`PATH::OPTIONS.yaml` gives one checkpoint its own (`guides_pl.evaluation.evaluate_checks`). Every
+input is checked before the first rollout; an episode that cannot run for a configuration reason
+stops the command (exit 2).
 
 Prints a table (task, episodes, success rate with Wilson 95% interval, mean length) and writes
 `<out>/result.json` (summary + every episode) and `<out>/success.png`. With `--videos K`, the
@@ -15,9 +21,23 @@ import argparse
 import contextlib
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from guides_pl.evaluation.evaluate_checks import (
+    OPTIONS_SEPARATOR,
+    EvaluateError,
+    add_guidance_args,
+    check_env,
+    check_guided,
+    guidance_given,
+    parse_env_args,
+    row_args,
+    sparse_query_error,
+    split_ckpt_arg,
+)
+from guides_pl.evaluation.results import RolloutConfigError
 from guides_pl.evaluation.specs import (
     MissingEnvMetadata,
     PolicySpec,
@@ -30,25 +50,18 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="guides-pl evaluate", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     src = p.add_argument_group("what to evaluate")
-    src.add_argument("--ckpt", nargs="+", default=[], help="checkpoint path(s) or zoo:NAME; one table row each")
+    src.add_argument("--ckpt", nargs="+", action="extend", default=[], metavar="CKPT[::OPTIONS.yaml]",
+                     help="checkpoint path(s) or zoo:NAME, base and GUIDES mixed; one table row each; "
+                          "::OPTIONS.yaml gives one GUIDES checkpoint its own guidance options")
     src.add_argument("--replay", metavar="HDF5", help="replay this dataset's demos open-loop (env sanity check)")
     src.add_argument("--name", nargs="+", help="row names (default: task, or checkpoint file name when several)")
     src.add_argument("--policy-entry", default=None,
                      help="builder of the rollout policy, alias or module:function (default: checkpoint / guided)")
     src.add_argument("--n-action-steps", type=int, default=None, help="actions executed per chunk (default: all)")
     src.add_argument("--device", default="cpu", help="policy device: cpu, cuda, auto")
-    g = p.add_argument_group("guidance (GUIDES checkpoints, i.e. guides_pl.kind == 'guidance')")
-    g.add_argument("--guidance", choices=("instructor", "oracle", "random", "fixed", "none"), default=None,
-                   help="instruction source of a GUIDES checkpoint (default: instructor)")
-    g.add_argument("--instructor", metavar="CKPT", help="Instructor checkpoint folder/archive, zoo:NAME, or 'zero-shot'")
-    g.add_argument("--instructor-camera", default="agentview", help="camera the Instructor sees")
-    g.add_argument("--labels", nargs="+", metavar="HDF5", help="labeled demos (oracle source; random source's vocabulary)")
-    g.add_argument("--instruction", help="the text of the 'fixed' source")
-    g.add_argument("--tau-sim", type=float, default=None, help="similarity-gate threshold τ_sim (paper: 0.95)")
-    g.add_argument("--gate-reference", choices=["previous", "last_query"], default=None,
-                   help="compare each frame with the previous one (paper) or with the last queried one")
-    g.add_argument("--gate", choices=("auto", "phi", "clip"), default=None, help="similarity-gate features")
-    g.add_argument("--reflector", metavar="JSON", help="Reflector options: a configs/reflector/*.yaml file, an execution-log path, or inline JSON")
+    g = p.add_argument_group("guidance (GUIDES checkpoints, i.e. guides_pl.kind == 'guidance'; base checkpoints "
+                             "in the same table ignore it)")
+    add_guidance_args(g)
     e = p.add_argument_group("environment")
     e.add_argument("--dataset", metavar="HDF5", help="take env_args from this dataset (overrides the checkpoint's)")
     e.add_argument("--env-args", metavar="JSON", help="env_args as JSON (overrides checkpoint and dataset)")
@@ -69,28 +82,24 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _env_args(args: argparse.Namespace, ckpt: str | None) -> dict[str, Any] | None:
-    env_args: dict[str, Any] | None = None
+def _env_args(args: argparse.Namespace, ckpt: str | None) -> tuple[dict[str, Any], str]:
+    """(env_args, where they came from) for one row; no env metadata anywhere is an input error."""
     if args.env_args:
-        env_args = json.loads(args.env_args)
-    elif args.dataset:
-        env_args = env_args_from_dataset(args.dataset)
-    elif args.replay:
-        env_args = env_args_from_dataset(args.replay)
-    elif ckpt is not None:
-        try:
-            env_args = env_args_from_checkpoint(ckpt)
-        except MissingEnvMetadata as err:
-            print(f"guides-pl evaluate: {err}; its episodes are recorded as failures", file=sys.stderr)
-            return None
-    if env_args is not None and args.env_name:
-        env_args = {**env_args, "env_name": args.env_name}
-    return env_args
+        env_args, origin = parse_env_args(args.env_args), "--env-args"
+    elif args.dataset or args.replay:
+        path = args.dataset or args.replay
+        env_args, origin = env_args_from_dataset(path), f"{'--dataset' if args.dataset else '--replay'} {path}"
+    else:  # MissingEnvMetadata names the file and the field and says what to pass instead
+        env_args, origin = env_args_from_checkpoint(ckpt), f"checkpoint {ckpt}"
+    if args.env_name:
+        env_args, origin = {**env_args, "env_name": args.env_name}, f"--env-name {args.env_name}"
+    return env_args, origin
 
 
-def _check_loadable(ckpt: str) -> None:
+def _check_loadable(ckpt: str) -> dict[str, Any]:
     """Fail before any rollout (and before anything is written) on a checkpoint that cannot be
-    loaded: the file is read by the one weights-only reader, a base policy is built."""
+    loaded: the file is read by the one weights-only reader, a base policy is built. Returns the
+    checkpoint's metadata."""
     from guides_pl.evaluation.specs import read_checkpoint_metadata
     from guides_pl.policies.checkpoint_io import CheckpointError
 
@@ -99,15 +108,13 @@ def _check_loadable(ckpt: str) -> None:
         missing = [k for k in ("base", "schedule") if k not in meta]
         if missing:
             raise CheckpointError(ckpt, f"guidance checkpoint lacks field(s) {['guides_pl.' + k for k in missing]}")
-        return
-    import contextlib
-    import sys
-
+        return meta
     from guides_pl.policies.checkpoint import load_policy_module
 
     # robomimic prints while it builds a network ("Created GPT_Backbone ..."): stdout is the table's
     with contextlib.redirect_stdout(sys.stderr):
         load_policy_module(ckpt)
+    return meta
 
 
 def _guided_options(args: argparse.Namespace) -> dict[str, Any]:
@@ -132,23 +139,21 @@ def _guided_options(args: argparse.Namespace) -> dict[str, Any]:
     if args.reflector:
         # a YAML/JSON file (configs/reflector/*.yaml), an execution-log path, or inline JSON
         is_inline = args.reflector.lstrip().startswith("{")
-        options["reflector"] = json.loads(args.reflector) if is_inline else args.reflector
+        try:
+            options["reflector"] = json.loads(args.reflector) if is_inline else args.reflector
+        except json.JSONDecodeError as err:
+            raise EvaluateError(f"--reflector: not valid JSON ({err.msg} at column {err.colno})") from err
     return options
 
 
-def _spec(args: argparse.Namespace, ckpt: str | None) -> PolicySpec:
+def _spec(args: argparse.Namespace, ckpt: str | None, guided: bool) -> PolicySpec:
     """The rollout policy for one row: demo replay, a GUIDES checkpoint, or a base policy."""
     import inspect
 
-    from guides_pl.evaluation.specs import read_checkpoint_metadata, resolve_entry
+    from guides_pl.evaluation.specs import resolve_entry
 
     if args.replay:
         return PolicySpec("replay", options={"dataset": str(args.replay)})
-    kind = read_checkpoint_metadata(ckpt).get("kind") if ckpt else None
-    guided = kind == "guidance"
-    if not guided and (args.guidance or args.instructor or args.reflector):
-        raise ValueError(f"{ckpt}: --guidance/--instructor/--reflector need a GUIDES checkpoint "
-                         f"(guides_pl.kind 'guidance'), this one is {kind!r}")
     options: dict[str, Any] = _guided_options(args) if guided else {}
     options["device"] = args.device
     if args.n_action_steps is not None:
@@ -158,8 +163,60 @@ def _spec(args: argparse.Namespace, ckpt: str | None) -> PolicySpec:
     if not any(p.kind is p.VAR_KEYWORD for p in params.values()):
         unknown = sorted(set(options) - set(params))
         if unknown:
-            raise ValueError(f"the rollout policy builder {entry!r} takes no option(s) {unknown}")
+            raise EvaluateError(f"the rollout policy builder {entry!r} takes no option(s) {unknown}")
     return PolicySpec(entry, ckpt, options)
+
+
+@dataclass
+class _Row:
+    """One table row, checked: its checkpoint, its options, its env."""
+
+    ckpt: str | None
+    args: argparse.Namespace
+    guided: bool
+    env_args: dict[str, Any]
+    spec: PolicySpec
+
+
+def _rows(args: argparse.Namespace) -> list[_Row]:
+    """Every row's inputs, checked before the first rollout; raises EvaluateError (and the
+    checkpoint / dataset errors of the layers below, each one line in `guides_pl.cli`)."""
+    from guides_pl.policies.checkpoint_io import local_checkpoint
+
+    if args.episodes < 1 or args.horizon < 1:
+        raise EvaluateError("--episodes and --horizon must be >= 1")
+    if args.replay and args.ckpt:
+        raise EvaluateError("give --ckpt or --replay, not both")
+    sources = [split_ckpt_arg(c) for c in args.ckpt] if args.ckpt else [(None, None)]
+    if args.name is not None and len(args.name) != len(sources):
+        raise EvaluateError(f"{len(args.name)} --name for {len(sources)} checkpoints")
+    checked: list[tuple[str | None, str | None, bool]] = []
+    for source, options_file in sources:  # every checkpoint is checked before the first rollout
+        if source is None:
+            checked.append((None, None, False))
+            continue
+        try:
+            local = str(local_checkpoint(source))
+        except FileNotFoundError as err:
+            raise EvaluateError(f"checkpoint not found: {source}") from err
+        guided = _check_loadable(local).get("kind") == "guidance"
+        if options_file is not None and not guided:
+            raise EvaluateError(f"{source}{OPTIONS_SEPARATOR}{options_file}: guidance options for a base "
+                                "checkpoint (guides_pl.kind is not 'guidance')")
+        checked.append((local, options_file, guided))
+    given = guidance_given(args)
+    if given and not any(g for _, _, g in checked):
+        raise EvaluateError(f"{' '.join(given)}: these options need a GUIDES checkpoint (guides_pl.kind 'guidance'); "
+                            f"{'this one is' if len(checked) == 1 else 'none of these is'} a base policy")
+    rows, envs = [], {}
+    for local, options_file, guided in checked:
+        a = row_args(args, options_file)
+        if guided:
+            check_guided(a, local, f" (in {options_file})" if options_file else "")
+        env_args, origin = _env_args(a, local)
+        check_env(env_args, origin, envs)
+        rows.append(_Row(local, a, guided, env_args, _spec(a, local, guided)))
+    return rows
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -167,56 +224,42 @@ def main(argv: list[str] | None = None) -> int:
     if not args.ckpt and not args.replay:
         print("guides-pl evaluate: give --ckpt (path or zoo:NAME) or --replay HDF5", file=sys.stderr)
         return 2
-    if args.episodes < 1 or args.horizon < 1:
-        print("guides-pl evaluate: --episodes and --horizon must be >= 1", file=sys.stderr)
+    try:
+        return _evaluate(args, argv)
+    except (EvaluateError, MissingEnvMetadata, RolloutConfigError) as err:
+        print(f"guides-pl evaluate: error: {' '.join(str(err).split())}", file=sys.stderr)
         return 2
+
+
+def _evaluate(args: argparse.Namespace, argv: list[str] | None) -> int:
     from guides_pl.evaluation.report import format_details, format_table, plot_success, write_json
     from guides_pl.evaluation.rollout import RolloutConfig, run_rollouts
-    from guides_pl.policies.checkpoint_io import local_checkpoint
 
-    sources: list[str | None] = list(args.ckpt) if args.ckpt else [None]
-    names = list(args.name) if args.name else None
-    if names is not None and len(names) != len(sources):
-        print(f"guides-pl evaluate: {len(names)} --name for {len(sources)} checkpoints", file=sys.stderr)
-        return 2
-    local: list[str | None] = []
-    for source in sources:  # every checkpoint is checked before the first rollout
-        if source is None:
-            local.append(None)
-            continue
-        try:
-            local.append(str(local_checkpoint(source)))
-        except FileNotFoundError:
-            print(f"guides-pl evaluate: checkpoint not found: {source}", file=sys.stderr)
-            return 2
-        _check_loadable(local[-1])  # CheckpointError / ZooError: one line and exit 2 (guides_pl.cli)
+    rows = _rows(args)
     out = Path(args.out)
     results = []
-    for k, ckpt in enumerate(local):
-        env_args = _env_args(args, ckpt)
-        row = names[k] if names else None
-        video_row = row or (Path(ckpt).stem if ckpt else "replay")
+    for k, row in enumerate(rows):
+        name = args.name[k] if args.name else None
+        ckpt = row.ckpt
+        video_row = name or (Path(ckpt).stem if ckpt else "replay")
         config = RolloutConfig(
             n_episodes=args.episodes, horizon=args.horizon, seed=args.seed, n_workers=args.workers,
             terminate_on_success=not args.no_terminate_on_success, video_episodes=args.videos,
             video_dir=str(out / "videos" / video_row), video_camera=args.camera, video_size=args.video_size,
             episode_timeout_s=args.timeout, mujoco_gl=args.mujoco_gl,
         )
+        task = name or (f"{row.env_args.get('env_name', '?')}:{Path(ckpt).stem}" if ckpt and len(rows) > 1 else None)
 
-        def progress(e: Any, n: int = args.episodes) -> None:
+        def progress(e: Any, n: int = args.episodes, row: _Row = row, task: str | None = task) -> None:
             if not args.quiet:
                 print(f"  episode {e.index + 1}/{n} seed {e.seed}: {'success' if e.success else 'failure'} "
                       f"({e.reason}) in {e.length} steps", file=sys.stderr, flush=True)
+            sparse = sparse_query_error(row.args, e, task or str(ckpt)) if row.guided else None
+            if sparse:  # stops the run before its next episode (workers are stopped)
+                raise EvaluateError(sparse)
 
-        try:
-            spec = _spec(args, ckpt)
-        except (ValueError, OSError) as err:
-            print(f"guides-pl evaluate: {err}", file=sys.stderr)
-            return 2
-        task = row or (f"{env_args.get('env_name', '?') if env_args else '?'}:{Path(ckpt).stem}"
-                       if ckpt and len(sources) > 1 else None)
         with contextlib.redirect_stdout(sys.stderr):  # stdout carries the table only
-            result = run_rollouts(spec, env_args, config, task=task, on_result=progress)
+            result = run_rollouts(row.spec, row.env_args, config, task=task, on_result=progress)
         results.append(result)
     print(format_table(results))
     for r in results:

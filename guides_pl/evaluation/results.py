@@ -23,12 +23,20 @@ REASON_WORKER_CRASHED = "worker_crashed"
 REASON_TIMEOUT = "timeout"
 
 
+class RolloutConfigError(ValueError):
+    """An episode could not run for a configuration reason (its policy or env cannot be built):
+    the run stops before the next episode instead of recording the rest as failures."""
+
+
 @dataclass
 class EpisodeResult:
     """One episode. Times are wall-clock seconds summed over the episode's steps.
 
     `time_policy_s` excludes `time_instructor_s` (the Instructor's share, when the rollout
     policy reports one), so env + policy + instructor add up to the step loop's time.
+
+    `config_error`: the episode could not start because the policy or the env could not be
+    built (a configuration error, the same for every episode), not because the policy failed.
 
     `steps` (guided rollouts with the expert oracle recording, see
     `guides_pl.guidance.rollout_policy`): per step, `instruction` (what the policy got), `oracle`
@@ -50,6 +58,7 @@ class EpisodeResult:
     worker: int = -1
     video: str | None = None
     steps: dict[str, list] | None = None
+    config_error: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -145,6 +154,9 @@ class RolloutResult:
         if agree:  # pooled over steps: the instruction source's on-policy accuracy
             out["instruction_agreement"] = sum(agree) / len(agree)
             out["oracle_steps"] = len(agree)
+            exact = [bool(a) for e in eps if e.steps for a in e.steps.get("agree_exact", [])]
+            if exact:  # the whole instruction, not only its phase verb
+                out["instruction_agreement_exact"] = sum(exact) / len(exact)
         guided = [e.guidance for e in eps if e.guidance]
         if guided:
             keys = sorted({k for g in guided for k in g})

@@ -9,7 +9,8 @@ index over the worker's own pipe and waits on all pipes and process sentinels at
 that dies (segfault, OOM kill, SIGKILL) or runs past the episode timeout is killed, replaced by a
 fresh process, and its episode is rerun; the replacement is recorded in
 `RolloutResult.worker_events`. An episode whose worker dies `max_attempts` times is recorded as a
-failure and the run goes on. Per-worker pipes rather than one shared queue: a process killed
+failure and the run goes on. An episode whose policy or env cannot be built (`config_error`) stops
+the run with `RolloutConfigError` unless `stop_on_config_error` is off. Per-worker pipes rather than one shared queue: a process killed
 while holding a shared queue's lock would deadlock every other worker.
 """
 
@@ -26,7 +27,7 @@ from multiprocessing.connection import wait
 from typing import Any
 
 from guides_pl.evaluation import results as R
-from guides_pl.evaluation.results import EpisodeResult, RolloutResult, WorkerEvent
+from guides_pl.evaluation.results import EpisodeResult, RolloutConfigError, RolloutResult, WorkerEvent
 from guides_pl.evaluation.specs import PolicySpec
 from guides_pl.evaluation.worker import EpisodeOptions, EpisodeRunner, configure_process, worker_main
 
@@ -48,6 +49,9 @@ class RolloutConfig:
         max_attempts: runs of one episode before it is recorded as failed by its worker dying.
         mujoco_gl: headless GL backend of the workers ("egl" or "osmesa"; None: $MUJOCO_GL or egl).
         episode_indices: run only these episode indices (seeds still `seed + i`); None: all N.
+        stop_on_config_error: raise `RolloutConfigError` at the first episode whose policy or env
+            cannot be built (and for missing env metadata) instead of recording every episode as
+            failed.
     """
 
     n_episodes: int = 50
@@ -65,6 +69,7 @@ class RolloutConfig:
     max_attempts: int = 3
     mujoco_gl: str | None = None
     episode_indices: Sequence[int] | None = field(default=None)
+    stop_on_config_error: bool = True
 
     def episode_options(self) -> EpisodeOptions:
         names = {f.name for f in fields(EpisodeOptions)}
@@ -128,13 +133,15 @@ def run_rollouts(
 
     Args:
         spec: how each worker rebuilds the rollout policy.
-        env_args: robomimic env_args; None (no env metadata) fails every episode with reason
-            "no_env_metadata" without starting workers.
+        env_args: robomimic env_args; None (no env metadata) raises `RolloutConfigError`, or with
+            `stop_on_config_error` off fails every episode with reason "no_env_metadata" without
+            starting workers.
         config: episodes, horizon, seeds, workers, videos, timeouts.
         task: row name in reports (default: the env name).
         on_episode_start: called in this process when an episode is handed to a worker, with
             (worker id, worker pid, episode index); tests use it to kill workers.
-        on_result: called with each finished episode (progress reporting).
+        on_result: called with each finished episode (progress reporting); an exception it raises
+            stops the run (workers are killed) and propagates.
 
     Returns:
         RolloutResult with episodes sorted by index.
@@ -143,14 +150,24 @@ def run_rollouts(
     env_name = str((env_args or {}).get("env_name", "unknown"))
     start = time.perf_counter()
     events: list[WorkerEvent] = []
+    if env_args is None and config.stop_on_config_error:
+        raise RolloutConfigError(f"{task or 'rollout'}: no env metadata to build the environment from")
+
+    def checked(res: EpisodeResult) -> None:
+        if config.stop_on_config_error and res.config_error:
+            raise RolloutConfigError(f"{task or env_name}: episode {res.index} (seed {res.seed}) could not run: "
+                                     f"{res.reason}; stopped before the next episode")
+        if on_result is not None:
+            on_result(res)
+
     if env_args is None:
         episodes = _failed_run(indices, config.seed, R.REASON_NO_ENV_METADATA)
     elif not indices:
         episodes = []
     elif config.n_workers <= 0:
-        episodes = _run_in_process(spec, env_args, config, indices, on_result)
+        episodes = _run_in_process(spec, env_args, config, indices, checked)
     else:
-        episodes = _run_in_workers(spec, env_args, config, indices, events, on_episode_start, on_result)
+        episodes = _run_in_workers(spec, env_args, config, indices, events, on_episode_start, checked)
     return RolloutResult(
         task=task or env_name, env_name=env_name, episodes=sorted(episodes, key=lambda e: e.index),
         horizon=config.horizon, seed=config.seed, n_workers=config.n_workers,
@@ -256,6 +273,7 @@ def _run_in_workers(
                 elif time.monotonic() > w.deadline:
                     replace(w, "timeout", f"no result after {config.timeout_s if w.ready else config.startup_timeout_s:.0f} s")
     finally:
+        aborted = sys.exc_info()[0] is not None  # on_result stopped the run: no episode is waited for
         for w in workers:
-            w.stop()
+            w.kill() if aborted else w.stop()
     return list(done.values())

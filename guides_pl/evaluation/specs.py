@@ -89,9 +89,11 @@ def env_args_from_checkpoint(path: str | Path) -> dict[str, Any]:
     if isinstance(env_args, str):
         env_args = json.loads(env_args)
     if not isinstance(env_args, dict) or "env_name" not in env_args:
+        field_name = ("env_metadata (a robomimic checkpoint's)" if meta.get("kind") == "robomimic" or not meta
+                      else "checkpoint['guides_pl']['env_args']")
         raise MissingEnvMetadata(
-            f"{path}: checkpoint has no environment metadata (field checkpoint['guides_pl']['env_args'] "
-            "with an 'env_name'); pass the dataset it was trained on (--dataset) or --env-args"
+            f"{path}: checkpoint has no environment metadata (field {field_name} with an 'env_name'); "
+            "pass the dataset it was trained on (--dataset) or --env-args"
         )
     return env_args
 

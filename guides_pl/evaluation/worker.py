@@ -6,7 +6,8 @@ randomness is reseeded from the episode's seed before the episode, so an episode
 depends on (policy, env_args, seed) only, not on which worker ran it or what ran before.
 
 Failures inside an episode (a policy exception, non-finite actions, an env exception) end that
-episode with a recorded reason; the env is rebuilt for the next one. Failures that kill the
+episode with a recorded reason; the env is rebuilt for the next one. A policy or env that cannot
+be built at all marks the episode `config_error` (the parent stops the run on it). Failures that kill the
 process are the parent's business (`guides_pl.evaluation.rollout`).
 """
 
@@ -95,7 +96,8 @@ class EpisodeRunner:
                 self.policy = build_policy(self.spec)
             except Exception as err:  # noqa: BLE001 - reported per episode, the run goes on
                 self.policy_error = _error(R.REASON_POLICY_ERROR, err)
-                traceback.print_exc()
+                if os.environ.get("GUIDES_PL_DEBUG", "").lower() not in ("", "0", "false", "no"):
+                    traceback.print_exc()  # the reason carries the one line; GUIDES_PL_DEBUG=1 shows where
 
     def _ensure_env(self) -> None:
         if self.env is not None:
@@ -140,11 +142,11 @@ class EpisodeRunner:
         opts = self.options
         self._ensure_policy()
         if self.policy is None:
-            res.reason = self.policy_error or R.REASON_POLICY_ERROR
+            res.reason, res.config_error = self.policy_error or R.REASON_POLICY_ERROR, True
             return
         self._ensure_env()
         if self.env is None:
-            res.reason = self.env_error or R.REASON_ENV_ERROR
+            res.reason, res.config_error = self.env_error or R.REASON_ENV_ERROR, True
             return
         env, policy = self.env, self.policy
         seed_everything(res.seed)
