@@ -254,7 +254,7 @@ def _evaluate(args: argparse.Namespace, argv: list[str] | None) -> int:
             if not args.quiet:
                 print(f"  episode {e.index + 1}/{n} seed {e.seed}: {'success' if e.success else 'failure'} "
                       f"({e.reason}) in {e.length} steps", file=sys.stderr, flush=True)
-            sparse = sparse_query_error(row.args, e, task or str(ckpt)) if row.guided else None
+            sparse = sparse_query_error(row.args, e, task or str(row.ckpt)) if row.guided else None
             if sparse:  # stops the run before its next episode (workers are stopped)
                 raise EvaluateError(sparse)
 
