@@ -116,8 +116,9 @@ def test_oracle_label_at_demo_states_matches_the_demo_labels(labeled: Path) -> N
     """Replays two collected demos (their expert, their episode seed) and asks the oracle at
     every step. The replay stays the demo (the look-aheads leave no trace: 100+ restores, each
     bitwise-checked), and the oracle's Next-Action verb equals the stored kinematic label at most
-    steps: measured 94.0% (142/151) on these two demos (93.7% over episode seeds 0-5; the misses are
-    phase boundaries, where the nominal expert's timing differs from the demo's style)."""
+    steps. The oracle's expert has the demo's style (its variety and episode seed): on the four
+    demos of `lift_hdf5`, 95.8% (272/284) of steps agree, against 92.6% with the nominal expert it
+    used to resume (the misses are phase boundaries, where a resumed expert's timing differs)."""
     import h5py
 
     with h5py.File(labeled, "r") as f:
@@ -153,7 +154,8 @@ def test_a_recovering_oracle_labels_the_new_attempt_after_a_drop() -> None:
         obs = env.reset(seed=3)
         expert = get_expert("Lift")
         expert.reset(env, 3)
-        whole, recovering = ExpertOracle(check_restore=False), ExpertOracle(check_restore=False, recover=True)
+        whole, recovering = (ExpertOracle(check_restore=False, variety=0.0),
+                             ExpertOracle(check_restore=False, recover=True, variety=0.0))
         for o in (whole, recovering):
             o.bind_env(env)
             o.reset()

@@ -36,3 +36,37 @@ def test_oracle_options_are_checked() -> None:
     assert build_expert_oracle(None, "next_action").every_step is True
     with pytest.raises(ValueError, match="every_step"):
         build_expert_oracle({"every_steps": False}, "next_action")
+
+
+def test_the_oracle_expert_has_the_demos_style_drawn_per_episode(tmp_path) -> None:
+    """The reference oracle resumes an expert of the demos' style variety (recorded by `collect`),
+    its style drawn from each episode's seed like a demo expert's; it used to be the nominal
+    expert (variety 0) in every episode."""
+    import numpy as np
+
+    from guides_pl.envs.collect import collect
+    from guides_pl.envs.experts.base import Style
+    from guides_pl.envs.factory import make_env
+
+    data = collect(task="Lift", n_episodes=1, out_path=tmp_path / "lift.hdf5", seed=0, variety=0.4, progress=False)
+    assert build_expert_oracle(None, "next_action", str(data)).variety == pytest.approx(0.4)
+    assert build_expert_oracle({"variety": 0.0}, "next_action", str(data)).variety == 0.0
+    with pytest.raises(ValueError, match="variety"):
+        build_expert_oracle({"variety": 2.0}, "next_action")
+    oracle = build_expert_oracle(None, "next_action")  # no file: collect's default, 1.0
+    assert oracle.variety == 1.0
+    env = make_env(default_env_args("Lift"), camera=[])
+    try:
+        oracle.bind_env(env)
+        futures = {}
+        for seed in (11, 12, 11):
+            obs = env.reset(seed=5)
+            oracle.reset()
+            oracle.start_episode(0, seed)
+            oracle.observe(obs)
+            futures.setdefault(seed, []).append(np.stack([o["robot0_eef_pos"] for o in oracle.lookahead()]))
+            assert oracle.expert.style == Style.sample(np.random.default_rng([seed, 0x5EED]), 1.0)
+        np.testing.assert_array_equal(futures[11][0], futures[11][1])  # one seed, one expert
+        assert not np.allclose(futures[11][0], futures[12][0])  # episodes differ as demos do
+    finally:
+        env.close()

@@ -56,6 +56,7 @@ IMAGE_CHANNELS = 3
 KEY_EXPERT_PHASE = "expert_phase"  # data/demo_i/expert_phase (N,) UTF-8: approach, descend, grasp, ...
 ATTR_EPISODE_SEED = "seed"  # demo attr: the seed that reproduces the episode's initial state
 ATTR_COLLECTOR = "collector"  # data attr: what wrote the demos, e.g. "scripted:LiftExpert"
+ATTR_EXPERT_VARIETY = "expert_variety"  # data attr: the scripted experts' style variety (collect --variety)
 
 
 def demo_name(i: int) -> str:

@@ -199,7 +199,8 @@ def collect(task: str, n_episodes: int, out_path: str | Path, seed: int = 0, wor
     attempts = 0
     with _sigterm_as_interrupt(), RobomimicWriter(
         out_path, env_args, task_description(task),
-        attrs={schema.ATTR_COLLECTOR: f"scripted:{expert_name}", **(extra_attrs or {})},
+        attrs={schema.ATTR_COLLECTOR: f"scripted:{expert_name}", schema.ATTR_EXPERT_VARIETY: float(variety),
+               **(extra_attrs or {})},
     ) as writer:
         try:
             stream = iter_attempts(task, seed, max_attempts, workers, cameras, image_size, horizon, variety)

@@ -80,6 +80,7 @@ def build_report(cfg: Any, arms: Sequence[Any], records: dict[str, dict[int, dic
             "outcomes": outcomes, "guidance_stats": {k: _mean(v) for k, v in guidance_stats.items()}, "cost": cost,
             # the instruction's on-policy accuracy (agreement with the expert oracle, pooled over steps)
             "instruction_agreement": _pooled_agreement(per_seed.values()),
+            "instruction_agreement_exact": _pooled_agreement(per_seed.values(), "instruction_agreement_exact"),
             "leverage": _leverage_summary(first.get("leverage")),
             "reflector": _reflector_summary(arm, per_seed),
         })
@@ -88,12 +89,14 @@ def build_report(cfg: Any, arms: Sequence[Any], records: dict[str, dict[int, dic
             "seeds": cfg.seeds, "rollout": cfg.rollout, "rows": rows, "cost": total}
 
 
-def _pooled_agreement(records: Any) -> float | None:
+def _pooled_agreement(records: Any, key: str = "instruction_agreement") -> float | None:
+    """Pooled over the recorded steps of every seed: the phase verb's agreement (`key` default)
+    or the whole text's (`instruction_agreement_exact`)."""
     agree = n = 0.0
     for rec in records:
         summary = (rec.get("rollouts") or {}).get("summary") or {}
-        if summary.get("oracle_steps"):
-            agree += summary["instruction_agreement"] * summary["oracle_steps"]
+        if summary.get("oracle_steps") and summary.get(key) is not None:
+            agree += summary[key] * summary["oracle_steps"]
             n += summary["oracle_steps"]
     return agree / n if n else None
 
@@ -183,7 +186,7 @@ def _leverage_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
     if not shown:
         return []
     head = ["arm", "Δa shuffled g (% of |a|, all / label-change windows)", "Δa g = 0 (%)", "gripper flips shuffled",
-            "val loss true / shuffled / g = 0", "instruction = expert oracle (on-policy %)"]
+            "val loss true / shuffled / g = 0", "instruction = expert oracle, phase verb / whole text (on-policy %)"]
     out = ["", "Guidance leverage (validation windows; translation |Δaction| relative to |a|) and the instruction's "
                "on-policy accuracy:", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in shown:
@@ -196,7 +199,7 @@ def _leverage_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
                  _pct(lev.get("shuffled_gripper_flips")) if lev else "—",
                  " / ".join(f"{loss[k]:.2f}" if loss.get(k) is not None else "n/a" for k in ("true", "shuffled", "zero"))
                  if loss else "—",
-                 _pct(r.get("instruction_agreement"))]
+                 f"{_pct(r.get('instruction_agreement'))} / {_pct(r.get('instruction_agreement_exact'))}"]
         out.append("| " + " | ".join(cells) + " |")
     return out
 

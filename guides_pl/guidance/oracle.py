@@ -60,6 +60,10 @@ class ExpertOracle:
         recover: label a new attempt without the earlier grasp history when the resumed expert
             starts over (see the module docstring); False labels every step with the whole episode.
         hindsight: label the step `horizon` back from the rollout's own motion, no look-ahead.
+        variety: the resumed expert's style variety, as the demos' experts had it (`collect
+            --variety`, default 1.0; 0 is the nominal expert). Its style is drawn from the episode
+            seed (`start_episode`), so within an episode every look-ahead is the same expert,
+            and episodes differ as demos do.
 
     Use: `bind_env(env)` once per env, `reset()` per episode, `observe(obs)` at every step, then
     `label()` (or `oracle(obs, task)` as an instruction source) for the current step.
@@ -67,8 +71,12 @@ class ExpertOracle:
 
     def __init__(self, labeler: KinematicLabeler | None = None, horizon: int | None = None,
                  check_restore: bool = True, field: str = schema.KEY_NEXT_ACTION, recover: bool = False,
-                 hindsight: bool = False) -> None:
+                 hindsight: bool = False, variety: float = 1.0) -> None:
         self.labeler = labeler or KinematicLabeler()
+        if not 0.0 <= float(variety) <= 1.0:
+            raise ValueError(f"expert oracle: variety must be in [0, 1], got {variety}")
+        self.variety = float(variety)
+        self.style_seed = 0  # the episode seed (start_episode): the resumed expert's style
         self.horizon = int(horizon if horizon is not None else self.labeler.window)
         if self.horizon < 1:
             raise ValueError(f"expert oracle: horizon must be >= 1, got {self.horizon}")
@@ -89,7 +97,11 @@ class ExpertOracle:
         """Attach the rollout's `RobosuiteEnv` (the expert of its task is built here)."""
         if env is not self.env:
             self.env = env
-            self.expert = get_expert(env.env_name, variety=0.0)  # the nominal expert: no style noise
+            self.expert = get_expert(env.env_name, variety=self.variety)
+
+    def start_episode(self, index: int, seed: int) -> None:
+        """The episode's expert style: drawn from its seed, as a demo's expert draws it."""
+        self.style_seed = int(seed)
 
     def reset(self) -> None:
         self.history = []
@@ -115,7 +127,7 @@ class ExpertOracle:
         future = []
         try:
             with cameras_off(self.env):
-                self.expert.resume(self.env)
+                self.expert.resume(self.env, seed=self.style_seed)
                 for i in range(self.horizon):
                     obs, *_ = self.env.step(self.expert.act())
                     if i == 0:
@@ -166,22 +178,36 @@ class ExpertOracle:
 def build_expert_oracle(options: Mapping[str, Any] | None, field: str,
                         dataset: str | Sequence[str] | None = None) -> ExpertOracle:
     """An `ExpertOracle` from `{"window": 5, "horizon": None, "check_restore": true, "labeler": ...,
-    "every_step": true, "recover": false}` (the window is the kinematic labeler's: the training
+    "every_step": true, "recover": false, "variety": 1.0}` (the window is the kinematic labeler's: the training
     labels' `guides-pl label --window`; the labeler id defaults to the one `dataset`'s labels
     record, so the oracle says what they say; `every_step: false` lets the gate decide when it is
     asked; `recover: true` labels a new attempt after a dropped object, `hindsight: true` the
-    rollout's own step k back without look-ahead: see `ExpertOracle`)."""
+    rollout's own step k back without look-ahead; `variety` the resumed expert's style variety,
+    by default the one `dataset`'s demos were collected with: see `ExpertOracle`)."""
     opts = dict(options or {})
-    known = ("window", "horizon", "check_restore", "labeler", "every_step", "recover", "hindsight")
+    known = ("window", "horizon", "check_restore", "labeler", "every_step", "recover", "hindsight", "variety")
     unknown = set(opts) - set(known)
     if unknown:
         raise ValueError(f"unknown expert oracle options {sorted(unknown)}; known: {', '.join(known)}")
     name = opts.get("labeler") or recorded_labeler(dataset) or KinematicLabeler.name
     oracle = ExpertOracle(kinematic_labeler_from_name(name, window=int(opts.get("window", 5))),
                           horizon=opts.get("horizon"), check_restore=bool(opts.get("check_restore", True)), field=field,
-                          recover=bool(opts.get("recover", False)), hindsight=bool(opts.get("hindsight", False)))
+                          recover=bool(opts.get("recover", False)), hindsight=bool(opts.get("hindsight", False)),
+                          variety=float(opts.get("variety", recorded_variety(dataset))))
     oracle.every_step = bool(opts.get("every_step", True))  # the class default: asked at every planning step
     return oracle
+
+
+def recorded_variety(dataset: str | Sequence[str] | None) -> float:
+    """The expert style variety the first file of `dataset` was collected with (its
+    `data.attrs["expert_variety"]`), else collection's default, 1.0."""
+    import h5py
+
+    for path in [dataset] if isinstance(dataset, str) else list(dataset or []):
+        with h5py.File(path, "r") as f:
+            if schema.ATTR_EXPERT_VARIETY in f[schema.DATA_GROUP].attrs:
+                return float(f[schema.DATA_GROUP].attrs[schema.ATTR_EXPERT_VARIETY])
+    return 1.0
 
 
 def recorded_labeler(dataset: str | Sequence[str] | None) -> str | None:
@@ -221,6 +247,7 @@ def replay_with_oracle(env: Any, oracle: ExpertOracle, seed: int, n_steps: int) 
     expert = get_expert(env.env_name)
     expert.reset(env, seed)
     oracle.reset()
+    oracle.start_episode(0, seed)  # the demo's own expert style, as in a rollout of that seed
     for t in range(n_steps):
         oracle.observe(obs)
         yield t, obs, oracle.text()

@@ -143,7 +143,7 @@ class GuidedRolloutPolicy:
         while getattr(inner, "inner", None) is not None:
             inner = inner.inner
         self._oracles = [o for o in dict.fromkeys([self.oracle, inner]) if isinstance(o, ExpertOracle)]
-        self._steps: dict[str, list] = {"t": [], "instruction": [], "oracle": [], "agree": []}
+        self._steps: dict[str, list] = {"t": [], "instruction": [], "oracle": [], "agree": [], "agree_exact": []}
         self._t = 0
 
     # ------------------------------------------------------------------ protocol
@@ -155,7 +155,8 @@ class GuidedRolloutPolicy:
             o.bind_env(env)
 
     def episode_steps(self) -> dict[str, list] | None:
-        """Per step of the last episode: the instruction the policy got, the oracle's label, agree."""
+        """Per step of the last episode: the instruction the policy got, the oracle's label, whether
+        their phase verbs agree (`agree`) and whether the whole texts do (`agree_exact`)."""
         return {k: list(v) for k, v in self._steps.items()} if self.oracle is not None else None
 
     def reset(self) -> None:
@@ -170,7 +171,7 @@ class GuidedRolloutPolicy:
         self._time_render = 0.0
         for o in self._oracles:
             o.reset()
-        self._steps = {"t": [], "instruction": [], "oracle": [], "agree": []}
+        self._steps = {"t": [], "instruction": [], "oracle": [], "agree": [], "agree_exact": []}
         self._t = 0
 
     # ------------------------------------------------------------------ one control step
@@ -193,6 +194,8 @@ class GuidedRolloutPolicy:
             self._steps["instruction"].append(self.instruction)
             self._steps["oracle"].append(label)
             self._steps["agree"].append(instructions_agree(self.instruction, label, self.oracle.field))
+            # the whole text as well: a phase verb can be right while the rest (a direction) is lost
+            self._steps["agree_exact"].append(self.instruction is not None and self.instruction.strip() == label.strip())
         self._t += 1
         return action
 
@@ -254,10 +257,14 @@ class GuidedRolloutPolicy:
         return out
 
     def start_episode(self, index: int, seed: int) -> None:
-        """Lets a source seed itself per episode (e.g. `guidance.corrupt`); the env resets as usual."""
+        """Lets a source seed itself per episode (e.g. `guidance.corrupt`) and every expert oracle
+        draw its expert's style from the episode seed; the env resets as usual."""
         hook = getattr(self.source, "start_episode", None)
         if hook is not None:
             hook(index, seed)
+        for o in self._oracles:
+            if o is not self.source:
+                o.start_episode(index, seed)
 
     def episode_stats(self) -> dict[str, float]:
         """Read by the runner after each episode."""
@@ -275,6 +282,7 @@ class GuidedRolloutPolicy:
             stats.update(getattr(self.source, "episode_stats", dict)() or {})  # a source's own counts
         if self.oracle is not None and self._steps["agree"]:
             stats["instruction_agreement"] = float(np.mean(self._steps["agree"]))
+            stats["instruction_agreement_exact"] = float(np.mean(self._steps["agree_exact"]))
             if self.oracle is not self.source:  # shadow time: neither the policy's nor the source's
                 stats["oracle_time_s"] = self.oracle.time_s
         if self.oracle is not None and self.oracle.recover:  # answers changed by a new attempt (a dropped object)
