@@ -2,8 +2,10 @@
 Wilson intervals for one arm; McNemar's exact test, a paired bootstrap and the minimum
 detectable difference for two arms rolled out on the same episode seeds.
 
-Kept dependency-free (stdlib only) so a rollout worker that records results does not import
-torchmetrics, and so the guidance layer's reports use the same interval as the evaluation layer.
+The tests and intervals are scipy's (imported lazily: a rollout worker that records results
+pays for scipy only when it summarises); Holm's adjustment, the across-seed test wrapper and the
+cluster bootstrap over episode seeds are ours (scipy's `bootstrap` resamples observations, not
+clusters). One module, so every layer's reports use the same interval.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ Z_95 = 1.959963984540054
 
 
 def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
-    """Wilson score interval for a binomial proportion.
+    """Wilson score interval for a binomial proportion (`scipy.stats.binomtest(...).proportion_ci`).
 
     Unlike the normal approximation it stays inside [0, 1] and is informative at 0/n and n/n,
     which is common for success rates over 20-50 episodes.
@@ -30,31 +32,58 @@ def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, flo
         raise ValueError(f"wilson_interval needs 0 <= successes <= n, got successes={successes}, n={n}")
     if n == 0:
         return 0.0, 1.0
-    p = successes / n
-    z2 = z * z
-    denom = 1.0 + z2 / n
-    center = (p + z2 / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / denom
-    return max(0.0, center - half), min(1.0, center + half)
+    from scipy.stats import binomtest
+
+    level = 2.0 * NormalDist().cdf(z) - 1.0
+    ci = binomtest(int(successes), int(n)).proportion_ci(confidence_level=level, method="wilson")
+    return max(0.0, float(ci.low)), min(1.0, float(ci.high))
 
 
 # ---------------------------------------------------------------------------------------------- paired
 def mcnemar_exact(b: int, c: int) -> float:
-    """Two-sided exact McNemar p-value: binomial test of b successes in b + c trials at 1/2.
+    """Two-sided exact McNemar p-value: `scipy.stats.binomtest(b, b + c, 0.5).pvalue`.
 
     b, c: the discordant pairs (A succeeded where B failed, and the reverse). Concordant pairs
-    carry no information about A − B. Equals `scipy.stats.binomtest(b, b + c, 0.5).pvalue`
-    (for p = 1/2 the binomial is symmetric, so the two-sided p is twice the smaller tail).
-    Returns 1.0 when there is no discordant pair.
+    carry no information about A − B. Returns 1.0 when there is no discordant pair.
     """
     if b < 0 or c < 0:
         raise ValueError(f"mcnemar_exact needs b, c >= 0, got b={b}, c={c}")
-    n = b + c
-    if n == 0:
+    if b + c == 0:
         return 1.0
-    k = min(b, c)
-    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n
-    return min(1.0, 2.0 * tail)
+    from scipy.stats import binomtest
+
+    return min(1.0, float(binomtest(int(b), int(b + c), 0.5).pvalue))
+
+
+def holm_adjust(p_values: Sequence[float]) -> list[float]:
+    """Holm's step-down adjusted p-values (family-wise error control), in the input order.
+
+    scipy has Benjamini-Hochberg (`false_discovery_control`) but not Holm: the k-th smallest p
+    becomes max over j <= k of (m - j + 1) p_(j), capped at 1; nan stays nan and is not counted.
+    """
+    idx = [i for i, p in enumerate(p_values) if not math.isnan(p)]
+    order = sorted(idx, key=lambda i: p_values[i])
+    m = len(order)
+    out = [math.nan] * len(p_values)
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * p_values[i]))
+        out[i] = running
+    return out
+
+
+def across_seeds_test(differences: Sequence[float]) -> dict[str, float]:
+    """Do the per-training-seed differences A − B differ from 0? A one-sample t-test across seeds
+    (`scipy.stats.ttest_1samp`): training seeds are the units, so between-seed variance counts,
+    which the pooled McNemar test ignores. nan p with fewer than 2 seeds or no spread."""
+    d = [float(x) for x in differences if not math.isnan(x)]
+    mean = sum(d) / len(d) if d else math.nan
+    if len(d) < 2 or max(d) == min(d):
+        return {"seeds": len(d), "mean": mean, "t": math.nan, "p": math.nan}
+    from scipy.stats import ttest_1samp
+
+    res = ttest_1samp(d, 0.0)
+    return {"seeds": len(d), "mean": mean, "t": float(res.statistic), "p": float(res.pvalue)}
 
 
 def paired_bootstrap(clusters: Sequence[Sequence[float]], n_boot: int = 10_000, seed: int = 0,
@@ -132,34 +161,21 @@ def mcnemar_power(n: int, p10: float, p01: float, alpha: float = 0.05) -> float:
     pairs D is Binomial(n, p10 + p01); given D, b is Binomial(D, p10 / (p10 + p01)) and the
     test rejects when `mcnemar_exact(b, D - b) <= alpha`. Used to check :func:`mcnemar_mdd`.
     """
+    import numpy as np
+    from scipy.stats import binom
+
     psi = p10 + p01
     if psi <= 0.0:
         return 0.0
     q = p10 / psi
     total = 0.0
-    for d in range(1, n + 1):
-        pd = _binom_pmf(d, n, psi)
-        if pd < 1e-15:
+    for d, pd in enumerate(binom.pmf(np.arange(n + 1), n, min(psi, 1.0))):
+        if d == 0 or pd < 1e-15:
             continue
         # rejection region b <= k or b >= d - k: the largest k whose two-sided p is <= alpha
-        k, tail = -1, 0.0
-        for i in range(d // 2 + 1):
-            tail += math.exp(_log_comb(d, i) - d * math.log(2.0))
-            if 2.0 * tail > alpha:
-                break
-            k = i
-        if k >= 0:
-            total += pd * sum(_binom_pmf(b, d, q) + _binom_pmf(d - b, d, q) for b in range(k + 1))
+        tails = 2.0 * binom.cdf(np.arange(d // 2 + 1), d, 0.5)
+        ok = np.nonzero(tails <= alpha)[0]
+        if ok.size:
+            k = int(ok[-1])
+            total += pd * float(binom.cdf(k, d, q) + binom.sf(d - k - 1, d, q))
     return total
-
-
-def _log_comb(n: int, k: int) -> float:
-    return math.lgamma(n + 1) - math.lgamma(k + 1) - math.lgamma(n - k + 1)
-
-
-def _binom_pmf(k: int, n: int, p: float) -> float:
-    if p <= 0.0:
-        return 1.0 if k == 0 else 0.0
-    if p >= 1.0:
-        return 1.0 if k == n else 0.0
-    return math.exp(_log_comb(n, k) + k * math.log(p) + (n - k) * math.log1p(-p))

@@ -128,3 +128,44 @@ def test_outcomes_from_rollouts_beside_an_old_results_json(tmp_path: Path) -> No
     md = format_markdown(summarize([rep]))
     assert "base − control | 2 (1×2)" in md
     assert "old: no per-episode outcomes for guides" in md
+
+
+def test_holm_adjustment_and_the_across_seed_test() -> None:
+    from guides_pl.stats import across_seeds_test, holm_adjust
+
+    # Holm by hand: sorted 0.01, 0.02, 0.04 -> 3*0.01, max(0.03, 2*0.02), max(0.04, 1*0.04)
+    assert holm_adjust([0.04, 0.01, 0.02]) == pytest.approx([0.04, 0.03, 0.04])
+    assert holm_adjust([0.5, 0.6]) == pytest.approx([1.0, 1.0])
+    adj = holm_adjust([0.01, math.nan])
+    assert adj[0] == pytest.approx(0.01) and math.isnan(adj[1])
+    t = across_seeds_test([0.10, 0.20, 0.15])
+    from scipy.stats import ttest_1samp
+
+    assert t["p"] == pytest.approx(ttest_1samp([0.10, 0.20, 0.15], 0.0).pvalue) and t["seeds"] == 3
+    assert math.isnan(across_seeds_test([0.2])["p"]) and math.isnan(across_seeds_test([0.1, 0.1])["p"])
+
+
+def test_headline_primary_family_is_holm_adjusted_with_per_seed_differences(tmp_path: Path) -> None:
+    from guides_pl.experiments.headline import format_markdown
+
+    def seed_rows(wins: list[int]) -> dict[int, list[bool]]:  # per seed: GUIDES succeeds on the first w episodes
+        return {s: [i < w for i in range(20)] for s, w in enumerate(wins)}
+
+    reports = []
+    for name, control, guides in (("a", [5, 5, 5], [12, 14, 13]), ("b", [8, 8, 8], [9, 8, 10])):
+        rep = {"name": name, "seeds": [0, 1, 2], "rows": _rows({"control": seed_rows(control),
+                                                              "guides": seed_rows(guides)})}
+        path = tmp_path / name / "results.json"
+        path.parent.mkdir()
+        path.write_text(json.dumps(rep))
+        reports.append(path)
+    s = summarize(load_reports(reports))
+    prim = {r["experiment"]: r["primary"] for r in s["rows"]}
+    assert s["primary_family"] == ["a", "b"]
+    ps = [prim["a"]["mcnemar_p"], prim["b"]["mcnemar_p"]]
+    assert [prim["a"]["holm_p"], prim["b"]["holm_p"]] == pytest.approx(
+        [min(1.0, 2 * min(ps)), max(min(1.0, 2 * min(ps)), max(ps))] if ps[0] < ps[1] else [max(ps), 2 * min(ps)])
+    assert prim["a"]["per_seed"] == pytest.approx({"0": 7 / 20, "1": 9 / 20, "2": 8 / 20})
+    assert prim["a"]["across_seeds"]["seeds"] == 3 and prim["a"]["across_seeds"]["p"] < 0.01
+    md = format_markdown(s)
+    assert "Primary tests (GUIDES − control" in md and "| a | +40 [" in md and "0: +35, 1: +45, 2: +40" in md

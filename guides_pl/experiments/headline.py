@@ -23,8 +23,8 @@ from typing import Any
 from guides_pl.atomic import atomic_write_bytes
 from guides_pl.experiments.experiment_report import _clean, save_figure
 from guides_pl.experiments.inputs import read_json
-from guides_pl.experiments.paired import PAIRED_HEADER, format_paired, paired_comparisons
-from guides_pl.stats import Z_95
+from guides_pl.experiments.paired import PAIRED_HEADER, arm_outcomes, compare, format_paired, paired_comparisons
+from guides_pl.stats import Z_95, across_seeds_test, holm_adjust
 
 
 def difference_interval(s1: int, n1: int, s2: int, n2: int, z: float = Z_95) -> tuple[float, float, float]:
@@ -82,11 +82,55 @@ def summarize(reports: Sequence[dict[str, Any]], guides: str = "guides", control
         else:
             row["gain"] = None
         row["paired"] = paired_comparisons(rep, pairs)
+        row["primary"] = primary_test(rep, guides, control)
         rows.append(row)
-    return {"rows": rows,
+    # the primary family: GUIDES − control, one test per experiment, Holm-adjusted together
+    family = [r for r in rows if r["primary"] is not None]
+    for r, adj in zip(family, holm_adjust([r["primary"]["mcnemar_p"] for r in family]), strict=True):
+        r["primary"]["holm_p"] = adj
+    return {"rows": rows, "primary_family": [r["experiment"] for r in family],
             "mean_absolute_gain": sum(gains) / len(gains) if gains else math.nan,
             "mean_relative_gain": sum(rel) / len(rel) if rel else math.nan,
             "n_experiments_in_mean": len(gains)}
+
+
+def per_seed_differences(a: dict[tuple[int, int], bool], b: dict[tuple[int, int], bool]) -> dict[int, float]:
+    """{training seed: success(A) − success(B)} over the episode seeds both arms have under it."""
+    out: dict[int, float] = {}
+    for seed in sorted({k[0] for k in set(a) & set(b)}):
+        keys = [k for k in set(a) & set(b) if k[0] == seed]
+        out[seed] = (sum(a[k] for k in keys) - sum(b[k] for k in keys)) / len(keys)
+    return out
+
+
+def primary_test(report: dict[str, Any], guides: str = "guides", control: str = "control") -> dict[str, Any] | None:
+    """GUIDES − control of one experiment: the pooled paired test (McNemar, bootstrap), the
+    difference per training seed and a t-test across training seeds; None without both arms."""
+    a, b = arm_outcomes(report, guides), arm_outcomes(report, control)
+    if not a or not b or not set(a) & set(b):
+        return None
+    seeds = per_seed_differences(a, b)
+    return {"a": guides, "b": control, **compare(a, b), "per_seed": {str(k): v for k, v in seeds.items()},
+            "across_seeds": across_seeds_test(list(seeds.values()))}
+
+
+def format_primary(summary: dict[str, Any]) -> list[str]:
+    """The primary family's table: pooled McNemar p, its Holm adjustment, per-seed differences."""
+    rows = [r for r in summary["rows"] if r.get("primary")]
+    if not rows:
+        return []
+    out = ["", f"Primary tests (GUIDES − control, one per experiment; Holm-adjusted over the {len(rows)} of them):", "",
+           "| experiment | GUIDES − control, paired [95%] | McNemar p | Holm p | per training seed | across seeds: t-test p |",
+           "|---|---|---|---|---|---|"]
+    for r in rows:
+        p = r["primary"]
+        lo, hi = p["bootstrap_ci95"]
+        seeds = ", ".join(f"{k}: {100 * v:+.0f}" for k, v in p["per_seed"].items())
+        across = p["across_seeds"]
+        t = "n/a" if math.isnan(across["p"]) else f"{across['p']:.3f} (n = {across['seeds']})"
+        out.append(f"| {r['experiment']} | {100 * p['difference']:+.0f} [{100 * lo:+.0f}, {100 * hi:+.0f}] | "
+                   f"{p['mcnemar_p']:.3g} | {p['holm_p']:.3g} | {seeds} | {t} |")
+    return out
 
 
 def _cell(arm: dict[str, Any] | None) -> str:
@@ -109,7 +153,7 @@ def format_markdown(summary: dict[str, Any]) -> str:
     if m["n_experiments_in_mean"]:
         lines += ["", f"Mean over {m['n_experiments_in_mean']} experiments: GUIDES − control = "
                       f"{100 * m['mean_absolute_gain']:+.1f} points absolute, {100 * m['mean_relative_gain']:+.1f}% relative."]
-    return "\n".join(lines + format_paired_section(summary)) + "\n"
+    return "\n".join(lines + format_primary(summary) + format_paired_section(summary)) + "\n"
 
 
 def format_paired_section(summary: dict[str, Any]) -> list[str]:
