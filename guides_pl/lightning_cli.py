@@ -42,6 +42,23 @@ def _build_cli_class() -> type:
             super().parse_arguments(parser, args)
             secure_ckpt_path(self.config)
 
+        def _parse_ckpt_path(self) -> None:
+            # Lightning's own reads `hyper_parameters` as stored; ours maps old class paths to the
+            # current ones and refuses a robomimic file with one line (policies/checkpoint.py).
+            sub = self.config.get("subcommand")
+            ckpt_path = self.config[sub].get("ckpt_path") if sub else None
+            if not ckpt_path or not os.path.isfile(str(ckpt_path)):
+                return
+            from guides_pl.policies.checkpoint import resume_hparams
+
+            hparams = resume_hparams(str(ckpt_path))
+            hparams.pop("_instantiator", None)
+            if not hparams:
+                return
+            if "_class_path" in hparams:
+                hparams = {"class_path": hparams.pop("_class_path"), "dict_kwargs": hparams}
+            self.config = self.parser.parse_object({sub: {"model": hparams}}, self.config)
+
         def before_fit(self) -> None:
             check_action_width(self.datamodule)
             keep_fast_dev_run_in_memory(self.trainer)

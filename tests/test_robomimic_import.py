@@ -3,7 +3,9 @@ identically to `robomimic.utils.file_utils.policy_from_checkpoint`."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -12,9 +14,11 @@ import torch
 LOW_DIM = ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"]
 
 
-def robomimic_train(hdf5: Path, out: Path, *, rgb: list[str] | None = None, rnn: bool = False, steps: int = 3) -> Path:
+def robomimic_train(hdf5: Path, out: Path, *, rgb: list[str] | None = None, rnn: bool = False, steps: int = 3,
+                    configure: Callable[[Any], None] | None = None) -> Path:
     """`scripts/train.py`'s code path without env rollouts (robomimic's env module needs
-    mujoco_py): config_factory → algo_factory → SequenceDataset → run_epoch → save_model."""
+    mujoco_py): config_factory → algo_factory → SequenceDataset → run_epoch → save_model.
+    `configure(config)` edits robomimic's config (values unlocked) before anything is built."""
     import robomimic.utils.file_utils as FileUtils
     import robomimic.utils.obs_utils as ObsUtils
     import robomimic.utils.train_utils as TrainUtils
@@ -58,6 +62,8 @@ def robomimic_train(hdf5: Path, out: Path, *, rgb: list[str] | None = None, rnn:
             config.observation.encoder.rgb.obs_randomizer_class = "CropRandomizer"
             config.observation.encoder.rgb.obs_randomizer_kwargs.crop_height = 28
             config.observation.encoder.rgb.obs_randomizer_kwargs.crop_width = 28
+        if configure is not None:
+            configure(config)
     ObsUtils.initialize_obs_utils_with_config(config)
     shape_meta = FileUtils.get_shape_metadata_from_dataset(dataset_path=str(hdf5), all_obs_keys=config.all_obs_keys)
     env_meta = FileUtils.get_env_metadata_from_dataset(dataset_path=str(hdf5))

@@ -46,12 +46,12 @@ def from_checkpoint(
     checkpoint: str | None, n_action_steps: int | None = None, device: str = "cpu"
 ) -> GuidablePolicyRollout:
     """Builder for `PolicySpec(entry="checkpoint")`: a base-policy checkpoint (ours or robomimic's),
-    loaded without Lightning (`guides_pl.policies.inference`)."""
+    loaded without Lightning (`guides_pl.policies.checkpoint.load_policy`)."""
     if checkpoint is None:
         raise ValueError("PolicySpec(entry='checkpoint') needs a checkpoint path")
-    from guides_pl.policies.inference import load_inference_policy
+    from guides_pl.policies.checkpoint import load_policy
 
-    loaded = load_inference_policy(checkpoint)
+    loaded = load_policy(checkpoint)
     obs_shapes = dict(loaded.shape_meta.get("obs") or {})
     if not obs_shapes:
         raise ValueError(f"{checkpoint}: no observation keys (field checkpoint['guides_pl']['shape_meta']['obs'])")

@@ -13,9 +13,9 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from guides_pl.policies.module import METADATA_KEY
+from guides_pl.policies.checkpoint_io import GUIDANCE_KIND, METADATA_KEY
 
-KIND = "guidance"
+KIND = GUIDANCE_KIND
 FORMAT_VERSION = 1
 
 

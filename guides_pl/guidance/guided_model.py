@@ -3,9 +3,9 @@
 A guided rollout reads the policy (with its `inject_at`), ψ_η (the AEM; None for the control arm),
 the name of the frozen text encoder, the instruction field and the base's metadata (shape_meta,
 env_args, task descriptions). :func:`load_guided_model` rebuilds exactly these from the checkpoint's
-`guides_pl` block, in the order `guidance.loading.load_guidance_module` builds them (base policy,
-injection point, text encoder, AEM, then the weights, strictly), through the lightning-free policy
-loader `guides_pl.policies.inference`: a rollout worker never imports Lightning.
+`guides_pl` block (base policy from the policy registry, injection point, text encoder, AEM, then
+the weights, strictly) without importing Lightning: a rollout worker never does. It is also the
+first half of `guidance.loading.load_guidance_module`, whose Lightning module wraps this policy.
 """
 
 from __future__ import annotations
@@ -19,11 +19,17 @@ from torch import Tensor
 
 from guides_pl.guidance.aem import AuxiliaryEncodingModule
 from guides_pl.guidance.text_encoder import DEFAULT_TEXT_ENCODER, TextEncoder, get_text_encoder
-from guides_pl.policies.checkpoint_io import CheckpointError, local_checkpoint, read_checkpoint
+from guides_pl.policies.checkpoint_build import CheckpointContents, build_policy, load_weights, policy_state
+from guides_pl.policies.checkpoint_io import (
+    GUIDANCE_KIND,
+    METADATA_KEY,
+    CheckpointError,
+    local_checkpoint,
+    read_checkpoint,
+)
 from guides_pl.policies.guidable import GuidablePolicy
-from guides_pl.policies.inference import build_policy, load_state
+from guides_pl.policies.registry import policy_entry
 
-KIND = "guidance"  # as guides_pl.guidance.finetune.KIND (which imports Lightning)
 _AEM_PREFIX = "aem."
 
 
@@ -78,44 +84,77 @@ class GuidedModel:
         return self
 
 
-def load_guided_model(ref: str, map_location: str | torch.device = "cpu") -> GuidedModel:
-    """A `GuidanceFinetune` checkpoint (ours or `zoo:NAME`) as a :class:`GuidedModel`, eval mode.
+@dataclass
+class GuidanceCheckpoint:
+    """A `GuidanceFinetune` checkpoint, read once and checked: its `guides_pl` block, its
+    hyper-parameters and its state dict (`policy.*`, `aem.*`)."""
 
-    Same weights as `guides_pl.guidance.loading.load_guidance_module(ref)` (policy and ψ_η, loaded
-    strictly), without Lightning."""
+    metadata: dict[str, Any]
+    hparams: dict[str, Any]
+    state_dict: Mapping[str, Any]
+    path: str
+
+    @property
+    def guidance(self) -> str:
+        return str(self.metadata.get("guidance", self.hparams.get("guidance", "aem")))
+
+
+def read_guidance_checkpoint(ref: str) -> GuidanceCheckpoint:
+    """The one reader of guidance checkpoints (ours or `zoo:NAME`, through `read_checkpoint`:
+    weights only, URLs refused); a `CheckpointError` names the file and field of what is wrong."""
     path = local_checkpoint(ref)
     ckpt = read_checkpoint(path, mmap=True)
-    meta = ckpt.get("guides_pl")
-    if not isinstance(meta, Mapping) or meta.get("kind") != KIND:
+    meta = ckpt.get(METADATA_KEY)
+    if not isinstance(meta, Mapping) or meta.get("kind") != GUIDANCE_KIND:
         kind = meta.get("kind") if isinstance(meta, Mapping) else None
-        raise ValueError(f"{path}: not a guidance checkpoint (checkpoint['guides_pl']['kind'] = {kind!r})")
+        raise CheckpointError(path, f"is not a guidance checkpoint (field '{METADATA_KEY}.kind' is {kind!r}, "
+                              f"not {GUIDANCE_KIND!r})")
     for name in ("base", "aem"):
         if not isinstance(meta.get(name), Mapping):
-            raise CheckpointError(path, f"field 'guides_pl.{name}' is missing or not a dict")
-    if "state_dict" not in ckpt:
+            raise CheckpointError(path, f"field '{METADATA_KEY}.{name}' is missing or not a dict")
+    if not isinstance(ckpt.get("state_dict"), Mapping):
         raise CheckpointError(path, "field 'state_dict' is missing")
-    hp = dict(ckpt.get("hyper_parameters") or {})
     state_dict = ckpt["state_dict"]
     unknown = sorted({k.split(".")[0] for k in state_dict} - {"policy", "aem"})
     if unknown:
         raise CheckpointError(path, f"field 'state_dict' has entries under {unknown}, beyond 'policy.*' and 'aem.*'")
-    policy = build_policy(meta["base"], path)
+    return GuidanceCheckpoint(dict(meta), dict(ckpt.get("hyper_parameters") or {}), state_dict, str(path))
+
+
+def guided_model_from(ckpt: GuidanceCheckpoint, with_aem: bool = True) -> GuidedModel:
+    """The :class:`GuidedModel` of a read guidance checkpoint: the base policy built by the
+    registry's classes, moved to its injection point, then ψ_η (unless `with_aem` is False: the
+    Lightning module builds its own) and the weights, strictly."""
+    meta, hp, state_dict, path = ckpt.metadata, ckpt.hparams, ckpt.state_dict, ckpt.path
+    contents = CheckpointContents(dict(meta["base"]), weights=policy_state(state_dict))
+    entry = policy_entry(str(meta["base"].get("architecture")), path)
+    policy = build_policy(meta["base"], entry.policy_class(), entry.config_class(), path)
     # Before the weights: the point may add D's own parameters (zero-initialised, then loaded).
     policy.set_inject_at(meta.get("inject_at", hp.get("inject_at")))
-    guidance = meta.get("guidance", hp.get("guidance", "aem"))
     model = GuidedModel(policy=policy, aem=None,
                         text_encoder_name=str(meta.get("text_encoder") or hp.get("text_encoder") or DEFAULT_TEXT_ENCODER),
                         instruction_field=str(meta.get("instruction_field") or hp.get("instruction_field") or "next_action"),
-                        metadata=dict(meta["base"]), path=str(path))
-    if guidance == "aem":
-        text_dim = int(model.text_encoder.dim)  # loaded now, as the fine-tune's constructor does
-        model.aem = AuxiliaryEncodingModule(text_dim, policy.latent_dim, **dict(meta["aem"]))
-        aem_state = {k[len(_AEM_PREFIX):]: v for k, v in state_dict.items() if k.startswith(_AEM_PREFIX)}
-        try:
-            model.aem.load_state_dict(aem_state, strict=True)
-        except RuntimeError as err:
-            raise CheckpointError(path, f"ψ_η's weights do not fit the AEM its 'guides_pl.aem' describes: {err}") from err
+                        metadata=dict(meta["base"]), path=path)
+    if ckpt.guidance == "aem":
+        if with_aem:
+            text_dim = int(model.text_encoder.dim)  # loaded now, as the fine-tune's constructor does
+            model.aem = AuxiliaryEncodingModule(text_dim, policy.latent_dim, **dict(meta["aem"]))
+            aem_state = {k[len(_AEM_PREFIX):]: v for k, v in state_dict.items() if k.startswith(_AEM_PREFIX)}
+            try:
+                model.aem.load_state_dict(aem_state, strict=True)
+            except RuntimeError as err:
+                raise CheckpointError(path, f"ψ_η's weights do not fit the AEM its '{METADATA_KEY}.aem' describes: "
+                                      f"{err}") from err
     elif any(k.startswith(_AEM_PREFIX) for k in state_dict):
-        raise CheckpointError(path, f"field 'guides_pl.guidance' is {guidance!r} but 'state_dict' holds 'aem.*' weights")
-    load_state(policy, state_dict, path)
-    return model.to(map_location).eval()
+        raise CheckpointError(path, f"field '{METADATA_KEY}.guidance' is {ckpt.guidance!r} but 'state_dict' holds "
+                              "'aem.*' weights")
+    load_weights(policy, contents, path)
+    return model
+
+
+def load_guided_model(ref: str, map_location: str | torch.device = "cpu") -> GuidedModel:
+    """A `GuidanceFinetune` checkpoint (ours or `zoo:NAME`) as a :class:`GuidedModel`, eval mode.
+
+    Same weights as `guides_pl.guidance.loading.load_guidance_module(ref)` (policy and ψ_η, loaded
+    strictly; that module wraps this policy), without Lightning."""
+    return guided_model_from(read_guidance_checkpoint(ref)).to(map_location).eval()

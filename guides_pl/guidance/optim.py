@@ -18,7 +18,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from guides_pl.policies.module import ADAMW_DEFAULTS, adamw
+from guides_pl.policies.module import ADAMW_DEFAULTS, adamw, linear_epochs_factor
 
 
 def finetune_optimizer(module: Any) -> Any:
@@ -63,9 +63,9 @@ def base_optimizer(params: Sequence[nn.Parameter], base_hparams: Mapping[str, An
     """AdamW + LR schedule of the base run, continued after its `base_epochs` / `base_steps`.
 
     Args:
-        base_hparams: the base module's hyper-parameters (`lr`, `weight_decay`, `betas`,
-            `lr_scheduler`, `lr_warmup_steps`, `lr_milestones`, `lr_decay_factor`); missing ones
-            take `BasePolicyModule`'s defaults (a robomimic import has none).
+        base_hparams: the base module's hyper-parameters (`optimizer`, `lr`, `weight_decay`,
+            `betas`, `lr_scheduler`, `lr_warmup_steps`, `lr_milestones`, `lr_decay_factor`; a
+            robomimic import's are its run's); missing ones take `BasePolicyModule`'s defaults.
         base_epochs, base_steps: where the base run stopped (epochs_trained, global_step).
         run_steps: gradient steps of this fine-tune.
 
@@ -74,10 +74,15 @@ def base_optimizer(params: Sequence[nn.Parameter], base_hparams: Mapping[str, An
     """
     hp = {**ADAMW_DEFAULTS, **base_hparams}
     lr = float(hp["lr"])
-    opt = adamw(list(params), lr, float(hp["weight_decay"]), hp["betas"])
+    opt = adamw(list(params), lr, float(hp["weight_decay"]), hp["betas"], kind=str(hp.get("optimizer", "adamw")))
     name = hp.get("lr_scheduler")
     if name is None or name == "constant":
         return opt
+    if name == "linear_epochs":  # robomimic's per-epoch linear decay, entered at the base's epoch
+        decay, milestones = float(hp.get("lr_decay_factor", 0.1)), list(hp.get("lr_milestones") or ())
+        sched = torch.optim.lr_scheduler.LambdaLR(
+            opt, lambda e: linear_epochs_factor(e + base_epochs, decay, milestones))
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}
     if name == "multistep":
         gamma = float(hp.get("lr_decay_factor", 0.1))
         milestones = [int(m) for m in hp.get("lr_milestones") or ()]

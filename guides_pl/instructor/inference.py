@@ -25,6 +25,7 @@ from guides_pl.instructor.families import stop_token_ids, to_model
 from guides_pl.instructor.parser import next_action_span, parse_instruction
 from guides_pl.instructor.processing import encode_prompts
 from guides_pl.instructor.prompt import build_messages
+from guides_pl.zoo.resolve import is_zoo_ref, resolve_path
 
 META_FILE = "guides_pl_instructor.json"
 ARCHIVE_STAMP = ".archive_sha256"  # in a folder extracted from an archive: that archive's sha256
@@ -210,7 +211,7 @@ class Instructor:
 
         ref = str(path_or_zoo_name)
         plain = Path(ref)
-        if not ref.startswith("zoo:") and (
+        if not is_zoo_ref(ref) and (
             (plain.is_dir() and not (plain / META_FILE).exists() and (plain / "config.json").exists())
             or (not plain.exists() and ref.count("/") == 1 and not ref.startswith((".", "/")))
         ):
@@ -243,9 +244,7 @@ class Instructor:
 
 def _resolve_dir(ref: str) -> Path:
     """A folder for `ref`: a folder as is; `zoo:NAME` fetched first; archives extracted beside."""
-    if ref.startswith("zoo:"):
-        from guides_pl.zoo.resolve import resolve_path
-
+    if is_zoo_ref(ref):
         ref = resolve_path(ref)
     p = Path(ref)
     if p.is_dir():

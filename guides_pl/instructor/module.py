@@ -33,6 +33,7 @@ from guides_pl.instructor.models import (
 from guides_pl.instructor.processing import encode_training
 from guides_pl.instructor.prompt import build_messages
 from guides_pl.instructor.vocabulary import answers_by_file, check_round_trip, labels_corpus
+from guides_pl.policies.checkpoint_io import METADATA_KEY
 
 
 def _instruction_sets(datamodule: Any) -> list[Any]:
@@ -172,7 +173,7 @@ class InstructorModule(pl.LightningModule):
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         # A tiny Instructor's vocabulary is the one it was trained with (saved beside its weights),
         # which may be larger than the one this module was constructed with.
-        saved = (checkpoint.get("guides_pl") or {}).get("tokenizer_json")
+        saved = (checkpoint.get(METADATA_KEY) or {}).get("tokenizer_json")
         if saved and self.hparams.model_name_or_path is None:
             tokenizer = tiny_tokenizer_from_json(saved)
             if tokenizer.get_vocab() != self.processor.tokenizer.get_vocab():
@@ -241,7 +242,7 @@ class InstructorModule(pl.LightningModule):
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         # The tiny tokenizer is built at init; keep its exact vocabulary with the weights.
-        checkpoint["guides_pl"] = {"kind": "instructor", "base_model": self.hparams.model_name_or_path or "tiny",
+        checkpoint[METADATA_KEY] = {"kind": "instructor", "base_model": self.hparams.model_name_or_path or "tiny",
                                    "finetune": self.hparams.finetune,
                                    "tokenizer_json": self.processor.tokenizer.backend_tokenizer.to_str()}
 

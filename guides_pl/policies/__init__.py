@@ -21,8 +21,11 @@ _LAZY = {
     "DiffusionConfig": "guides_pl.policies.configuration_diffusion",
     "DiffusionPolicy": "guides_pl.policies.modeling_diffusion",
     "DiffusionPolicyModule": "guides_pl.policies.lightning_modules",
+    "load_policy": "guides_pl.policies.checkpoint",
     "load_policy_module": "guides_pl.policies.checkpoint",
+    "LoadedPolicy": "guides_pl.policies.checkpoint",
     "CheckpointError": "guides_pl.policies.checkpoint",
+    "register_policy": "guides_pl.policies.registry",
 }
 
 __all__ = ["GuidablePolicy", "add_guidance", *_LAZY]

@@ -2,22 +2,25 @@
 
 :func:`read_base_checkpoint` loads our `.ckpt`, robomimic's `model_epoch_*.pth` or `zoo:NAME`
 with what a fine-tune needs to know about its base (metadata, hyper-parameters, E = the epochs
-it trained); :func:`base_from_metadata` rebuilds the base stored inside a guidance checkpoint,
-so that file alone suffices.
+it trained, in its own epoch unit: a robomimic run's `epoch_every_n_steps`); :func:`base_from_metadata`
+rebuilds the base stored inside a guidance checkpoint, so that file alone suffices.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from guides_pl.policies.checkpoint import module_class, policy_module_from_dict
-from guides_pl.policies.checkpoint_io import (
-    METADATA_KEY,
-    epoch_from_filename,
-    local_checkpoint,
-    read_checkpoint,
+from guides_pl.policies.checkpoint import LoadedPolicy, load_policy, policy_module
+from guides_pl.policies.checkpoint_build import (
+    CheckpointContents,
+    build_policy,
+    load_weights,
+    policy_state,
 )
+from guides_pl.policies.guidable import GuidablePolicy
+from guides_pl.policies.registry import policy_entry
 
 
 @dataclass
@@ -43,66 +46,37 @@ class BaseCheckpoint:
         return dict(self.metadata.get("epoch_definition") or {"kind": "dataset_pass"})
 
 
-def load_raw(path: str) -> dict[str, Any]:
-    """The project's one checkpoint reader (weights only, URLs refused), memory-mapped."""
-    return read_checkpoint(path, mmap=True)
-
-
-def _robomimic_epochs(path: str, ckpt: dict[str, Any]) -> int | None:
-    epoch = epoch_from_filename(path)
-    if epoch is not None:
-        return epoch
-    cfg = ckpt.get("config")
-    if isinstance(cfg, str):
-        import json
-
-        cfg = json.loads(cfg)
-    if isinstance(cfg, dict):
-        return cfg.get("train", {}).get("num_epochs")
-    return None
-
-
-def _jsonable_hparams(module: Any) -> dict[str, Any]:
-    hp = getattr(module, "hparams", {}) or {}
-    return {k: v for k, v in dict(hp).items() if isinstance(v, str | int | float | bool | list | tuple | dict | type(None))}
-
-
 def read_base_checkpoint(ref: str) -> BaseCheckpoint:
-    """Load a base policy checkpoint: our `.ckpt`, robomimic `model_epoch_*.pth`, or `zoo:NAME`.
+    """Load a base policy checkpoint: our `.ckpt`, robomimic `model_epoch_*.pth`, or `zoo:NAME`
+    (through the one loader, :func:`guides_pl.policies.checkpoint.load_policy`; the file is read once).
 
     Raises:
         FileNotFoundError: the file does not exist.
-        ValueError: the file is a guidance checkpoint (fine-tune from its base instead).
+        CheckpointError: not a base policy (a guidance checkpoint: fine-tune from its base instead).
     """
-    path = str(local_checkpoint(ref))
-    raw = load_raw(path)
-    meta = raw.get(METADATA_KEY)
-    if isinstance(meta, dict) and meta.get("kind") == "guidance":
-        raise ValueError(
-            f"{path}: is a guidance checkpoint (checkpoint['guides_pl']['kind'] = 'guidance'); pass its base "
-            f"checkpoint {meta.get('base_ckpt')!r} as base_ckpt, or resume it with --ckpt_path"
-        )
-    module = policy_module_from_dict(raw, path)  # the file is read once
-    if isinstance(meta, dict):
-        epochs = meta.get("epochs_trained")
-    else:  # robomimic
-        epochs = _robomimic_epochs(path, raw)
-    del raw
-    metadata = dict(meta) if isinstance(meta, dict) else dict(module.metadata())
-    metadata["epochs_trained"] = epochs
-    return BaseCheckpoint(module=module, metadata=metadata, hparams=_jsonable_hparams(module),
-                          epochs_trained=int(epochs) if epochs else None, path=str(path))
+    loaded = load_policy(ref)
+    module = policy_module(loaded)
+    return BaseCheckpoint(module=module, metadata=dict(loaded.metadata), hparams=_jsonable(module.hparams),
+                          epochs_trained=loaded.epochs_trained, path=loaded.path)
 
 
-def base_from_metadata(meta: dict[str, Any], state_dict: dict[str, Any]) -> BaseCheckpoint:
-    """Rebuild the base module stored inside a guidance checkpoint (no base file needed)."""
-    base_meta = meta["base"]
-    # The class comes from the registry by architecture name, never from a path stored in the file.
-    cls = module_class(str(base_meta.get("architecture")), meta.get("base_ckpt") or "<guidance checkpoint>")
-    policy_sd = {k: v for k, v in state_dict.items() if k.startswith("policy.")}
-    module = cls.from_checkpoint_dict(
-        {METADATA_KEY: base_meta, "hyper_parameters": meta.get("base_hparams") or {}, "state_dict": policy_sd},
-        strict=False,
-    )
-    return BaseCheckpoint(module=module, metadata=dict(base_meta), hparams=dict(meta.get("base_hparams") or {}),
+def base_from_metadata(meta: dict[str, Any], state_dict: Mapping[str, Any] | None = None,
+                       policy: GuidablePolicy | None = None) -> BaseCheckpoint:
+    """The base stored inside a guidance checkpoint (no base file needed): its module around
+    `policy` when given (already loaded), else one built from `meta["base"]` and `state_dict`'s
+    `policy.*` entries (loaded leniently: the fine-tune's own parameters load after it)."""
+    base_meta = dict(meta["base"])
+    where = meta.get("base_ckpt") or "<guidance checkpoint>"
+    if policy is None:
+        contents = CheckpointContents(base_meta, weights=policy_state(state_dict or {}))
+        entry = policy_entry(contents.architecture, where)
+        policy = build_policy(base_meta, entry.policy_class(), entry.config_class(), where)
+        load_weights(policy, contents, where, strict=False)
+    hparams = dict(meta.get("base_hparams") or {})
+    loaded = LoadedPolicy(policy=policy, metadata=base_meta, hparams=hparams, path=str(where))
+    return BaseCheckpoint(module=policy_module(loaded), metadata=base_meta, hparams=hparams,
                           epochs_trained=base_meta.get("epochs_trained"), path=meta.get("base_ckpt"))
+
+
+def _jsonable(hparams: Mapping[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in dict(hparams).items() if isinstance(v, str | int | float | bool | list | tuple | dict | type(None))}

@@ -1,25 +1,34 @@
-"""Load base policies from checkpoints: ours (Lightning `.ckpt`) and robomimic's `model_epoch_*.pth`.
+"""The one base-policy loader: our `.ckpt`, robomimic's `model_epoch_*.pth` or `zoo:NAME`.
 
-Files are read by :func:`guides_pl.policies.checkpoint_io.read_checkpoint` (`weights_only=True`,
-URLs refused, `zoo:NAME` checksummed): no pickled code runs, whatever the file holds. Ours need
-nothing beyond tensors and plain Python; robomimic's need nothing either (it stores configs as
-JSON strings and statistics as lists). The architecture class is looked up in
-:data:`ARCHITECTURES`, never imported from a path stored in the file.
+Every entry point (fit's `init_from` and `--ckpt_path`, the fine-tune's `base_ckpt`, evaluate,
+experiments, the zoo) comes through here:
+
+    file ──read_checkpoint──▶ dict ──checkpoint_contents──▶ metadata, hparams, weights
+         ──registry──▶ plain policy (:func:`load_policy`, no Lightning)
+         ──module class wraps it──▶ Lightning module (:func:`load_policy_module`)
+
+Files are read once by :func:`guides_pl.policies.checkpoint_io.read_checkpoint`
+(`weights_only=True`, URLs refused, `zoo:NAME` checksummed): no pickled code runs. The classes
+come from :mod:`guides_pl.policies.registry` by the file's architecture name, never from a path
+stored in the file. Importing this module imports no Lightning: rollout workers use
+:func:`load_policy` (Lightning is imported only by :func:`policy_module`, through the module class).
 """
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from guides_pl.policies.checkpoint_build import (  # noqa: F401 - re-exported: init_from and the format check
-    architecture_of,
+    CheckpointContents,
+    build_policy,
     check_obs_keys,
+    checkpoint_contents,
     checkpoint_format,
+    load_weights,
     load_weights_into,
-    module_from_checkpoint,
 )
 from guides_pl.policies.checkpoint_io import (  # noqa: F401 - re-exported: the loader's errors and reader
     METADATA_KEY,
@@ -28,23 +37,90 @@ from guides_pl.policies.checkpoint_io import (  # noqa: F401 - re-exported: the 
     local_checkpoint,
     read_checkpoint,
 )
-from guides_pl.policies.module import BasePolicyModule
+from guides_pl.policies.guidable import GuidablePolicy
+from guides_pl.policies.registry import POLICIES, current_hparams, policy_entry
 
-# architecture name (checkpoint["guides_pl"]["architecture"]) -> "module:Class"
-ARCHITECTURES: dict[str, str] = {
-    "bc_transformer": "guides_pl.policies.lightning_modules:BCTransformerModule",
-    "diffusion_policy": "guides_pl.policies.lightning_modules:DiffusionPolicyModule",
-}
+if TYPE_CHECKING:
+    from guides_pl.policies.module import BasePolicyModule
 
 
-def module_class(architecture: str, path: str | Path = "<checkpoint>") -> type[BasePolicyModule]:
-    """The `BasePolicyModule` subclass registered for `architecture`."""
-    if architecture not in ARCHITECTURES:
-        raise CheckpointError(
-            path, f"unknown architecture {architecture!r} in field 'guides_pl.architecture'; known: {sorted(ARCHITECTURES)}"
-        )
-    mod_name, cls_name = ARCHITECTURES[architecture].split(":")
-    return getattr(importlib.import_module(mod_name), cls_name)
+@dataclass
+class LoadedPolicy:
+    """A base policy loaded from a checkpoint, with what the checkpoint says about it.
+
+    Attributes:
+        policy: the `GuidablePolicy`, in eval mode.
+        metadata: the ``checkpoint["guides_pl"]`` block (a robomimic file's translated).
+        hparams: the training module's hyper-parameters (optimizer, LR schedule, epoch).
+        path: the local file it came from.
+    """
+
+    policy: GuidablePolicy
+    metadata: dict[str, Any] = field(default_factory=dict)
+    hparams: dict[str, Any] = field(default_factory=dict)
+    path: str = ""
+
+    @property
+    def architecture(self) -> str:
+        return str(self.metadata.get("architecture"))
+
+    @property
+    def shape_meta(self) -> dict[str, Any]:
+        return dict(self.metadata.get("shape_meta") or {})
+
+    @property
+    def epochs_trained(self) -> int | None:
+        epochs = self.metadata.get("epochs_trained")
+        return int(epochs) if epochs else None
+
+
+def policy_from_contents(contents: CheckpointContents, path: str | Path) -> GuidablePolicy:
+    """The plain policy of `contents`, built from the registry's classes, weights loaded strictly."""
+    entry = policy_entry(contents.architecture, path)
+    policy = build_policy(contents.metadata, entry.policy_class(), entry.config_class(), path)
+    load_weights(policy, contents, path)
+    return policy.eval()
+
+
+def loaded_from_dict(
+    ckpt: Mapping[str, Any],
+    path: str | Path,
+    obs_keys: Iterable[str] | None = None,
+    architecture: str | None = None,
+) -> LoadedPolicy:
+    """:func:`load_policy` of a checkpoint dict already read from `path`."""
+    contents = checkpoint_contents(ckpt, path)
+    if architecture is not None and contents.architecture != architecture:
+        raise CheckpointError(path, f"is a {contents.architecture!r} checkpoint, expected {architecture!r}")
+    if obs_keys is not None:
+        check_obs_keys(contents.metadata["shape_meta"]["obs"], obs_keys, path)
+    policy = policy_from_contents(contents, path)
+    return LoadedPolicy(policy=policy, metadata=contents.metadata, hparams=contents.hparams, path=str(path))
+
+
+def load_policy(
+    ref: str | Path,
+    map_location: Any = "cpu",
+    obs_keys: Iterable[str] | None = None,
+    architecture: str | None = None,
+) -> LoadedPolicy:
+    """The base policy of our `.ckpt`, a robomimic `.pth` or `zoo:NAME`, in eval mode, no Lightning.
+
+    Args:
+        ref: checkpoint file (or `zoo:NAME`).
+        map_location: as for `torch.load`.
+        obs_keys: if given, every key must be one the checkpoint was trained on (clear error
+            otherwise); keys the policy needs but that are not listed are reported too.
+        architecture: if given, the checkpoint must be of this architecture.
+    """
+    path = local_checkpoint(ref)
+    return loaded_from_dict(read_checkpoint(path, map_location), path, obs_keys, architecture)
+
+
+def policy_module(loaded: LoadedPolicy) -> BasePolicyModule:
+    """The registered Lightning module of `loaded`'s architecture, wrapping its policy (shared)."""
+    module_class = policy_entry(loaded.architecture, loaded.path).module_class()
+    return module_class.wrap(loaded.policy, loaded.metadata, loaded.hparams).eval()
 
 
 def load_policy_module(
@@ -53,35 +129,36 @@ def load_policy_module(
     obs_keys: Iterable[str] | None = None,
     architecture: str | None = None,
 ) -> BasePolicyModule:
-    """A base policy module from our `.ckpt`, a robomimic `.pth`, or `zoo:NAME`, in eval mode.
+    """:func:`load_policy` wrapped in its Lightning module (eval mode)."""
+    return policy_module(load_policy(path, map_location, obs_keys, architecture))
 
-    Args:
-        path: checkpoint file (or `zoo:NAME`).
-        map_location: as for `torch.load`.
-        obs_keys: if given, every key must be one the checkpoint was trained on (clear error
-            otherwise); keys the policy needs but that are not listed are reported too.
-        architecture: if given, the checkpoint must be of this architecture.
+
+def policy_module_from_dict(ckpt: Mapping[str, Any], path: str | Path, obs_keys: Iterable[str] | None = None,
+                            architecture: str | None = None) -> BasePolicyModule:
+    """:func:`load_policy_module` of a checkpoint dict already read from `path`."""
+    return policy_module(loaded_from_dict(ckpt, path, obs_keys, architecture))
+
+
+def module_class(architecture: str, path: str | Path = "<checkpoint>") -> type[BasePolicyModule]:
+    """The registered Lightning module class of `architecture`."""
+    return policy_entry(architecture, path).module_class()
+
+
+def resume_hparams(path: str | Path) -> dict[str, Any]:
+    """The `hyper_parameters` a `--ckpt_path` resume restores, old class paths mapped to the
+    current ones (:func:`guides_pl.policies.registry.current_hparams`).
+
+    Raises:
+        CheckpointError: a robomimic checkpoint (it has no Lightning training state to resume:
+            it starts a run through `init_from` / `base_ckpt`), or a file that is not a checkpoint.
     """
-    path = local_checkpoint(path)
-    return policy_module_from_dict(read_checkpoint(path, map_location), path, obs_keys, architecture)
-
-
-def policy_module_from_dict(
-    ckpt: Mapping[str, Any],
-    path: str | Path,
-    obs_keys: Iterable[str] | None = None,
-    architecture: str | None = None,
-) -> BasePolicyModule:
-    """:func:`load_policy_module` of a checkpoint dict already read from `path` (read the file
-    once when its metadata is needed too)."""
-    path = Path(path)
-    cls = module_class(architecture_of(ckpt, path), path)
-    module = module_from_checkpoint(ckpt, path, cls)
-    if architecture is not None and module.architecture != architecture:
-        raise CheckpointError(path, f"is a {module.architecture!r} checkpoint, expected {architecture!r}")
-    if obs_keys is not None:
-        check_obs_keys(module, obs_keys, path)
-    return module.eval()
+    ckpt = read_checkpoint(path, mmap=True)
+    if checkpoint_format(ckpt) == "robomimic":
+        raise CheckpointError(
+            path, "is a robomimic checkpoint, which --ckpt_path cannot resume (it holds no Lightning training "
+            "state); start from it with --model.init_from (fit) or base_ckpt (a GUIDES fine-tune)"
+        )
+    return current_hparams(dict(ckpt.get("hyper_parameters") or {}))
 
 
 def wandb_run_id(path: str | Path) -> str | None:
@@ -90,7 +167,12 @@ def wandb_run_id(path: str | Path) -> str | None:
     Lightning creates logger experiments before any checkpoint hook runs, so to keep logging
     into the same run on `--ckpt_path` resume, pass this as `WandbLogger(id=..., resume="allow")`
     when building the trainer (the CLI does it from `--ckpt_path`)."""
-    ckpt = read_checkpoint(path)
+    ckpt = read_checkpoint(path, mmap=True)
     meta = ckpt.get(METADATA_KEY) or {}
     run_id = meta.get("wandb_run_id") if isinstance(meta, Mapping) else None
     return str(run_id) if run_id else None
+
+
+__all__ = ["POLICIES", "LoadedPolicy", "CheckpointError", "load_policy", "load_policy_module", "policy_module",
+           "loaded_from_dict", "policy_module_from_dict", "module_class", "resume_hparams", "wandb_run_id",
+           "load_weights_into"]

@@ -10,9 +10,9 @@ Every checkpoint the project reads — `--ckpt_path`, `init_from`, `base_ckpt`, 
   the file holds. :data:`SAFE_GLOBALS` is the explicit allow-list beyond tensors and plain Python.
 
 This module sits at the bottom of `policies/`: it imports only torch and the standard library
-(and the zoo, lazily, for `zoo:NAME`). It also names the checkpoint format's metadata block
-(:data:`METADATA_KEY`, :data:`BASE_POLICY_KIND`), so readers above need not import the modules
-that write it.
+(and the zoo's one resolver, :mod:`guides_pl.zoo.resolve`, for `zoo:NAME`). It also names the
+checkpoint format's metadata block and its kinds (:data:`METADATA_KEY`, :data:`BASE_POLICY_KIND`,
+:data:`GUIDANCE_KIND`), so readers above need not import the modules that write them.
 """
 
 from __future__ import annotations
@@ -27,10 +27,12 @@ from typing import Any
 
 import torch
 
+from guides_pl.zoo.resolve import is_zoo_ref, resolve_path
+
 # checkpoint[METADATA_KEY]["kind"] of a base policy (docs/architecture.md, "Policies").
 METADATA_KEY = "guides_pl"
 BASE_POLICY_KIND = "base-policy"
-ZOO_PREFIX = "zoo:"
+GUIDANCE_KIND = "guidance"  # a GUIDES fine-tune (guides_pl.guidance.finetune_checkpoint)
 # Lightning's own `ckpt_path` keywords that name a local file chosen by its callbacks.
 LIGHTNING_KEYWORDS = ("last", "best", "hpc")
 # Objects a checkpoint may hold beyond tensors and builtins. Ours and Lightning's need none:
@@ -62,10 +64,8 @@ def local_checkpoint(ref: str | Path) -> Path:
         guides_pl.zoo.download.ZooError: the zoo download or its checksum failed.
     """
     text = str(ref)
-    if text.startswith(ZOO_PREFIX):
-        from guides_pl.zoo.download import fetch
-
-        return Path(fetch(text[len(ZOO_PREFIX):]))
+    if is_zoo_ref(text):
+        return Path(resolve_path(text))
     if is_url(text):
         raise CheckpointError(
             text, "is a URL; guides-pl does not load checkpoints from URLs (no checksum, and the file could run "

@@ -2,7 +2,9 @@
 
 Kept apart from the policies themselves (`modeling_bc_transformer.py`, `modeling_diffusion.py`,
 torch only) so that rollout workers build a policy for inference without importing Lightning
-(`guides_pl.policies.inference`). Both names stay reachable from their modeling modules.
+(`guides_pl.policies.checkpoint.load_policy`). Each is registered with its policy and config in
+`guides_pl.policies.registry`; checkpoints that name the old paths in the modeling modules read
+as these (`registry.current_class_path`).
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ class BCTransformerModule(BasePolicyModule):
         lr_decay_factor: float = 0.1,
         epoch_every_n_steps: int | None = 100,
         init_from: str | None = None,
+        optimizer: str = "adamw",
     ) -> None:
         super().__init__(
             config,
@@ -56,6 +59,7 @@ class BCTransformerModule(BasePolicyModule):
             lr_decay_factor=lr_decay_factor,
             epoch_every_n_steps=epoch_every_n_steps,
             init_from=init_from,
+            optimizer=optimizer,
         )
 
     def make_policy(self, shape_meta: dict[str, Any], normalizer: Normalizer) -> BCTransformerPolicy:
@@ -93,6 +97,7 @@ class DiffusionPolicyModule(BasePolicyModule):
         lr_decay_factor: float = 0.1,
         epoch_every_n_steps: int | None = 100,
         init_from: str | None = None,
+        optimizer: str = "adamw",
         ema: bool = True,
         ema_power: float = 0.75,
         ema_max_decay: float = 0.9999,
@@ -110,6 +115,7 @@ class DiffusionPolicyModule(BasePolicyModule):
             lr_decay_factor=lr_decay_factor,
             epoch_every_n_steps=epoch_every_n_steps,
             init_from=init_from,
+            optimizer=optimizer,
         )
 
     def make_policy(self, shape_meta: dict[str, Any], normalizer: Normalizer) -> DiffusionPolicy:

@@ -5,7 +5,7 @@ A subclass supplies one thing, :meth:`BasePolicyModule.make_policy` (shape_meta 
 `config_class` (a dataclass whose fields are the policy's hyper-parameters). This class does the
 rest: lazy construction from the data module (`configure_model`), training / validation loss,
 AdamW + LR schedule, robomimic's epoch definition, checkpoint metadata and exact resume (RNG
-states), `init_from` warm starts, and rebuilding from a checkpoint without a data module.
+states), `init_from` warm starts, and wrapping a policy loaded from a checkpoint (:meth:`wrap`).
 
 Checkpoint metadata (``checkpoint["guides_pl"]``, see docs/architecture.md)::
 
@@ -26,6 +26,7 @@ import lightning.pytorch as pl
 import torch
 from torch import nn
 
+from guides_pl.policies.checkpoint_build import load_weights_into, plain_shape_meta
 from guides_pl.policies.checkpoint_io import BASE_POLICY_KIND, METADATA_KEY
 from guides_pl.policies.config_fields import config_from_dict
 from guides_pl.policies.epochs import define_epoch, epoch_definition, epochs_trained
@@ -34,25 +35,39 @@ from guides_pl.policies.normalizer import Normalizer
 from guides_pl.policies.rng import capture_training_rng, restore_training_rng
 
 RNG_KEY = "guides_pl_rng"
-KIND = BASE_POLICY_KIND
 FORMAT_VERSION = 1
-LR_SCHEDULERS = ("constant", "constant_with_warmup", "linear", "cosine", "multistep")
+# "multistep" and "linear_epochs" step per epoch (robomimic's two); the others per gradient step.
+LR_SCHEDULERS = ("constant", "constant_with_warmup", "linear", "cosine", "multistep", "linear_epochs")
+OPTIMIZERS = ("adamw", "adam")
 # AdamW of every training module (robomimic's bc_transformer template): the base policies' and
 # the guidance fine-tune's defaults, and those of a base checkpoint that does not say (robomimic's).
 ADAMW_DEFAULTS: dict[str, Any] = {"lr": 1e-4, "weight_decay": 0.01, "betas": (0.9, 0.999)}
 
 
 def adamw(params: Any, lr: float, weight_decay: float, betas: Sequence[float], *,
-          fused: bool = False) -> torch.optim.AdamW:
-    """AdamW over `params` (parameters or parameter groups). `fused`: one fused kernel per step
-    where the device has one (the same update rule as the for-each version, other rounding)."""
+          fused: bool = False, kind: str = "adamw") -> torch.optim.Optimizer:
+    """AdamW (or, `kind="adam"`, Adam with L2 `weight_decay`: robomimic's default) over `params`
+    (parameters or parameter groups). `fused`: one fused kernel per step where the device has one
+    (the same update rule as the for-each version, other rounding)."""
+    if kind not in OPTIMIZERS:
+        raise ValueError(f"optimizer must be one of {OPTIMIZERS}, got {kind!r}")
+    cls = torch.optim.AdamW if kind == "adamw" else torch.optim.Adam
     kwargs: dict[str, Any] = dict(lr=lr, weight_decay=weight_decay, betas=tuple(betas))
     if fused:
         try:
-            return torch.optim.AdamW(params, fused=True, **kwargs)
+            return cls(params, fused=True, **kwargs)
         except (RuntimeError, ValueError):
             pass
-    return torch.optim.AdamW(params, **kwargs)
+    return cls(params, **kwargs)
+
+
+def linear_epochs_factor(epoch: int, decay_factor: float, milestones: Sequence[int]) -> float:
+    """robomimic's `linear` schedule (torch's `LinearLR` stepped per epoch): the LR multiplier
+    after `epoch` epochs, from 1 down to `decay_factor` over `milestones[0]` epochs."""
+    total = int(milestones[0]) if milestones else 0
+    if total <= 0:
+        return 1.0
+    return 1.0 + (float(decay_factor) - 1.0) * min(int(epoch), total) / total
 
 
 class BasePolicyModule(pl.LightningModule):
@@ -63,9 +78,12 @@ class BasePolicyModule(pl.LightningModule):
         policy: an already built policy; when None it is built in `configure_model()` from the
             data module's `shape_meta` and `stats`, or by :meth:`build`.
         lr, weight_decay, betas: AdamW (robomimic's bc_transformer template: 1e-4, 0.01).
+        optimizer: "adamw" (default) or "adam" (L2 `weight_decay`; robomimic's default, kept by
+            an imported robomimic checkpoint).
         lr_scheduler: None (constant), "constant_with_warmup", "linear", "cosine" (per gradient
-            step, via diffusers' `get_scheduler`) or "multistep" (per epoch at `lr_milestones`,
-            times `lr_decay_factor`, robomimic's "multistep").
+            step, via diffusers' `get_scheduler`), "multistep" (per epoch at `lr_milestones`,
+            times `lr_decay_factor`, robomimic's "multistep") or "linear_epochs" (per epoch, from
+            1 to `lr_decay_factor` over `lr_milestones[0]` epochs: robomimic's "linear").
         lr_warmup_steps: warmup gradient steps for the diffusers schedules.
         epoch_every_n_steps: robomimic's epoch: this many gradient steps per epoch (robomimic's
             default 100), so `max_epochs` counts robomimic epochs. None: one pass over the data.
@@ -91,8 +109,11 @@ class BasePolicyModule(pl.LightningModule):
         lr_decay_factor: float = 0.1,
         epoch_every_n_steps: int | None = 100,
         init_from: str | None = None,
+        optimizer: str = "adamw",
     ) -> None:
         super().__init__()
+        if optimizer not in OPTIMIZERS:
+            raise ValueError(f"optimizer must be one of {OPTIMIZERS}, got {optimizer!r}")
         if lr_scheduler is not None and lr_scheduler not in LR_SCHEDULERS:
             raise ValueError(f"lr_scheduler must be None or one of {LR_SCHEDULERS}, got {lr_scheduler!r}")
         if epoch_every_n_steps is not None and epoch_every_n_steps <= 0:
@@ -147,13 +168,7 @@ class BasePolicyModule(pl.LightningModule):
         task_descriptions: Sequence[str] | None = None,
     ) -> GuidablePolicy:
         """Build `self.policy` (no data module needed). Returns it."""
-        meta: dict[str, Any] = {
-            "obs": {k: [int(x) for x in v] for k, v in shape_meta["obs"].items()},
-            "action_dim": int(shape_meta["action_dim"]),
-        }
-        if shape_meta.get("obs_modalities"):
-            meta["obs_modalities"] = {m: list(ks) for m, ks in shape_meta["obs_modalities"].items()}
-        self.shape_meta = shape_meta = meta
+        self.shape_meta = shape_meta = plain_shape_meta(shape_meta)
         if normalizer is None:
             normalizer = self.make_normalizer(shape_meta, stats)
         self.policy = self.make_policy(shape_meta, normalizer)
@@ -178,8 +193,6 @@ class BasePolicyModule(pl.LightningModule):
                 task_descriptions=getattr(dm, "task_descriptions", None),
             )
         if self.hparams.get("init_from") and not self._init_done:
-            from guides_pl.policies.checkpoint_build import load_weights_into
-
             load_weights_into(self, self.hparams["init_from"])
             self._init_done = True
 
@@ -228,10 +241,15 @@ class BasePolicyModule(pl.LightningModule):
 
     def configure_optimizers(self) -> Any:
         hp = self.hparams
-        opt = adamw(list(self.trainable_parameters()), hp["lr"], hp["weight_decay"], hp["betas"], fused=True)
+        opt = adamw(list(self.trainable_parameters()), hp["lr"], hp["weight_decay"], hp["betas"], fused=True,
+                    kind=hp.get("optimizer", "adamw"))
         name = hp.get("lr_scheduler")
         if name is None or name == "constant":
             return opt
+        if name == "linear_epochs":
+            decay, milestones = hp["lr_decay_factor"], list(hp["lr_milestones"])
+            sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: linear_epochs_factor(e, decay, milestones))
+            return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}
         if name == "multistep":
             sched = torch.optim.lr_scheduler.MultiStepLR(
                 opt, milestones=list(hp["lr_milestones"]), gamma=hp["lr_decay_factor"]
@@ -255,7 +273,7 @@ class BasePolicyModule(pl.LightningModule):
         """The ``checkpoint["guides_pl"]`` dict (JSON-able)."""
         policy = self._require_policy()
         return {
-            "kind": KIND,
+            "kind": BASE_POLICY_KIND,
             "format_version": FORMAT_VERSION,
             "architecture": self.architecture,
             "class_path": f"{type(self).__module__}.{type(self).__qualname__}",
@@ -301,25 +319,20 @@ class BasePolicyModule(pl.LightningModule):
             self._pending_rng = None
 
     @classmethod
-    def from_checkpoint_dict(cls, checkpoint: Mapping[str, Any], strict: bool = True) -> BasePolicyModule:
-        """Rebuild from a loaded checkpoint dict (ours), without a data module."""
-        from guides_pl.policies.normalizer import Normalizer as _N
-
-        meta = checkpoint[METADATA_KEY]
-        hp = dict(checkpoint.get("hyper_parameters") or {})
-        hp.pop("config", None)
-        init_kwargs = {k: v for k, v in hp.items() if k in _init_arg_names(cls)}
+    def wrap(cls, policy: GuidablePolicy, metadata: Mapping[str, Any],
+             hparams: Mapping[str, Any] | None = None) -> BasePolicyModule:
+        """This module around an already loaded `policy` (shared, not copied), with a checkpoint's
+        metadata block and training hyper-parameters (`guides_pl.policies.checkpoint.policy_module`):
+        no data module, no second rebuild of the policy."""
+        init_kwargs = {k: v for k, v in dict(hparams or {}).items()
+                       if k in _init_arg_names(cls) and k not in ("config", "policy")}
         init_kwargs["init_from"] = None
-        module = cls(config=meta["config"], **init_kwargs)
-        module.build(
-            meta["shape_meta"],
-            normalizer=_N.from_dict(meta["normalization"]),
-            env_args=meta.get("env_args"),
-            task_descriptions=meta.get("task_descriptions"),
-        )
-        module.load_state_dict(checkpoint["state_dict"], strict=strict)
-        module._wandb_run_id = meta.get("wandb_run_id")
-        module.source = meta.get("source")
+        module = cls(config=metadata["config"], policy=policy, **init_kwargs)
+        module.shape_meta = plain_shape_meta(metadata["shape_meta"])
+        module.env_args = dict(metadata["env_args"]) if metadata.get("env_args") else None
+        module.task_descriptions = list(metadata.get("task_descriptions") or [])
+        module._wandb_run_id = metadata.get("wandb_run_id")
+        module.source = metadata.get("source")
         return module
 
 

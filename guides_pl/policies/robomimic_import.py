@@ -4,19 +4,23 @@ robomimic saves ``{"model": nets.state_dict(), "config": json, "algo_name", "env
 "shape_metadata", "obs_normalization_stats"?}``. Our :class:`BCTransformerPolicy` holds the
 very same `TransformerGMMActorNetwork`, so the import is a config translation plus a key prefix
 (``policy.*`` → ``policy.net.*``). Normalization follows robomimic: observations z-scored with the
-checkpoint's statistics when it was trained with `hdf5_normalize_obs`, actions untouched.
+checkpoint's statistics when it was trained with `hdf5_normalize_obs`, actions untouched. The run's
+training settings come along (its epoch of `epoch_every_n_steps` steps, the epochs the file
+trained, Adam/AdamW and its LR schedule), so a fine-tune counts E and E_η in the base's own unit.
 See docs/robomimic.md.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from guides_pl.policies.checkpoint_io import CheckpointError, epoch_from_filename
+from guides_pl.policies.checkpoint_io import BASE_POLICY_KIND, CheckpointError, epoch_from_filename
 from guides_pl.policies.configuration_bc_transformer import BCTransformerConfig
+from guides_pl.policies.epochs import epoch_definition
 from guides_pl.policies.normalizer import Normalizer
 
 ROBOMIMIC_KEYS = ("model", "config", "algo_name", "shape_metadata")
@@ -130,32 +134,72 @@ def normalizer_from_robomimic(ckpt: Mapping[str, Any], shape_meta: Mapping[str, 
     return Normalizer.from_stats({"obs": obs}, shape_meta, obs_mode="gaussian", action_mode="identity")
 
 
-def module_from_robomimic(ckpt: Mapping[str, Any], path: str | Path, module_class: type) -> Any:
-    """A `module_class` (:class:`~guides_pl.policies.lightning_modules.BCTransformerModule`
-    or a subclass; passed in, so this translator imports no module above it) carrying the
-    robomimic checkpoint's weights."""
-    path = Path(path)
+def training_settings(cfg: Mapping[str, Any], path: str | Path = "<checkpoint>") -> dict[str, Any]:
+    """The training module's hyper-parameters the robomimic run trained with: its epoch
+    (`experiment.epoch_every_n_steps`; None = one pass over the data, as robomimic reads it), its
+    optimizer (`algo.optim_params.policy`: Adam or AdamW, `learning_rate.initial`,
+    `regularization.L2`) and its per-epoch LR schedule (`multistep` at `epoch_schedule` times
+    `decay_factor`, or `linear` to `decay_factor` over `epoch_schedule[0]` epochs)."""
+    steps = cfg.get("experiment", {}).get("epoch_every_n_steps", 100)
+    optim = cfg.get("algo", {}).get("optim_params", {}).get("policy", {})
+    lr = optim.get("learning_rate", {})
+    kind = str(optim.get("optimizer_type", "adam"))
+    if kind not in ("adam", "adamw"):
+        raise CheckpointError(path, f"field 'config.algo.optim_params.policy.optimizer_type' is {kind!r}; "
+                              "robomimic 0.3 has 'adam' and 'adamw'")
+    schedule = [int(e) for e in lr.get("epoch_schedule") or []]
+    sched_type = str(lr.get("scheduler_type", "multistep"))
+    if schedule and sched_type not in ("multistep", "linear"):
+        raise CheckpointError(path, f"field 'config.algo.optim_params.policy.learning_rate.scheduler_type' is "
+                              f"{sched_type!r}; robomimic 0.3 has 'multistep' and 'linear'")
+    return {
+        "optimizer": kind,
+        "lr": float(lr.get("initial", 1e-4)),
+        "weight_decay": float(optim.get("regularization", {}).get("L2", 0.0)),
+        "betas": [0.9, 0.999],  # torch's defaults: robomimic passes none
+        "lr_scheduler": None if not schedule else ("multistep" if sched_type == "multistep" else "linear_epochs"),
+        "lr_milestones": schedule,
+        "lr_decay_factor": float(lr.get("decay_factor", 0.1)),
+        "lr_warmup_steps": 0,
+        "epoch_every_n_steps": None if steps is None else int(steps),
+    }
+
+
+def robomimic_epochs(cfg: Mapping[str, Any], path: str | Path) -> int | None:
+    """The epochs the file's weights trained: `model_epoch_N.pth` says N (robomimic names its
+    checkpoints so); otherwise the run's `train.num_epochs`."""
+    epoch = epoch_from_filename(path)
+    if epoch is not None:
+        return epoch
+    n = cfg.get("train", {}).get("num_epochs")
+    return int(n) if n else None
+
+
+def contents_from_robomimic(ckpt: Mapping[str, Any], path: Path) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+    """A robomimic checkpoint as ``(metadata, hparams, weights)``: our `guides_pl` block (what
+    `BasePolicyModule.metadata` would write for the same policy and training run), the training
+    module's hyper-parameters (:func:`training_settings`) and the weights of our policy's `net`
+    (the very `TransformerGMMActorNetwork`: ``policy.*`` → ``net.*``)."""
     cfg = _robomimic_config(ckpt, path)
     config = config_from_robomimic(cfg, path)
     shape_meta = shape_meta_from_robomimic(ckpt, cfg, path)
-    module = module_class(config=config)
-    env_meta = ckpt.get("env_metadata") or None
-    module.build(
-        shape_meta,
-        normalizer=normalizer_from_robomimic(ckpt, shape_meta, path),
-        env_args=dict(env_meta) if env_meta else None,
-        task_descriptions=_task_descriptions(env_meta),
-    )
+    normalizer = normalizer_from_robomimic(ckpt, shape_meta, path)
     weights = ckpt["model"]
     if not isinstance(weights, Mapping) or not all(str(k).startswith(_PREFIX) for k in weights):
         raise CheckpointError(path, "field 'model' is not a robomimic nets state_dict with 'policy.*' entries")
-    state = {k[len(_PREFIX):]: v for k, v in weights.items()}
-    try:
-        module.policy.net.load_state_dict(state, strict=True)
-    except RuntimeError as err:
-        raise CheckpointError(path, f"weights do not match the architecture its config describes: {err}") from err
-    module.source = {"format": "robomimic", "path": str(path), "epoch": epoch_from_filename(path)}
-    return module
+    hparams = training_settings(cfg, path)
+    steps = hparams["epoch_every_n_steps"]
+    epochs = robomimic_epochs(cfg, path)
+    env_meta = ckpt.get("env_metadata") or None
+    meta = {
+        "kind": BASE_POLICY_KIND, "architecture": "bc_transformer", "config": dataclasses.asdict(config),
+        "shape_meta": shape_meta, "normalization": normalizer.to_dict(),
+        "env_args": dict(env_meta) if env_meta else None, "task_descriptions": _task_descriptions(env_meta),
+        "epochs_trained": epochs, "epoch_definition": epoch_definition(steps),
+        "global_step": (epochs or 0) * steps if steps else 0, "wandb_run_id": None,
+        "source": {"format": "robomimic", "path": str(path), "epoch": epoch_from_filename(path)},
+    }
+    return meta, hparams, {k[len(_PREFIX):]: v for k, v in weights.items()}
 
 
 def _task_descriptions(env_meta: Mapping[str, Any] | None) -> list[str]:
