@@ -19,7 +19,6 @@ from pathlib import Path
 from typing import Any
 
 from guides_pl.atomic import atomic_write_bytes
-from guides_pl.experiments.inputs import read_json
 from guides_pl.instructor.labelers import action_verb
 
 UNPARSED = "(none)"  # an instruction or label with no known phase verb
@@ -30,13 +29,14 @@ def _verb(text: str | None) -> str:
 
 
 def load_steps(paths: Sequence[str | Path]) -> list[dict[str, Any]]:
-    """The episodes (with `steps` records) of several rollouts.json files; a file whose episodes
-    have no step records is a ValueError naming it (roll the arm out with record_oracle_agreement)."""
+    """The episodes (with `steps` records) of several rollouts.json files; a malformed file, or one
+    whose episodes have no step records, is a ValueError naming it and the field (roll the arm out
+    with record_oracle_agreement)."""
+    from guides_pl.experiments.inputs import load_rollouts_with_steps
+
     episodes = []
-    for p in paths:
-        path = Path(p)
-        data = read_json(path, "rollouts")
-        eps = [e for e in (data.get("episodes") or []) if isinstance(e.get("steps"), dict)]
+    for path, all_eps in load_rollouts_with_steps(paths):
+        eps = [e for e in all_eps if isinstance(e.get("steps"), dict)]
         if not eps:
             raise ValueError(f"{path}: field 'episodes[].steps' missing: no per-step record of the oracle "
                              "(roll the arm out with record_oracle_agreement: true)")

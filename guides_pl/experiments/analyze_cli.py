@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import sys
 from collections.abc import Callable
@@ -47,16 +48,46 @@ def _pair(text: str) -> tuple[str, str]:
 
 def _table(name: str, build: Callable[[], Any], write: Callable[[Any, str], dict[str, Any]],
            fmt: Callable[[Any], str], out: str) -> int:
-    """Build an analysis (a ValueError is a bad input: one line, exit 2), write it, print it."""
+    """Build an analysis (a ValueError is a bad input: one line, exit 2), write it, print it.
+
+    Every output is written into a hidden staging folder beside `out` first and the files are
+    renamed into place together once all of them were written: a writer that fails (a figure, a
+    table) leaves none of them new, never a `.json` without its `.md`."""
     try:
         result = build()
+        text = fmt(result)
     except ValueError as err:
-        print(f"guides-pl analyze {name}: {err}", file=sys.stderr)
+        print(f"guides-pl analyze {name}: {' '.join(str(err).split())}", file=sys.stderr)
         return 2
-    paths = write(result, out)
-    print(fmt(result))
+    paths = write_together(lambda prefix: write(result, prefix), out)
+    print(text)
     print("written: " + ", ".join(str(p) for p in paths.values()))
     return 0
+
+
+def write_together(write: Callable[[str], dict[str, Any]], out: str | Path) -> dict[str, Path]:
+    """`write(prefix)` into a staging folder beside `out`, then each file it wrote renamed to
+    `out`'s folder (synced renames); the staging folder is removed whatever happens."""
+    import shutil
+    from pathlib import Path
+
+    from guides_pl.atomic import replace_synced, temp_path
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    staging = temp_path(out, "staging")
+    staging.mkdir()
+    try:
+        written = write(str(staging / out.name))
+        staged = sorted(staging.iterdir())  # all of them: a writer may write more than it returns
+        for p in staged:  # what would stop a rename half-way stops all of them before the first
+            if (out.parent / p.name).is_dir():
+                raise IsADirectoryError(errno.EISDIR, "is a folder; cannot write the analysis there", str(out.parent / p.name))
+        for p in staged:
+            replace_synced(p, out.parent / p.name)
+        return {k: out.parent / Path(p).name for k, p in written.items()}
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -74,16 +105,18 @@ def main(argv: list[str] | None = None) -> int:
     elif args.analysis == "headline":
         from guides_pl.experiments import headline
 
+        from guides_pl.experiments.inputs import load_results
+
         def build() -> Any:  # a malformed --pair is a bad input too
             pairs = None if args.pair is None else [_pair(x) for x in args.pair]
-            return headline.summarize(headline.load_reports(args.results), pairs=pairs)
+            return headline.summarize(load_results(args.results), pairs=pairs)
 
         return _table("headline", build, headline.write_summary, headline.format_markdown, args.out)
     elif args.analysis == "sweep":
         from guides_pl.experiments import sweep_figure
-        from guides_pl.experiments.headline import load_reports
+        from guides_pl.experiments.inputs import load_results
 
-        return _table("sweep", lambda: sweep_figure.build_sweep(load_reports([args.results])[0], source=args.source,
+        return _table("sweep", lambda: sweep_figure.build_sweep(load_results([args.results])[0], source=args.source,
                                                                  reference=args.reference),
                       sweep_figure.write_sweep, sweep_figure.format_sweep, args.out)
     elif args.analysis == "agreement":
