@@ -1,7 +1,7 @@
 """Convergence curve of a training run: rollout success and validation loss vs epoch.
 
     python benchmarks/convergence.py --run runs/lift_base/checkpoints --points 5 \\
-        --episodes 20 --horizon 200 --seed 1000 --workers 2 --out docs/results/lift_convergence
+        --episodes 20 --horizon 200 --seed 2000 --workers 2 --out docs/results/lift_convergence
     python benchmarks/convergence.py --ckpt a.ckpt --ckpt b.ckpt ... --out /tmp/conv
 
 Takes the run's `epoch=N.ckpt` checkpoints (and `last.ckpt`; `configs/trainer/cpu.yaml` keeps one
@@ -12,6 +12,12 @@ was trained with (rebuilt from the checkpoint's `datamodule_hyper_parameters`; `
 its paths). The x axis is the checkpoint's `epochs_trained` (robomimic epochs when the run defined
 an epoch as N gradient steps). Writes `<out>.json`, `<out>.md` and `<out>.png` (two panels:
 success with Wilson 95% intervals, validation loss), each atomically.
+
+The curve chooses E, so its episodes are selection episodes (`--seed`, default 2000): seeds in
+the test range (7000 and up, `guides_pl.experiments.selection`) are refused. The record ends with
+the convergence rule's verdict on the last checkpoint (validation loss within 1% over the last 20%
+of epochs, success flat there on the same episodes: `selection.convergence_verdict`); the point at
+80% of the schedule is always measured.
 """
 
 from __future__ import annotations
@@ -26,6 +32,14 @@ from pathlib import Path
 from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+from guides_pl.experiments.selection import (  # noqa: E402
+    SELECTION_SEED,
+    TEST_SEED,
+    convergence_verdict,
+    format_verdict,
+    in_test_range,
+)
 
 
 def find_checkpoints(run: str | Path) -> list[Path]:
@@ -61,8 +75,11 @@ def select_points(items: Sequence[dict[str, Any]], points: int | None) -> list[d
         return unique
     if points < 2:
         return unique[-1:]
-    idx = sorted({round(i * (len(unique) - 1) / (points - 1)) for i in range(points)})
-    return [unique[i] for i in idx]
+    idx = {round(i * (len(unique) - 1) / (points - 1)) for i in range(points)}
+    # the convergence rule compares the last checkpoint with the one at 80% of the schedule
+    tail = 0.8 * unique[-1]["epochs_trained"]
+    idx.add(min(range(len(unique) - 1), key=lambda i: abs(unique[i]["epochs_trained"] - tail)))
+    return [unique[i] for i in sorted(idx)]
 
 
 def validation_loss(ckpt: Path, datamodule: dict[str, Any] | None, data: Sequence[str] | None) -> float | None:
@@ -113,13 +130,17 @@ def measure_point(ckpt: Path, meta: dict[str, Any], episodes: int, horizon: int,
 
 
 def convergence(ckpts: Sequence[str | Path], points: int | None = None, episodes: int = 20, horizon: int = 200,
-                seed: int = 1000, workers: int = 1, data: Sequence[str] | None = None) -> dict[str, Any]:
-    """Measure every selected checkpoint; returns the curve's record."""
+                seed: int = SELECTION_SEED, workers: int = 1, data: Sequence[str] | None = None,
+                allow_test_seeds: bool = False) -> dict[str, Any]:
+    """Measure every selected checkpoint; returns the curve's record with the rule's verdict."""
+    if in_test_range(seed, episodes) and not allow_test_seeds:
+        raise ValueError(f"--seed {seed} with {episodes} episodes reaches the test range ({TEST_SEED} and up): a "
+                         f"convergence curve chooses E, so it runs on selection episodes (e.g. --seed {SELECTION_SEED})")
     items = [{"path": Path(p), **_metadata(Path(p))} for p in ckpts]
     chosen = select_points(items, points)
     rows = [measure_point(it["path"], it, episodes, horizon, seed, workers, data) for it in chosen]
     return {"points": rows, "episodes": episodes, "horizon": horizon, "seed": seed,
-            "checkpoints_available": len(items)}
+            "checkpoints_available": len(items), "verdict": convergence_verdict(rows)}
 
 
 def format_markdown(curve: dict[str, Any]) -> str:
@@ -133,6 +154,8 @@ def format_markdown(curve: dict[str, Any]) -> str:
     lines += ["", f"{curve['episodes']} rollouts per point on episode seeds {curve['seed']}–"
                   f"{curve['seed'] + curve['episodes'] - 1}, horizon {curve['horizon']}; "
                   f"{len(curve['points'])} of {curve['checkpoints_available']} checkpoints."]
+    if curve.get("verdict"):
+        lines += ["", format_verdict(curve["verdict"])]
     return "\n".join(lines) + "\n"
 
 
@@ -181,7 +204,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--points", type=int, default=None, help="checkpoints to measure, spread over the schedule (default all)")
     p.add_argument("--episodes", type=int, default=20, help="rollouts per point")
     p.add_argument("--horizon", type=int, default=200)
-    p.add_argument("--seed", type=int, default=1000, help="episode i uses seed + i at every point")
+    p.add_argument("--seed", type=int, default=SELECTION_SEED,
+                   help=f"episode i uses seed + i at every point (selection episodes; default {SELECTION_SEED})")
+    p.add_argument("--allow-test-seeds", action="store_true", help="measure on the test range anyway (not for choosing E)")
     p.add_argument("--workers", type=int, default=1, help="rollout worker processes (0: in this process)")
     p.add_argument("--data", action="append", default=None, help="HDF5 for the validation loss (default: the run's)")
     p.add_argument("--out", default="convergence", help="output prefix (.json, .md, .png)")
@@ -191,7 +216,8 @@ def main(argv: list[str] | None = None) -> int:
         missing = [str(c) for c in ckpts if not Path(c).is_file()]
         if missing:
             raise ValueError(f"no such checkpoint: {', '.join(missing)}")
-        curve = convergence(ckpts, args.points, args.episodes, args.horizon, args.seed, args.workers, args.data)
+        curve = convergence(ckpts, args.points, args.episodes, args.horizon, args.seed, args.workers, args.data,
+                            allow_test_seeds=args.allow_test_seeds)
     except ValueError as err:
         print(f"convergence: {err}", file=sys.stderr)
         return 2

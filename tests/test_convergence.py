@@ -22,7 +22,8 @@ def test_points_spread_over_the_schedule() -> None:
     tool = _tool()
     items = [{"epochs_trained": e, "global_step": 10 * e, "name": f"e{e}"} for e in range(1, 11)]
     items.append({"epochs_trained": 10, "global_step": 100, "name": "last"})  # last.ckpt duplicates epoch 10
-    assert [x["epochs_trained"] for x in tool.select_points(items, 4)] == [1, 4, 7, 10]
+    # evenly spread, and the point at 80% of the schedule (epoch 8) that the convergence rule reads
+    assert [x["epochs_trained"] for x in tool.select_points(items, 4)] == [1, 4, 7, 8, 10]
     assert len(tool.select_points(items, None)) == 10 and tool.select_points(items, 1)[0]["epochs_trained"] == 10
     with pytest.raises(ValueError, match="not a directory"):
         tool.find_checkpoints(ROOT / "no-such-run")
@@ -69,3 +70,30 @@ def test_lightning_cli_keys_are_not_data_module_arguments() -> None:
     assert args == {"paths": ["a.hdf5"], "frame_stack": 10}
     RobomimicDataModule(**args)  # accepted (no file is opened before setup)
     assert _tool().datamodule_args(None) == {}
+
+
+def test_the_convergence_rule() -> None:
+    from guides_pl.experiments.selection import convergence_verdict, format_verdict
+
+    def pt(epoch: int, loss: float, wins: int) -> dict:
+        return {"epochs_trained": epoch, "val_loss": loss, "outcomes": {str(2000 + i): int(i < wins) for i in range(20)}}
+
+    # the audit's Lift base: -21.03 -> -21.91 over its last epochs is a 4.2% move: not converged
+    v = convergence_verdict([pt(10, -20.0, 5), pt(40, -21.03, 10), pt(50, -21.91, 10)])
+    assert v["converged"] is False and (v["from_epoch"], v["to_epoch"]) == (40, 50)
+    assert v["val_rel_change"] == pytest.approx(0.88 / 21.03) and "validation loss moved 4.2%" in v["reason"]
+    # flat loss, flat success: converged
+    v = convergence_verdict([pt(40, -21.80, 10), pt(50, -21.91, 11)])
+    assert v["converged"] is True and v["mcnemar_p"] == 1.0 and "Converged: yes" in format_verdict(v)
+    # flat loss, success 1/20 -> 12/20 on the same episodes: not flat
+    v = convergence_verdict([pt(40, -21.90, 1), pt(50, -21.91, 12)])
+    assert v["converged"] is False and v["mcnemar_p"] < 0.05 and "success changed" in v["reason"]
+    assert convergence_verdict([pt(50, -1.0, 3)])["converged"] is None
+
+
+def test_a_convergence_curve_refuses_the_test_episodes(tmp_path: Path) -> None:
+    ckpt = tmp_path / "a.ckpt"
+    ckpt.write_bytes(b"x")
+    with pytest.raises(ValueError, match="test range"):
+        _tool().convergence([ckpt], episodes=20, seed=6990)
+    assert _tool().main(["--ckpt", str(ckpt), "--seed", "7000", "--out", str(tmp_path / "c")]) == 2
