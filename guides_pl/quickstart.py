@@ -27,6 +27,10 @@ from guides_pl.shipped import shipped_dir
 CONFIGS = shipped_dir("configs") or Path("configs")
 
 
+#: the GUIDES fine-tune settings the quickstart takes from configs/guidance/guides_bc_transformer_cpu.yaml
+RECIPE_KEYS = ("inject_at", "aem_lr", "aem_weight_decay")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="guides-pl quickstart", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -88,6 +92,13 @@ def _experiment_config(args: argparse.Namespace, out: Path, data: Path, base_ckp
     cfg["rollout_policy"]["image_size"] = args.image_size
     cfg["seeds"] = [args.seed]
     cfg["arms"] = [a for a in cfg["arms"] if a["name"] in ("base", "control", "guides")]
+    # GUIDES with the headline's recipe, read from the shipped guidance config (the split at the
+    # tokens, psi at its own rate): one recipe for the README's job, the headline and `fit`
+    recipe = yaml.safe_load((CONFIGS / "guidance" / "guides_bc_transformer_cpu.yaml").read_text())["model"]["init_args"]
+    for arm in cfg["arms"]:
+        if arm["name"] == "guides":
+            arm["finetune"] = {**arm.get("finetune", {}), **{k: recipe[k] for k in RECIPE_KEYS}}
+            arm["description"] = "GUIDES (the shipped recipe: frozen phi, g at the tokens, psi lr 1e-3)"
     return _write_yaml(out / "quickstart_experiment.yaml", cfg)
 
 

@@ -35,3 +35,18 @@ def test_quickstart_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert {p: p.stat().st_mtime_ns for p in done} == stamps
     again = json.loads((res / "results.json").read_text())
     assert [r["outcomes"] for r in again["rows"]] == [r["outcomes"] for r in report["rows"]]
+
+
+def test_the_quickstart_guides_arm_is_the_shipped_recipe(tmp_path: Path) -> None:
+    """The README's job fine-tunes GUIDES as the headline does (g at the tokens, psi at 1e-3)."""
+    import yaml
+
+    from guides_pl.quickstart import CONFIGS, RECIPE_KEYS, _experiment_config, build_parser
+
+    args = build_parser().parse_args(["--out", str(tmp_path)])
+    cfg = yaml.safe_load(_experiment_config(args, tmp_path, tmp_path / "d.hdf5", tmp_path / "b.ckpt",
+                                            tmp_path / "i").read_text())
+    recipe = yaml.safe_load((CONFIGS / "guidance" / "guides_bc_transformer_cpu.yaml").read_text())["model"]["init_args"]
+    guides = next(a for a in cfg["arms"] if a["name"] == "guides")
+    assert {k: guides["finetune"][k] for k in RECIPE_KEYS} == {k: recipe[k] for k in RECIPE_KEYS}
+    assert guides["finetune"]["inject_at"] == "tokens" and [a["name"] for a in cfg["arms"]] == ["base", "control", "guides"]
