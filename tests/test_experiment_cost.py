@@ -10,9 +10,12 @@ import pytest
 from guides_pl.experiments.experiment import parse_experiment_config
 from guides_pl.experiments.experiment_report import build_report, format_markdown
 
+# a data module spec the config parser accepts (the file is never opened by these tests)
+DATA = {"class_path": "guides_pl.data.RobomimicDataModule", "init_args": {"paths": "d.hdf5"}}
+
 
 def test_report_sums_stage_times_over_seeds() -> None:
-    cfg = parse_experiment_config({"name": "t", "base_ckpt": "b.ckpt", "data": {"class_path": "x.Y"}, "seeds": [0, 1],
+    cfg = parse_experiment_config({"name": "t", "base_ckpt": "b.ckpt", "data": DATA, "seeds": [0, 1],
                                    "arms": [{"name": "guides"}, {"name": "random", "ablation": "random_guidance"}]})
 
     def rec(train: float, rollout: float) -> dict:

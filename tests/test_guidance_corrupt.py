@@ -103,7 +103,7 @@ def test_sweep_arms_parse_as_experiment_arms() -> None:
 
     arms = sweep_arms()
     assert [a["name"] for a in arms] == ["expert_oracle_p10", "expert_oracle_p25", "expert_oracle_p50"]
-    cfg = parse_experiment_config({"base_ckpt": "b.ckpt", "data": {"class_path": "x.Y"},
+    cfg = parse_experiment_config({"base_ckpt": "b.ckpt", "data": {"class_path": "guides_pl.data.RobomimicDataModule", "init_args": {"paths": "d.hdf5"}},
                                    "arms": [{"name": "guides"}, *arms]}, "sweep.yaml")
     assert cfg.arm("expert_oracle_p25").rollout == {"source": "expert_oracle", "corrupt_p": 0.25, "tau_sim": 1.0}
     assert cfg.arm("expert_oracle_p25").train_from == "guides"

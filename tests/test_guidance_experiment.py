@@ -26,6 +26,9 @@ from guides_pl.guidance.rollout_policy import SOURCES
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = sorted((ROOT / "configs" / "experiments").glob("*_guides_vs_control.yaml"))
 
+# a data module spec the config parser accepts (the file is never opened by these tests)
+DATA = {"class_path": "guides_pl.data.RobomimicDataModule", "init_args": {"paths": "d.hdf5"}}
+
 
 @pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
 def test_shipped_configs_have_both_arms_and_every_ablation(path: Path) -> None:
@@ -61,21 +64,21 @@ def test_every_shipped_experiment_config_parses(path: Path) -> None:
 
 
 def test_config_errors_name_the_file_and_field(tmp_path: Path) -> None:
-    base = {"base_ckpt": "b.ckpt", "data": {"class_path": "x.Y"}, "arms": [{"name": "guides"}]}
-    with pytest.raises(ExperimentConfigError, match="exp.yaml: unknown top-level fields \\['seed'\\]"):
+    base = {"base_ckpt": "b.ckpt", "data": DATA, "arms": [{"name": "guides"}]}
+    with pytest.raises(ExperimentConfigError, match="^exp.yaml: seed: unknown field$"):
         parse_experiment_config({**base, "seed": 1}, "exp.yaml")
     with pytest.raises(ExperimentConfigError, match="arms\\[1\\].train_from='nope'"):
         parse_experiment_config({**base, "arms": [{"name": "guides"}, {"name": "r", "train_from": "nope"}]}, "exp.yaml")
     with pytest.raises(ExperimentConfigError, match="arms\\[0\\].ablation"):
         parse_experiment_config({**base, "arms": [{"name": "a", "ablation": "dropout"}]}, "exp.yaml")
-    with pytest.raises(ExperimentConfigError, match="missing field 'base_ckpt'"):
-        parse_experiment_config({"data": {}, "arms": []}, "exp.yaml")
-    with pytest.raises(FileNotFoundError):
+    with pytest.raises(ExperimentConfigError, match="exp.yaml: base_ckpt: missing"):
+        parse_experiment_config({"data": DATA, "arms": [{"name": "guides"}]}, "exp.yaml")
+    with pytest.raises(ExperimentConfigError, match="no such file"):
         load_experiment_config(tmp_path / "none.yaml")
 
 
 def test_report_pools_seeds_with_wilson_intervals(tmp_path: Path) -> None:
-    cfg = parse_experiment_config({"name": "t", "base_ckpt": "b.ckpt", "data": {"class_path": "x.Y"},
+    cfg = parse_experiment_config({"name": "t", "base_ckpt": "b.ckpt", "data": DATA,
                                    "seeds": [0, 1], "rollout": {"n_episodes": 10},
                                    "arms": [{"name": "control", "guidance": "none"}, {"name": "guides"}]})
 
@@ -189,7 +192,7 @@ def test_control_arm_alone_trains_the_epochs_of_its_guides_arm(tiny_guides_ckpt:
 
 
 def test_report_shows_errored_episodes(tmp_path: Path) -> None:
-    cfg = parse_experiment_config({"name": "t", "base_ckpt": "b.ckpt", "data": {"class_path": "x.Y"},
+    cfg = parse_experiment_config({"name": "t", "base_ckpt": "b.ckpt", "data": DATA,
                                    "arms": [{"name": "guides"}]})
     summary = {"successes": 0, "episodes": 4, "success_rate": 0.0, "errors": 3}
     report = build_report(cfg, cfg.arms, {"guides": {0: {"rollouts": {"summary": summary}}}})

@@ -49,14 +49,16 @@ def apply_ablation(arm: dict[str, Any], reference: str = "guides") -> dict[str, 
     if patch.get("train_from") == "{reference}":
         patch["train_from"] = arm.get("reference", reference)
     own = {k: v for k, v in arm.items() if k not in ("ablation", "reference")}
-    out = _merge(patch, own)
+    out = merged(patch, own)
     out.setdefault("description", "")
     return out
 
 
-def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    """Recursive dict merge; `over` wins."""
+def merged(base: dict[str, Any], over: dict[str, Any] | None) -> dict[str, Any]:
+    """`over` on `base` as the config parser composes files (mappings key by key, anything else
+    replaced): an ablation's patch under an arm, an arm's `finetune` / `rollout` on the shared
+    ones. The project's one deep merge."""
     out = copy.deepcopy(base)
-    for k, v in over.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
+    for k, v in (over or {}).items():
+        out[k] = merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
     return out

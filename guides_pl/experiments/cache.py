@@ -15,12 +15,14 @@ path, not content. Outputs written before digests were recorded are reused, with
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import functools
 import hashlib
 import json
 import logging
 import os
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -89,3 +91,22 @@ def reusable(outputs: list[Path], record: Path, digest: str) -> bool:
     log.warning("%s: made from other inputs (digest %s, now %s); kept as *.stale-%s and run again",
                 outputs[0], old[:12], digest[:12], old[:12])
     return False
+
+
+@contextlib.contextmanager
+def stage_lock(path: Path, what: str) -> Iterator[None]:
+    """An exclusive lock (`fcntl.flock` on `path`, created with its folder) held while a stage
+    checks its cache, runs and writes: two `experiment` runs into one folder trained every arm
+    twice; now the second waits here and then finds the first one's outputs (`reusable`). The
+    kernel drops the lock when its holder dies (kill -9 included), so no stale lock is left."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a+b") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            log.info("%s: another run holds %s; waiting for it", what, path)
+            fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)

@@ -37,7 +37,14 @@ from typing import Any
 
 from guides_pl.atomic import atomic_output, atomic_write_bytes
 from guides_pl.experiments.ablations import merged
-from guides_pl.experiments.cache import DIGEST_KEY, file_sha256, inputs_digest, reusable, rollout_settings
+from guides_pl.experiments.cache import (
+    DIGEST_KEY,
+    file_sha256,
+    inputs_digest,
+    reusable,
+    rollout_settings,
+    stage_lock,
+)
 from guides_pl.experiments.experiment_config import (
     ArmConfig,
     ExperimentConfig,
@@ -102,12 +109,18 @@ def instructor_options_for_training(own: dict[str, Any] | None, rollout: dict[st
 
 def train_arm(cfg: ExperimentConfig, arm: ArmConfig, seed: int, out_dir: Path,
               schedule_override: int | None = None) -> dict[str, Any]:
-    """Fine-tune one arm; returns its record (checkpoint path, schedule, counts, train time)."""
+    """Fine-tune one arm; returns its record (checkpoint path, schedule, counts, train time).
+    Under the arm folder's lock: a second run into the same folder waits, then reuses the result."""
+    with stage_lock(out_dir / ".train.lock", f"{arm.name} seed {seed} (training)"):
+        return _train_arm(cfg, arm, seed, out_dir, schedule_override)
+
+
+def _train_arm(cfg: ExperimentConfig, arm: ArmConfig, seed: int, out_dir: Path,
+               schedule_override: int | None) -> dict[str, Any]:
     import lightning.pytorch as pl
 
     from guides_pl.guidance.finetune import GuidanceFinetune
 
-    out_dir.mkdir(parents=True, exist_ok=True)
     ckpt = out_dir / "final.ckpt"
     args = merged(cfg.finetune, arm.finetune)
     args["guidance"] = arm.guidance
@@ -148,7 +161,19 @@ def train_arm(cfg: ExperimentConfig, arm: ArmConfig, seed: int, out_dir: Path,
 
 # ---------------------------------------------------------------------------------------------- rollouts
 def evaluate_arm(cfg: ExperimentConfig, arm: ArmConfig, checkpoint: str, out_dir: Path) -> dict[str, Any]:
-    """Roll out one arm's checkpoint on the experiment's episode seeds; returns the result dict."""
+    """Roll out one arm's checkpoint on the experiment's episode seeds; returns the result dict.
+    An episode that cannot run for a configuration reason (its policy or env cannot be built)
+    stops the experiment there: `ExperimentConfigError`, nothing cached."""
+    with stage_lock(out_dir / ".rollouts.lock", f"{arm.name} (rollouts)"):
+        try:
+            return _evaluate_arm(cfg, arm, checkpoint, out_dir)
+        except ValueError as err:
+            if type(err).__name__ != "RolloutConfigError":  # guides_pl.evaluation.results (loaded at run time)
+                raise
+            raise ExperimentConfigError(cfg.source, f"arm {arm.name}: {err}") from err
+
+
+def _evaluate_arm(cfg: ExperimentConfig, arm: ArmConfig, checkpoint: str, out_dir: Path) -> dict[str, Any]:
     result_path = out_dir / "rollouts.json"
     specs = importlib.import_module(_SPECS_MODULE)
     rollout = importlib.import_module(_ROLLOUT_MODULE)

@@ -1,4 +1,11 @@
-"""`guides-pl experiment --config configs/experiments/<task>_guides_vs_control.yaml`."""
+"""`guides-pl experiment --config configs/experiments/<task>_guides_vs_control.yaml`.
+
+The config is parsed as `fit`'s are (`guides_pl.experiments.experiment_config`): repeated
+`--config` files compose (later ones override earlier ones; a file's `__base__` is read before
+it), dotted options override any field (`--rollout.n_episodes 5`, `--rollout_policy.tau_sim 0.9`),
+and `--print_config` prints the composed config. Config files are applied first, then the dotted
+options, whatever their order on the command line.
+"""
 
 from __future__ import annotations
 
@@ -8,51 +15,73 @@ import os
 import sys
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2 (argparse prints the whole usage)
+        print(f"guides-pl experiment: {message} (see --help)", file=sys.stderr)
+        raise SystemExit(2)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="guides-pl experiment",
+    p = _Parser(
+        prog="guides-pl experiment", allow_abbrev=False,
         description="Fine-tune control and GUIDES arms (and ablations) from one base checkpoint, roll all of them "
-        "out on the same seeds, and write the side-by-side table (JSON, Markdown, PNG).",
+        "out on the same seeds, and write the side-by-side table (JSON, Markdown, PNG). Any config field but "
+        "the arms can be set with a dotted option (--rollout.n_episodes 5, --finetune.lr 3e-4).",
     )
-    p.add_argument("--config", required=True, help="experiment YAML (configs/experiments/*.yaml)")
+    p.add_argument("--config", action="append", default=[], help="experiment YAML (configs/experiments/*.yaml); "
+                   "repeat to compose, later files override earlier ones")
+    p.add_argument("--print_config", action="store_true", help="print the composed config (YAML) and exit")
     p.add_argument("--arms", nargs="*", default=None, help="only these arms (and the arms they reuse)")
-    p.add_argument("--base-ckpt", default=None, help="override base_ckpt")
-    p.add_argument("--output-dir", default=None, help="override output_dir")
-    p.add_argument("--seeds", nargs="*", type=int, default=None, help="override the training seeds")
-    p.add_argument("--episodes", type=int, default=None, help="override rollout.n_episodes")
-    p.add_argument("--workers", type=int, default=None, help="override rollout.n_workers")
     p.add_argument("--skip-rollouts", action="store_true", help="train only (the table then has no success column)")
     p.add_argument("--dry-run", action="store_true", help="validate the config and print the plan")
+    # shorthands of dotted options, kept for older command lines
+    p.add_argument("--base-ckpt", default=None, help="= --base_ckpt")
+    p.add_argument("--output-dir", default=None, help="= --output_dir")
+    p.add_argument("--seeds", nargs="*", default=None, help="override the training seeds (0 1 2 or [0, 1, 2])")
+    p.add_argument("--episodes", type=int, default=None, help="= --rollout.n_episodes")
+    p.add_argument("--workers", type=int, default=None, help="= --rollout.n_workers")
     return p
 
 
+def overrides_of(args: argparse.Namespace, rest: list[str]) -> list[str]:
+    """The dotted options of the command line, the shorthands among them."""
+    out = list(rest)
+    for flag, value in (("--base_ckpt", args.base_ckpt), ("--output_dir", args.output_dir),
+                        ("--rollout.n_episodes", args.episodes), ("--rollout.n_workers", args.workers)):
+        if value is not None:
+            out += [flag, str(value)]
+    if args.seeds is not None:
+        given = " ".join(args.seeds).strip()
+        out += ["--seeds", given if given.startswith("[") else "[" + ", ".join(args.seeds) + "]"]
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args, rest = build_parser().parse_known_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
-    from guides_pl.experiments.experiment import ExperimentConfigError, load_experiment_config, run_experiment
+    from guides_pl.experiments.experiment import ExperimentConfigError, load_experiment, run_experiment
 
     try:
-        cfg = load_experiment_config(args.config)
-    except (FileNotFoundError, ExperimentConfigError) as err:
+        if not args.config:
+            raise ExperimentConfigError("command line", "--config is required (an experiment YAML)")
+        cfg = load_experiment(args.config, overrides_of(args, rest))
+        if args.arms:
+            unknown = sorted(set(args.arms) - {a.name for a in cfg.arms})
+            if unknown:
+                raise ExperimentConfigError("--arms", f"unknown arms {unknown}; the config has {[a.name for a in cfg.arms]}")
+    except ExperimentConfigError as err:
         print(f"guides-pl experiment: {err}", file=sys.stderr)
         return 2
-    if args.base_ckpt:
-        cfg.base_ckpt = args.base_ckpt
-    if args.output_dir:
-        cfg.output_dir = args.output_dir
-    if args.seeds:
-        cfg.seeds = args.seeds
-    if args.episodes is not None:
-        cfg.rollout["n_episodes"] = args.episodes
-    if args.workers is not None:
-        cfg.rollout["n_workers"] = args.workers
-    if args.arms:
-        unknown = sorted(set(args.arms) - {a.name for a in cfg.arms})
-        if unknown:
-            print(f"guides-pl experiment: unknown arms {unknown}; the config has {[a.name for a in cfg.arms]}", file=sys.stderr)
-            return 2
+    if args.print_config:
+        import yaml
+
+        order = ["name", "description", "base_ckpt", "output_dir", "evaluator", "data", "finetune", "trainer", "seeds",
+                 "rollout", "rollout_policy", "arms"]
+        doc = dict(sorted(cfg.composed.items(), key=lambda kv: order.index(kv[0]) if kv[0] in order else len(order)))
+        print(yaml.safe_dump(doc, sort_keys=False, allow_unicode=True, width=120), end="")
+        return 0
     if args.dry_run:
         print(f"experiment {cfg.name}: base {cfg.base_ckpt}, seeds {cfg.seeds}, rollouts {cfg.rollout}")
         for a in cfg.arms:
@@ -61,7 +90,11 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     from guides_pl.experiments.experiment_report import format_markdown
 
-    report = run_experiment(cfg, arms=args.arms, skip_rollouts=args.skip_rollouts)
+    try:
+        report = run_experiment(cfg, arms=args.arms, skip_rollouts=args.skip_rollouts)
+    except ExperimentConfigError as err:  # an option found wrong once the run builds what it names
+        print(f"guides-pl experiment: {err}", file=sys.stderr)
+        return 2
     print(format_markdown(report))
     print(f"written to {os.path.join(cfg.output_dir, cfg.name)}/results.{{json,md,png}}")
     return 0

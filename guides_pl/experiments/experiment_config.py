@@ -1,0 +1,364 @@
+"""The experiment YAML as typed dataclasses, parsed by jsonargparse (the parser `fit`'s
+LightningCLI uses): composition of repeated `--config` files, dotted overrides
+(`--rollout.n_episodes 5`), type checks, and every field that names code resolved through a
+type-checked, allow-listed path.
+
+Schema: `ExperimentFields` (top level) with `ArmFields` per arm, `FinetuneConfig` (with
+`AEMConfig`) for the fine-tune arguments, `guides_pl.evaluation.rollout.RolloutConfig` for
+`rollout:`, `guides_pl.guidance.rollout_config.GuidedRolloutConfig` for `rollout_policy:` and each
+arm's `rollout:`, the `pl.Trainer` signature for `trainer:` and a `LightningDataModule` subclass
+for `data:`. Parsing keeps only what the files and the command line set (no defaults filled in):
+the runner's `ExperimentConfig` holds those plain mappings, so the input digests of cached
+stages (`guides_pl.experiments.cache`) are what they were before the schema existed.
+
+Composition: `__base__: FILE` in a config names a file (relative to it) read first; later files
+override earlier ones key by key (lists replace). A file given twice, or named by a `__base__`
+and given again, is refused: applying it a second time would undo what came between.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+from guides_pl.evaluation.rollout import RolloutConfig
+from guides_pl.experiments.config_checks import (
+    DEFAULT_EVALUATOR,
+    ExperimentConfigError,
+    check_code_paths,
+    check_shapes,
+    explain,
+    resolve_evaluator,
+    safe_name,
+    who_sets,
+)
+from guides_pl.guidance.rollout_config import GuidedRolloutConfig, InstructorOptions, OracleOptions
+
+BASE_KEY = "__base__"
+
+
+# --------------------------------------------------------------------------------------- schema
+@dataclass
+class AEMConfig:
+    """ψ_η's shape (`guides_pl.guidance.finetune.AEM_DEFAULTS`; a test keeps the two equal)."""
+
+    d_aem: int = 64
+    n_heads: int = 4
+    ffn_hidden: int | None = None
+    use_task: bool = True
+    task_tokens: bool = True
+    dropout: float = 0.0
+
+
+@dataclass
+class FinetuneConfig:
+    """`GuidanceFinetune`'s arguments an experiment sets (the base checkpoint, `guidance` and the
+    matched schedule come from the experiment and its arm; a test keeps these in step with the
+    module's signature)."""
+
+    inject_at: str | None = None
+    trainable: Literal["decoder", "all"] = "decoder"
+    optimizer: Literal["finetune", "base"] = "finetune"
+    instruction_source: Literal["labels", "instructor", "mixed"] = "labels"
+    mixed_p: float = 0.5
+    instruction_field: Literal["next_action", "condition"] = "next_action"
+    instructor: dict[str, Any] | None = None
+    text_encoder: str | None = None
+    aem: AEMConfig = field(default_factory=AEMConfig)
+    lr: float = 1.0e-4
+    aem_lr: float | None = None
+    weight_decay: float = 0.01
+    aem_weight_decay: float | None = None
+    betas: list[float] | None = None
+    base_epochs: int | None = None
+    schedule_fraction: float | None = None
+    min_epochs: int = 1
+    max_epochs: int | None = None
+    eta_budget: float | None = 0.01
+    epoch_every_n_steps: int | str | None = "base"
+    ema: bool | None = None
+    follow_schedule: bool = True
+
+
+@dataclass
+class ArmFields:
+    """One arm (see `guides_pl.experiments.experiment`): `finetune` and `rollout` override the
+    shared sections; `ablation` (and `reference`) fill fields from
+    `guides_pl.experiments.ablations.ABLATIONS`."""
+
+    name: str
+    kind: Literal["finetune", "base"] = "finetune"
+    guidance: Literal["aem", "none"] = "aem"
+    finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
+    train_from: str | None = None
+    match_epochs: str | None = None
+    rollout: GuidedRolloutConfig = field(default_factory=GuidedRolloutConfig)
+    description: str = ""
+    ablation: str | None = None
+    reference: str | None = None
+
+
+@dataclass
+class ExperimentFields:
+    """The experiment file's top level (`data:` and `trainer:` are added from Lightning's own
+    classes by `experiment_parser`)."""
+
+    name: str | None = None
+    description: str = ""
+    base_ckpt: str | None = None
+    output_dir: str = "runs/experiments"
+    evaluator: str = DEFAULT_EVALUATOR
+    seeds: list[int] = field(default_factory=lambda: [0])
+    finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
+    rollout: RolloutConfig = field(default_factory=RolloutConfig)
+    rollout_policy: GuidedRolloutConfig = field(default_factory=GuidedRolloutConfig)
+    arms: list[ArmFields] = field(default_factory=list)
+
+
+@functools.lru_cache(maxsize=1)
+def experiment_parser() -> Any:
+    """The jsonargparse parser of an experiment config (built once: it imports Lightning)."""
+    from jsonargparse import ActionConfigFile, ArgumentParser
+    from lightning.pytorch import LightningDataModule, Trainer
+
+    p = ArgumentParser(prog="guides-pl experiment", exit_on_error=False, default_meta=False)
+    p.add_argument("--config", action=ActionConfigFile)  # fed by `compose`, one per file, in order
+    p.add_class_arguments(ExperimentFields, None, fail_untyped=True)
+    p.add_subclass_arguments(LightningDataModule, "data", required=False)
+    p.add_class_arguments(Trainer, "trainer", fail_untyped=False)
+    return p
+
+
+@functools.lru_cache(maxsize=1)
+def arm_parser() -> Any:
+    from jsonargparse import ArgumentParser
+
+    p = ArgumentParser(exit_on_error=False, default_meta=False)
+    p.add_class_arguments(ArmFields, None)
+    return p
+
+
+# ------------------------------------------------------------------------------------ files
+def config_files(paths: list[str | Path]) -> list[Path]:
+    """The files `--config` names, each preceded by the chain its `__base__` names; a file that
+    comes twice (or a cycle) is refused."""
+    out: list[Path] = []
+
+    def add(path: Path, named_by: Path | None) -> None:
+        if not path.is_file():
+            where = f"{named_by}: {BASE_KEY}" if named_by else "--config"
+            raise ExperimentConfigError(where, f"no such file {path}")
+        raw = read_yaml(path)
+        base = raw.get(BASE_KEY) if isinstance(raw, dict) else None
+        if base is not None:
+            if not isinstance(base, str):
+                raise ExperimentConfigError(path, f"{BASE_KEY} must be a file name, got {base!r}")
+            add(path.parent / base, path)
+        if any(p.resolve() == path.resolve() for p in out):
+            how = f"named by {named_by}'s {BASE_KEY}" if named_by else "a --config"
+            raise ExperimentConfigError(path, f"given twice (again as {how}); each file is applied once")
+        out.append(path)
+
+    for p in paths:
+        add(Path(p), None)
+    return out
+
+
+def read_yaml(path: Path) -> Any:
+    try:
+        return yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise ExperimentConfigError(path, "invalid YAML: " + " ".join(str(err).split())) from err
+    except (OSError, UnicodeDecodeError) as err:
+        raise ExperimentConfigError(path, f"cannot read: {err}") from err
+
+
+# ---------------------------------------------------------------------------------- parsing
+def compose(sources: list[tuple[str | Path, Any]], overrides: list[str] | None = None) -> dict[str, Any]:
+    """The mappings of `sources` ((name, parsed YAML) in order) and the dotted `overrides`
+    (`["--rollout.n_episodes", "5"]`) composed and type-checked by jsonargparse (later ones
+    override earlier ones; a file may leave out what a later one completes, such as `data`'s
+    `paths`); only what they set."""
+    import json
+
+    from jsonargparse import ArgumentError
+
+    args: list[str] = []
+    given: list[tuple[str | Path, dict[str, Any]]] = []
+    for where, raw in sources:
+        if raw is None:
+            continue
+        if not isinstance(raw, dict):
+            raise ExperimentConfigError(where, f"the experiment config must be a mapping, got {type(raw).__name__}")
+        raw = {k: v for k, v in raw.items() if k != BASE_KEY}
+        check_shapes(raw, ExperimentFields, where, "")
+        check_code_paths(raw, where)
+        given.append((where, raw))
+        args += ["--config", json.dumps(raw, default=str)]
+    overrides = list(overrides or [])
+    parser = experiment_parser()
+    try:
+        ns = parser.parse_args(args + overrides, defaults=False)
+    except (ArgumentError, TypeError, ValueError) as err:
+        dotted, reason = explain(str(err), given, lambda arm: arm_parser().parse_object(arm, defaults=False))
+        where = who_sets(dotted, given, overrides) or ("command line" if overrides else (given[-1][0] if given else "config"))
+        raise ExperimentConfigError(where, f"{dotted}: {reason}") from err
+    out = {k: v for k, v in ns.as_dict().items() if k != "config"}
+    if isinstance(out.get("arms"), list):  # list items come back as {class_path: ArmFields, init_args: ...}
+        out["arms"] = [a.get("init_args", a) if isinstance(a, dict) and str(a.get("class_path", "")).endswith(
+            "ArmFields") else a for a in out["arms"]]
+    if overrides:
+        check_shapes(out, ExperimentFields, "command line", "")
+        check_code_paths(out, "command line")
+    return out
+
+
+# ---------------------------------------------------------------------------------- runtime
+@dataclass
+class ArmConfig:
+    """One arm as the runner uses it: its sections are the mappings the config set."""
+
+    name: str
+    kind: str = "finetune"
+    guidance: str = "aem"
+    finetune: dict[str, Any] = field(default_factory=dict)
+    train_from: str | None = None
+    match_epochs: str | None = None
+    rollout: dict[str, Any] = field(default_factory=dict)
+    description: str = ""
+
+    @property
+    def trains(self) -> bool:
+        return self.kind == "finetune" and self.train_from is None
+
+
+@dataclass
+class ExperimentConfig:
+    """A parsed, validated experiment (`load_experiment`); sections hold what the config set."""
+
+    name: str
+    base_ckpt: str
+    data: dict[str, Any]
+    arms: list[ArmConfig]
+    finetune: dict[str, Any] = field(default_factory=dict)
+    trainer: dict[str, Any] = field(default_factory=dict)
+    seeds: list[int] = field(default_factory=lambda: [0])
+    rollout: dict[str, Any] = field(default_factory=dict)
+    rollout_policy: dict[str, Any] = field(default_factory=dict)
+    output_dir: str = "runs/experiments"
+    evaluator: str = DEFAULT_EVALUATOR
+    description: str = ""
+    source: str = "<dict>"
+    #: the composed config as the files and the command line set it (`--print_config`)
+    composed: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    def arm(self, name: str) -> ArmConfig:
+        for a in self.arms:
+            if a.name == name:
+                return a
+        raise KeyError(name)
+
+    @property
+    def data_paths(self) -> list[str]:
+        paths = self.data.get("init_args", {}).get("paths", [])
+        return [paths] if isinstance(paths, str) else list(paths)
+
+
+def load_experiment(configs: list[str | Path], overrides: list[str] | None = None) -> ExperimentConfig:
+    """The experiment the `--config` files (each after the `__base__` chain it names) and the
+    dotted `overrides` describe, validated; errors are `ExperimentConfigError` (one line)."""
+    files = config_files(configs)
+    if not files:
+        raise ExperimentConfigError("command line", "--config names no experiment file")
+    sources = [(f, read_yaml(f)) for f in files]
+    raw = compose(sources, overrides)
+    try:
+        return validate(raw, files[-1], default_name=files[-1].stem)
+    except ExperimentConfigError as err:  # name the file (or the command line) that set the field
+        where = who_sets(err.message.split(":", 1)[0], sources, overrides or ())
+        if where is None or where == err.where:
+            raise
+        raise ExperimentConfigError(where, err.message) from err
+
+
+def parse_experiment_config(raw: Any, source: str | Path = "<dict>") -> ExperimentConfig:
+    """An experiment from one mapping (as one config file would give it)."""
+    return validate(compose([(source, raw)]), source, default_name=Path(str(source)).stem)
+
+
+def validate(raw: dict[str, Any], source: str | Path, default_name: str) -> ExperimentConfig:
+    """The runner's `ExperimentConfig` from a composed, type-checked mapping: what types cannot
+    say (references between arms, ranges, folder names, the evaluator) is checked here."""
+    from guides_pl.experiments.ablations import apply_ablation
+
+    for key in ("base_ckpt", "data", "arms"):
+        if raw.get(key) in (None, [], {}):
+            raise ExperimentConfigError(source, f"{key}: missing" + (" (at least one arm)" if key == "arms" else ""))
+    if not raw["data"].get("class_path"):
+        raise ExperimentConfigError(source, "data.class_path: missing (a LightningDataModule, with init_args)")
+    if "seeds" in raw and not raw["seeds"]:
+        raise ExperimentConfigError(source, "seeds: empty (give at least one training seed)")
+    name = safe_name(raw.get("name") or default_name, source, "name")
+    arms = []
+    for i, a in enumerate(raw["arms"]):
+        try:
+            a = apply_ablation(a)
+        except ValueError as err:
+            raise ExperimentConfigError(source, f"arms[{i}].ablation: {err}") from err
+        safe_name(a["name"], source, f"arms[{i}].name")
+        arms.append(ArmConfig(**{k: v for k, v in a.items() if k not in ("ablation", "reference")}))
+    names = [a.name for a in arms]
+    if len(set(names)) != len(names):
+        raise ExperimentConfigError(source, f"arms: names must be unique, got {names}")
+    for i, arm in enumerate(arms):
+        for ref_field in ("train_from", "match_epochs"):
+            ref = getattr(arm, ref_field)
+            if ref is not None and (ref not in names or not arms[names.index(ref)].trains):
+                raise ExperimentConfigError(source, f"arms[{i}].{ref_field}={ref!r} is not a training arm of this experiment")
+    cfg = ExperimentConfig(
+        name=name, base_ckpt=str(raw["base_ckpt"]), data=raw["data"], arms=arms, finetune=raw.get("finetune") or {},
+        trainer=raw.get("trainer") or {}, seeds=list(raw.get("seeds", [0])), rollout=raw.get("rollout") or {},
+        rollout_policy=raw.get("rollout_policy") or {}, output_dir=str(raw.get("output_dir", "runs/experiments")),
+        evaluator=str(raw.get("evaluator", DEFAULT_EVALUATOR)), description=str(raw.get("description", "")),
+        source=str(source), composed=raw)
+    _check_ranges(cfg, source)
+    resolve_evaluator(cfg.evaluator, source)
+    return cfg
+
+
+#: (section, option, lowest allowed, highest allowed)
+_RANGES = (("rollout", "n_episodes", 1, None), ("rollout", "horizon", 1, None), ("rollout", "n_workers", 0, None),
+           ("rollout", "max_attempts", 1, None), ("rollout", "video_episodes", 0, None),
+           ("finetune", "min_epochs", 1, None), ("finetune", "mixed_p", 0, 1), ("finetune", "lr", 0, None),
+           ("rollout_policy", "corrupt_p", 0, 1), ("rollout_policy", "agreement_every", 1, None),
+           ("rollout_policy", "image_size", 1, None))
+
+
+def _check_ranges(cfg: ExperimentConfig, source: str | Path) -> None:
+    sections: list[tuple[str, dict[str, Any]]] = [("rollout", cfg.rollout), ("finetune", cfg.finetune),
+                                                  ("rollout_policy", cfg.rollout_policy)]
+    for i, arm in enumerate(cfg.arms):
+        sections += [(f"arms[{i}].finetune", arm.finetune), (f"arms[{i}].rollout", arm.rollout)]
+    for where, values in sections:
+        kind = where.rsplit(".", 1)[-1].replace("rollout", "rollout_policy") if where.startswith("arms") else where
+        for section, key, lo, hi in _RANGES:
+            v = values.get(key)
+            if section != kind or v is None:
+                continue
+            if (lo is not None and v < lo) or (hi is not None and v > hi):
+                span = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+                raise ExperimentConfigError(source, f"{where}.{key}: must be {span}, got {v!r}")
+    for i, arm in enumerate(cfg.arms):
+        opts = {**cfg.rollout_policy, **arm.rollout}
+        if opts.get("reflector") and opts.get("source", "instructor") != "instructor":
+            raise ExperimentConfigError(source, f"arms[{i}].rollout.reflector: the Reflector refines Instructor "
+                                                f"answers; source must be 'instructor', got {opts['source']!r}")
+
+
+__all__ = ["AEMConfig", "ArmConfig", "ArmFields", "ExperimentConfig", "ExperimentConfigError", "ExperimentFields", "FinetuneConfig",
+           "GuidedRolloutConfig", "InstructorOptions", "OracleOptions", "RolloutConfig", "compose",
+           "config_files", "experiment_parser", "load_experiment", "parse_experiment_config"]
