@@ -14,6 +14,16 @@ MANIFEST = Path(__file__).resolve().parents[1] / "model_zoo" / "manifest.yaml"
 ENTRIES = load_manifest(MANIFEST)
 
 
+def test_the_default_zoo_is_the_shipped_manifest(monkeypatch):
+    """`zoo list` with no options reads the manifest guides_pl.shipped finds (package data in a
+    wheel, model_zoo/ in a checkout); tests/test_wheel.py checks the wheel's side."""
+    from guides_pl.zoo.manifest import MANIFEST_ENV, default_manifest_paths, load_zoo
+
+    monkeypatch.delenv(MANIFEST_ENV, raising=False)
+    assert default_manifest_paths() == [MANIFEST]
+    assert sorted(load_zoo()) == sorted(ENTRIES)
+
+
 @pytest.mark.parametrize("name", sorted(ENTRIES))
 def test_shipped_entry_downloads_verified_and_has_a_card(name, tmp_path):
     entry = ENTRIES[name]
