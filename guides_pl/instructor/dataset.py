@@ -29,6 +29,31 @@ def collate_instructions(samples: list[dict[str, Any]]) -> dict[str, list[Any]]:
     return {k: [s[k] for s in samples] for k in samples[0]}
 
 
+def check_demo(path: Path, name: str, demo: Any, image_key: str | None) -> None:
+    """One demo group holds what the Instructor trains on: the camera `image_key` (first: a
+    low-dim file has none), the robot state, the labels. Raises `DatasetError` naming the file,
+    the demo and the key, with the command that makes the missing part."""
+    from guides_pl.data.validate import DatasetError
+
+    obs = demo.get(schema.KEY_OBS)
+    keys = sorted(obs) if obs is not None else []
+    if image_key is not None and image_key not in keys:
+        cams = [k for k in keys if k.endswith(schema.IMAGE_SUFFIX)]
+        have = f"its cameras are {cams}" if cams else "it has no camera images (a low-dim file)"
+        raise DatasetError(
+            f"no '{image_key}' (the Instructor config's data.image_key); {have}: render them from the file's "
+            f"states with `guides-pl render --data {path} --cameras {image_key.removesuffix(schema.IMAGE_SUFFIX)}`, "
+            "or set data.init_args.image_key",
+            file=path, demo=name, key=f"{schema.KEY_OBS}/{image_key}")
+    missing = [k for k in (schema.EEF_POS, schema.GRIPPER_QPOS) if k not in keys]
+    if missing:
+        raise DatasetError(f"no robot state {missing} (the Instructor's prompt reads it)", file=path, demo=name,
+                           key=f"{schema.KEY_OBS}/{missing[0]}")
+    if schema.INSTRUCTIONS_GROUP not in demo:
+        raise DatasetError(f"no labels; run `guides-pl label --data {path}` first", file=path, demo=name,
+                           key=schema.INSTRUCTIONS_GROUP)
+
+
 class InstructionDataset(Dataset):
     """Every labeled step of the given demos, held in memory.
 
@@ -48,18 +73,12 @@ class InstructionDataset(Dataset):
             names = list(demos) if demos is not None else demo_names(f)
             for name in names:
                 g = f[schema.DATA_GROUP][name]
-                if schema.INSTRUCTIONS_GROUP not in g:
-                    raise ValueError(f"{self.path}: data/{name} has no '{schema.INSTRUCTIONS_GROUP}'; run `guides-pl label` first")
+                obs = g[schema.KEY_OBS]
+                check_demo(self.path, name, g, image_key)
                 ig = g[schema.INSTRUCTIONS_GROUP]
                 cond = ig[schema.KEY_CONDITION].asstr()[()]
                 act = ig[schema.KEY_NEXT_ACTION].asstr()[()]
                 ok = np.asarray(ig[schema.KEY_PARSED][()], dtype=bool)
-                obs = g[schema.KEY_OBS]
-                missing = [k for k in (schema.EEF_POS, schema.GRIPPER_QPOS) if k not in obs]
-                if image_key is not None and image_key not in obs:
-                    missing.append(image_key)
-                if missing:
-                    raise ValueError(f"{self.path}: data/{name}/obs is missing {missing}")
                 low = {k: np.asarray(obs[k]) for k in STATE_KEYS if k in obs}
                 imgs = np.asarray(obs[image_key]) if image_key is not None else None
                 for t in range(0, len(ok), max(1, stride)):
