@@ -61,6 +61,30 @@ def test_zoo_list_says_when_there_is_no_manifest(tmp_path, monkeypatch, capsys):
     assert "no entries" in capsys.readouterr().err
 
 
+def test_requirements_are_ranges_and_install_sh_pins_each_one():
+    """pyproject.toml states ranges (no `==`); scripts/constraints.txt, which scripts/install.sh
+    installs with, pins every requirement (extras too) to a version inside its range."""
+    import tomllib
+    from packaging.requirements import Requirement
+    from packaging.utils import canonicalize_name
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    reqs = [Requirement(r) for r in project["dependencies"]]
+    reqs += [Requirement(r) for extra in project["optional-dependencies"].values() for r in extra]
+    reqs = [r for r in reqs if canonicalize_name(r.name) != "guides-pl"]
+    assert not [str(r) for r in reqs if any(s.operator in ("==", "===") for s in r.specifier)]
+    pins = {}
+    for line in (ROOT / "scripts" / "constraints.txt").read_text().splitlines():
+        if line.strip() and not line.startswith("#"):
+            name, _, version = line.partition("==")
+            pins[canonicalize_name(name)] = version.strip()
+    unpinned = [r.name for r in reqs if canonicalize_name(r.name) not in pins]
+    outside = [(str(r), pins[canonicalize_name(r.name)]) for r in reqs if r.name not in unpinned
+               and not r.specifier.contains(pins[canonicalize_name(r.name)], prereleases=True)]
+    assert not unpinned and not outside, (unpinned, outside)
+    assert "-c scripts/constraints.txt" in (ROOT / "scripts" / "install.sh").read_text()
+
+
 def _run(cmd: list[str], cwd: Path, env: dict, timeout: float = 600) -> subprocess.CompletedProcess:
     proc = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
     assert proc.returncode == 0, f"{cmd} -> {proc.returncode}\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
