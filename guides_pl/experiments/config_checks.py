@@ -46,7 +46,8 @@ def explain(text: str, given: Sequence[tuple[str | Path, dict[str, Any]]] = (),
                 parse_arm(arm)
             except Exception as inner:  # noqa: BLE001 - explained as the arm's one line
                 dotted, reason = explain(str(inner))
-                return f"arms[{i}].{dotted}" if dotted != "config" else f"arms[{i}]", reason
+                label = f" (arm {arm['name']!r})" if isinstance(arm, dict) and isinstance(arm.get("name"), str) else ""
+                return (f"arms[{i}].{dotted}" if dotted != "config" else f"arms[{i}]"), reason + label
     keys: list[str] = []
     reason = ""
     for line in text.splitlines():

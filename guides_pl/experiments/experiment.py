@@ -14,13 +14,17 @@ Arms (`arms:` list entries):
         with no `seed_*` folder).
     guidance: "aem" (default) or "none" (the control arm).
     finetune: GuidanceFinetune arguments overriding the shared ones (e.g. `aem: {use_task: false}`).
+    data: overrides of the shared data module spec for this arm's training (e.g.
+        `{init_args: {max_train_demos: null}}`: every demo of the file).
     train_from: reuse the checkpoint another arm trained (inference-only ablations).
     ablation: one of `guides_pl.experiments.ablations.ABLATIONS` (fills the fields above).
     match_epochs: arm whose E_η this arm trains for (default for `guidance: none`: the first
         `aem` arm), so control and GUIDES train equally long.
     rollout: rollout-policy options overriding the shared ones (`source: random`, `tau_sim`, ...).
 
-Rollouts run through the evaluation layer's runner, named by `evaluator` ("module:function",
+The YAML is parsed by `guides_pl.experiments.experiment_config` (typed dataclasses, jsonargparse:
+`__base__` and repeated `--config` composition, dotted overrides, one-line errors naming the file
+and the field). Rollouts run through the evaluation layer's runner, named by `evaluator` ("module:function",
 default `guides_pl.evaluation.rollout:run_rollouts`) and resolved at run time, so a config can
 swap the runner and `import guides_pl.experiments.experiment` does not load robosuite.
 """
@@ -130,7 +134,7 @@ def _train_arm(cfg: ExperimentConfig, arm: ArmConfig, seed: int, out_dir: Path,
         args["schedule_override"] = schedule_override
     from guides_pl.zoo.resolve import resolve_path
 
-    data_spec = data_spec_for_seed(cfg.data, seed)
+    data_spec = data_spec_for_seed(merged(cfg.data, arm.data) if arm.data else cfg.data, seed)
     digest = inputs_digest({"finetune": args, "seed": seed, "base": file_sha256(resolve_path(cfg.base_ckpt)),
                             "data": data_spec, "trainer": cfg.trainer})
     pl.seed_everything(seed, workers=True)

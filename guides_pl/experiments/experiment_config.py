@@ -94,6 +94,9 @@ class ArmFields:
     kind: Literal["finetune", "base"] = "finetune"
     guidance: Literal["aem", "none"] = "aem"
     finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
+    #: overrides of the shared `data` for this arm's training (`{init_args: {max_train_demos: null}}`);
+    #: checked as the merged data module spec
+    data: dict[str, Any] | None = None
     train_from: str | None = None
     match_epochs: str | None = None
     rollout: GuidedRolloutConfig = field(default_factory=GuidedRolloutConfig)
@@ -148,16 +151,18 @@ def config_files(paths: list[str | Path]) -> list[Path]:
     comes twice (or a cycle) is refused."""
     out: list[Path] = []
 
-    def add(path: Path, named_by: Path | None) -> None:
+    def add(path: Path, named_by: Path | None, chain: tuple[Path, ...] = ()) -> None:
         if not path.is_file():
             where = f"{named_by}: {BASE_KEY}" if named_by else "--config"
             raise ExperimentConfigError(where, f"no such file {path}")
+        if path.resolve() in chain:
+            raise ExperimentConfigError(named_by or path, f"{BASE_KEY}: {path} is given twice (a cycle of bases)")
         raw = read_yaml(path)
         base = raw.get(BASE_KEY) if isinstance(raw, dict) else None
         if base is not None:
             if not isinstance(base, str):
                 raise ExperimentConfigError(path, f"{BASE_KEY} must be a file name, got {base!r}")
-            add(path.parent / base, path)
+            add(path.parent / base, path, (*chain, path.resolve()))
         if any(p.resolve() == path.resolve() for p in out):
             how = f"named by {named_by}'s {BASE_KEY}" if named_by else "a --config"
             raise ExperimentConfigError(path, f"given twice (again as {how}); each file is applied once")
@@ -197,6 +202,9 @@ def compose(sources: list[tuple[str | Path, Any]], overrides: list[str] | None =
         raw = {k: v for k, v in raw.items() if k != BASE_KEY}
         check_shapes(raw, ExperimentFields, where, "")
         check_code_paths(raw, where)
+        if isinstance(raw.get("data"), dict) and "class_path" not in raw["data"] and not any(
+                isinstance(r.get("data"), dict) and "class_path" in r["data"] for _, r in given):
+            raise ExperimentConfigError(where, "data.class_path: missing (a LightningDataModule, with init_args)")
         given.append((where, raw))
         args += ["--config", json.dumps(raw, default=str)]
     overrides = list(overrides or [])
@@ -226,6 +234,7 @@ class ArmConfig:
     kind: str = "finetune"
     guidance: str = "aem"
     finetune: dict[str, Any] = field(default_factory=dict)
+    data: dict[str, Any] = field(default_factory=dict)
     train_from: str | None = None
     match_epochs: str | None = None
     rollout: dict[str, Any] = field(default_factory=dict)
@@ -310,6 +319,10 @@ def validate(raw: dict[str, Any], source: str | Path, default_name: str) -> Expe
         except ValueError as err:
             raise ExperimentConfigError(source, f"arms[{i}].ablation: {err}") from err
         safe_name(a["name"], source, f"arms[{i}].name")
+        if a.get("data"):
+            _check_arm_data(raw["data"], a["data"], source, f"arms[{i}]")
+        else:
+            a.pop("data", None)
         arms.append(ArmConfig(**{k: v for k, v in a.items() if k not in ("ablation", "reference")}))
     names = [a.name for a in arms]
     if len(set(names)) != len(names):
@@ -328,6 +341,20 @@ def validate(raw: dict[str, Any], source: str | Path, default_name: str) -> Expe
     _check_ranges(cfg, source)
     resolve_evaluator(cfg.evaluator, source)
     return cfg
+
+
+def _check_arm_data(shared: dict[str, Any], own: dict[str, Any], source: str | Path, at: str) -> None:
+    """An arm's `data` override, checked as the data module spec it makes with the shared one."""
+    from jsonargparse import ArgumentError
+
+    from guides_pl.experiments.ablations import merged
+
+    check_code_paths(own, source, f"{at}.data")
+    try:
+        experiment_parser().parse_object({"data": merged(shared, own)}, defaults=False)
+    except (ArgumentError, TypeError, ValueError) as err:
+        dotted, reason = explain(str(err))
+        raise ExperimentConfigError(source, f"{at}.{dotted}: {reason}") from err
 
 
 #: (section, option, lowest allowed, highest allowed)
