@@ -12,6 +12,7 @@ import os
 import sys
 from typing import Any
 
+from guides_pl.progress import swap_progress_bar_in_logs
 from guides_pl.zoo.resolve import resolve_checkpoint_arg
 
 log = logging.getLogger(__name__)
@@ -62,6 +63,15 @@ def _build_cli_class() -> type:
         def before_fit(self) -> None:
             check_action_width(self.datamodule)
             keep_fast_dev_run_in_memory(self.trainer)
+            swap_progress_bar_in_logs(self.trainer)
+
+        def after_fit(self) -> None:
+            report_fit(self.trainer, self.model)
+
+        def before_validate(self) -> None:
+            swap_progress_bar_in_logs(self.trainer)
+
+        before_test = before_predict = before_validate
 
         def before_instantiate_classes(self) -> None:
             cfg = self.config.get(self.subcommand, self.config) if self.subcommand else self.config
@@ -73,6 +83,25 @@ def _build_cli_class() -> type:
                 _resume_wandb_run(trainer_cfg, cfg["ckpt_path"])
 
     return GuidesCLI
+
+
+def report_fit(trainer: Any, module: Any) -> None:
+    """The last lines of `fit` on stdout: where the checkpoints went and, for a GUIDES fine-tune,
+    the E_eta it trained (and how it was chosen)."""
+    if not trainer.is_global_zero:
+        return
+    written = []
+    for cb in trainer.checkpoint_callbacks:
+        for kind, path in (("last", getattr(cb, "last_model_path", "")), ("best", getattr(cb, "best_model_path", ""))):
+            if path and os.path.isfile(path) and path not in [p for _, p in written]:
+                written.append((kind, path))
+    if written:
+        print("guides-pl fit: checkpoint " + "; ".join(f"{kind} {path}" for kind, path in written))
+    else:
+        print("guides-pl fit: no checkpoint written (checkpointing is off, or fast_dev_run)")
+    describe = getattr(getattr(module, "schedule", None), "describe", None)
+    if callable(describe):
+        print(f"guides-pl fit: {describe()}")
 
 
 def keep_fast_dev_run_in_memory(trainer: Any) -> None:
