@@ -61,27 +61,27 @@ def render_demo(env: Any, states: np.ndarray, actions: np.ndarray, model_xml: st
         first["model"] = model_xml
     obs = env.reset_to(first)
     frames = {c: np.empty((n + 1, *obs[_image_key(c)].shape), dtype=np.uint8) for c in cameras}
-    for t in range(n):
-        if t:
-            env.reset_to(states[t])
-            obs = _as_a_step_leaves_it(env)
+    for t in range(1, n + 1):
         for c in cameras:
-            frames[c][t] = obs[_image_key(c)]
+            frames[c][t - 1] = obs[_image_key(c)]
+        if t < n:
+            obs = _as_a_step_leaves_it(env, states[t])
     # the controllers and the gripper's command ramp carry state from step to step that `states`
     # do not hold: replay the last few steps, each from its recorded state, before the final one
     for t in range(max(0, n - 1 - WARMUP_STEPS), n):
-        env.reset_to(states[t])
         if t:
-            _as_a_step_leaves_it(env)
+            _as_a_step_leaves_it(env, states[t], observe=False)
+        else:
+            env.reset_to(states[0])
         obs, _, _, _ = env.step(actions[t])
     for c in cameras:
         frames[c][n] = obs[_image_key(c)]
     return frames
 
 
-def _as_a_step_leaves_it(env: Any) -> dict[str, np.ndarray]:
-    """The observation of the current state as `env.step` gives it, for frames 1..N-1 (frame 0
-    comes from a reset, which ends in a full forward pass).
+def _as_a_step_leaves_it(env: Any, state: np.ndarray, observe: bool = True) -> dict[str, np.ndarray] | None:
+    """Set the flattened `state` (S,) as `env.step` leaves it, and return its observation (with
+    `observe`); for frames 1..N-1 (frame 0 comes from a reset, which ends in a full forward pass).
 
     MuJoCo's `mj_step` computes the kinematics (body, geom and camera poses: what the renderer
     draws) *before* it integrates `qpos`, so the images a step returns show the scene one physics
@@ -91,16 +91,17 @@ def _as_a_step_leaves_it(env: Any) -> dict[str, np.ndarray]:
     controllers read those poses too, so the last step is replayed from such a state."""
     import mujoco
 
-    m, d = env.env.sim.model._model, env.env.sim.data._data
-    if m.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4:  # RK4 mixes the substeps: no single undo
-        return env.get_observation()
+    sim = env.env.sim
+    sim.set_state_from_flattened(np.asarray(state, dtype=np.float64))
+    m, d = sim.model._model, sim.data._data
     after = d.qpos.copy()
     before = after.copy()
-    mujoco.mj_integratePos(m, before, d.qvel, -m.opt.timestep)
+    if m.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4:  # RK4 mixes its stages: no single undo
+        mujoco.mj_integratePos(m, before, d.qvel, -m.opt.timestep)
     d.qpos[:] = before
     mujoco.mj_forward(m, d)
     d.qpos[:] = after  # the state itself stays the stored one; only the derived poses lag
-    return env.get_observation()
+    return env.get_observation() if observe else None
 
 
 def _read_demo(f: h5py.File, path: Path, demo: str) -> tuple[np.ndarray, np.ndarray, str | None]:
