@@ -23,7 +23,13 @@ from typing import Any
 from guides_pl.atomic import atomic_write_bytes
 from guides_pl.experiments.experiment_report import _clean, save_figure
 from guides_pl.experiments.inputs import read_json
-from guides_pl.experiments.paired import PAIRED_HEADER, arm_outcomes, compare, format_paired, paired_comparisons
+from guides_pl.experiments.paired import (
+    PAIRED_HEADER,
+    arm_outcomes,
+    compare,
+    format_paired,
+    paired_comparisons,
+)
 from guides_pl.stats import Z_95, across_seeds_test, holm_adjust
 
 
