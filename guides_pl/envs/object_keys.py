@@ -19,7 +19,9 @@ do not concatenate to `object` is refused rather than sliced wrongly.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -29,7 +31,11 @@ import numpy as np
 from guides_pl.atomic import atomic_edit
 from guides_pl.data.schema import OBJECT
 
-__all__ = ["add_object_keys", "object_layout"]
+__all__ = ["ObjectKeysError", "add_object_keys", "object_layout"]
+
+
+class ObjectKeysError(ValueError):
+    """A file `object-keys` cannot split; the message names the file and the field."""
 
 
 def object_layout(env_args: dict, seed: int = 0) -> dict[str, tuple[int, int]]:
@@ -69,28 +75,23 @@ def add_object_keys(path: str | Path, keys: Sequence[str] | None = None) -> list
     leaves the original as it was. Keys already present with the same values are left alone.
     Returns the names written."""
     path = Path(path)
-    with h5py.File(path, "r") as f:
-        if "data" not in f or "env_args" not in f["data"].attrs:
-            raise ValueError(f"{path}: no data/@env_args (not a robomimic dataset)")
-        env_args = json.loads(f["data"].attrs["env_args"])
-        demos = sorted(f["data"].keys(), key=lambda d: (len(d), d))
-        widths: dict[str, int] = {}
-        for demo in demos:
-            if f"data/{demo}/obs/{OBJECT}" not in f:
-                raise ValueError(f"{path}: data/{demo}/obs/{OBJECT} is missing (nothing to split)")
-            widths[demo] = f[f"data/{demo}/obs/{OBJECT}"].shape[-1]
-    full = object_layout(env_args)
+    env_args, widths = _read_layout_inputs(path)
+    demos = list(widths)
+    try:
+        full = dict(_cached_layout(json.dumps(env_args, sort_keys=True)))
+    except (ValueError, KeyError, TypeError, AssertionError) as err:  # robosuite's word for a bad env
+        raise ObjectKeysError(f"{path}: data/@env_args: cannot build its env ({' '.join(str(err).split())})") from err
     layout = full
     if keys is not None:
         unknown = [k for k in keys if k not in layout]
         if unknown:
-            raise ValueError(f"{path}: {env_args['env_name']} has no object observable {unknown}; it has {list(layout)}")
+            raise ObjectKeysError(f"{path}: {env_args['env_name']} has no object observable {unknown}; it has {list(layout)}")
         layout = {k: layout[k] for k in keys}
     total = max((stop for _, stop in full.values()), default=0)
     for demo, width in widths.items():
         if width != total:
-            raise ValueError(f"{path}: data/{demo}/obs/{OBJECT} has {width} values per step, {env_args['env_name']}'s "
-                             f"object-state has {total}: the file was not written by this env")
+            raise ObjectKeysError(f"{path}: data/{demo}/obs/{OBJECT} has {width} values per step, {env_args['env_name']}'s "
+                                  f"object-state has {total}: the file was not written by this env")
     with h5py.File(path, "r") as f:
         todo = [(demo, group) for demo in demos for group in ("obs", "next_obs")
                 if f"data/{demo}/{group}/{OBJECT}" in f and not _holds(f[f"data/{demo}/{group}"], layout)]
@@ -110,8 +111,59 @@ def add_object_keys(path: str | Path, keys: Sequence[str] | None = None) -> list
     return list(layout)
 
 
+@functools.lru_cache(maxsize=8)
+def _cached_layout(env_json: str) -> tuple[tuple[str, tuple[int, int]], ...]:
+    """`object_layout` once per env description and process (building a robosuite env takes seconds)."""
+    return tuple(object_layout(json.loads(env_json)).items())
+
+
+def _read_layout_inputs(path: Path) -> tuple[dict, dict[str, int]]:
+    """(env_args, {demo: width of obs/object}) of a robomimic file; ObjectKeysError naming the
+    field for anything else (not HDF5, no env_args, a demo or `object` of the wrong kind)."""
+    try:
+        f = h5py.File(path, "r")
+    except FileNotFoundError as err:
+        raise ObjectKeysError(f"{path}: no such file") from err
+    except OSError as err:
+        raise ObjectKeysError(f"{path}: not a readable HDF5 file ({' '.join(str(err).split())})") from err
+    with f:
+        data = f.get("data")
+        if not isinstance(data, h5py.Group) or "env_args" not in data.attrs:
+            raise ObjectKeysError(f"{path}: no data/@env_args (not a robomimic dataset)")
+        raw = data.attrs["env_args"]
+        try:
+            env_args = json.loads(raw.decode() if isinstance(raw, bytes) else str(raw))
+        except (ValueError, UnicodeDecodeError) as err:
+            raise ObjectKeysError(f"{path}: data/@env_args is not JSON ({err})") from err
+        if not isinstance(env_args, dict) or not isinstance(env_args.get("env_name"), str):
+            raise ObjectKeysError(f"{path}: data/@env_args: expected a mapping with an 'env_name' string")
+        if not isinstance(env_args.get("env_kwargs", {}), dict):
+            raise ObjectKeysError(f"{path}: data/@env_args.env_kwargs: expected a mapping")
+        widths: dict[str, int] = {}
+        for demo in sorted(data.keys(), key=lambda d: (len(d), d)):
+            try:
+                g = data[demo]
+            except KeyError:  # a dangling link
+                g = None
+            if not isinstance(g, h5py.Group):
+                raise ObjectKeysError(f"{path}: data/{demo} is not a demo group")
+            for group in ("obs", "next_obs"):
+                ob = g.get(f"{group}/{OBJECT}")
+                if ob is None and group == "next_obs":
+                    continue
+                if not isinstance(ob, h5py.Dataset):
+                    raise ObjectKeysError(f"{path}: data/{demo}/{group}/{OBJECT} is missing (nothing to split)")
+                if ob.ndim != 2 or ob.dtype.kind not in "fiu":
+                    raise ObjectKeysError(f"{path}: data/{demo}/{group}/{OBJECT}: expected numbers of shape (T, D), "
+                                          f"got {ob.dtype} {ob.shape}")
+                if widths.setdefault(demo, int(ob.shape[-1])) != ob.shape[-1]:
+                    raise ObjectKeysError(f"{path}: data/{demo}/obs/{OBJECT} has {widths[demo]} values per step, "
+                                          f"data/{demo}/{group}/{OBJECT} {ob.shape[-1]}")
+    return env_args, widths
+
+
 def _equal(dataset: h5py.Dataset, part: np.ndarray) -> bool:
-    return dataset.shape == part.shape and np.array_equal(dataset[()], part)
+    return isinstance(dataset, h5py.Dataset) and dataset.shape == part.shape and np.array_equal(dataset[()], part)
 
 
 def _holds(group: h5py.Group, layout: dict[str, tuple[int, int]]) -> bool:
@@ -127,6 +179,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--keys", nargs="*", default=None, help="observables to write (default: all of the task's)")
     args = p.parse_args(argv)
     for path in args.data:
-        names = add_object_keys(path, args.keys)
+        try:
+            names = add_object_keys(path, args.keys)
+        except ObjectKeysError as err:
+            print(f"guides-pl object-keys: {' '.join(str(err).split())}", file=sys.stderr)
+            return 2
         print(f"{path}: wrote obs/next_obs keys {', '.join(names)}")
     return 0
