@@ -8,17 +8,24 @@ terminal (CI logs, pipes, `> run.log`) there is no redraw: a plain line every `e
 never a stream of carriage-return updates, never the same line twice. Lightning's progress bar gets
 the same treatment: `guides-pl fit` swaps it for :func:`lightning_progress_bar` when stderr is not a
 terminal.
+
+:func:`configure_cli_logging` is the log setup of the commands that log (`experiment`): one
+handler on the root logger that skips records a library's own handler has printed already
+(robosuite, Lightning, huggingface_hub and torchmetrics attach one and still propagate to the
+root: with `logging.basicConfig` every such line came out twice).
 """
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 import time
 from types import SimpleNamespace
 from typing import Any
 
-__all__ = ["LogLines", "ProgressBar", "lightning_progress_bar", "stderr_is_terminal", "swap_progress_bar_in_logs"]
+__all__ = ["LogLines", "ProgressBar", "configure_cli_logging", "lightning_progress_bar", "stderr_is_terminal",
+           "swap_progress_bar_in_logs"]
 
 EVERY_S_ENV = "GUIDES_PL_PROGRESS_EVERY_S"
 DEFAULT_EVERY_S = 30.0
@@ -227,3 +234,32 @@ def swap_progress_bar_in_logs(trainer: Any) -> None:
     for i, cb in enumerate(trainer.callbacks):
         if isinstance(cb, LightningProgressBar) and not isinstance(cb, _LIGHTNING_BAR or ()):
             trainer.callbacks[i] = lightning_progress_bar()
+
+
+class _NotPrintedYet(logging.Filter):
+    """Passes a record only when no logger between its own and the root has a handler that
+    printed it (a NullHandler prints nothing)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        node: logging.Logger | None = logging.getLogger(record.name)
+        while node is not None and node is not logging.root:
+            if any(not isinstance(h, logging.NullHandler) for h in node.handlers):
+                return False
+            if not node.propagate:
+                break
+            node = node.parent
+        return True
+
+
+def configure_cli_logging(level: int = logging.INFO, fmt: str = "%(levelname)s %(name)s: %(message)s") -> None:
+    """Log `level` and above to stderr through one root handler, each record once (see the
+    module docstring). Calling it again replaces the handler it installed."""
+    root = logging.getLogger()
+    for h in [h for h in root.handlers if getattr(h, "_guides_pl", False)]:
+        root.removeHandler(h)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter(fmt))
+    handler.addFilter(_NotPrintedYet())
+    handler._guides_pl = True  # type: ignore[attr-defined]
+    root.addHandler(handler)
+    root.setLevel(level)

@@ -14,6 +14,8 @@ import logging
 import os
 import sys
 
+from guides_pl.progress import configure_cli_logging
+
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, exit 2 (argparse prints the whole usage)
@@ -58,7 +60,7 @@ def overrides_of(args: argparse.Namespace, rest: list[str]) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     args, rest = build_parser().parse_known_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    configure_cli_logging(logging.INFO)  # each record once (libraries print through their own handlers)
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
     from guides_pl.experiments.experiment import ExperimentConfigError, load_experiment, run_experiment
