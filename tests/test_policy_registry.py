@@ -134,6 +134,17 @@ def test_an_unregistered_architecture_names_the_file_and_field(tmp_path: Path, t
         load_policy(tmp_path / "toy.ckpt")
 
 
+def test_old_class_paths_read_as_the_current_ones() -> None:
+    from guides_pl.policies.checkpoint import load_policy
+    from guides_pl.policies.registry import current_class_path
+
+    old = "guides_pl.policies.modeling_bc_transformer.BCTransformerModule"
+    assert current_class_path(old) == "guides_pl.policies.lightning_modules.BCTransformerModule"
+    assert current_class_path("my_pkg.MyModule") == "my_pkg.MyModule"
+    shipped = load_policy(ROOT / "model_zoo/files/lift-bct-base.ckpt")  # written before the module moved
+    assert shipped.metadata["class_path"] == "guides_pl.policies.lightning_modules.BCTransformerModule"
+
+
 def test_registering_another_policy_under_a_taken_name_is_refused() -> None:
     from guides_pl.policies.registry import register_policy
 

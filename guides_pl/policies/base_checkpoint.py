@@ -20,7 +20,7 @@ from guides_pl.policies.checkpoint_build import (
     policy_state,
 )
 from guides_pl.policies.guidable import GuidablePolicy
-from guides_pl.policies.registry import policy_entry
+from guides_pl.policies.registry import current_class_path, policy_entry
 
 
 @dataclass
@@ -66,6 +66,8 @@ def base_from_metadata(meta: dict[str, Any], state_dict: Mapping[str, Any] | Non
     `policy` when given (already loaded), else one built from `meta["base"]` and `state_dict`'s
     `policy.*` entries (loaded leniently: the fine-tune's own parameters load after it)."""
     base_meta = dict(meta["base"])
+    if isinstance(base_meta.get("class_path"), str):
+        base_meta["class_path"] = current_class_path(base_meta["class_path"])
     where = meta.get("base_ckpt") or "<guidance checkpoint>"
     if policy is None:
         contents = CheckpointContents(base_meta, weights=policy_state(state_dict or {}))

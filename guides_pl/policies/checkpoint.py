@@ -38,7 +38,7 @@ from guides_pl.policies.checkpoint_io import (  # noqa: F401 - re-exported: the 
     read_checkpoint,
 )
 from guides_pl.policies.guidable import GuidablePolicy
-from guides_pl.policies.registry import POLICIES, current_hparams, policy_entry
+from guides_pl.policies.registry import POLICIES, current_class_path, current_hparams, policy_entry
 
 if TYPE_CHECKING:
     from guides_pl.policies.module import BasePolicyModule
@@ -90,6 +90,8 @@ def loaded_from_dict(
 ) -> LoadedPolicy:
     """:func:`load_policy` of a checkpoint dict already read from `path`."""
     contents = checkpoint_contents(ckpt, path)
+    if isinstance(contents.metadata.get("class_path"), str):  # where the module class lives today
+        contents.metadata["class_path"] = current_class_path(contents.metadata["class_path"])
     if architecture is not None and contents.architecture != architecture:
         raise CheckpointError(path, f"is a {contents.architecture!r} checkpoint, expected {architecture!r}")
     if obs_keys is not None:
