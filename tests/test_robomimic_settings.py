@@ -119,3 +119,25 @@ def test_the_shipped_zoo_base_resumes_with_fit_ckpt_path(lift_hdf5: Path, tmp_pa
     resumed = torch.load(saved[-1], weights_only=True, map_location="cpu")
     assert resumed["global_step"] == stored["global_step"] + 100  # one more robomimic epoch of 100 steps
     assert resumed["hyper_parameters"]["_class_path"] == "guides_pl.policies.lightning_modules.BCTransformerModule"
+
+
+def test_a_module_trains_with_robomimics_adam_and_linear_decay() -> None:
+    """What `init_from` of such a file continues with: `optimizer: adam`, `lr_scheduler:
+    linear_epochs` step as robomimic's Adam and per-epoch `LinearLR` do."""
+    from guides_pl.policies.lightning_modules import BCTransformerModule
+
+    module = BCTransformerModule(config=dict(context_length=4, embed_dim=16, num_layers=1, num_heads=2),
+                                 optimizer="adam", lr=3e-4, weight_decay=1e-3, lr_scheduler="linear_epochs",
+                                 lr_milestones=[4], lr_decay_factor=0.5)
+    module.build({"obs": {"robot0_eef_pos": [3]}, "action_dim": 7})
+    out = module.configure_optimizers()
+    opt, sched = out["optimizer"], out["lr_scheduler"]["scheduler"]
+    assert type(opt) is torch.optim.Adam and out["lr_scheduler"]["interval"] == "epoch"
+    theirs_opt = torch.optim.Adam([torch.nn.Parameter(torch.zeros(1))], lr=3e-4)
+    theirs = torch.optim.lr_scheduler.LinearLR(theirs_opt, start_factor=1.0, end_factor=0.5, total_iters=4)
+    for _ in range(6):
+        assert opt.param_groups[0]["lr"] == pytest.approx(theirs_opt.param_groups[0]["lr"], rel=1e-9)
+        sched.step()
+        theirs.step()
+    with pytest.raises(ValueError, match="optimizer must be one of"):
+        BCTransformerModule(optimizer="sgd")
