@@ -135,17 +135,6 @@ def load_policy_module(
     return policy_module(load_policy(path, map_location, obs_keys, architecture))
 
 
-def policy_module_from_dict(ckpt: Mapping[str, Any], path: str | Path, obs_keys: Iterable[str] | None = None,
-                            architecture: str | None = None) -> BasePolicyModule:
-    """:func:`load_policy_module` of a checkpoint dict already read from `path`."""
-    return policy_module(loaded_from_dict(ckpt, path, obs_keys, architecture))
-
-
-def module_class(architecture: str, path: str | Path = "<checkpoint>") -> type[BasePolicyModule]:
-    """The registered Lightning module class of `architecture`."""
-    return policy_entry(architecture, path).module_class()
-
-
 def resume_hparams(path: str | Path) -> dict[str, Any]:
     """The `hyper_parameters` a `--ckpt_path` resume restores, old class paths mapped to the
     current ones (:func:`guides_pl.policies.registry.current_hparams`).
@@ -176,5 +165,5 @@ def wandb_run_id(path: str | Path) -> str | None:
 
 
 __all__ = ["POLICIES", "LoadedPolicy", "CheckpointError", "load_policy", "load_policy_module", "policy_module",
-           "loaded_from_dict", "policy_module_from_dict", "module_class", "resume_hparams", "wandb_run_id",
+           "loaded_from_dict", "resume_hparams", "wandb_run_id",
            "load_weights_into"]

@@ -1,4 +1,5 @@
-"""`zoo:NAME` references: accepted wherever a checkpoint path is."""
+"""`zoo:NAME` references, accepted wherever a checkpoint path is: the one resolver (the checkpoint
+reader, `guides_pl.policies.checkpoint_io.local_checkpoint`, and the command lines use it)."""
 
 from __future__ import annotations
 
