@@ -252,7 +252,7 @@ def restore(env: RobosuiteEnv, snap: EnvSnapshot) -> None:
     """Put the env back exactly as it was at `snap`; raises RuntimeError when the state after the
     restore differs from the snapshot's fingerprint (a Python-side value the walk cannot reach)."""
     # robosuite reaches MuJoCo's data only through `sim.data._data` (no cached array views: the
-    # restore check below and tests/test_envs_snapshot.py would see them), so the restored state
+    # restore check below and tests/test_expert_oracle.py would see them), so the restored state
     # is a fresh copy swapped in; the Python bindings have no copy-into (mj_copyData).
     env.env.sim.data._data = copy.copy(snap.data)
     for obj, names in snap.attributes or ():
