@@ -132,6 +132,9 @@ def check_code_paths(raw: Any, where: str | Path, at: str = "") -> None:
     if isinstance(raw, dict):
         for k, v in raw.items():
             dotted = f"{at}.{k}" if at else str(k)
+            if not isinstance(k, str) or not k.strip() or "." in k:
+                raise ExperimentConfigError(where, f"{at or 'config'}: {k!r} is not a field name "
+                                                   "(names are non-empty strings without dots)")
             if k == "class_path" and not (isinstance(v, str) and v.startswith(ALLOWED_CODE_PREFIXES)):
                 raise ExperimentConfigError(where, f"{dotted}: {v!r} is not a class of {', '.join(ALLOWED_CODE_PREFIXES)} "
                                                    "(a config names code only from the project and Lightning)")

@@ -188,8 +188,6 @@ def compose(sources: list[tuple[str | Path, Any]], overrides: list[str] | None =
     (`["--rollout.n_episodes", "5"]`) composed and type-checked by jsonargparse (later ones
     override earlier ones; a file may leave out what a later one completes, such as `data`'s
     `paths`); only what they set."""
-    import json
-
     from jsonargparse import ArgumentError
 
     args: list[str] = []
@@ -206,7 +204,8 @@ def compose(sources: list[tuple[str | Path, Any]], overrides: list[str] | None =
                 isinstance(r.get("data"), dict) and "class_path" in r["data"] for _, r in given):
             raise ExperimentConfigError(where, "data.class_path: missing (a LightningDataModule, with init_args)")
         given.append((where, raw))
-        args += ["--config", json.dumps(raw, default=str)]
+        # the mapping as YAML text, which jsonargparse reads back with the same safe loader
+        args += ["--config", yaml.safe_dump(raw, allow_unicode=False, default_flow_style=True, width=1 << 20)]
     overrides = list(overrides or [])
     parser = experiment_parser()
     try:
