@@ -40,6 +40,9 @@ def held_out_frames(paths: Sequence[str | Path], split: str = "valid", camera: s
     subset over all files."""
     if split not in ("valid", "all"):
         raise ValueError(f"split must be 'valid' or 'all', got {split!r}")
+    _check_count("stride", stride)
+    if max_frames is not None:
+        _check_count("max_frames", max_frames)
     image_key = None if camera is None else f"{camera}{schema.IMAGE_SUFFIX}"
     frames: list[dict[str, Any]] = []
     for path in paths:
@@ -60,9 +63,18 @@ def held_out_frames(paths: Sequence[str | Path], split: str = "valid", camera: s
     return frames
 
 
+def _check_count(name: str, value: Any) -> None:
+    """A whole number >= 1 (0 frames, a stride of 0 or empty batches gave a table of NaN)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be a whole number >= 1, got {value!r}")
+
+
 def score_frames(instructor: Any, frames: Sequence[dict[str, Any]], batch_size: int = 16) -> dict[str, np.ndarray]:
     """The Instructor's answers on `frames`: `confidence` (N,) float (NaN kept: the trigger fires
     on it), `correct` (N,) bool (phase verb of the answer = the label's), `parsed` (N,) bool."""
+    _check_count("batch_size", batch_size)
+    if not frames:
+        raise ValueError("no frames to score")
     outs = instructor.generate([f["image"] for f in frames], [f["state"] for f in frames], [f["task"] for f in frames],
                                batch_size=batch_size)
     conf = np.array([math.nan if o.confidence is None else float(o.confidence) for o in outs], dtype=np.float64)
@@ -166,8 +178,14 @@ def resolve_tau(spec: float | dict[str, Any], instructor: Any, source: str = "<r
         raise ValueError(f"{source}: tau must be a number or {{quantile: r, data: [labeled .hdf5, ...]}} "
                          f"(optional {sorted(CALIBRATION_KEYS - {'quantile', 'data'})}); got {spec}")
     data = [spec["data"]] if isinstance(spec["data"], str | Path) else list(spec["data"])
-    frames = held_out_frames(data, split=spec.get("split", "valid"), camera=spec.get("camera", "agentview"),
-                             stride=int(spec.get("stride", 1)), max_frames=spec.get("max_frames"))
-    result = calibrate_tau(score_frames(instructor, frames), rates=[float(spec["quantile"])])
+    q = spec["quantile"]
+    if isinstance(q, bool) or not isinstance(q, (int, float)) or not 0.0 <= q <= 1.0:
+        raise ValueError(f"{source}: tau.quantile must be a number in [0, 1], got {q!r}")
+    try:
+        frames = held_out_frames(data, split=spec.get("split", "valid"), camera=spec.get("camera", "agentview"),
+                                 stride=spec.get("stride", 1), max_frames=spec.get("max_frames"))
+    except ValueError as err:
+        raise ValueError(f"{source}: tau: {err}") from err
+    result = calibrate_tau(score_frames(instructor, frames), rates=[float(q)])
     row = {**result["thresholds"][0], "frames": result["frames"], "auroc": result["auroc"]}
     return float(row["tau"]), row

@@ -40,6 +40,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if bad:
         print(f"guides-pl reflector calibrate: error: --rates/--tau must lie in [0, 1], got {bad}", file=sys.stderr)
         return 2
+    # checked before the Instructor loads: 0 gave a table of NaN and exit 0
+    for flag, value in (("--batch-size", args.batch_size), ("--stride", args.stride), ("--max-frames", args.max_frames)):
+        if value is not None and value < 1:
+            print(f"guides-pl reflector calibrate: error: {flag} must be >= 1, got {value}", file=sys.stderr)
+            return 2
     from guides_pl.atomic import atomic_write_bytes
     from guides_pl.instructor.inference import Instructor
     from guides_pl.reflector.calibrate import calibrate_tau, format_calibration, held_out_frames, score_frames
