@@ -62,6 +62,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "reflector": ("guides_pl.reflector.cli:main", "Reflector tools: calibrate (tau for a target trigger rate)."),
     "zoo": ("guides_pl.zoo.cli:main", "Model zoo: list | info | download | verify."),
     "quickstart": ("guides_pl.quickstart:main", "The README main job: collect -> base -> GUIDES -> rollout table."),
+    "upgrade": ("guides_pl.upgrade:main", "Your robomimic checkpoint + HDF5 -> GUIDES and control fine-tunes -> before/after table."),
     "render": ("guides_pl.envs.render_cli:main", "Render camera images into an HDF5 from its demos' simulator states."),
 }
 

@@ -23,9 +23,9 @@ ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "guides_pl"
 
 # Lower layers never import upper ones (docs/architecture.md). zoo is usable from any layer; the
-# top-level helpers (stats.py, extras.py, ...) sit below data; cli / lightning_cli / quickstart on top.
+# top-level helpers (stats.py, extras.py, ...) sit below data; cli / lightning_cli / quickstart / upgrade on top.
 LAYERS = ["data", "envs", "policies", "instructor", "guidance", "reflector", "evaluation", "experiments"]
-ENTRY_POINTS = {"cli", "lightning_cli", "quickstart"}
+ENTRY_POINTS = {"cli", "lightning_cli", "quickstart", "upgrade"}
 
 
 def _modules() -> list[str]:
