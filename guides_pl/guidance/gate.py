@@ -5,6 +5,11 @@ the previous instruction is reused. f is a CLIP image encoder when one is config
 (`transformers.CLIPModel` by name or local path), else the frozen φ features of the policy itself
 (`policy.encode`, which costs nothing extra at rollout time: φ runs anyway). The gate counts its
 queries, so every rollout reports its query rate.
+
+A gate that never reopens (τ_sim = -1, or consecutive frames that never differ enough with the
+`previous` reference) asks once per episode; `guides-pl evaluate` refuses the first before rollout
+and stops on the second after one episode, unless `--allow-sparse-queries`
+(`guides_pl.evaluation.evaluate_checks`, docs/architecture.md "Rollout policies").
 """
 
 from __future__ import annotations
