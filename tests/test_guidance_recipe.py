@@ -40,20 +40,16 @@ def _effective(args: dict) -> dict:
     return out
 
 
-def _merge(a: dict, b: dict) -> dict:
-    out = copy.deepcopy(a)
-    for k, v in (b or {}).items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
-    return out
-
-
 def _headline_arm(experiment: str, arm: str) -> dict:
     """The GuidanceFinetune arguments of one arm, as the experiment runner builds them
-    (the shared `finetune:` block, the arm's own on top, its `guidance`)."""
-    cfg = yaml.safe_load((CONFIGS / "experiments" / f"{experiment}.yaml").read_text())
-    (raw,) = [a for a in cfg["arms"] if a["name"] == arm]
-    args = _merge(cfg.get("finetune") or {}, raw.get("finetune") or {})
-    args["guidance"] = raw.get("guidance", "aem")
+    (the shared `finetune:` block, composed with the config's `__base__`, the arm's own on top,
+    its `guidance`)."""
+    from guides_pl.experiments.ablations import merged
+    from guides_pl.experiments.experiment import load_experiment_config
+
+    cfg = load_experiment_config(CONFIGS / "experiments" / f"{experiment}.yaml")
+    args = merged(cfg.finetune, cfg.arm(arm).finetune)
+    args["guidance"] = cfg.arm(arm).guidance
     return _effective(args)
 
 
