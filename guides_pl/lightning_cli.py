@@ -115,9 +115,8 @@ def keep_fast_dev_run_in_memory(trainer: Any) -> None:
 
 def check_action_width(datamodule: Any) -> None:
     """Refuse to train on actions whose width differs from the environment's (`fit` used to accept
-    5- and 9-wide actions on Lift, whose env takes 7). The env is the one a file's `env_args`
-    describes; files that do not exist yet (collect_if_missing) or whose env cannot be built here
-    (unknown name, robosuite missing) are not checked.
+    5- and 9-wide actions on Lift, whose env takes 7): `guides_pl.envs.action_width`, the check
+    `label` runs too. Files that do not exist yet (collect_if_missing) are not checked.
 
     Raises:
         DatasetError: naming the file, the demo and `actions`, with both widths.
@@ -126,37 +125,11 @@ def check_action_width(datamodule: Any) -> None:
 
     if not isinstance(datamodule, RobomimicDataModule):
         return
-    import json
+    from guides_pl.envs.action_width import check_file_action_width
 
-    from guides_pl.data import schema
-    from guides_pl.data.validate import DatasetError, open_readonly, read_file_meta
-
-    widths: dict[str, int] = {}
     for path in datamodule.paths:
-        if not path.is_file():
-            continue
-        with open_readonly(path) as f:
-            meta = read_file_meta(f, path)
-            demo = meta.demos[0]
-            actions = f[schema.DATA_GROUP][demo].get(schema.KEY_ACTIONS)
-            if not hasattr(actions, "shape") or len(actions.shape) != 2:
-                continue  # the data module's own checks name this one
-            width = int(actions.shape[1])
-        key = json.dumps(meta.env_args, sort_keys=True)
-        if key not in widths:
-            try:
-                from guides_pl.envs import make_env
-
-                with make_env(meta.env_args, camera=[]) as env:
-                    widths[key] = env.action_dim
-            except Exception as err:  # noqa: BLE001 - an env we cannot build here is not checked
-                log.warning("%s: action width not checked: cannot build env %r (%s)", path, meta.env_name, err)
-                widths[key] = -1
-        if widths[key] > 0 and width != widths[key]:
-            raise DatasetError(
-                f"actions are {width} wide, the {meta.env_name} env its env_args describe takes {widths[key]}",
-                file=path, demo=demo, key=schema.KEY_ACTIONS,
-            )
+        if path.is_file():
+            check_file_action_width(path)
 
 
 def secure_ckpt_path(config: Any) -> None:

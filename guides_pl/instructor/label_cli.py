@@ -114,7 +114,8 @@ def _load_journal(path: Path, labeler: str) -> dict[str, list[ParsedInstruction]
 def validate_before_labeling(data: Path, image_key: str | None = None) -> FileMeta:
     """Run the validator `fit` uses before anything is written: a file `label` writes into is one
     `fit` accepts. The default low-dim keys of `fit` the file has are checked (finite, lengths),
-    the EEF keys the motion deltas need, and the camera the VLM sees.
+    the EEF keys the motion deltas need, the camera the VLM sees, and the actions' width against
+    the env (`guides_pl.envs.action_width`, as `fit` checks it).
 
     Returns:
         the file's metadata; its `demos` are the demos to label (the validator's list and order).
@@ -131,7 +132,11 @@ def validate_before_labeling(data: Path, image_key: str | None = None) -> FileMe
             obs = f[schema.DATA_GROUP][demo].get(schema.KEY_OBS)
             present |= set(obs) if isinstance(obs, h5py.Group) else set()
     low_dim = list(dict.fromkeys([*REQUIRED_KEYS, *(k for k in schema.DEFAULT_LOW_DIM_KEYS if k in present)]))
-    return validate_file(data, obs_keys=low_dim, rgb_keys=[image_key] if image_key else [])
+    checked = validate_file(data, obs_keys=low_dim, rgb_keys=[image_key] if image_key else [])
+    from guides_pl.envs.action_width import check_file_action_width
+
+    check_file_action_width(data)  # `fit`'s check of the actions against the env
+    return checked
 
 
 def run(args: argparse.Namespace) -> dict[str, int]:
