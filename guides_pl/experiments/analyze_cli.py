@@ -10,6 +10,7 @@ import errno
 import os
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 
@@ -69,7 +70,6 @@ def write_together(write: Callable[[str], dict[str, Any]], out: str | Path) -> d
     """`write(prefix)` into a staging folder beside `out`, then each file it wrote renamed to
     `out`'s folder (synced renames); the staging folder is removed whatever happens."""
     import shutil
-    from pathlib import Path
 
     from guides_pl.atomic import replace_synced, temp_path
 
@@ -104,7 +104,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {rec['png']} ({len(rec['points'])} (task, instruction) pairs)")
     elif args.analysis == "headline":
         from guides_pl.experiments import headline
-
         from guides_pl.experiments.inputs import load_results
 
         def build() -> Any:  # a malformed --pair is a bad input too
