@@ -110,6 +110,7 @@ def test_a_config_given_twice_is_refused(tmp_path: Path, capsys: pytest.CaptureF
     ({"seeds": []}, "seeds: empty"),
     ({"arms": []}, "arms: missing (at least one arm)"),
     ({"arms": [{"name": "guides", "rollout": {"corrupt_p": 2.0}}]}, "arms[0].rollout.corrupt_p: must be in [0, 1]"),
+    ({"arms": [{"name": "guides", "rollout": {"source": "fixed"}}]}, "arms[0].rollout.instruction: source 'fixed' needs"),
     ({"name": "../../x"}, "name: '../../x' must be a plain folder name"),
     ({"arms": [{"name": "../escape"}]}, "arms[0].name: '../escape' must be a plain folder name"),
 ])

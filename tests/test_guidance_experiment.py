@@ -65,7 +65,7 @@ def test_every_shipped_experiment_config_parses(path: Path) -> None:
 
 def test_config_errors_name_the_file_and_field(tmp_path: Path) -> None:
     base = {"base_ckpt": "b.ckpt", "data": DATA, "arms": [{"name": "guides"}]}
-    with pytest.raises(ExperimentConfigError, match="^exp.yaml: seed: unknown field$"):
+    with pytest.raises(ExperimentConfigError, match="^exp.yaml: seed: unknown field; known: name, description, base_ckpt"):
         parse_experiment_config({**base, "seed": 1}, "exp.yaml")
     with pytest.raises(ExperimentConfigError, match="arms\\[1\\].train_from='nope'"):
         parse_experiment_config({**base, "arms": [{"name": "guides"}, {"name": "r", "train_from": "nope"}]}, "exp.yaml")
@@ -339,3 +339,24 @@ def test_headline_configs_share_one_base(task: str) -> None:
     assert cfg.trainer["accelerator"] == "cpu" and cfg.finetune["aem"] == {"d_aem": 8, "n_heads": 2}
     assert cfg.data["init_args"]["frame_stack"] == 10 and cfg.data_paths == [own["data"]["init_args"]["paths"]]
     assert cfg.rollout["horizon"] == own["rollout"]["horizon"] and cfg.rollout["n_episodes"] == 50
+
+
+def test_an_episode_that_cannot_run_stops_the_arm_with_a_config_error(tiny_guides_ckpt: tuple[Path, Path],
+                                                                      tmp_path: Path) -> None:
+    """An arm whose policy cannot be built (here: its Instructor folder does not exist) recorded
+    every episode as a failure and the experiment went on to a 0% row with exit 0; it now stops at
+    the first episode with one line naming the config and the arm, and caches nothing."""
+    from guides_pl.experiments.experiment import evaluate_arm
+
+    guides_ckpt, labeled = tiny_guides_ckpt
+    cfg = parse_experiment_config({
+        "name": "broken", "base_ckpt": str(guides_ckpt.parent / "base.ckpt"),
+        "data": {"class_path": "guides_pl.data.RobomimicDataModule", "init_args": {"paths": str(labeled)}},
+        "rollout": {"n_episodes": 3, "horizon": 3, "seed": 7, "n_workers": 0},
+        "rollout_policy": {"source": "instructor", "instructor": {"checkpoint": str(tmp_path / "no_instructor")}},
+        "arms": [{"name": "guides"}],
+    }, "broken.yaml")
+    out = tmp_path / "guides" / "seed_0"
+    with pytest.raises(ExperimentConfigError, match=r"^broken.yaml: arm guides: .*episode 0 .*stopped before the next"):
+        evaluate_arm(cfg, cfg.arms[0], str(guides_ckpt), out)
+    assert not (out / "rollouts.json").exists()

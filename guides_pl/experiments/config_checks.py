@@ -95,18 +95,18 @@ def check_shapes(raw: Any, schema: type, where: str | Path, at: str) -> None:
         return
     hints = get_type_hints(schema)
     for f in fields(schema):
-        if f.name in raw and raw[f.name] is None and _dataclass_in(hints[f.name]) is not None:
+        if f.name in raw and raw[f.name] is None and dataclass_in(hints[f.name]) is not None:
             del raw[f.name]  # an empty section (`finetune:`) sets nothing
         if f.name not in raw or raw[f.name] is None:
             continue
-        group = _dataclass_in(hints[f.name])
+        group = dataclass_in(hints[f.name])
         value, dotted = raw[f.name], f"{at}{f.name}"
         if group is not None:
             if not isinstance(value, dict):
                 raise ExperimentConfigError(where, f"{dotted}: expected a mapping of {group.__name__} fields, got {value!r}")
             check_shapes(value, group, where, dotted + ".")
         elif get_origin(hints[f.name]) is list and isinstance(value, list):
-            item = _dataclass_in(get_args(hints[f.name])[0])
+            item = dataclass_in(get_args(hints[f.name])[0])
             for i, v in enumerate(value):
                 if item is not None and not isinstance(v, dict):
                     raise ExperimentConfigError(where, f"{dotted}[{i}]: expected a mapping of {item.__name__} fields, got {v!r}")
@@ -117,13 +117,28 @@ def check_shapes(raw: Any, schema: type, where: str | Path, at: str) -> None:
             raise ExperimentConfigError(where, f"{key}: expected a mapping, got {raw[key]!r}")
 
 
-def _dataclass_in(tp: Any) -> type | None:
+def dataclass_in(tp: Any) -> type | None:
     if is_dataclass(tp):
         return tp
     if get_origin(tp) in (Union, types.UnionType):
         found = [a for a in get_args(tp) if is_dataclass(a)]
         return found[0] if found else None
     return None
+
+
+def known_fields(dotted: str, schema: type) -> list[str] | None:
+    """The field names of the group `dotted`'s last part lies in (None: not a schema group)."""
+    parts = [p for p in re.split(r"\.|\[\d+\]", dotted) if p]
+    for part in parts[:-1]:
+        hints = get_type_hints(schema)
+        if part not in hints:
+            return None
+        tp = hints[part]
+        group = dataclass_in(tp) or (dataclass_in(get_args(tp)[0]) if get_origin(tp) is list else None)
+        if group is None:
+            return None
+        schema = group
+    return [f.name for f in fields(schema)]
 
 
 def check_code_paths(raw: Any, where: str | Path, at: str = "") -> None:

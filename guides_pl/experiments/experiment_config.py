@@ -32,6 +32,7 @@ from guides_pl.experiments.config_checks import (
     check_code_paths,
     check_shapes,
     explain,
+    known_fields,
     resolve_evaluator,
     safe_name,
     who_sets,
@@ -128,7 +129,7 @@ def experiment_parser() -> Any:
     from jsonargparse import ActionConfigFile, ArgumentParser
     from lightning.pytorch import LightningDataModule, Trainer
 
-    p = ArgumentParser(prog="guides-pl experiment", exit_on_error=False, default_meta=False)
+    p = ArgumentParser(prog="guides-pl experiment", exit_on_error=False, default_meta=False, allow_abbrev=False)
     p.add_argument("--config", action=ActionConfigFile)  # fed by `compose`, one per file, in order
     p.add_class_arguments(ExperimentFields, None, fail_untyped=True)
     p.add_subclass_arguments(LightningDataModule, "data", required=False)
@@ -213,7 +214,9 @@ def compose(sources: list[tuple[str | Path, Any]], overrides: list[str] | None =
     except (ArgumentError, TypeError, ValueError) as err:
         dotted, reason = explain(str(err), given, lambda arm: arm_parser().parse_object(arm, defaults=False))
         where = who_sets(dotted, given, overrides) or ("command line" if overrides else (given[-1][0] if given else "config"))
-        raise ExperimentConfigError(where, f"{dotted}: {reason}") from err
+        known = known_fields(dotted, ExperimentFields) if reason.startswith("unknown field") else None
+        hint = f"; known: {', '.join(known)}" if known else ""
+        raise ExperimentConfigError(where, f"{dotted}: {reason}{hint}") from err
     out = {k: v for k, v in ns.as_dict().items() if k != "config"}
     if isinstance(out.get("arms"), list):  # list items come back as {class_path: ArmFields, init_args: ...}
         out["arms"] = [a.get("init_args", a) if isinstance(a, dict) and str(a.get("class_path", "")).endswith(
@@ -380,6 +383,8 @@ def _check_ranges(cfg: ExperimentConfig, source: str | Path) -> None:
                 raise ExperimentConfigError(source, f"{where}.{key}: must be {span}, got {v!r}")
     for i, arm in enumerate(cfg.arms):
         opts = {**cfg.rollout_policy, **arm.rollout}
+        if opts.get("source") == "fixed" and not opts.get("instruction"):
+            raise ExperimentConfigError(source, f"arms[{i}].rollout.instruction: source 'fixed' needs the text to give")
         if opts.get("reflector") and opts.get("source", "instructor") != "instructor":
             raise ExperimentConfigError(source, f"arms[{i}].rollout.reflector: the Reflector refines Instructor "
                                                 f"answers; source must be 'instructor', got {opts['source']!r}")
