@@ -112,6 +112,12 @@ def test_a_gate_that_cannot_reopen_is_refused_unless_asked_for(in_tmp, capsys, t
     rc, _, err = _run(capsys, *oracle, "--tau-sim", "1.5", *FAST)
     assert rc == 2
     _one_line(err, "--tau-sim 1.5", "[-1, 1]")
+
+
+@pytest.mark.slow
+def test_a_gate_that_never_reopened_stops_after_one_episode(in_tmp, capsys, tiny_guides_ckpt) -> None:
+    ckpt, labeled = tiny_guides_ckpt
+    oracle = ("--ckpt", str(ckpt), "--guidance", "oracle", "--labels", str(labeled), "--gate", "phi")
     # known after one episode: a threshold consecutive frames never reach; stops before episode 2
     long = ("--episodes", "3", "--workers", "0", "--horizon", "25", "--out", "out")
     rc, out, err = _run(capsys, *oracle, "--tau-sim", "-0.9999", *long)
@@ -123,6 +129,7 @@ def test_a_gate_that_cannot_reopen_is_refused_unless_asked_for(in_tmp, capsys, t
     assert rc == 0 and "Lift" in out, err[-2000:]
 
 
+@pytest.mark.slow
 def test_base_and_guides_checkpoints_in_one_table(in_tmp, capsys, tiny_guides_ckpt) -> None:
     ckpt, labeled = tiny_guides_ckpt
     base = ckpt.with_name("base.ckpt")
@@ -139,6 +146,12 @@ def test_base_and_guides_checkpoints_in_one_table(in_tmp, capsys, tiny_guides_ck
     assert policies == [("checkpoint", None, None), ("guided", "oracle", None), ("guided", "fixed", "lift the cube")]
     assert runs[2]["policy"]["options"]["tau_sim"] == 1.0 and "tau_sim" not in runs[1]["policy"]["options"]
 
+
+def test_per_checkpoint_options_are_checked_before_rollout(in_tmp, capsys, tiny_guides_ckpt) -> None:
+    ckpt, labeled = tiny_guides_ckpt
+    base = ckpt.with_name("base.ckpt")
+    fixed = in_tmp / "fixed.yaml"
+    fixed.write_text(yaml.safe_dump({"guidance": "fixed", "instruction": "lift the cube"}))
     # an options file names only guidance options, and only for a GUIDES checkpoint
     bad = in_tmp / "bad.yaml"
     bad.write_text(yaml.safe_dump({"tau": 0.9}))
@@ -156,3 +169,48 @@ def test_base_and_guides_checkpoints_in_one_table(in_tmp, capsys, tiny_guides_ck
     rc, _, err = _run(capsys, "--ckpt", str(base), "--guidance", "oracle", *FAST)
     assert rc == 2
     _one_line(err, "need a GUIDES checkpoint")
+    # the base row does not take the command line's guidance options: mixing passes the checks
+    # (the refusal below comes from the GUIDES row's own options, after the base row was accepted)
+    sparse = in_tmp / "sparse.yaml"
+    sparse.write_text(yaml.safe_dump({"guidance": "oracle", "labels": [str(labeled)], "tau_sim": -1}))
+    rc, _, err = _run(capsys, "--ckpt", str(base), f"{ckpt}::{sparse}", "--tau-sim", "0.9", *FAST)
+    assert rc == 2
+    _one_line(err, f"--tau-sim -1.0 (in {sparse})", "once per episode")
+    assert not (in_tmp / "out").exists()
+
+
+def _guidance_values():
+    from hypothesis import strategies as st
+
+    scalar = st.none() | st.booleans() | st.integers(-3, 3) | st.floats(allow_nan=True) | st.text(max_size=8)
+    return scalar | st.lists(scalar, max_size=3) | st.dictionaries(st.text(max_size=4), scalar, max_size=2)
+
+
+def test_any_options_file_is_read_or_refused_in_one_line(tmp_path_factory) -> None:
+    """Fuzz: a `PATH::OPTIONS.yaml` mapping of any keys and values either applies typed options or
+    raises EvaluateError (one line), never another exception."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from guides_pl.evaluation.evaluate_checks import GUIDANCE_OPTIONS, EvaluateError, check_guided, row_args
+    from guides_pl.evaluation.evaluate_cli import build_parser
+
+    base = build_parser().parse_args(["--ckpt", "x.ckpt"])
+    folder = tmp_path_factory.mktemp("options")
+
+    @settings(max_examples=150, deadline=None)
+    @given(st.dictionaries(st.sampled_from([*GUIDANCE_OPTIONS, "tau", "source"]), _guidance_values(), max_size=4))
+    def check(doc: dict) -> None:
+        path = folder / "opts.yaml"
+        path.write_text(yaml.safe_dump(doc))
+        try:
+            args = row_args(base, str(path))
+            check_guided(args, "x.ckpt", f" (in {path})")
+        except EvaluateError as err:
+            assert "\n" not in str(err).strip()
+            return
+        assert args.tau_sim is None or isinstance(args.tau_sim, float)
+        assert args.guidance in (None, "instructor", "oracle", "random", "fixed", "none")
+        assert isinstance(args.allow_sparse_queries, bool)
+
+    check()

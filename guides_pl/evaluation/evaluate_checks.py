@@ -76,23 +76,29 @@ def split_ckpt_arg(text: str) -> tuple[str, str | None]:
     return text, None
 
 
-def _as_argv(path: str, doc: dict[str, Any]) -> list[str]:
-    argv: list[str] = []
-    for key, value in doc.items():
-        if key not in GUIDANCE_OPTIONS:
-            raise EvaluateError(f"{path}: unknown option {key!r}; an options file sets {', '.join(GUIDANCE_OPTIONS)}")
-        flag = "--" + key.replace("_", "-")
-        if key == "allow_sparse_queries":
-            if not isinstance(value, bool):
-                raise EvaluateError(f"{path}: field {key}: expected true or false, got {value!r}")
-            argv += [flag] if value else []
-        elif isinstance(value, list):
-            argv += [flag, *map(str, value)]
-        elif isinstance(value, dict):
-            argv += [flag, json.dumps(value)]
-        elif value is not None:
-            argv += [flag, str(value)]
-    return argv
+def _option_value(path: str, action: argparse.Action, value: Any) -> Any:
+    """One options-file value checked and converted as the command line's option would be."""
+    key = action.dest
+    if key == "allow_sparse_queries":
+        if not isinstance(value, bool):
+            raise EvaluateError(f"{path}: field {key}: expected true or false, got {value!r}")
+        return value
+    if action.nargs == "+":  # --labels: one or more files
+        items = [value] if isinstance(value, str) else value
+        if not isinstance(items, list) or not items or not all(isinstance(v, str) and v for v in items):
+            raise EvaluateError(f"{path}: field {key}: expected a file or a list of files, got {value!r}")
+        return list(items)
+    if key == "reflector" and isinstance(value, dict):
+        return json.dumps(value)
+    if isinstance(value, bool | list | dict):
+        raise EvaluateError(f"{path}: field {key}: expected one value, got {value!r}")
+    try:
+        converted = action.type(value) if callable(action.type) else str(value)
+    except (TypeError, ValueError) as err:
+        raise EvaluateError(f"{path}: field {key}: expected a number, got {value!r}") from err
+    if action.choices is not None and converted not in action.choices:
+        raise EvaluateError(f"{path}: field {key}: {converted!r} is not one of {list(action.choices)}")
+    return converted
 
 
 def row_args(args: argparse.Namespace, options_file: str | None) -> argparse.Namespace:
@@ -109,16 +115,16 @@ def row_args(args: argparse.Namespace, options_file: str | None) -> argparse.Nam
         raise EvaluateError(f"{options_file}: malformed YAML ({getattr(err, 'problem', err)})") from err
     if not isinstance(doc, dict):
         raise EvaluateError(f"{options_file}: expected a mapping of guidance options, got {type(doc).__name__}")
-    parser = argparse.ArgumentParser(prog=options_file, exit_on_error=False, add_help=False)
+    parser = argparse.ArgumentParser(prog=options_file, add_help=False)
     add_guidance_args(parser, defaults=False)
-    try:
-        given = parser.parse_args(_as_argv(options_file, doc))
-    except argparse.ArgumentError as err:
-        raise EvaluateError(f"{options_file}: field {(err.argument_name or '').lstrip('-').replace('-', '_')}: "
-                            f"{err.message}") from err
+    actions = {a.dest: a for a in parser._actions if a.dest in GUIDANCE_OPTIONS}
     out = copy.copy(args)
-    for key, value in vars(given).items():
-        setattr(out, key, value)
+    for key, value in doc.items():
+        if key not in actions:
+            raise EvaluateError(f"{options_file}: unknown option {key!r}; an options file sets "
+                                f"{', '.join(GUIDANCE_OPTIONS)}")
+        if value is not None:  # null: the command line's value
+            setattr(out, key, _option_value(options_file, actions[key], value))
     return out
 
 
