@@ -110,7 +110,7 @@ def check_inputs(args: argparse.Namespace) -> Plan:
         the file and the field (one line and exit code 2 through `guides_pl.cli`).
     """
     from guides_pl.data import schema
-    from guides_pl.data.validate import DatasetError, validate_file
+    from guides_pl.data.validate import DatasetError, open_readonly, validate_file
     from guides_pl.evaluation.specs import env_args_from_checkpoint
     from guides_pl.policies.checkpoint import CheckpointError, load_policy
 
@@ -118,9 +118,8 @@ def check_inputs(args: argparse.Namespace) -> Plan:
         raise argparse.ArgumentError(None, "--episodes, --horizon, --workers and --batch-size must be >= 1")
     if not 0 < args.fraction <= 1:
         raise argparse.ArgumentError(None, f"--fraction must be in (0, 1], got {args.fraction}")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise FileExistsError(errno.EEXIST, "--out exists and is not a folder", str(out))
+    open_readonly(args.data).close()  # a missing / non-HDF5 --data named before --out is compared with it
+    check_out(Path(args.out), Path(args.data))
     # the checkpoint: it loads as a base policy, says its epochs and the env to roll out in
     loaded = load_policy(args.base_ckpt)
     epochs = args.base_epochs or loaded.epochs_trained
@@ -214,11 +213,36 @@ def _run(cmd: list[str], log: list[tuple[str, float]]) -> None:
         raise SystemExit(f"guides-pl upgrade: step `guides-pl {cmd[0]}` failed with exit code {rc}")
 
 
+def _source_id(src: Path) -> dict[str, Any]:
+    st = src.stat()
+    return {"source": str(src.resolve()), "size": st.st_size, "mtime_ns": st.st_mtime_ns}
+
+
+def data_copy(out: Path) -> tuple[Path | None, dict[str, Any] | None]:
+    """(the copy in `out`, the source it was made from), or (None, None) before the first copy."""
+    stamp = out / "data" / STAMP
+    if not stamp.is_file():
+        return None, None
+    source = json.loads(stamp.read_text())
+    return out / "data" / Path(source["source"]).name, source
+
+
+def check_out(out: Path, data: Path) -> None:
+    """`out` is new, or holds the upgrade of this very data file: its Instructor and arms were made
+    from its copy, and a rerun on another file (or a changed one) would reuse them."""
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(errno.EEXIST, "--out exists and is not a folder", str(out))
+    _, source = data_copy(out)
+    if source is not None and source != _source_id(data):
+        raise FileExistsError(errno.EEXIST, f"--out holds the upgrade of {source['source']} as it was (size "
+                              f"{source['size']}, mtime_ns {source['mtime_ns']}), not of --data {data} as it is now: "
+                              "give another --out, or delete this one to start over", str(out))
+
+
 def copy_data(src: Path, dst: Path) -> bool:
     """Copy `src` to `dst` (through a temp file) unless `dst` is the copy of this very `src`
     (same path, size and mtime): the copy keeps the labels and images added to it. True if copied."""
-    st = src.stat()
-    source = {"source": str(src.resolve()), "size": st.st_size, "mtime_ns": st.st_mtime_ns}
+    source = _source_id(src)
     stamp = dst.with_name(STAMP)
     if dst.is_file() and stamp.is_file() and json.loads(stamp.read_text()) == source:
         return False
@@ -272,14 +296,20 @@ def experiment_config(args: argparse.Namespace, plan: Plan, data: Path, instruct
     return cfg
 
 
-def _fit_instructor(args: argparse.Namespace, data: Path, folder: Path, log: list[tuple[str, float]]) -> None:
+def fit_instructor(args: argparse.Namespace, data: Path, folder: Path, log: list[tuple[str, float]]) -> None:
+    """`guides-pl fit` of the tiny Instructor, unless `folder` holds the one this command trains
+    (the same command line: the camera, size and epochs)."""
     cmd = ["fit", "--config", str(CONFIGS / "instructor" / "tiny_lift.yaml"),
            f"--data.init_args.data_path={data}", f"--data.init_args.image_key={_image_key(args.camera)}",
            f"--model.init_args.image_size={args.image_size}", f"--model.init_args.save_dir={folder}",
            f"--trainer.default_root_dir={folder}", f"--seed_everything={args.train_seed}"]
     if args.instructor_epochs is not None:
         cmd.append(f"--trainer.max_epochs={args.instructor_epochs}")
+    stamp = folder / ".upgrade_fit.json"
+    if (folder / META_FILE).is_file() and stamp.is_file() and json.loads(stamp.read_text()) == cmd:
+        return
     _run(cmd, log)
+    atomic_write_bytes(stamp, json.dumps(cmd).encode())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -306,8 +336,7 @@ def main(argv: list[str] | None = None) -> int:
         if needs.no_camera:
             _run(["render", "--data", str(data), "--cameras", args.camera, "--image-size", str(args.image_size)], log)
         folder = out / "instructor"
-        if not (folder / META_FILE).is_file():
-            _fit_instructor(args, data, folder, log)
+        fit_instructor(args, data, folder, log)
         instructor = str(folder.resolve())
     else:
         instructor = str(plan.instructor)

@@ -100,6 +100,29 @@ def test_a_bad_input_is_one_line_and_exit_2_before_any_work(case: str, robomimic
     assert before is None or _sha(data) == before
 
 
+def test_an_out_folder_made_from_another_data_file_is_refused(robomimic_files: tuple[Path, Path], tmp_path: Path,
+                                                             capsys) -> None:
+    """Its Instructor and arms were made from that file's copy: a rerun on this one would reuse them."""
+    from guides_pl.upgrade import copy_data
+
+    ckpt, data = robomimic_files
+    other = tmp_path / "other" / data.name
+    other.parent.mkdir()
+    shutil.copy(data, other)
+    out = tmp_path / "out"
+    assert copy_data(other, out / "data" / other.name)
+    listing = sorted(p.name for p in out.rglob("*"))
+    rc, err = _upgrade(["--base-ckpt", str(ckpt), "--data", str(data), "--labels", "--out", str(out)], capsys)
+    assert rc == 2 and len(err) == 1, err
+    assert str(out) in err[0] and str(other) in err[0] and "another --out" in err[0]
+    assert sorted(p.name for p in out.rglob("*")) == listing
+    # the same file again is the resume case, not an error
+    from guides_pl.upgrade import build_parser, check_inputs
+
+    args = build_parser().parse_args(["--base-ckpt", str(ckpt), "--data", str(other), "--labels", "--out", str(out)])
+    assert check_inputs(args).epochs == 5
+
+
 def test_the_experiment_is_the_headline_recipe_for_a_tenth_of_the_bases_epochs(robomimic_files: tuple[Path, Path],
                                                                                tmp_path: Path) -> None:
     """The generated YAML parses as an experiment: base / control / GUIDES, GUIDES at the shipped
