@@ -71,6 +71,10 @@ def test_env_inputs_are_checked_before_rollout(in_tmp, capsys, tiny_base_ckpt) -
     rc, _, err = _run(capsys, "--ckpt", str(tiny_base_ckpt), "--env-args", "[1, 2]", *FAST)
     assert rc == 2
     _one_line(err, "--env-args: expected a JSON object with an 'env_name'")
+    for flag, value in (("--video-size", "100000"), ("--workers", "-1"), ("--timeout", "0"), ("--videos", "-2")):
+        rc, _, err = _run(capsys, "--ckpt", str(tiny_base_ckpt), *FAST, flag, value)
+        assert rc == 2
+        _one_line(err, f"{flag} {value}", "must be >=")
     assert not (in_tmp / "out").exists()
 
 

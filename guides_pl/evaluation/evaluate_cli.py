@@ -185,6 +185,12 @@ def _rows(args: argparse.Namespace) -> list[_Row]:
 
     if args.episodes < 1 or args.horizon < 1:
         raise EvaluateError("--episodes and --horizon must be >= 1")
+    bounds = {"--workers": (args.workers, 0, None), "--videos": (args.videos, 0, None),
+              "--video-size": (args.video_size, 16, 2048), "--n-action-steps": (args.n_action_steps, 1, None),
+              "--timeout": (args.timeout, 1e-3, None)}
+    for flag, (value, low, high) in bounds.items():
+        if value is not None and (value < low or (high is not None and value > high)):
+            raise EvaluateError(f"{flag} {value}: must be >= {low}" + (f" and <= {high}" if high else ""))
     if args.replay and args.ckpt:
         raise EvaluateError("give --ckpt or --replay, not both")
     sources = [split_ckpt_arg(c) for c in args.ckpt] if args.ckpt else [(None, None)]
