@@ -111,7 +111,7 @@ def check_inputs(args: argparse.Namespace) -> Plan:
     """
     from guides_pl.data import schema
     from guides_pl.data.validate import DatasetError, open_readonly, validate_file
-    from guides_pl.evaluation.specs import env_args_from_checkpoint
+    from guides_pl.evaluation.specs import MissingEnvMetadata, env_args_from_checkpoint
     from guides_pl.policies.checkpoint import CheckpointError, load_policy
 
     if args.episodes < 1 or args.horizon < 1 or args.workers < 1 or args.batch_size < 1:
@@ -126,7 +126,11 @@ def check_inputs(args: argparse.Namespace) -> Plan:
     if not epochs:
         raise CheckpointError(args.base_ckpt, "does not say how many epochs it trained (field epochs_trained, "
                               "or a robomimic model_epoch_N.pth name): pass --base-epochs E")
-    env_args_from_checkpoint(loaded.path)
+    try:
+        env_args_from_checkpoint(loaded.path)
+    except MissingEnvMetadata as err:  # its advice names evaluate's options; here the checkpoint must say
+        raise MissingEnvMetadata(str(err).split("; pass ")[0] + "; the arms are rolled out in the env the base "
+                                 "checkpoint names (robomimic writes it with the run's dataset)") from None
     shapes = loaded.shape_meta.get("obs") or {}
     obs_keys = list(shapes)
     rgb = [k for k in obs_keys if len(shapes[k]) == 3]

@@ -61,8 +61,16 @@ def _not_a_checkpoint(tmp: Path) -> Path:
     return out
 
 
-@pytest.mark.parametrize("case", ["missing_data_key", "not_a_checkpoint", "both_sources", "no_source",
-                                  "not_an_instructor", "no_states_to_render"])
+def _without_env_metadata(ckpt: Path, tmp: Path) -> Path:
+    stored = torch.load(ckpt, weights_only=True, map_location="cpu")
+    del stored["env_metadata"]
+    out = tmp / ckpt.name
+    torch.save(stored, out)
+    return out
+
+
+@pytest.mark.parametrize("case", ["missing_data_key", "not_a_checkpoint", "no_env_metadata", "both_sources",
+                                  "no_source", "not_an_instructor", "no_states_to_render"])
 def test_a_bad_input_is_one_line_and_exit_2_before_any_work(case: str, robomimic_files: tuple[Path, Path],
                                                             tmp_path: Path, capsys) -> None:
     ckpt, data = robomimic_files
@@ -75,6 +83,9 @@ def test_a_bad_input_is_one_line_and_exit_2_before_any_work(case: str, robomimic
     elif case == "not_a_checkpoint":
         ckpt = _not_a_checkpoint(tmp_path)
         expect = [str(ckpt)]
+    elif case == "no_env_metadata":  # nothing to roll out in
+        ckpt = _without_env_metadata(ckpt, tmp_path)
+        expect = [str(ckpt), "env_metadata"]
     elif case == "both_sources":
         source = ["--labels", "--instructor", "zoo:lift-instructor-tiny"]
         expect = ["--instructor", "--labels"]
