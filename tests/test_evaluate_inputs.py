@@ -71,6 +71,11 @@ def test_env_inputs_are_checked_before_rollout(in_tmp, capsys, tiny_base_ckpt) -
     rc, _, err = _run(capsys, "--ckpt", str(tiny_base_ckpt), "--env-args", "[1, 2]", *FAST)
     assert rc == 2
     _one_line(err, "--env-args: expected a JSON object with an 'env_name'")
+    for entry, says in (("os:system", "use one of checkpoint"), ("guides_pl.nope:f", "No module named"),
+                        ("guides_pl.evaluation.specs:POLICY_ENTRIES", "is not a function")):
+        rc, _, err = _run(capsys, "--ckpt", str(tiny_base_ckpt), "--policy-entry", entry, *FAST)
+        assert rc == 2
+        _one_line(err, f"--policy-entry {entry!r}", says)
     for flag, value in (("--video-size", "100000"), ("--workers", "-1"), ("--timeout", "0"), ("--videos", "-2")):
         rc, _, err = _run(capsys, "--ckpt", str(tiny_base_ckpt), *FAST, flag, value)
         assert rc == 2

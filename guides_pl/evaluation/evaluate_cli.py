@@ -150,7 +150,7 @@ def _spec(args: argparse.Namespace, ckpt: str | None, guided: bool) -> PolicySpe
     """The rollout policy for one row: demo replay, a GUIDES checkpoint, or a base policy."""
     import inspect
 
-    from guides_pl.evaluation.specs import resolve_entry
+    from guides_pl.evaluation.specs import POLICY_ENTRIES, resolve_entry
 
     if args.replay:
         return PolicySpec("replay", options={"dataset": str(args.replay)})
@@ -159,7 +159,17 @@ def _spec(args: argparse.Namespace, ckpt: str | None, guided: bool) -> PolicySpe
     if args.n_action_steps is not None:
         options["n_action_steps"] = args.n_action_steps
     entry = args.policy_entry or ("reflective" if "reflector" in options else "guided" if guided else "checkpoint")
-    params = inspect.signature(resolve_entry(entry)).parameters
+    target = POLICY_ENTRIES.get(entry, entry)
+    if not target.startswith("guides_pl."):  # as relabel-rollouts --entry: never an arbitrary callable
+        raise EvaluateError(f"--policy-entry {entry!r}: use one of {', '.join(POLICY_ENTRIES)} or a "
+                            "'guides_pl.<module>:<function>' builder")
+    try:
+        builder = resolve_entry(entry)
+    except (ValueError, ImportError) as err:
+        raise EvaluateError(f"--policy-entry {entry!r}: {err}") from err
+    if not inspect.isfunction(builder):
+        raise EvaluateError(f"--policy-entry {entry!r}: {target} is not a function")
+    params = inspect.signature(builder).parameters
     if not any(p.kind is p.VAR_KEYWORD for p in params.values()):
         unknown = sorted(set(options) - set(params))
         if unknown:
