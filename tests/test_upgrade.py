@@ -163,6 +163,18 @@ def test_the_experiment_is_the_headline_recipe_for_a_tenth_of_the_bases_epochs(r
     assert cfg.rollout["seed"] == 7000 and cfg.rollout_policy["instructor"]["checkpoint"] == str(tmp_path / "instructor")
 
 
+def test_a_zoo_instructor_is_the_rollouts_instructor(robomimic_files: tuple[Path, Path], tmp_path: Path) -> None:
+    from guides_pl.upgrade import build_parser, check_inputs, experiment_config
+
+    ckpt, data = robomimic_files
+    args = build_parser().parse_args(["--base-ckpt", str(ckpt), "--data", str(data), "--instructor",
+                                      "zoo:lift-instructor-tiny", "--out", str(tmp_path / "out")])
+    plan = check_inputs(args)
+    assert plan.instructor == "zoo:lift-instructor-tiny"
+    cfg = experiment_config(args, plan, data, plan.instructor, tmp_path / "out")
+    assert cfg["rollout_policy"]["instructor"] == {"checkpoint": "zoo:lift-instructor-tiny", "camera": "agentview"}
+
+
 # ------------------------------------------------------------------------------ end to end (slow)
 def _commands(printed: str) -> list[str]:
     return [ln.split()[2] for ln in printed.splitlines() if ln.startswith("$ guides-pl ")]
