@@ -235,7 +235,8 @@ def arm_leverage(cfg: ExperimentConfig, checkpoint: str, out_dir: Path) -> dict[
     the checkpoint it was measured on, keyed by the checkpoint's and data's content."""
     from guides_pl.guidance.leverage import cached_guidance_leverage
 
-    return cached_guidance_leverage(out_dir / "leverage.json", str(checkpoint), cfg.data_paths)
+    with stage_lock(out_dir / ".leverage.lock", f"{out_dir} (leverage)"):  # a second run reuses it
+        return cached_guidance_leverage(out_dir / "leverage.json", str(checkpoint), cfg.data_paths)
 
 
 def run_experiment(cfg: ExperimentConfig, arms: list[str] | None = None, skip_rollouts: bool = False) -> dict[str, Any]:

@@ -129,7 +129,7 @@ def experiment_parser() -> Any:
     from jsonargparse import ActionConfigFile, ArgumentParser
     from lightning.pytorch import LightningDataModule, Trainer
 
-    p = ArgumentParser(prog="guides-pl experiment", exit_on_error=False, default_meta=False, allow_abbrev=False)
+    p = ArgumentParser(prog="guides-pl experiment", exit_on_error=False, allow_abbrev=False)
     p.add_argument("--config", action=ActionConfigFile)  # fed by `compose`, one per file, in order
     p.add_class_arguments(ExperimentFields, None, fail_untyped=True)
     p.add_subclass_arguments(LightningDataModule, "data", required=False)
@@ -141,7 +141,7 @@ def experiment_parser() -> Any:
 def arm_parser() -> Any:
     from jsonargparse import ArgumentParser
 
-    p = ArgumentParser(exit_on_error=False, default_meta=False)
+    p = ArgumentParser(exit_on_error=False)
     p.add_class_arguments(ArmFields, None)
     return p
 
