@@ -190,3 +190,25 @@ def test_parse_errors_are_experiment_config_errors() -> None:
         parse_experiment_config([1, 2], "exp.yaml")
     with pytest.raises(ExperimentConfigError, match=r"data.class_path: missing"):
         parse_experiment_config({**GOOD, "data": {"init_args": {"paths": "x"}}}, "exp.yaml")
+
+
+SHIPPED = sorted(p for p in EXPERIMENTS.glob("*.yaml") if not p.stem.endswith("_base"))
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
+def test_a_printed_config_is_a_config_of_the_same_experiment(path: Path, tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    """`--print_config`'s output, saved, runs the same experiment (no `__base__` left to follow)."""
+    rc, out, _ = _run(capsys, "--print_config", "--config", str(path))
+    assert rc == 0
+    saved = tmp_path / "printed.yaml"
+    saved.write_text(out)
+    assert load_experiment([saved]).composed == load_experiment([path]).composed
+
+
+def test_a_bad_config_stops_before_any_work_without_dry_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = {**GOOD, "output_dir": str(tmp_path / "runs"),
+           "arms": [{"name": "guides"}, {"name": "t", "train_from": "guides", "rollout": {"source": "telepathy"}}]}
+    line = _one_line_error(*_run(capsys, "--config", str(_write(tmp_path / "exp.yaml", bad)))[::2])
+    assert "arms[1].rollout.source" in line and "telepathy" in line
+    assert not (tmp_path / "runs").exists()
