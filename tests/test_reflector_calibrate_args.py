@@ -49,3 +49,48 @@ def test_a_reflector_config_tau_spec_names_its_file(labeled):
         resolve_tau({"quantile": 0.2, "data": [str(labeled)], "stride": 0, "camera": None}, object(), source="refl.yaml")
     with pytest.raises(ValueError, match=r"refl\.yaml: tau\.quantile must be a number in \[0, 1\], got 'a'"):
         resolve_tau({"quantile": "a", "data": [str(labeled)]}, object(), source="refl.yaml")
+
+
+# ------------------------------------------------------------------ fuzz: the --data files
+
+import hashlib  # noqa: E402
+
+from hdf5_defects import build, defects, specs  # noqa: E402
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+FUZZ = settings(max_examples=30, deadline=None,
+                suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+
+
+def _calibrate_fails_in_one_line(capsys, path: Path, instructor: Path) -> None:
+    before = hashlib.sha256(path.read_bytes()).hexdigest()
+    rc = main(["reflector", "calibrate", "--instructor", str(instructor), "--data", str(path), "--camera", "none"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "error:" in err[0], err
+    # the file is named, or it passed and the (missing) Instructor is what is refused
+    assert str(path) in err[0] or f"Instructor not found: {instructor}" in err[0], err
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == before
+
+
+@FUZZ
+@given(data=st.binary(max_size=1024))
+def test_fuzz_calibrate_on_random_bytes(tmp_path_factory, capsys, data):
+    """Before: "Unable to synchronously open file (file signature not found)", naming no file."""
+    path = tmp_path_factory.getbasetemp() / "random_calib.hdf5"
+    path.write_bytes(data)
+    _calibrate_fails_in_one_line(capsys, path, tmp_path_factory.getbasetemp() / "no_instructor")
+
+
+@FUZZ
+@given(spec=specs, steps=defects)
+def test_fuzz_calibrate_on_crafted_files(tmp_path_factory, capsys, spec, steps):
+    """Random robomimic files with 0-3 defects (labels or not; before, a file without
+    `instructions/parsed` was a KeyError traceback)."""
+    directory = tmp_path_factory.getbasetemp() / "calib_fuzz"
+    directory.mkdir(exist_ok=True)
+    path, _ = build(directory, spec, steps)
+    try:
+        _calibrate_fails_in_one_line(capsys, path, tmp_path_factory.getbasetemp() / "no_instructor")
+    finally:
+        path.unlink()

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import h5py
 import numpy as np
 
 from guides_pl.data import schema
@@ -48,6 +49,7 @@ def held_out_frames(paths: Sequence[str | Path], split: str = "valid", camera: s
     for path in paths:
         if not Path(path).is_file():
             raise FileNotFoundError(f"{path}: no labeled HDF5 at this path")
+        _check_labeled(path, image_key)
         demos = split_demos(path)[1] if split == "valid" else None
         if demos == []:
             raise ValueError(f"{path}: has a single demo, none to hold out; use split 'all'")
@@ -61,6 +63,25 @@ def held_out_frames(paths: Sequence[str | Path], split: str = "valid", camera: s
         keep = np.linspace(0, len(frames) - 1, max_frames).round().astype(int)
         frames = [frames[i] for i in sorted(set(keep.tolist()))]
     return frames
+
+
+def _check_labeled(path: str | Path, image_key: str | None) -> None:
+    """`fit`'s validator on a labeled file (the state keys the Instructor reads, the camera, the
+    labels) and the `parsed` flags `guides-pl label` writes: DatasetError naming file, demo, key."""
+    from guides_pl.data.validate import DatasetError, open_readonly, validate_file
+
+    meta = validate_file(path, obs_keys=list(ROLLOUT_STATE_KEYS), rgb_keys=[image_key] if image_key else [],
+                         with_instructions=True)
+    key = f"{schema.INSTRUCTIONS_GROUP}/{schema.KEY_PARSED}"
+    with open_readonly(path) as f:
+        for demo in meta.demos:
+            g = f[schema.DATA_GROUP][demo]
+            ds = g.get(key)
+            n = g[schema.KEY_ACTIONS].shape[0]
+            if not isinstance(ds, h5py.Dataset) or ds.shape != (n,) or ds.dtype.kind not in "biu":
+                got = "missing" if ds is None else f"{type(ds).__name__} {getattr(ds, 'dtype', '')} {getattr(ds, 'shape', '')}"
+                raise DatasetError(f"expected ({n},) flags as `guides-pl label` writes them, got {got}",
+                                   file=path, demo=demo, key=key)
 
 
 def _check_count(name: str, value: Any) -> None:
