@@ -64,12 +64,16 @@ def _shaped(env_args: dict) -> dict:
     return {**env_args, "env_kwargs": {**env_args["env_kwargs"], "reward_shaping": True}}
 
 
-def test_replaying_demos_succeeds(lift_hdf5: Path) -> None:
+def test_replaying_demos_succeeds(lift_hdf5: Path, caplog) -> None:
     with h5py.File(lift_hdf5, "r") as f:
         lengths = [int(f[f"data/demo_{i}/actions"].shape[0]) for i in range(2)]
     spec = PolicySpec("replay", options={"dataset": str(lift_hdf5)})
-    result = run_rollouts(spec, env_args_from_dataset(lift_hdf5), RolloutConfig(n_episodes=2, horizon=200, n_workers=0))
+    with caplog.at_level("INFO", logger="guides_pl.evaluation.rollout"):
+        result = run_rollouts(spec, env_args_from_dataset(lift_hdf5), RolloutConfig(n_episodes=2, horizon=200, n_workers=0))
     assert [(e.success, e.reason) for e in result.episodes] == [(True, "success")] * 2
+    # one plain progress line per episode for commands that log (experiment)
+    assert [r.getMessage().split(" (seed")[0] for r in caplog.records
+            if r.name == "guides_pl.evaluation.rollout"] == ["Lift: episode 1/2", "Lift: episode 2/2"]
     # Open-loop replay from the stored initial state succeeds within the demo's own length
     # (the expert may record a few steps past the first successful one).
     assert all(0 < e.length <= n for e, n in zip(result.episodes, lengths, strict=True))

@@ -16,6 +16,7 @@ while holding a shared queue's lock would deadlock every other worker.
 
 from __future__ import annotations
 
+import logging
 import multiprocessing as mp
 import os
 import sys
@@ -30,6 +31,8 @@ from guides_pl.evaluation import results as R
 from guides_pl.evaluation.results import EpisodeResult, RolloutConfigError, RolloutResult, WorkerEvent
 from guides_pl.evaluation.specs import PolicySpec
 from guides_pl.evaluation.worker import EpisodeOptions, EpisodeRunner, configure_process, worker_main
+
+log = logging.getLogger(__name__)
 
 EpisodeStartHook = Callable[[int, int, int], None]  # (worker id, worker pid, episode index)
 
@@ -150,10 +153,15 @@ def run_rollouts(
     env_name = str((env_args or {}).get("env_name", "unknown"))
     start = time.perf_counter()
     events: list[WorkerEvent] = []
+    finished: list[int] = []
     if env_args is None and config.stop_on_config_error:
         raise RolloutConfigError(f"{task or 'rollout'}: no env metadata to build the environment from")
 
     def checked(res: EpisodeResult) -> None:
+        # a plain line per episode for commands that log at INFO (`experiment`); `evaluate` prints its own
+        log.info("%s: episode %d/%d (seed %d): %s (%s) in %d steps", task or env_name, len(finished) + 1,
+                 len(indices), res.seed, "success" if res.success else "failure", res.reason, res.length)
+        finished.append(res.index)
         if config.stop_on_config_error and res.config_error:
             raise RolloutConfigError(f"{task or env_name}: episode {res.index} (seed {res.seed}) could not run: "
                                      f"{res.reason}; stopped before the next episode")
