@@ -80,3 +80,17 @@ def test_fuzz_options_pass_or_raise_one_line(options):
         check_options("guided", from_spec, options)
     except ValueError as err:
         assert "\n" not in str(err) and str(err).startswith("--options"), str(err)
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--episodes", "0"], "--episodes 0: must be >= 1"),
+    (["--horizon", "0"], "--horizon 0: must be >= 1"),
+    (["--image-size", "100000"], "--image-size 100000: must be between"),
+    (["--workers", "0"], "--workers 0: must be >= 1"),
+    (["--window", "0"], "--window 0"),
+    (["--valid-fraction", "2"], "--valid-fraction 2.0"),
+])
+def test_out_of_range_numbers_are_refused_first(capsys, fake_ckpt, tmp_path, args, says):
+    rc, err = _run(capsys, fake_ckpt, tmp_path, *args)
+    assert rc == 2 and len(err) == 1 and says in err[0], err
+    assert not (tmp_path / "out.hdf5").exists()

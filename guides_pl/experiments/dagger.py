@@ -317,7 +317,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--window", type=int, default=5, help="the labeler's look-ahead window (guides-pl label --window)")
     p.add_argument("--no-terminate-on-success", action="store_true", help="run every episode to --horizon")
     p.add_argument("--valid-fraction", type=float, default=0.1, help="demos put in mask/valid")
-    p.add_argument("--workers", type=int, default=1, help="processes rolling out in parallel")
+    p.add_argument("--workers", type=int, default=1,
+                   help="processes rolling out in parallel (at most one per episode and per usable core)")
+    p.add_argument("--force-workers", action="store_true", help="start --workers processes even beyond those caps")
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", required=True, help="the HDF5 to write")
     p.add_argument("--quiet", action="store_true")
@@ -336,6 +338,21 @@ def main(argv: list[str] | None = None) -> int:
     if args.like and not Path(args.like).is_file():
         print(f"guides-pl relabel-rollouts: --like {args.like}: no such file", file=sys.stderr)
         return 2
+    from guides_pl.envs.collect_cli import IMAGE_SIZE_RANGE, cap_workers
+
+    lo, hi = IMAGE_SIZE_RANGE
+    for ok, msg in ((args.episodes >= 1, f"--episodes {args.episodes}: must be >= 1"),
+                    (args.horizon >= 1, f"--horizon {args.horizon}: must be >= 1"),
+                    (lo <= args.image_size <= hi, f"--image-size {args.image_size}: must be between {lo} and {hi} pixels"),
+                    (args.workers >= 1, f"--workers {args.workers}: must be >= 1"),
+                    (args.window >= 1, f"--window {args.window}: must be >= 1"),
+                    (0.0 <= args.valid_fraction < 1.0, f"--valid-fraction {args.valid_fraction}: must be in [0, 1)")):
+        if not ok:
+            print(f"guides-pl relabel-rollouts: {msg}", file=sys.stderr)
+            return 2
+    args.workers, note = cap_workers(args.workers, args.episodes, args.force_workers)
+    if note:
+        print(f"guides-pl relabel-rollouts: {note.replace(' to collect', '')}", file=sys.stderr)
     try:
         from guides_pl.experiments.policy_options import check_entry, check_options, read_options
 
