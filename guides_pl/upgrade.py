@@ -222,21 +222,13 @@ def _source_id(src: Path) -> dict[str, Any]:
     return {"source": str(src.resolve()), "size": st.st_size, "mtime_ns": st.st_mtime_ns}
 
 
-def data_copy(out: Path) -> tuple[Path | None, dict[str, Any] | None]:
-    """(the copy in `out`, the source it was made from), or (None, None) before the first copy."""
-    stamp = out / "data" / STAMP
-    if not stamp.is_file():
-        return None, None
-    source = json.loads(stamp.read_text())
-    return out / "data" / Path(source["source"]).name, source
-
-
 def check_out(out: Path, data: Path) -> None:
     """`out` is new, or holds the upgrade of this very data file: its Instructor and arms were made
     from its copy, and a rerun on another file (or a changed one) would reuse them."""
     if out.exists() and not out.is_dir():
         raise FileExistsError(errno.EEXIST, "--out exists and is not a folder", str(out))
-    _, source = data_copy(out)
+    stamp = out / "data" / STAMP
+    source = json.loads(stamp.read_text()) if stamp.is_file() else None
     if source is not None and source != _source_id(data):
         raise FileExistsError(errno.EEXIST, f"--out holds the upgrade of {source['source']} as it was (size "
                               f"{source['size']}, mtime_ns {source['mtime_ns']}), not of --data {data} as it is now: "
