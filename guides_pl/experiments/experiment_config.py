@@ -26,6 +26,7 @@ from typing import Any, Literal
 import yaml
 
 from guides_pl.evaluation.rollout import RolloutConfig
+from guides_pl.experiments.ablations import merged
 from guides_pl.experiments.config_checks import (
     DEFAULT_EVALUATOR,
     ExperimentConfigError,
@@ -349,8 +350,6 @@ def _check_arm_data(shared: dict[str, Any], own: dict[str, Any], source: str | P
     """An arm's `data` override, checked as the data module spec it makes with the shared one."""
     from jsonargparse import ArgumentError
 
-    from guides_pl.experiments.ablations import merged
-
     check_code_paths(own, source, f"{at}.data")
     try:
         experiment_parser().parse_object({"data": merged(shared, own)}, defaults=False)
@@ -388,8 +387,36 @@ def _check_ranges(cfg: ExperimentConfig, source: str | Path) -> None:
         if opts.get("reflector") and opts.get("source", "instructor") != "instructor":
             raise ExperimentConfigError(source, f"arms[{i}].rollout.reflector: the Reflector refines Instructor "
                                                 f"answers; source must be 'instructor', got {opts['source']!r}")
+        if opts.get("rewrite"):  # patterns and replacements checked now, not at an episode's first query
+            from guides_pl.guidance.rewrite import RewriteRuleError, compile_rules
 
+            try:
+                compile_rules(opts["rewrite"], option=f"arms[{i}].rollout.rewrite")
+            except RewriteRuleError as err:
+                raise ExperimentConfigError(source, str(err)) from err
+
+
+
+def missing_inputs(cfg: ExperimentConfig) -> list[str]:
+    """The input files the experiment names that are not there (`--dry-run` reports them): the
+    base checkpoint, the data files, and each arm's Instructor checkpoint; `zoo:NAME` is fetched
+    when used, so it is not checked here. Checkpoints that arms train are not inputs."""
+    from guides_pl.zoo.resolve import is_zoo_ref
+
+    def gone(value: Any) -> bool:
+        return isinstance(value, str) and bool(value) and not is_zoo_ref(value) and not Path(value).exists()
+
+    out = [f"base_ckpt: no such file {cfg.base_ckpt}"] if gone(cfg.base_ckpt) else []
+    out += [f"data.init_args.paths: no such file {p}" for p in cfg.data_paths if gone(p)]
+    for i, arm in enumerate(cfg.arms):
+        if arm.kind == "base":
+            continue
+        opts = merged(cfg.rollout_policy, arm.rollout)
+        ckpt = (opts.get("instructor") or {}).get("checkpoint")
+        if opts.get("source", "instructor") == "instructor" and gone(ckpt):
+            out.append(f"arms[{i}].rollout.instructor.checkpoint ({arm.name}): no such folder {ckpt}")
+    return out
 
 __all__ = ["AEMConfig", "ArmConfig", "ArmFields", "ExperimentConfig", "ExperimentConfigError", "ExperimentFields", "FinetuneConfig",
            "GuidedRolloutConfig", "InstructorOptions", "OracleOptions", "RolloutConfig", "compose",
-           "config_files", "experiment_parser", "load_experiment", "parse_experiment_config"]
+           "config_files", "experiment_parser", "load_experiment", "missing_inputs", "parse_experiment_config"]
