@@ -102,3 +102,67 @@ def test_zoo_download_cli_says_it_in_one_line(tmp_path, oversized_url, capsys, m
     err = capsys.readouterr().err.strip().splitlines()
     assert rc != 0 and len(err) == 1 and "cut at the manifest's size of 1000 bytes" in err[0]
     assert _all_files(tmp_path / "cache") == []
+
+
+# ------------------------------------------------------------------ fuzz: any length against any size
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+class _Body(http.server.BaseHTTPRequestHandler):
+    """Sends `server.body`, announcing `server.announce` bytes (a lying Content-Length or none)."""
+
+    def log_message(self, *args) -> None:
+        pass
+
+    def do_GET(self) -> None:
+        body, announce = self.server.body, self.server.announce  # type: ignore[attr-defined]
+        self.send_response(200)
+        if announce is not None:
+            self.send_header("Content-Length", str(announce))
+        self.end_headers()
+        try:
+            self.wfile.write(body)
+        except (BrokenPipeError, ConnectionResetError):
+            pass
+        self.close_connection = True
+
+
+@pytest.fixture(scope="module")
+def body_server():
+    srv = http.server.ThreadingHTTPServer(("127.0.0.1", 0), _Body)
+    srv.daemon_threads = True
+    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    yield srv
+    srv.shutdown()
+    srv.server_close()
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(size=st.integers(0, 3000), extra=st.integers(-3000, 200_000), announce=st.sampled_from(["true", "none", "lie"]),
+       right_sha=st.booleans())
+def test_fuzz_any_body_against_any_declared_size(tmp_path_factory, body_server, size, extra, announce, right_sha):
+    """Fuzz: whatever the server sends (shorter, exact, longer; any Content-Length), the cache
+    holds the verified declared bytes or nothing, and no file in it is ever longer than declared."""
+    body = (PAYLOAD * 20)[: max(0, size + extra)]
+    body_server.body = body
+    body_server.announce = {"true": len(body), "none": None, "lie": size}[announce]
+    root = tmp_path_factory.mktemp("fz")
+    sha = hashlib.sha256(body[:size]).hexdigest() if right_sha else "0" * 64
+    man = _manifest(root, f"http://127.0.0.1:{body_server.server_address[1]}/m.bin", size, sha)
+    try:
+        path = fetch("demo-model", [man], root=root / "cache", progress=False)
+    except ZooError as err:
+        assert "\n" not in str(err)
+        assert all(p.stat().st_size <= size for p in _all_files(root / "cache"))
+        assert not (root / "cache" / "demo-model" / "model.bin").exists()
+    else:
+        assert len(body) >= size and right_sha and path.read_bytes() == body[:size]
+        assert [p.stat().st_size for p in _all_files(root / "cache")] == [size]
+
+
+def test_an_empty_file_is_fetched_even_from_a_server_sending_more(tmp_path, oversized_url):
+    """Found by the fuzz test: a size-0 entry raised FileNotFoundError (no `.part` was made)."""
+    man = _manifest(tmp_path, oversized_url, 0, hashlib.sha256(b"").hexdigest())
+    assert fetch("demo-model", [man], root=tmp_path / "cache", progress=False).read_bytes() == b""

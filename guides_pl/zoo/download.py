@@ -71,6 +71,7 @@ def _http_download(url: str, part: Path, zfile: ZooFile, timeout: float, progres
         part.unlink()
         have = 0
     if have == zfile.size:
+        part.touch()  # an empty file's part is complete before it exists
         return False
     headers = {"Range": f"bytes={have}-"} if have else {}
     overran = False
