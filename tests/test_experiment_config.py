@@ -212,3 +212,19 @@ def test_a_bad_config_stops_before_any_work_without_dry_run(tmp_path: Path, caps
     line = _one_line_error(*_run(capsys, "--config", str(_write(tmp_path / "exp.yaml", bad)))[::2])
     assert "arms[1].rollout.source" in line and "telepathy" in line
     assert not (tmp_path / "runs").exists()
+
+
+def test_dry_run_names_the_missing_inputs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`--dry-run` passed a config whose base checkpoint, data or Instructor were not there: the
+    run then stopped on them after the imports (or hours in, at the first rollout)."""
+    doc = {**GOOD, "base_ckpt": str(tmp_path / "none.ckpt"), "data": {**DATA, "init_args": {"paths": str(tmp_path / "x.hdf5")}},
+           "rollout_policy": {"instructor": {"checkpoint": str(tmp_path / "no_instructor")}}}
+    line = _one_line_error(*_run(capsys, "--dry-run", "--config", str(_write(tmp_path / "exp.yaml", doc)))[::2])
+    assert "base_ckpt: no such file" in line and "data.init_args.paths: no such file" in line
+    assert "arms[1].rollout.instructor.checkpoint (guides): no such folder" in line
+    assert "arms[0]" in line and "arms[2]" not in line  # the oracle arm asks no Instructor
+    for name in ("none.ckpt", "x.hdf5", "no_instructor/config.json"):
+        (tmp_path / name).parent.mkdir(exist_ok=True)
+        (tmp_path / name).write_text("")
+    rc, out, _ = _run(capsys, "--dry-run", "--config", str(tmp_path / "exp.yaml"))
+    assert rc == 0 and "experiment t:" in out

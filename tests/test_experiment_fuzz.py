@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import os
 import tempfile
 from pathlib import Path
 
@@ -42,7 +43,12 @@ values = st.recursive(leaves, lambda inner: st.lists(inner, max_size=3)
 def _set(doc: dict, path: tuple, value: object) -> dict:
     node = doc
     for key in path[:-1]:
-        nxt = node[key] if isinstance(node, dict | list) and (key in node if isinstance(node, dict) else key < len(node)) else None
+        if isinstance(node, dict) and key in node:
+            nxt = node[key]
+        elif isinstance(node, list) and isinstance(key, int) and key < len(node):
+            nxt = node[key]
+        else:
+            return doc
         if not isinstance(nxt, dict | list):
             return doc
         node = nxt
@@ -52,18 +58,26 @@ def _set(doc: dict, path: tuple, value: object) -> dict:
     return doc
 
 
-def _dry_run(text: str) -> None:
+def _dry_run(text: str) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         cfg = Path(tmp) / "exp.yaml"
         cfg.write_text(text)
+        for name in ("b.ckpt", "d.hdf5"):  # the inputs GOOD names (relative: run from the folder)
+            (Path(tmp) / name).write_bytes(b"")
         err = io.StringIO()
-        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-            rc = main(["--config", str(cfg), "--dry-run", "--output-dir", str(Path(tmp) / "runs")])
+        here = os.getcwd()
+        os.chdir(tmp)
+        try:
+            with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+                rc = main(["--config", str(cfg), "--dry-run", "--output-dir", str(Path(tmp) / "runs")])
+        finally:
+            os.chdir(here)
         lines = [ln for ln in err.getvalue().splitlines() if ln.strip()]
         assert rc in (0, 2), (rc, text)
         if rc == 2:
             assert len(lines) == 1 and lines[0].startswith("guides-pl experiment: "), (text, err.getvalue())
         assert not (Path(tmp) / "runs").exists()
+        return rc
 
 
 @settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -86,4 +100,4 @@ def test_arbitrary_text_fails_on_one_line(text: str) -> None:
 
 def test_the_good_config_validates() -> None:
     """The fuzz's starting point is accepted, so the tests above exercise more than refusals."""
-    _dry_run(yaml.safe_dump(GOOD))
+    assert _dry_run(yaml.safe_dump(GOOD)) == 0

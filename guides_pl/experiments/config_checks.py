@@ -26,8 +26,13 @@ class ExperimentConfigError(ValueError):
     """A bad experiment config: one line naming the file and the field."""
 
     def __init__(self, path: str | Path, message: str) -> None:
-        super().__init__(f"{path}: {message}")
+        message = _printable(message)  # one line whatever the config's keys and values hold
+        super().__init__(f"{_printable(str(path))}: {message}")
         self.where, self.message = path, message
+
+
+def _printable(text: str) -> str:
+    return "".join(ch if ch.isprintable() else repr(ch)[1:-1] for ch in text)
 
 
 

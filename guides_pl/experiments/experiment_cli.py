@@ -85,6 +85,12 @@ def main(argv: list[str] | None = None) -> int:
         print(yaml.safe_dump(doc, sort_keys=False, allow_unicode=True, width=120), end="")
         return 0
     if args.dry_run:
+        from guides_pl.experiments.experiment_config import missing_inputs
+
+        missing = missing_inputs(cfg)
+        if missing:  # what the run would stop on, hours in
+            print(f"guides-pl experiment: {cfg.source}: " + "; ".join(missing), file=sys.stderr)
+            return 2
         print(f"experiment {cfg.name}: base {cfg.base_ckpt}, seeds {cfg.seeds}, rollouts {cfg.rollout}")
         for a in cfg.arms:
             what = "base checkpoint" if a.kind == "base" else (f"reuses {a.train_from}" if a.train_from else f"trains (guidance={a.guidance})")
