@@ -143,7 +143,7 @@ def test_base_and_guides_checkpoints_in_one_table(in_tmp, capsys, tiny_guides_ck
     ckpt, labeled = tiny_guides_ckpt
     base = ckpt.with_name("base.ckpt")
     fixed = in_tmp / "fixed.yaml"
-    fixed.write_text(yaml.safe_dump({"guidance": "fixed", "instruction": "lift the cube", "tau_sim": 1.0}))
+    fixed.write_text(yaml.safe_dump({"source": "fixed", "instruction": "lift the cube", "tau_sim": 1.0}))
     rc, out, err = _run(capsys, "--ckpt", str(base), str(ckpt), "--ckpt", f"{ckpt}::{fixed}",
                         "--guidance", "oracle", "--labels", str(labeled), "--name", "base", "oracle", "fixed",
                         "--episodes", "1", "--workers", "0", "--horizon", "5", "--out", "out", "--quiet")
@@ -160,17 +160,17 @@ def test_per_checkpoint_options_are_checked_before_rollout(in_tmp, capsys, tiny_
     ckpt, labeled = tiny_guides_ckpt
     base = ckpt.with_name("base.ckpt")
     fixed = in_tmp / "fixed.yaml"
-    fixed.write_text(yaml.safe_dump({"guidance": "fixed", "instruction": "lift the cube"}))
-    # an options file names only guidance options, and only for a GUIDES checkpoint
+    fixed.write_text(yaml.safe_dump({"source": "fixed", "instruction": "lift the cube"}))
+    # an options file holds the guided builder's options, and only for a GUIDES checkpoint
     bad = in_tmp / "bad.yaml"
-    bad.write_text(yaml.safe_dump({"tau": 0.9}))
+    bad.write_text(yaml.safe_dump({"tau": 0.9, "source": "fixed", "instruction": "x"}))
     rc, _, err = _run(capsys, "--ckpt", f"{ckpt}::{bad}", *FAST)
     assert rc == 2
-    _one_line(err, f"{bad}: unknown option 'tau'")
-    bad.write_text(yaml.safe_dump({"guidance": "telepathy"}))
+    _one_line(err, "takes no option(s) ['tau']", f"(in {bad})")
+    bad.write_text(yaml.safe_dump({"source": "telepathy"}))
     rc, _, err = _run(capsys, "--ckpt", f"{ckpt}::{bad}", *FAST)
     assert rc == 2
-    _one_line(err, f"{bad}: field guidance", "telepathy")
+    _one_line(err, "field source: 'telepathy' is not one of", f"(in {bad})")
     rc, _, err = _run(capsys, "--ckpt", f"{base}::{fixed}", *FAST)
     assert rc == 2
     _one_line(err, "guidance options for a base checkpoint")
@@ -181,7 +181,7 @@ def test_per_checkpoint_options_are_checked_before_rollout(in_tmp, capsys, tiny_
     # the base row does not take the command line's guidance options: mixing passes the checks
     # (the refusal below comes from the GUIDES row's own options, after the base row was accepted)
     sparse = in_tmp / "sparse.yaml"
-    sparse.write_text(yaml.safe_dump({"guidance": "oracle", "labels": [str(labeled)], "tau_sim": -1}))
+    sparse.write_text(yaml.safe_dump({"source": "oracle", "dataset": [str(labeled)], "tau_sim": -1}))
     rc, _, err = _run(capsys, "--ckpt", str(base), f"{ckpt}::{sparse}", "--tau-sim", "0.9", *FAST)
     assert rc == 2
     _one_line(err, f"--tau-sim -1.0 (in {sparse})", "once per episode")
@@ -201,14 +201,16 @@ def test_any_options_file_is_read_or_refused_in_one_line(tmp_path_factory) -> No
     from hypothesis import given, settings
     from hypothesis import strategies as st
 
-    from guides_pl.evaluation.evaluate_checks import GUIDANCE_OPTIONS, EvaluateError, check_guided, row_args
+    from guides_pl.evaluation.evaluate_checks import FILE_KEYS, EvaluateError, check_guided, row_args
     from guides_pl.evaluation.evaluate_cli import build_parser
 
     base = build_parser().parse_args(["--ckpt", "x.ckpt"])
     folder = tmp_path_factory.mktemp("options")
 
+    keys = st.sampled_from([*FILE_KEYS, "instructor", "seed", "oracle"]) | st.text(max_size=5)
+
     @settings(max_examples=150, deadline=None)
-    @given(st.dictionaries(st.sampled_from([*GUIDANCE_OPTIONS, "tau", "source"]), _guidance_values(), max_size=4))
+    @given(st.dictionaries(keys, _guidance_values(), max_size=4))
     def check(doc: dict) -> None:
         path = folder / "opts.yaml"
         path.write_text(yaml.safe_dump(doc))
@@ -219,7 +221,20 @@ def test_any_options_file_is_read_or_refused_in_one_line(tmp_path_factory) -> No
             assert "\n" not in str(err).strip()
             return
         assert args.tau_sim is None or isinstance(args.tau_sim, float)
-        assert args.guidance in (None, "instructor", "oracle", "random", "fixed", "none")
+        assert args.guidance is None or isinstance(args.guidance, str)  # its name: checked against the builder's
         assert isinstance(args.allow_sparse_queries, bool)
 
     check()
+
+
+def test_an_options_file_is_in_the_format_the_other_commands_read() -> None:
+    """The shipped rollout options of the can headline (`relabel-rollouts --options`) read as one
+    checkpoint's options: the command line's names where it has them, the rest for the builder."""
+    from guides_pl.evaluation.evaluate_checks import row_args
+    from guides_pl.evaluation.evaluate_cli import build_parser
+
+    shipped = Path(__file__).resolve().parents[1] / "configs/rollout/headline_can_instructor.yaml"
+    args = row_args(build_parser().parse_args(["--ckpt", "x.ckpt", "--tau-sim", "0.5"]), str(shipped))
+    assert (args.guidance, args.instructor, args.instructor_camera, args.labels, args.tau_sim, args.gate_reference) \
+        == ("instructor", "runs/instructor/tiny_headline", "agentview", ["data/cann80_img.hdf5"], 0.95, "last_query")
+    assert args.extra_options == {"oracle": {"every_step": False, "check_restore": False}, "image_size": 32}

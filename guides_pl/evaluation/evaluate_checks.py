@@ -5,10 +5,14 @@ table of 0% rows: the checkpoints load, each GUIDES checkpoint has an instructio
 what that source needs, the environment (from `--env-args`, `--dataset`, the checkpoint, with
 `--env-name`) builds, and the similarity gate can query more than once per episode.
 
-Per-checkpoint guidance options: `--ckpt PATH::OPTIONS.yaml` reads a mapping of the guidance
-options (the long option names with `_`, e.g. `{instructor: zoo:lift-instructor-tiny, tau_sim: 0.9}`)
-that override the command line's guidance options for that checkpoint alone. The command line's
-guidance options apply to every GUIDES checkpoint; base checkpoints in the same table ignore them.
+Per-checkpoint guidance options: `--ckpt PATH::OPTIONS.yaml` reads the guided rollout policy's
+options in the one format the other commands use (`relabel-rollouts --options`, an experiment's
+`rollout_policy`, `configs/rollout/*.yaml`: the keyword arguments of
+`guides_pl.guidance.rollout_policy:from_spec`, e.g. `{source: instructor, instructor: {checkpoint:
+zoo:lift-instructor-tiny, camera: agentview}, tau_sim: 0.9, gate_reference: last_query}`), plus
+`allow_sparse_queries`. They override the command line's guidance options for that checkpoint
+alone. The command line's guidance options apply to every GUIDES checkpoint; base checkpoints in
+the same table ignore them.
 
 The gate (docs/architecture.md, "Rollout policies"): τ_sim = -1 queries the source once per
 episode by construction, which is refused before rollout; whether consecutive frames ever differ
@@ -28,7 +32,7 @@ from typing import Any
 # An episode this long (planning steps) with one source call is a gate that never reopened.
 SPARSE_MIN_PLANS = 20
 OPTIONS_SEPARATOR = "::"
-# the guidance options a `PATH::OPTIONS.yaml` file may set (argparse dests)
+# the command line's guidance options (argparse dests), which an options file may also set
 GUIDANCE_OPTIONS = ("guidance", "instructor", "instructor_camera", "labels", "instruction", "tau_sim",
                     "gate_reference", "gate", "reflector", "allow_sparse_queries")
 SOURCES = ("instructor", "oracle", "random", "fixed", "none")
@@ -76,10 +80,9 @@ def split_ckpt_arg(text: str) -> tuple[str, str | None]:
     return text, None
 
 
-def _option_value(path: str, action: argparse.Action, value: Any) -> Any:
+def _option_value(path: str, action: argparse.Action, value: Any, key: str) -> Any:
     """One options-file value checked and converted as the command line's option would be."""
-    key = action.dest
-    if key == "allow_sparse_queries":
+    if action.dest == "allow_sparse_queries":
         if not isinstance(value, bool):
             raise EvaluateError(f"{path}: field {key}: expected true or false, got {value!r}")
         return value
@@ -88,7 +91,7 @@ def _option_value(path: str, action: argparse.Action, value: Any) -> Any:
         if not isinstance(items, list) or not items or not all(isinstance(v, str) and v for v in items):
             raise EvaluateError(f"{path}: field {key}: expected a file or a list of files, got {value!r}")
         return list(items)
-    if key == "reflector" and isinstance(value, dict):
+    if action.dest == "reflector" and isinstance(value, dict):
         return json.dumps(value)
     if isinstance(value, bool | list | dict):
         raise EvaluateError(f"{path}: field {key}: expected one value, got {value!r}")
@@ -96,15 +99,26 @@ def _option_value(path: str, action: argparse.Action, value: Any) -> Any:
         converted = action.type(value) if callable(action.type) else str(value)
     except (TypeError, ValueError) as err:
         raise EvaluateError(f"{path}: field {key}: expected a number, got {value!r}") from err
-    if action.choices is not None and converted not in action.choices:
+    # `source` is checked against the builder's own SOURCES (`evaluate_cli._spec`): it may name more
+    if action.choices is not None and converted not in action.choices and key != "source":
         raise EvaluateError(f"{path}: field {key}: {converted!r} is not one of {list(action.choices)}")
     return converted
 
 
+# options-file key (the builder's) -> the command line's option (argparse dest)
+FILE_KEYS = {"source": "guidance", "dataset": "labels", "instruction": "instruction", "tau_sim": "tau_sim",
+             "gate": "gate", "gate_reference": "gate_reference", "reflector": "reflector",
+             "allow_sparse_queries": "allow_sparse_queries"}
+
+
 def row_args(args: argparse.Namespace, options_file: str | None) -> argparse.Namespace:
-    """`args` with the guidance options of `options_file` (YAML mapping) applied on top."""
+    """`args` with the options of `options_file` (YAML mapping, see the module docstring) applied
+    on top; keys of the builder that the command line has no option for land in
+    `extra_options` (checked against the builder's signature with the others)."""
+    out = copy.copy(args)
+    out.extra_options, out.instructor_options = {}, {}
     if options_file is None:
-        return args
+        return out
     import yaml
 
     try:
@@ -114,18 +128,45 @@ def row_args(args: argparse.Namespace, options_file: str | None) -> argparse.Nam
     except yaml.YAMLError as err:
         raise EvaluateError(f"{options_file}: malformed YAML ({getattr(err, 'problem', err)})") from err
     if not isinstance(doc, dict):
-        raise EvaluateError(f"{options_file}: expected a mapping of guidance options, got {type(doc).__name__}")
+        raise EvaluateError(f"{options_file}: expected a mapping of rollout options, got {type(doc).__name__}")
     parser = argparse.ArgumentParser(prog=options_file, add_help=False)
     add_guidance_args(parser, defaults=False)
     actions = {a.dest: a for a in parser._actions if a.dest in GUIDANCE_OPTIONS}
-    out = copy.copy(args)
     for key, value in doc.items():
-        if key not in actions:
-            raise EvaluateError(f"{options_file}: unknown option {key!r}; an options file sets "
-                                f"{', '.join(GUIDANCE_OPTIONS)}")
-        if value is not None:  # null: the command line's value
-            setattr(out, key, _option_value(options_file, actions[key], value))
+        if not isinstance(key, str) or not key.isidentifier():
+            raise EvaluateError(f"{options_file}: {key!r} is not an option name")
+        if value is None:  # null: the command line's value
+            continue
+        if key == "instructor":
+            _instructor_options(options_file, value, out)
+        elif key in FILE_KEYS:
+            setattr(out, FILE_KEYS[key], _option_value(options_file, actions[FILE_KEYS[key]], value, key))
+        elif key in ("seed", "device"):
+            raise EvaluateError(f"{options_file}: field {key}: set by evaluate's --{key} for every row")
+        else:
+            out.extra_options[key] = value
     return out
+
+
+def _instructor_options(path: str, value: Any, out: argparse.Namespace) -> None:
+    """`instructor: PATH`, or `{checkpoint: PATH, camera: CAM, ...}`, or `{zero_shot: true}`."""
+    if isinstance(value, str):
+        out.instructor = value
+        return
+    if not isinstance(value, dict):
+        raise EvaluateError(f"{path}: field instructor: expected a path or a mapping, got {value!r}")
+    rest = dict(value)
+    if rest.pop("zero_shot", False) is True:
+        out.instructor = "zero-shot"
+    elif isinstance(rest.get("checkpoint"), str):
+        out.instructor = rest.pop("checkpoint")
+    else:
+        raise EvaluateError(f"{path}: field instructor: needs checkpoint (a path, zoo:NAME) or zero_shot: true")
+    if "camera" in rest:
+        if not isinstance(rest["camera"], str):
+            raise EvaluateError(f"{path}: field instructor.camera: expected a camera name, got {rest['camera']!r}")
+        out.instructor_camera = rest.pop("camera")
+    out.instructor_options = rest
 
 
 def check_guided(args: argparse.Namespace, ckpt: str, where: str) -> None:

@@ -6,7 +6,8 @@
     guides-pl evaluate --ckpt base.ckpt guides.ckpt control.ckpt::control.yaml --instructor INSTRUCTOR
 
 Base and GUIDES checkpoints share one table: the guidance options apply to the GUIDES ones, and
-`PATH::OPTIONS.yaml` gives one checkpoint its own (`guides_pl.evaluation.evaluate_checks`). Every
+`PATH::OPTIONS.yaml` gives one checkpoint its own, as the guided builder's options (the format of
+`relabel-rollouts --options`; `guides_pl.evaluation.evaluate_checks`). Every
 input is checked before the first rollout; an episode that cannot run for a configuration reason
 stops the command (exit 2).
 
@@ -125,6 +126,8 @@ def _guided_options(args: argparse.Namespace) -> dict[str, Any]:
         options["instructor"] = {"zero_shot": True, "camera": args.instructor_camera}
     elif args.instructor:
         options["instructor"] = {"checkpoint": resolve_path(args.instructor), "camera": args.instructor_camera}
+    if "instructor" in options:
+        options["instructor"].update(getattr(args, "instructor_options", {}))
     if args.labels:
         options["dataset"] = list(args.labels)
     if args.instruction:
@@ -146,7 +149,7 @@ def _guided_options(args: argparse.Namespace) -> dict[str, Any]:
     return options
 
 
-def _spec(args: argparse.Namespace, ckpt: str | None, guided: bool) -> PolicySpec:
+def _spec(args: argparse.Namespace, ckpt: str | None, guided: bool, where: str = "") -> PolicySpec:
     """The rollout policy for one row: demo replay, a GUIDES checkpoint, or a base policy."""
     import inspect
 
@@ -154,7 +157,7 @@ def _spec(args: argparse.Namespace, ckpt: str | None, guided: bool) -> PolicySpe
 
     if args.replay:
         return PolicySpec("replay", options={"dataset": str(args.replay)})
-    options: dict[str, Any] = _guided_options(args) if guided else {}
+    options: dict[str, Any] = {**_guided_options(args), **getattr(args, "extra_options", {})} if guided else {}
     options["device"] = args.device
     if args.n_action_steps is not None:
         options["n_action_steps"] = args.n_action_steps
@@ -169,11 +172,14 @@ def _spec(args: argparse.Namespace, ckpt: str | None, guided: bool) -> PolicySpe
         raise EvaluateError(f"--policy-entry {entry!r}: {err}") from err
     if not inspect.isfunction(builder):
         raise EvaluateError(f"--policy-entry {entry!r}: {target} is not a function")
+    sources = getattr(sys.modules.get(builder.__module__), "SOURCES", None)
+    if sources is not None and options.get("source", sources[0]) not in sources:
+        raise EvaluateError(f"field source: {options['source']!r} is not one of {list(sources)}{where}")
     params = inspect.signature(builder).parameters
     if not any(p.kind is p.VAR_KEYWORD for p in params.values()):
         unknown = sorted(set(options) - set(params))
         if unknown:
-            raise EvaluateError(f"the rollout policy builder {entry!r} takes no option(s) {unknown}")
+            raise EvaluateError(f"the rollout policy builder {entry!r} takes no option(s) {unknown}{where}")
     return PolicySpec(entry, ckpt, options)
 
 
@@ -227,11 +233,12 @@ def _rows(args: argparse.Namespace) -> list[_Row]:
     rows, envs = [], {}
     for local, options_file, guided in checked:
         a = row_args(args, options_file)
+        where = f" (in {options_file})" if options_file else ""
         if guided:
-            check_guided(a, local, f" (in {options_file})" if options_file else "")
+            check_guided(a, local, where)
         env_args, origin = _env_args(a, local)
         check_env(env_args, origin, envs)
-        rows.append(_Row(local, a, guided, env_args, _spec(a, local, guided)))
+        rows.append(_Row(local, a, guided, env_args, _spec(a, local, guided, where)))
     return rows
 
 
