@@ -135,7 +135,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     if "--debug" in args:
         args.remove("--debug")
         debug = True
-        os.environ[DEBUG_ENV] = "1"  # rollout workers print their tracebacks too
     try:
         return _dispatch(args)
     except KeyboardInterrupt:
