@@ -13,7 +13,7 @@ import h5py
 import numpy as np
 import pytest
 from hdf5_defects import build, defects, specs
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from guides_pl.cli import main
@@ -61,6 +61,7 @@ CASES = {
     "object text": (_replace("data/demo_0/obs/object", np.array([[b"a"]])), "data/demo_0/obs/object: expected numbers"),
     "next_obs other width": (_replace("data/demo_0/next_obs/object", np.zeros((3, 4))), "data/demo_0/next_obs/object 4"),
     "demo not a group": (lambda f: f["data"].create_dataset("demo_99", data=[1]), "data/demo_99 is not a demo group"),
+    "no demos": (lambda f: [f["data"].__delitem__(d) for d in list(f["data"])], "data holds no demos"),
     "object too narrow": (lambda f: [_replace(f"data/{d}/{g}/object", f[f"data/{d}/{g}/object"][:, :4])(f)
                                      for d in f["data"] for g in ("obs", "next_obs")], "has 4 values per step"),
 }
@@ -106,7 +107,10 @@ def test_fuzz_crafted_files_succeed_or_fail_in_one_line(tmp_path_factory, capsys
     a file that gets as far as the env is refused for its width): one line, the file untouched."""
     directory = tmp_path_factory.getbasetemp() / "object_keys_fuzz"
     directory.mkdir(exist_ok=True)
-    path, _ = build(directory, spec, steps)
+    try:
+        path, _ = build(directory, spec, steps)
+    except ValueError:  # two defects the builder cannot stack (e.g. not_numeric twice on one key)
+        assume(False)
     before = _sha(path)
     try:
         rc, err = _run(capsys, "--data", str(path))

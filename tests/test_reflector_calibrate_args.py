@@ -56,7 +56,7 @@ def test_a_reflector_config_tau_spec_names_its_file(labeled):
 import hashlib  # noqa: E402
 
 from hdf5_defects import build, defects, specs  # noqa: E402
-from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import HealthCheck, assume, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 FUZZ = settings(max_examples=30, deadline=None,
@@ -89,7 +89,10 @@ def test_fuzz_calibrate_on_crafted_files(tmp_path_factory, capsys, spec, steps):
     `instructions/parsed` was a KeyError traceback)."""
     directory = tmp_path_factory.getbasetemp() / "calib_fuzz"
     directory.mkdir(exist_ok=True)
-    path, _ = build(directory, spec, steps)
+    try:
+        path, _ = build(directory, spec, steps)
+    except ValueError:  # two defects the builder cannot stack (e.g. not_numeric twice on one key)
+        assume(False)
     try:
         _calibrate_fails_in_one_line(capsys, path, tmp_path_factory.getbasetemp() / "no_instructor")
     finally:

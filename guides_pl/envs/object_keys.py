@@ -159,6 +159,8 @@ def _read_layout_inputs(path: Path) -> tuple[dict, dict[str, int]]:
                 if widths.setdefault(demo, int(ob.shape[-1])) != ob.shape[-1]:
                     raise ObjectKeysError(f"{path}: data/{demo}/obs/{OBJECT} has {widths[demo]} values per step, "
                                           f"data/{demo}/{group}/{OBJECT} {ob.shape[-1]}")
+    if not widths:
+        raise ObjectKeysError(f"{path}: data holds no demos (nothing to split)")
     return env_args, widths
 
 
