@@ -95,8 +95,9 @@ def check_results_row(path: Path, i: int, row: Any) -> None:
         for seed, eps in row["outcomes"].items():
             _check_int_keys(path, f"{where}.outcomes.{seed}", eps)
             for e, v in eps.items():
-                if not isinstance(v, bool):
-                    raise _bad(path, f"{where}.outcomes.{seed}.{e}", "true or false", v)
+                # the experiment report writes 0 / 1 (experiment_report.build_report); true / false read the same
+                if not (isinstance(v, bool) or (isinstance(v, int) and v in (0, 1))):
+                    raise _bad(path, f"{where}.outcomes.{seed}.{e}", "0 / 1 (or true / false)", v)
 
 
 def _beside_rollouts(path: Path, report: dict[str, Any], row: dict[str, Any]) -> list[Path]:
