@@ -28,9 +28,14 @@ trainer:
   log_every_n_steps: 10
   num_sanity_val_steps: 0
 seeds: [0, 1, 2]
+# Test episodes: seeds 7000-7049, which no command in the repo used before (issue 30). Every choice
+# (the base's E and checkpoint, tau, psi's rate) is made on selection episodes 2000+ (the
+# convergence curves: benchmarks/convergence.py --seed 2000) or on held-out demo frames (the
+# Reflector's tau); the old headline's 1000-1049 were also its convergence curves' episodes.
+# Ranges: guides_pl/experiments/selection.py.
 rollout:
   n_episodes: 50
-  seed: 1000
+  seed: 7000
   n_workers: 2
   startup_timeout_s: 1800
   episode_timeout_s: 1800
@@ -41,7 +46,10 @@ rollout_policy:
   agreement_every: 10             # ... on every 10th step: each record costs a 5-step oracle look-ahead,
                                   # at every 4th (Lift's) it was over half of a guided arm's time; the env is
                                   # restored after it, so the rollout's actions do not depend on this
-  oracle: {every_step: false, check_restore: false}   # the oracle answers when the gate asks, as the Instructor does
+  # the expert oracle: the demos' expert style (read from the data file), a new attempt labelled as
+  # one after a dropped object; gated by default (every_step: false) like the Instructor, the
+  # expert_oracle_fresh arm asks it at every planning step
+  oracle: {every_step: false, check_restore: false, recover: true}
   tau_sim: 0.95
   gate_reference: last_query
   gate: auto

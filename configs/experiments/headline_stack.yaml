@@ -7,7 +7,7 @@
 # not cubeB: 0-30%) is mid-range (docs/results/headline_blind.md). Instructions name the phase and
 # the direction to the object (`label --directions`). StackNarrow: robosuite's Stack with the cubes'
 # start confined to Lift's +-3 cm (guides_pl/envs/variants.py). Every fine-tune arm trains 10% of
-# the base's E = 100 epochs (10); 3 training seeds x 50 episode seeds per arm, the same episode
+# the base's E = 100 epochs (10); 3 training seeds x 50 test episode seeds (7000-7049) per arm, the same episode
 # seeds for every arm (paired statistics).
 # Run in one working folder (docs/results/headline_blind.md lists the whole sequence):
 #   guides-pl collect --task StackNarrow --episodes 80 --out data/stackn80_img.hdf5 --cameras agentview --image-size 32 --workers 2
@@ -17,7 +17,7 @@
 #       --data.init_args.obs_keys='[robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos, object]' --trainer.max_epochs 100 \
 #       --trainer.logger=CSVLogger --trainer.logger.save_dir=runs --trainer.logger.name=stackfs --trainer.logger.version=base
 #   python benchmarks/convergence.py --run runs/stackfs/base/checkpoints --points 10 --episodes 20 --horizon 300 \
-#       --seed 1000 --workers 2 --data data/stackn80_img.hdf5 --out runs/stackfs/convergence
+#       --seed 2000 --workers 2 --data data/stackn80_img.hdf5 --out runs/stackfs/convergence
 #   OMP_NUM_THREADS=1 guides-pl fit --config configs/instructor/tiny_headline.yaml   (once, for all three tasks)
 #   OMP_NUM_THREADS=1 guides-pl experiment --config configs/experiments/headline_stack.yaml
 #   guides-pl analyze headline runs/experiments/headline_stack/results.json
@@ -45,46 +45,41 @@ arms:
     finetune: {trainable: all, optimizer: base}
     description: "seed's control: the base trains 10 more epochs (all parameters, base optimizer)"
   - {name: control_frozen, guidance: none, finetune: {inject_at: tokens}, description: "GUIDES' trainable parameters (phi frozen), no guidance"}
+  # the skeptic's arm: the seed's control given the Instructor's extra demos of this task as data
+  # (all 80 demos of the file, where the policy got 40): "what if the Instructor's knowledge were
+  # given to the policy directly". Reported beside the seed's control, not instead of it.
+  - name: control_more_data
+    guidance: none
+    finetune: {trainable: all, optimizer: base}
+    data: {init_args: {max_train_demos: null}}
+    description: "seed's control on all 80 demos of the task (40 the policy's + 40 only the Instructor saw)"
   # GUIDES at the seed's split (phi = observation encoders + token embedding, frozen; D = GPT + GMM
-  # head) with psi at 10x the rate: the pilot's setting with the most leverage (docs/results/pilot_leverage.md)
+  # head) with psi at 10x the rate: the shipped recipe (configs/guidance/guides_bc_transformer_cpu.yaml)
   - name: guides
     finetune: {inject_at: tokens, aem_lr: 1.0e-3, aem_weight_decay: 0.0}
     description: "GUIDES (inject_at tokens, psi lr 1e-3), Instructor"
-  - name: expert_oracle
-    train_from: guides
-    description: "GUIDES checkpoint, the expert oracle answers the gate's queries"
-    rollout: {source: expert_oracle}
-  # the oracle that follows the expert's recovery: after a dropped object it labels the new attempt
-  # (approach, descend) instead of the whole-history "Retreat" (ExpertOracle(recover=True))
-  - name: expert_oracle_recover
-    train_from: guides
-    description: "GUIDES checkpoint, the recovering expert oracle answers the gate's queries"
-    rollout: {source: expert_oracle, oracle: {recover: true}}
-  # the training labeler on the policy's own motion, 5 steps late, no expert: "the phase the hand
-  # is in" (what the Instructor answers on the stack), against the oracle's "the phase the expert
-  # would start from here"
-  - name: hindsight_label
-    train_from: guides
-    description: "GUIDES checkpoint, the kinematic label of the rollout's own step k = 5 back (no look-ahead)"
-    rollout: {source: expert_oracle, oracle: {hindsight: true}}
-  # what the Instructor's text carries: its approach / align answers drop the labeler's direction
-  # clause ("Approach the red cube with the gripper open, and."); every other answer it gives is a
-  # training label verbatim. The oracle's answers in that same form (guides_pl.guidance.rewrite)
-  - name: expert_oracle_nodir
-    train_from: guides
-    description: "GUIDES checkpoint, the expert oracle's answers with the direction clause replaced as the Instructor says it"
-    rollout: {source: expert_oracle, rewrite: [[', moving [a-z]+( and [a-z]+)*\.$', ', and.']]}
-  # the hardest task (lowest base and control success) also gets the Reflector; tau = the
-  # Instructor's 20% confidence quantile on the held-out demo frames, so that it fires on ~1 in 5
+  # GUIDES + Reflector; tau = the Instructor's 20% confidence quantile on held-out demo frames (not
+  # episodes), so that it fires on ~1 answer in 5
   - name: guides_reflector
     train_from: guides
     description: "GUIDES + Reflector (template LLM, MiniLM retrieval from the execution log)"
     rollout: {reflector: {store: runs/memory/headline_stack.sqlite, tau: {quantile: 0.2, data: [data/stackn80_img.hdf5]}, k: 3, llm: template, embedder: minilm}}
+  # the reference: the expert oracle (the demos' expert style, recovering after a drop) asked at
+  # every planning step, no gate: the upper bound on what a right instruction is worth
+  - name: expert_oracle_fresh
+    train_from: guides
+    description: "GUIDES checkpoint, the expert oracle asked at every planning step (no gate)"
+    rollout: {source: expert_oracle, oracle: {every_step: true}}
+  # the same oracle on the Instructor's query budget: asked only when the similarity gate asks
+  - name: expert_oracle
+    train_from: guides
+    description: "GUIDES checkpoint, the expert oracle answers the gate's queries (the Instructor's budget)"
+    rollout: {source: expert_oracle}
   - name: random_guidance
     train_from: guides
     description: "GUIDES checkpoint, a random label of the task's vocabulary at each query"
     rollout: {source: random, record_oracle_agreement: false}
-  # instruction-accuracy sweep: the oracle's answer replaced by a wrong label with probability p
-  - {name: oracle_p10, train_from: guides, rollout: {source: expert_oracle, corrupt_p: 0.1}}
-  - {name: oracle_p25, train_from: guides, rollout: {source: expert_oracle, corrupt_p: 0.25}}
-  - {name: oracle_p50, train_from: guides, rollout: {source: expert_oracle, corrupt_p: 0.5}}
+  # instruction-accuracy sweep on the fresh oracle: its answer replaced by a wrong label with probability p
+  - {name: oracle_p10, train_from: guides, rollout: {source: expert_oracle, oracle: {every_step: true}, corrupt_p: 0.1}}
+  - {name: oracle_p25, train_from: guides, rollout: {source: expert_oracle, oracle: {every_step: true}, corrupt_p: 0.25}}
+  - {name: oracle_p50, train_from: guides, rollout: {source: expert_oracle, oracle: {every_step: true}, corrupt_p: 0.5}}
