@@ -113,6 +113,8 @@ def test_a_config_given_twice_is_refused(tmp_path: Path, capsys: pytest.CaptureF
     ({"arms": [{"name": "guides", "rollout": {"source": "fixed"}}]}, "arms[0].rollout.instruction: source 'fixed' needs"),
     ({"name": "../../x"}, "name: '../../x' must be a plain folder name"),
     ({"arms": [{"name": "../escape"}]}, "arms[0].name: '../escape' must be a plain folder name"),
+    # a table measured on the episodes where E and tau are chosen (issue 30: selection apart from testing)
+    ({"rollout": {"n_episodes": 20, "horizon": 10, "seed": 1990}}, "rollout.seed: episodes 1990-2009 reach the selection"),
 ])
 def test_bad_fields_fail_on_one_line_before_any_work(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                                      patch: dict, field: str) -> None:

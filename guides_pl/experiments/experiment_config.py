@@ -380,6 +380,10 @@ def _check_ranges(cfg: ExperimentConfig, source: str | Path) -> None:
             if (lo is not None and v < lo) or (hi is not None and v > hi):
                 span = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
                 raise ExperimentConfigError(source, f"{where}.{key}: must be {span}, got {v!r}")
+    from guides_pl.experiments.selection import selection_overlap
+
+    if (clash := selection_overlap(cfg.rollout.get("seed"), cfg.rollout.get("n_episodes"))) is not None:
+        raise ExperimentConfigError(source, f"rollout.seed: {clash}")
     for i, arm in enumerate(cfg.arms):
         opts = {**cfg.rollout_policy, **arm.rollout}
         if opts.get("source") == "fixed" and not opts.get("instruction"):

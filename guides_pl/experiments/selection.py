@@ -47,6 +47,14 @@ def in_selection_range(seed: int, n_episodes: int) -> bool:
     return bool(r) and r.start < SELECTION_SEED + RANGE and r.stop > SELECTION_SEED
 
 
+def selection_overlap(seed: int | None, n_episodes: int | None) -> str | None:
+    """Why a table's rollout seeds may not be these (they reach the selection range), or None."""
+    if seed is None or not n_episodes or not in_selection_range(int(seed), int(n_episodes)):
+        return None
+    return (f"episodes {seed}-{int(seed) + int(n_episodes) - 1} reach the selection range ({SELECTION_SEED}+), "
+            f"where E, tau and checkpoints are chosen; report on other seeds (the headline's test range: {TEST_SEED}+)")
+
+
 def convergence_verdict(points: Sequence[Mapping[str, Any]], tail: float = 0.2, max_rel_change: float = 0.01,
                         alpha: float = 0.05) -> dict[str, Any]:
     """Apply the rule of the module docstring to a convergence curve.
