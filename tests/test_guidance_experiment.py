@@ -360,3 +360,45 @@ def test_an_episode_that_cannot_run_stops_the_arm_with_a_config_error(tiny_guide
     with pytest.raises(ExperimentConfigError, match=r"^broken.yaml: arm guides: .*episode 0 .*stopped before the next"):
         evaluate_arm(cfg, cfg.arms[0], str(guides_ckpt), out)
     assert not (out / "rollouts.json").exists()
+
+
+def test_an_arm_is_retrained_when_its_data_file_changes_in_place(tiny_guides_ckpt: tuple[Path, Path],
+                                                                  tmp_path: Path) -> None:
+    """Data files entered the cache key by path: relabelling a file in place (or retraining an
+    Instructor in its folder) kept every arm trained on the old content."""
+    import shutil
+
+    import h5py
+
+    from guides_pl.experiments.cache import content_digests
+    from guides_pl.experiments.experiment import run_experiment
+
+    guides_ckpt, labeled = tiny_guides_ckpt
+    data = shutil.copy(labeled, tmp_path / "data.hdf5")
+    spec = {
+        "name": "content", "base_ckpt": str(guides_ckpt.parent / "base.ckpt"), "output_dir": str(tmp_path / "runs"),
+        "data": {"class_path": "guides_pl.data.RobomimicDataModule",
+                 "init_args": {"paths": str(data), "frame_stack": 4, "batch_size": 16, "train_filter_key": None,
+                               "valid_filter_key": None}},
+        "finetune": {"eta_budget": None, "min_epochs": 1},
+        "trainer": {"accelerator": "cpu", "enable_model_summary": False},
+        "arms": [{"name": "control", "guidance": "none", "match_epochs": "control"}],
+    }
+    run_experiment(parse_experiment_config(spec), skip_rollouts=True)
+    arm = tmp_path / "runs" / "content" / "control" / "seed_0"
+    first = json.loads((arm / "train.json").read_text())
+    before = content_digests(str(data))
+    with h5py.File(data, "r+") as f:  # relabel one step in place: same path, other content
+        f["data/demo_0/instructions/next_action"][0] = "Lift the cube vertically."
+    assert content_digests(str(data)) != before
+    run_experiment(parse_experiment_config(spec), skip_rollouts=True)
+    again = json.loads((arm / "train.json").read_text())
+    assert again["inputs_digest"] != first["inputs_digest"]
+    assert sorted(p.suffix for p in arm.glob("*.stale-*")) == [".ckpt", ".json"]
+    # an Instructor folder enters by its files' content
+    folder = tmp_path / "instructor"
+    folder.mkdir()
+    (folder / "w.bin").write_bytes(b"a")
+    one = content_digests(None, {"checkpoint": str(folder)})["instructor"]
+    (folder / "w.bin").write_bytes(b"b")
+    assert content_digests(None, {"checkpoint": str(folder)})["instructor"] != one

@@ -9,8 +9,9 @@ old output is kept beside it as `<name>.stale-<digest>.<ext>`, never overwritten
 
 What the digest covers: the fine-tune arguments, training seed, data spec and base checkpoint
 content (training); the policy entry, the checkpoint content, the rollout-policy options and the
-rollout settings that decide outcomes (rollouts). Data files and Instructor folders enter by
-path, not content. Outputs written before digests were recorded are reused, with a log line.
+rollout settings that decide outcomes (rollouts), and the content of every data file and
+Instructor the stage reads (`content_digests`): relabelling a file or retraining an Instructor in
+place reruns what read it. Outputs written before digests were recorded are reused, with a log line.
 """
 
 from __future__ import annotations
@@ -51,6 +52,31 @@ def _sha256(path: str, size: int, mtime_ns: int) -> str:
     from guides_pl.zoo.download import sha256_of  # the zoo's verifier: one file hasher in the project
 
     return sha256_of(Path(path))
+
+
+def folder_sha256(path: str | os.PathLike[str]) -> str:
+    """sha256 over a folder's files (relative names and contents; each file hashed once per version)."""
+    root = Path(path)
+    h = hashlib.sha256()
+    for f in sorted(p for p in root.rglob("*") if p.is_file()):
+        h.update(f"{f.relative_to(root)}\0{file_sha256(f)}\0".encode())
+    return h.hexdigest()
+
+
+def content_digests(data_paths: Any = None, instructor: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """{"data": {path: sha256}, "instructor": sha256 | None}: what a stage read, by content.
+
+    data_paths: a path or a list of them (a data spec's `paths`, a source's `dataset`).
+    instructor: Instructor options (`checkpoint`: a folder, an archive or zoo:NAME)."""
+    from guides_pl.zoo.resolve import resolve_path
+
+    paths = [data_paths] if isinstance(data_paths, str | os.PathLike) else list(data_paths or [])
+    out: dict[str, Any] = {"data": {str(p): file_sha256(p) for p in paths}, "instructor": None}
+    ref = (instructor or {}).get("checkpoint")
+    if ref:
+        path = Path(resolve_path(str(ref)))
+        out["instructor"] = folder_sha256(path) if path.is_dir() else file_sha256(path)
+    return out
 
 
 def inputs_digest(inputs: Mapping[str, Any]) -> str:

@@ -43,6 +43,7 @@ from guides_pl.atomic import atomic_output, atomic_write_bytes
 from guides_pl.experiments.ablations import merged
 from guides_pl.experiments.cache import (
     DIGEST_KEY,
+    content_digests,
     file_sha256,
     inputs_digest,
     reusable,
@@ -136,7 +137,9 @@ def _train_arm(cfg: ExperimentConfig, arm: ArmConfig, seed: int, out_dir: Path,
 
     data_spec = data_spec_for_seed(merged(cfg.data, arm.data) if arm.data else cfg.data, seed)
     digest = inputs_digest({"finetune": args, "seed": seed, "base": file_sha256(resolve_path(cfg.base_ckpt)),
-                            "data": data_spec, "trainer": cfg.trainer})
+                            "data": data_spec, "trainer": cfg.trainer,
+                            "content": content_digests((data_spec.get("init_args") or {}).get("paths"),
+                                                       args.get("instructor"))})
     pl.seed_everything(seed, workers=True)
     module = GuidanceFinetune(cfg.base_ckpt, **args)
     record = {"checkpoint": str(ckpt), "schedule": module.schedule.to_dict(), "eta_params": module.eta_params,
@@ -194,7 +197,10 @@ def _evaluate_arm(cfg: ExperimentConfig, arm: ArmConfig, checkpoint: str, out_di
         spec = specs.PolicySpec(entry=entry, checkpoint=checkpoint, options=opts)
     digest = inputs_digest({"entry": spec.entry, "checkpoint": file_sha256(spec.checkpoint) if spec.checkpoint else None,
                             "options": spec.options,
-                            "rollout": rollout_settings(cfg.rollout)})
+                            "rollout": rollout_settings(cfg.rollout),
+                            "content": content_digests(spec.options.get("dataset"),
+                                                       spec.options.get("instructor") if spec.options.get(
+                                                           "source", "instructor") == "instructor" else None)})
     if reusable([result_path], result_path, digest):
         cached = json.loads(result_path.read_text())
         errors = int((cached.get("summary") or {}).get("errors", 0))
