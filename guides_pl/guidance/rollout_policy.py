@@ -62,6 +62,7 @@ from guides_pl.guidance.instructions import (
     read_label_vocabulary,
 )
 from guides_pl.guidance.oracle import ExpertOracle, build_expert_oracle, instructions_agree
+from guides_pl.instructor.labelers import object_spec
 from guides_pl.policies.rollout import GuidablePolicyRollout
 
 SOURCES = ("instructor", "oracle", "expert_oracle", "random", "fixed", "none")
@@ -306,9 +307,9 @@ def build_source(
     if kind == "oracle":
         if not datasets:
             raise ValueError("source 'oracle' needs options['dataset']: the labeled expert demos of the task")
+        # where the object's position sits in `object` comes from the task's metadata
         env_name = (model.metadata.get("env_args") or {}).get("env_name", "")
-        obj = slice(3, 6) if env_name == "Door" else slice(0, 3)
-        return OracleSource(datasets, field=field, object_slice=obj), ()
+        return OracleSource(datasets, field=field, object_slice=slice(*object_spec(env_name).pos_slice)), ()
     if kind == "expert_oracle":
         return build_expert_oracle(oracle, field, dataset), ()
     if kind == "random":

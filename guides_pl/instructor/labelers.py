@@ -85,6 +85,11 @@ OBJECT_SPECS: dict[str, ObjectSpec] = {
 }
 
 
+def object_spec(env_name: str) -> ObjectSpec:
+    """The task metadata of `env_name` (variants such as PickPlaceCanNarrow read as their parent)."""
+    return OBJECT_SPECS.get(parent_task(env_name), ObjectSpec("object"))
+
+
 class Labeler(ABC):
     """Turns one demo into one instruction per step."""
 
@@ -151,7 +156,7 @@ class KinematicLabeler(Labeler):
         """One label per step. From step `attempt_start` on, the grasp history (grasped, released)
         and the object's start height (lifted) are those of a new attempt: the expert oracle's
         labels after a rollout dropped the object (`ExpertOracle(recover=True)`)."""
-        spec = OBJECT_SPECS.get(parent_task(demo.env_name), ObjectSpec("object"))
+        spec = object_spec(demo.env_name)
         motion = demo.motion().smoothed(self.window)
         eef = demo.obs[schema.EEF_POS].astype(np.float64)
         n = len(eef)
