@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import os
 import shlex
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -25,6 +26,30 @@ from guides_pl.shipped import shipped_dir
 
 # the shipped configs: package data of an installed wheel, or a checkout's top-level configs/
 CONFIGS = shipped_dir("configs") or Path("configs")
+
+
+# --- the recipe's steps: public commands, each in its own process (a MuJoCo EGL context left
+# current by an in-process collection makes a later `import torch` segfault, stack-facts.md);
+# `guides-pl upgrade` runs its steps the same way
+StepLog = list[tuple[str, float]]
+
+
+def run_step(recipe: str, cmd: list[str], log: StepLog) -> None:
+    """Run `guides-pl <cmd>` (printed first); a failed step ends the recipe with its exit code."""
+    print(f"\n$ guides-pl {shlex.join(cmd)}", flush=True)
+    t0 = time.perf_counter()
+    rc = subprocess.call([sys.executable, "-m", "guides_pl.cli", *cmd])
+    log.append((cmd[0], time.perf_counter() - t0))
+    if rc != 0:
+        raise SystemExit(f"guides-pl {recipe}: step `guides-pl {cmd[0]}` failed with exit code {rc}")
+
+
+def print_steps(recipe: str, log: StepLog, t_start: float) -> None:
+    """The wall clock of every step and of the whole recipe."""
+    print(f"\n{recipe} steps (wall clock):")
+    for name, secs in log:
+        print(f"  {name:<12}{secs:8.1f} s")
+    print(f"  {'total':<12}{time.perf_counter() - t_start:8.1f} s")
 
 
 #: the GUIDES fine-tune settings the quickstart takes from configs/guidance/guides_bc_transformer_cpu.yaml
@@ -47,21 +72,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--force", action="store_true", help="redo steps whose outputs exist")
     return p
-
-
-def _run(cmd: list[str], log: list[tuple[str, float]]) -> None:
-    """Run one `guides-pl` command in its own process, failing loudly.
-
-    A process per step, as a user would run them: a MuJoCo EGL context left current by an
-    in-process collection makes a later `import torch` (triton) segfault (stack-facts.md)."""
-    import subprocess
-
-    print(f"\n$ guides-pl {shlex.join(cmd)}", flush=True)
-    t0 = time.perf_counter()
-    rc = subprocess.call([sys.executable, "-m", "guides_pl.cli", *cmd])
-    log.append((cmd[0], time.perf_counter() - t0))
-    if rc != 0:
-        raise SystemExit(f"guides-pl quickstart: step `guides-pl {cmd[0]}` failed with exit code {rc}")
 
 
 def _write_yaml(path: Path, doc: dict) -> Path:
@@ -113,31 +123,28 @@ def main(argv: list[str] | None = None) -> int:
     base_dir = out / "base"
     base_ckpt = base_dir / "checkpoints" / "last.ckpt"
     instructor = out / "instructor"
-    log: list[tuple[str, float]] = []
+    log: StepLog = []
     t_start = time.perf_counter()
 
     if args.force or not data.exists():
-        _run(["collect", "--task", args.task, "--episodes", str(args.demos), "--out", str(data),
+        run_step("quickstart", ["collect", "--task", args.task, "--episodes", str(args.demos), "--out", str(data),
               "--cameras", "agentview", "--image-size", str(args.image_size), "--seed", str(args.seed),
               "--workers", str(args.workers)], log)
-        _run(["label", "--data", str(data), "--labeler", "kinematic"], log)
+        run_step("quickstart", ["label", "--data", str(data), "--labeler", "kinematic"], log)
     if args.force or not base_ckpt.exists():
-        _run(["fit", "--config", str(CONFIGS / "data" / "lift_lowdim.yaml"),
+        run_step("quickstart", ["fit", "--config", str(CONFIGS / "data" / "lift_lowdim.yaml"),
               "--config", str(CONFIGS / "policy" / "bc_transformer_cpu.yaml"),
               "--config", str(_trainer_config(out, base_dir)),
               f"--data.init_args.paths={data}", f"--trainer.max_epochs={args.base_epochs}",
               f"--seed_everything={args.seed}"], log)
     if args.force or not (instructor / "guides_pl_instructor.json").exists():
-        _run(["fit", "--config", str(CONFIGS / "instructor" / "tiny_lift.yaml"),
+        run_step("quickstart", ["fit", "--config", str(CONFIGS / "instructor" / "tiny_lift.yaml"),
               f"--data.init_args.data_path={data}", f"--model.init_args.save_dir={instructor}",
               f"--trainer.max_epochs={args.instructor_epochs}", f"--trainer.default_root_dir={instructor}"], log)
     exp_cfg = _experiment_config(args, out, data, base_ckpt, instructor)
-    _run(["experiment", "--config", str(exp_cfg)], log)
+    run_step("quickstart", ["experiment", "--config", str(exp_cfg)], log)
 
-    print("\nquickstart steps (wall clock):")
-    for name, secs in log:
-        print(f"  {name:<12}{secs:8.1f} s")
-    print(f"  {'total':<12}{time.perf_counter() - t_start:8.1f} s")
+    print_steps("quickstart", log, t_start)
     print(f"results: {out / 'experiments' / 'quickstart'}/results.{{json,md,png}}")
     return 0
 

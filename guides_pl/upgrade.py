@@ -31,9 +31,7 @@ import errno
 import json
 import math
 import os
-import shlex
 import shutil
-import subprocess
 import sys
 import time
 from dataclasses import dataclass
@@ -43,7 +41,7 @@ from typing import Any
 import yaml
 
 from guides_pl.atomic import atomic_output, atomic_write_bytes
-from guides_pl.quickstart import CONFIGS, RECIPE_KEYS
+from guides_pl.quickstart import CONFIGS, RECIPE_KEYS, StepLog, print_steps, run_step
 
 #: the headline's fine-tune length: E_eta = 10% of the base's epochs (its own epoch unit)
 FRACTION = 0.1
@@ -206,17 +204,6 @@ def check_instructor(ref: str) -> str:
 
 
 # ------------------------------------------------------------------------------------ the steps
-def _run(cmd: list[str], log: list[tuple[str, float]]) -> None:
-    """One `guides-pl` command in its own process (as a user runs them; a MuJoCo EGL context left
-    current in-process makes a later torch import segfault, stack-facts.md), printed first."""
-    print(f"\n$ guides-pl {shlex.join(cmd)}", flush=True)
-    t0 = time.perf_counter()
-    rc = subprocess.call([sys.executable, "-m", "guides_pl.cli", *cmd])
-    log.append((cmd[0], time.perf_counter() - t0))
-    if rc != 0:
-        raise SystemExit(f"guides-pl upgrade: step `guides-pl {cmd[0]}` failed with exit code {rc}")
-
-
 def _source_id(src: Path) -> dict[str, Any]:
     st = src.stat()
     return {"source": str(src.resolve()), "size": st.st_size, "mtime_ns": st.st_mtime_ns}
@@ -292,7 +279,7 @@ def experiment_config(args: argparse.Namespace, plan: Plan, data: Path, instruct
     return cfg
 
 
-def fit_instructor(args: argparse.Namespace, data: Path, folder: Path, log: list[tuple[str, float]]) -> None:
+def fit_instructor(args: argparse.Namespace, data: Path, folder: Path, log: StepLog) -> None:
     """`guides-pl fit` of the tiny Instructor, unless `folder` holds the one this command trains
     (the same command line: the camera, size and epochs)."""
     cmd = ["fit", "--config", str(CONFIGS / "instructor" / "tiny_lift.yaml"),
@@ -304,7 +291,7 @@ def fit_instructor(args: argparse.Namespace, data: Path, folder: Path, log: list
     stamp = folder / ".upgrade_fit.json"
     if (folder / META_FILE).is_file() and stamp.is_file() and json.loads(stamp.read_text()) == cmd:
         return
-    _run(cmd, log)
+    run_step("upgrade", cmd, log)
     atomic_write_bytes(stamp, json.dumps(cmd).encode())
 
 
@@ -316,7 +303,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("WANDB_MODE", "offline")
     out = Path(args.out)
     data = out / "data" / Path(args.data).name
-    log: list[tuple[str, float]] = []
+    log: StepLog = []
     t_start = time.perf_counter()
     steps = f"{plan.epoch_steps} gradient steps" if plan.epoch_steps else "one pass over the data"
     e_eta = math.ceil(args.fraction * plan.epochs - 1e-9)
@@ -326,11 +313,11 @@ def main(argv: list[str] | None = None) -> int:
     copy_data(Path(args.data), data)
     needs = data_needs(data, _image_key(args.camera))  # the copy's: a rerun finds its labels and images
     if needs.unlabelled:  # only those: labels the file came with are kept
-        _run(["label", "--data", str(data), "--labeler", "kinematic", *(["--directions"] if needs.has_object else []),
+        run_step("upgrade", ["label", "--data", str(data), "--labeler", "kinematic", *(["--directions"] if needs.has_object else []),
               *([] if needs.unlabelled == needs.demos else ["--demos", *needs.unlabelled])], log)
     if args.labels:
         if needs.no_camera:
-            _run(["render", "--data", str(data), "--cameras", args.camera, "--image-size", str(args.image_size)], log)
+            run_step("upgrade", ["render", "--data", str(data), "--cameras", args.camera, "--image-size", str(args.image_size)], log)
         folder = out / "instructor"
         fit_instructor(args, data, folder, log)
         instructor = str(folder.resolve())
@@ -338,12 +325,9 @@ def main(argv: list[str] | None = None) -> int:
         instructor = str(plan.instructor)
     exp = atomic_write_bytes(out / "upgrade_experiment.yaml", yaml.safe_dump(
         experiment_config(args, plan, data.resolve(), instructor, out.resolve()), sort_keys=False).encode())
-    _run(["experiment", "--config", str(exp)], log)
+    run_step("upgrade", ["experiment", "--config", str(exp)], log)
 
-    print("\nupgrade steps (wall clock):")
-    for name, secs in log:
-        print(f"  {name:<12}{secs:8.1f} s")
-    print(f"  {'total':<12}{time.perf_counter() - t_start:8.1f} s")
+    print_steps("upgrade", log, t_start)
     print(f"results: {out / 'experiments' / 'upgrade'}/results.{{json,md,png}}; the experiment: {exp}")
     return 0
 
