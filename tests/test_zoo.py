@@ -153,6 +153,14 @@ def test_entry_pointing_outside_cache_is_refused(tmp_path, bad_name):
         load_manifest(_manifest(tmp_path, "files/m.bin", name=bad_name))
 
 
+@pytest.mark.parametrize("bad_url", ["../../../../etc/hostname", "/etc/hostname", "files/../../x.bin"])
+def test_a_relative_url_outside_the_manifest_folder_is_refused(tmp_path, bad_url):
+    """`url: ../../../../etc/hostname` was copied into the cache when its sha matched."""
+    with pytest.raises(ManifestError, match="field 'url' .* points outside the manifest's folder"):
+        load_manifest(_manifest(tmp_path, bad_url))
+    assert not (tmp_path / "cache").exists()
+
+
 def test_manifest_errors_name_file_and_field(tmp_path):
     path = tmp_path / "m.yaml"
     path.write_text("schema_version: 1\nentries:\n  - name: x\n    kind: policy\n")

@@ -124,7 +124,15 @@ def _parse_file(raw: Any, where: str) -> ZooFile:
     size = _require(raw, "size", int, where)
     if size < 0:
         raise ManifestError(f"{where}: field 'size' must be >= 0")
-    return ZooFile(name=name, url=_require(raw, "url", str, where), size=size, sha256=sha)
+    url = _require(raw, "url", str, where)
+    # a URL without a scheme is a file beside the manifest (models shipped in the repository):
+    # it may not climb out of the manifest's folder, whatever its checksum says
+    if "://" not in url:
+        rel = PurePosixPath(url.replace("\\", "/"))
+        if rel.is_absolute() or ".." in rel.parts:
+            raise ManifestError(f"{where}: field 'url' {url!r} points outside the manifest's folder "
+                                "(use a path below it, or a file:// / https:// / hf:// URL)")
+    return ZooFile(name=name, url=url, size=size, sha256=sha)
 
 
 def _parse_metric(raw: Any, where: str) -> ZooMetric:
