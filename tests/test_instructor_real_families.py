@@ -232,7 +232,7 @@ def test_fit_lora_qwen2vl_config_end_to_end(family_dir, labeled: Path, tmp_path:
     save = tmp_path / "saved"
     rc = cli_main(["fit", "--config", str(ROOT / "configs/instructor/lora_qwen2vl.yaml"),
                    f"--model.init_args.model_name_or_path={folder}", f"--data.init_args.data_path={labeled}",
-                   f"--model.init_args.save_dir={save}", "--model.init_args.max_new_tokens=8",
+                   f"--model.init_args.save_dir={save}", "--model.init_args.max_new_tokens=32",
                    "--data.init_args.batch_size=4", "--trainer.max_epochs=1", "--trainer.limit_train_batches=2",
                    "--trainer.limit_val_batches=1", "--trainer.accumulate_grad_batches=1",
                    f"--trainer.default_root_dir={tmp_path}", "--trainer.enable_checkpointing=false",

@@ -165,7 +165,8 @@ def test_report_has_no_reflector_line_for_other_arms() -> None:
     from guides_pl.experiments.experiment import parse_experiment_config
     from guides_pl.experiments.experiment_report import build_report, format_markdown
 
-    cfg = parse_experiment_config({"name": "t", "base_ckpt": "b.ckpt", "data": {"class_path": "x.Y"},
+    cfg = parse_experiment_config({"name": "t", "base_ckpt": "b.ckpt", "data": {"class_path": "guides_pl.data.RobomimicDataModule",
+                                                                    "init_args": {"paths": "d.hdf5"}},
                                    "arms": [{"name": "guides"}]})
     rec = {"rollouts": {"summary": {"successes": 1, "episodes": 2, "success_rate": 0.5}}}
     report = build_report(cfg, cfg.arms, {"guides": {0: rec}})

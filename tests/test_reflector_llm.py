@@ -189,7 +189,10 @@ def test_closed_port_falls_back_to_template_and_says_so(caplog: pytest.LogCaptur
         llm.diagnose(COT, TASK)  # the endpoint is skipped for retry_after_s, without a second timeout
     assert query == TemplateLLM().diagnose(COT, TASK) == "Which next action worked to lift the cube when the gripper is open beside the cube?"
     assert "unreachable" in caplog.text and "template (deterministic fallback" in caplog.text
-    assert llm.fallbacks == 2 and len(caplog.records) == 1
+    # one warning from the Reflector's LLM layer (the second call skips the endpoint); other
+    # loggers (urllib3's retries) may add records of their own depending on earlier tests' logging setup
+    ours = [r.getMessage() for r in caplog.records if r.name == "guides_pl.reflector.llm"]
+    assert llm.fallbacks == 2 and len(ours) == 1, [(r.name, r.getMessage()) for r in caplog.records]
 
 
 def test_tiny_offline_local_llm_plumbing(tmp_path) -> None:
