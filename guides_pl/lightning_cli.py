@@ -230,8 +230,10 @@ def check_config_files(paths: list[str]) -> dict[str, Any]:
         if not os.path.isfile(path):
             raise ConfigError(f"{path}: config file not found")
         try:
-            with open(path) as f:
+            with open(path, encoding="utf-8") as f:
                 doc = yaml.safe_load(f)
+        except UnicodeDecodeError as err:  # a checkpoint or an HDF5 given as a config
+            raise ConfigError(f"{path}: not a YAML text file (byte {err.start} is not UTF-8)") from err
         except yaml.YAMLError as err:
             mark = getattr(err, "problem_mark", None)
             where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
