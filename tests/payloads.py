@@ -62,3 +62,17 @@ def zoo_manifest_for(path: Path, url: str, manifest: Path, name: str = "evil-mod
     }]}
     manifest.write_text(yaml.safe_dump(doc))
     return manifest
+
+
+def control_experiment(name: str, base_ckpt: str | Path, data: str | Path, output_dir: str | Path) -> dict:
+    """The smallest real experiment: one seed's control arm (1 epoch of a tiny base's fine-tune,
+    low-dim windows of `data`), as the cache, lock and retraining tests run it."""
+    return {
+        "name": name, "base_ckpt": str(base_ckpt), "output_dir": str(output_dir),
+        "data": {"class_path": "guides_pl.data.RobomimicDataModule",
+                 "init_args": {"paths": str(data), "frame_stack": 4, "batch_size": 16, "train_filter_key": None,
+                               "valid_filter_key": None}},
+        "finetune": {"eta_budget": None, "min_epochs": 1},
+        "trainer": {"accelerator": "cpu", "enable_model_summary": False},
+        "arms": [{"name": "control", "guidance": "none", "match_epochs": "control"}],
+    }

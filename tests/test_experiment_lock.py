@@ -12,20 +12,13 @@ from pathlib import Path
 
 import pytest
 import yaml
+from payloads import control_experiment
 
 from guides_pl.experiments.cache import stage_lock
 
 
 def _config(tmp_path: Path, base_ckpt: Path, labeled: Path) -> Path:
-    doc = {
-        "name": "locked", "base_ckpt": str(base_ckpt), "output_dir": str(tmp_path / "runs"),
-        "data": {"class_path": "guides_pl.data.RobomimicDataModule",
-                 "init_args": {"paths": str(labeled), "frame_stack": 4, "batch_size": 16, "train_filter_key": None,
-                               "valid_filter_key": None}},
-        "finetune": {"eta_budget": None, "min_epochs": 1},
-        "trainer": {"accelerator": "cpu", "enable_model_summary": False},
-        "arms": [{"name": "control", "guidance": "none", "match_epochs": "control"}],
-    }
+    doc = control_experiment("locked", base_ckpt, labeled, tmp_path / "runs")
     path = tmp_path / "locked.yaml"
     path.write_text(yaml.safe_dump(doc))
     return path

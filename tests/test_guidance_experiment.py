@@ -9,6 +9,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+from payloads import control_experiment
 
 from guides_pl.experiments.experiment import (
     ExperimentConfigError,
@@ -256,15 +257,7 @@ def test_a_finished_arm_is_retrained_when_its_finetune_options_change(tiny_guide
     from guides_pl.experiments.experiment import run_experiment
 
     guides_ckpt, labeled = tiny_guides_ckpt
-    spec = {
-        "name": "retrain", "base_ckpt": str(guides_ckpt.parent / "base.ckpt"), "output_dir": str(tmp_path / "runs"),
-        "data": {"class_path": "guides_pl.data.RobomimicDataModule",
-                 "init_args": {"paths": str(labeled), "frame_stack": 4, "batch_size": 16, "train_filter_key": None,
-                               "valid_filter_key": None}},
-        "finetune": {"eta_budget": None, "min_epochs": 1},
-        "trainer": {"accelerator": "cpu", "enable_model_summary": False},
-        "arms": [{"name": "control", "guidance": "none", "match_epochs": "control"}],
-    }
+    spec = control_experiment("retrain", guides_ckpt.parent / "base.ckpt", labeled, tmp_path / "runs")
     run_experiment(parse_experiment_config(spec), skip_rollouts=True)
     arm = tmp_path / "runs" / "retrain" / "control" / "seed_0"
     first = json.loads((arm / "train.json").read_text())
@@ -375,15 +368,7 @@ def test_an_arm_is_retrained_when_its_data_file_changes_in_place(tiny_guides_ckp
 
     guides_ckpt, labeled = tiny_guides_ckpt
     data = shutil.copy(labeled, tmp_path / "data.hdf5")
-    spec = {
-        "name": "content", "base_ckpt": str(guides_ckpt.parent / "base.ckpt"), "output_dir": str(tmp_path / "runs"),
-        "data": {"class_path": "guides_pl.data.RobomimicDataModule",
-                 "init_args": {"paths": str(data), "frame_stack": 4, "batch_size": 16, "train_filter_key": None,
-                               "valid_filter_key": None}},
-        "finetune": {"eta_budget": None, "min_epochs": 1},
-        "trainer": {"accelerator": "cpu", "enable_model_summary": False},
-        "arms": [{"name": "control", "guidance": "none", "match_epochs": "control"}],
-    }
+    spec = control_experiment("content", guides_ckpt.parent / "base.ckpt", data, tmp_path / "runs")
     run_experiment(parse_experiment_config(spec), skip_rollouts=True)
     arm = tmp_path / "runs" / "content" / "control" / "seed_0"
     first = json.loads((arm / "train.json").read_text())
