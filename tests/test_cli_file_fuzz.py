@@ -51,7 +51,7 @@ def _error_lines(err: str) -> list[str]:
 
 
 @pytest.mark.parametrize("command", sorted(FILE_ARGS))
-@settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=8, derandomize=True, database=None, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.one_of(st.binary(max_size=256), st.just(b""), st.just(b"\x89HDF\r\n\x1a\n" + b"\0" * 64),
                       st.just(b"model: {class_path: os.system}\n"), st.just(b"[1, 2")))
 def test_a_crafted_file_fails_in_one_line(command: str, data: bytes, tmp_path_factory: pytest.TempPathFactory,

@@ -190,9 +190,11 @@ def load_manifest(path: str | Path) -> dict[str, ZooEntry]:
     """Parse and validate one manifest file; returns entries by name."""
     path = Path(path).resolve()
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as err:
         raise ManifestError(f"{path}: cannot read manifest ({err.strerror})") from err
+    except UnicodeDecodeError as err:  # a checkpoint or an archive given as the manifest
+        raise ManifestError(f"{path}: not a YAML/JSON text file (byte {err.start} is not UTF-8)") from err
     try:
         data = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
     except (yaml.YAMLError, json.JSONDecodeError) as err:
