@@ -251,13 +251,30 @@ class _NotPrintedYet(logging.Filter):
         return True
 
 
+class _CurrentStderr(logging.StreamHandler):
+    """A StreamHandler on whatever `sys.stderr` is when a record is emitted, not the stream of
+    the moment it was made: a command run in-process (tests, notebooks) may swap stderr, and a
+    handler left on a closed stream prints "--- Logging error ---" into every later command."""
+
+    def __init__(self) -> None:
+        super().__init__(sys.stderr)
+
+    @property  # type: ignore[override]
+    def stream(self):  # noqa: ANN201
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value) -> None:  # noqa: ANN001
+        pass
+
+
 def configure_cli_logging(level: int = logging.INFO, fmt: str = "%(levelname)s %(name)s: %(message)s") -> None:
     """Log `level` and above to stderr through one root handler, each record once (see the
     module docstring). Calling it again replaces the handler it installed."""
     root = logging.getLogger()
     for h in [h for h in root.handlers if getattr(h, "_guides_pl", False)]:
         root.removeHandler(h)
-    handler = logging.StreamHandler(sys.stderr)
+    handler = _CurrentStderr()
     handler.setFormatter(logging.Formatter(fmt))
     handler.addFilter(_NotPrintedYet())
     handler._guides_pl = True  # type: ignore[attr-defined]

@@ -46,6 +46,19 @@ def test_every_command_is_classified() -> None:
     assert names == set(FILE_ARGS) | set(NO_FILE), sorted(names ^ (set(FILE_ARGS) | set(NO_FILE)))
 
 
+@pytest.fixture(autouse=True)
+def _root_logging_restored():
+    """Commands run in-process here (`experiment` sets up the CLI's root log handler): leave the
+    root logger as it was, so later tests' stderr holds only their own lines."""
+    import logging
+
+    root = logging.getLogger()
+    handlers, level = list(root.handlers), root.level
+    yield
+    root.handlers[:] = handlers
+    root.setLevel(level)
+
+
 def _error_lines(err: str) -> list[str]:
     return [ln for ln in err.splitlines() if ln.startswith("guides-pl")]
 
