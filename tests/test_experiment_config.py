@@ -115,6 +115,10 @@ def test_a_config_given_twice_is_refused(tmp_path: Path, capsys: pytest.CaptureF
     ({"arms": [{"name": "../escape"}]}, "arms[0].name: '../escape' must be a plain folder name"),
     # a table measured on the episodes where E and tau are chosen (issue 30: selection apart from testing)
     ({"rollout": {"n_episodes": 20, "horizon": 10, "seed": 1990}}, "rollout.seed: episodes 1990-2009 reach the selection"),
+    # ... and a selection run (it chooses a recipe or a rate) on the reported episodes
+    ({"purpose": "selection", "rollout": {"n_episodes": 20, "horizon": 10, "seed": 6990}},
+     "rollout.seed: episodes 6990-7009 reach the test range"),
+    ({"purpose": "tuning"}, "purpose"),
 ])
 def test_bad_fields_fail_on_one_line_before_any_work(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                                      patch: dict, field: str) -> None:
@@ -124,6 +128,14 @@ def test_bad_fields_fail_on_one_line_before_any_work(tmp_path: Path, capsys: pyt
     line = _one_line_error(*_run(capsys, "--dry-run", "--config", str(path))[::2])
     assert line.startswith(f"guides-pl experiment: {path}: {field}"), line
     assert not (tmp_path / "runs").exists() and not (tmp_path / "x").exists()
+
+
+def test_a_selection_run_may_use_the_selection_seeds() -> None:
+    """`purpose: selection` is how a recipe is chosen on episodes 2000+ (issue 30, item 3)."""
+    raw = {**GOOD, "purpose": "selection", "rollout": {"n_episodes": 20, "horizon": 10, "seed": 2000}}
+    assert parse_experiment_config(raw).purpose == "selection"
+    with pytest.raises(ExperimentConfigError, match="reach the selection range"):
+        parse_experiment_config({**raw, "purpose": "test"})
 
 
 def test_a_dotted_option_is_checked_and_blamed_on_the_command_line(tmp_path: Path,

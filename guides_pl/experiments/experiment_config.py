@@ -114,6 +114,9 @@ class ExperimentFields:
 
     name: str | None = None
     description: str = ""
+    #: "test": a reported table, refused on selection seeds; "selection": a run that chooses
+    #: something (a recipe, a rate), refused on test seeds (guides_pl.experiments.selection)
+    purpose: Literal["test", "selection"] = "test"
     base_ckpt: str | None = None
     output_dir: str = "runs/experiments"
     evaluator: str = DEFAULT_EVALUATOR
@@ -264,6 +267,7 @@ class ExperimentConfig:
     output_dir: str = "runs/experiments"
     evaluator: str = DEFAULT_EVALUATOR
     description: str = ""
+    purpose: str = "test"
     source: str = "<dict>"
     #: the composed config as the files and the command line set it (`--print_config`)
     composed: dict[str, Any] = field(default_factory=dict, repr=False)
@@ -340,7 +344,7 @@ def validate(raw: dict[str, Any], source: str | Path, default_name: str) -> Expe
         trainer=raw.get("trainer") or {}, seeds=list(raw.get("seeds", [0])), rollout=raw.get("rollout") or {},
         rollout_policy=raw.get("rollout_policy") or {}, output_dir=str(raw.get("output_dir", "runs/experiments")),
         evaluator=str(raw.get("evaluator", DEFAULT_EVALUATOR)), description=str(raw.get("description", "")),
-        source=str(source), composed=raw)
+        purpose=str(raw.get("purpose", "test")), source=str(source), composed=raw)
     _check_ranges(cfg, source)
     resolve_evaluator(cfg.evaluator, source)
     return cfg
@@ -380,9 +384,10 @@ def _check_ranges(cfg: ExperimentConfig, source: str | Path) -> None:
             if (lo is not None and v < lo) or (hi is not None and v > hi):
                 span = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
                 raise ExperimentConfigError(source, f"{where}.{key}: must be {span}, got {v!r}")
-    from guides_pl.experiments.selection import selection_overlap
+    from guides_pl.experiments.selection import selection_overlap, test_overlap
 
-    if (clash := selection_overlap(cfg.rollout.get("seed"), cfg.rollout.get("n_episodes"))) is not None:
+    check = test_overlap if cfg.purpose == "selection" else selection_overlap
+    if (clash := check(cfg.rollout.get("seed"), cfg.rollout.get("n_episodes"))) is not None:
         raise ExperimentConfigError(source, f"rollout.seed: {clash}")
     for i, arm in enumerate(cfg.arms):
         opts = {**cfg.rollout_policy, **arm.rollout}

@@ -55,6 +55,15 @@ def selection_overlap(seed: int | None, n_episodes: int | None) -> str | None:
             f"where E, tau and checkpoints are chosen; report on other seeds (the headline's test range: {TEST_SEED}+)")
 
 
+def test_overlap(seed: int | None, n_episodes: int | None) -> str | None:
+    """Why a selection run (`purpose: selection`) may not use these episodes (they reach the test
+    range, which no choice may see), or None."""
+    if seed is None or not n_episodes or not in_test_range(int(seed), int(n_episodes)):
+        return None
+    return (f"episodes {seed}-{int(seed) + int(n_episodes) - 1} reach the test range ({TEST_SEED}+) of the "
+            f"reported tables; a selection run chooses on the selection range ({SELECTION_SEED}+)")
+
+
 def convergence_verdict(points: Sequence[Mapping[str, Any]], tail: float = 0.2, max_rel_change: float = 0.01,
                         alpha: float = 0.05) -> dict[str, Any]:
     """Apply the rule of the module docstring to a convergence curve.
