@@ -89,7 +89,9 @@ class InstructionDataset(Dataset):
                         "state": {k: v[t] for k, v in low.items()},
                         "task": task,
                         "answer": format_answer(str(cond[t]), str(act[t])),
+                        "condition": str(cond[t]),
                         "next_action": str(act[t]),
+                        "file": str(self.path),
                         "demo": name,
                         "t": t,
                     })
@@ -128,13 +130,24 @@ class InstructorDataModule(pl.LightningDataModule):
         val_fraction: held-out demo fraction when the file has no `mask/valid`.
         stride: keep every `stride`-th step (consecutive steps are near-duplicates).
         train_demos / val_demos: explicit demo lists (override the split; one file only).
+        retrieval_share: fraction of training prompts that carry `retrieval_k` retrieved
+            (condition, action) examples from the other training demos, of which
+            `retrieval_wrong_rate` are wrong and `retrieval_irrelevant_rate` irrelevant
+            (`guides_pl.instructor.retrieval_aug`); 0 (the default): plain prompts. Validation
+            prompts stay plain.
     """
 
     def __init__(self, data_path: str | list[str], image_key: str | None = "agentview_image", batch_size: int = 16,
                  val_fraction: float = 0.2, stride: int = 1, train_demos: list[str] | None = None,
-                 val_demos: list[str] | None = None, num_workers: int = 0) -> None:
+                 val_demos: list[str] | None = None, num_workers: int = 0, retrieval_share: float = 0.0,
+                 retrieval_k: int = 2, retrieval_wrong_rate: float = 0.15, retrieval_irrelevant_rate: float = 0.15,
+                 retrieval_seed: int = 0) -> None:
         super().__init__()
         self.save_hyperparameters()
+        from guides_pl.instructor.retrieval_aug import RetrievalAugmentation
+
+        self.retrieval = RetrievalAugmentation(retrieval_share, retrieval_k, retrieval_wrong_rate,
+                                               retrieval_irrelevant_rate, retrieval_seed)  # bad rates fail here
         self.train_set: InstructionDataset | None = None
         self.val_set: InstructionDataset | None = None
 
@@ -158,6 +171,11 @@ class InstructorDataModule(pl.LightningDataModule):
             if val:
                 vals.append(InstructionDataset(path, val, h.image_key, h.stride))
         self.train_set = trains[0] if len(trains) == 1 else ConcatDataset(trains)
+        if self.retrieval.share > 0:
+            from guides_pl.instructor.retrieval_aug import ExamplePool, RetrievalAugmentedDataset
+
+            pool = ExamplePool(s for ds in trains for s in ds.samples)
+            self.train_set = RetrievalAugmentedDataset(self.train_set, pool, self.retrieval)
         self.val_set = None if not vals else vals[0] if len(vals) == 1 else ConcatDataset(vals)
 
     def train_dataloader(self) -> DataLoader:

@@ -42,6 +42,7 @@ def _instruction_sets(datamodule: Any) -> list[Any]:
 
     out = []
     for ds in (getattr(datamodule, "train_set", None), getattr(datamodule, "val_set", None)):
+        ds = getattr(ds, "base", ds)  # a RetrievalAugmentedDataset: its labels are its base's
         if isinstance(ds, ConcatDataset):
             out += list(ds.datasets)
         elif ds is not None and hasattr(ds, "samples"):
@@ -181,8 +182,11 @@ class InstructorModule(pl.LightningModule):
 
     # --- steps ----------------------------------------------------------------------------------
     def _encode(self, batch: dict[str, list[Any]]) -> dict[str, torch.Tensor]:
-        msgs = [build_messages(task, state, has_image=img is not None, style=self.hparams.prompt_style)
-                for img, state, task in zip(batch["image"], batch["state"], batch["task"], strict=True)]
+        # retrieval-augmented training batches carry examples (guides_pl.instructor.retrieval_aug)
+        extras = batch.get("extra_context") or [None] * len(batch["task"])
+        msgs = [build_messages(task, state, has_image=img is not None, extra_context=extra,
+                               style=self.hparams.prompt_style)
+                for img, state, task, extra in zip(batch["image"], batch["state"], batch["task"], extras, strict=True)]
         enc = encode_training(self.processor, msgs, batch["image"], batch["answer"], self.hparams.max_length)
         return to_model(enc, self.model)
 

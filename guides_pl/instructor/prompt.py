@@ -9,7 +9,7 @@ Reflector's retrieved examples go after the seed's "Here are some examples ..." 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -103,6 +103,16 @@ def build_messages(
     else:
         content = [{"type": "text", "text": before + " (none)\n" + after}]
     return [{"role": "user", "content": content}]
+
+
+def format_examples_text(pairs: Sequence[tuple[str, str]]) -> str:
+    """The retrieved-examples context, one line per (condition, action) pair, in the seed's
+    wording; the Reflector's re-prompt and retrieval-augmented fine-tuning both use it, so the
+    Instructor is trained on exactly the text it reads at inference."""
+    return "\n".join(
+        f"Retrieved Example {i}: (Condition: {c.strip().rstrip('.')}. Action: {a.strip().rstrip('.')}.)"
+        for i, (c, a) in enumerate(pairs, 1)
+    )
 
 
 def format_answer(condition: str, next_action: str) -> str:

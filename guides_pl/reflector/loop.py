@@ -26,6 +26,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from guides_pl.instructor.prompt import format_examples_text
 from guides_pl.reflector.confidence import ConfidenceTrigger
 from guides_pl.reflector.llm import FallbackLLM, LLMBackend, TemplateLLM, make_llm
 from guides_pl.reflector.memory import AddReport, ExecutionLog, Record
@@ -36,11 +37,8 @@ __all__ = ["Reflector", "ReflectorConfig", "ReflectorStats", "format_examples"]
 
 
 def format_examples(records: Sequence[Record]) -> str:
-    """The augmented context, one line per example, in the paper's wording."""
-    return "\n".join(
-        f"Retrieved Example {i}: (Condition: {r.condition.strip().rstrip('.')}. Action: {r.action.strip().rstrip('.')}.)"
-        for i, r in enumerate(records, 1)
-    )
+    """The augmented context, one line per example, in the paper's wording (the prompt builder's)."""
+    return format_examples_text([(r.condition, r.action) for r in records])
 
 
 @dataclass
