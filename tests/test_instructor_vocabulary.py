@@ -163,3 +163,23 @@ def test_every_shipped_config_round_trips_every_label(config: Path, labeler: str
             assert round_trip(tok, format_answer(cond, act))[:2] == (cond, act), (config.name, path.name)
             n += 1
     assert n > 10
+
+
+def test_validation_reports_the_whole_answer_beside_the_phase_verb(lift_hdf5: Path, tmp_path: Path) -> None:
+    """`val/verb_acc` alone hid the lost direction clauses (issue 30): validation logs the
+    whole-text accuracy too, which can never exceed the verb's."""
+    import lightning.pytorch as pl
+
+    from guides_pl.instructor.dataset import InstructorDataModule
+    from guides_pl.instructor.module import InstructorModule
+
+    data = _labeled_copy(lift_hdf5, tmp_path / "dir.hdf5", "kinematic-v1-dir")
+    module = InstructorModule(max_new_tokens=48, val_generate_batches=1)
+    dm = InstructorDataModule(data_path=[str(data)], image_key=None, batch_size=8, stride=8, val_fraction=0.5)
+    trainer = pl.Trainer(max_epochs=1, limit_train_batches=1, accelerator="cpu", logger=False,
+                         enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
+                         limit_val_batches=1, num_sanity_val_steps=0)
+    trainer.fit(module, datamodule=dm)
+    m = trainer.callback_metrics
+    assert {"val/verb_acc", "val/exact_acc"} <= set(m), sorted(m)
+    assert 0.0 <= float(m["val/exact_acc"]) <= float(m["val/verb_acc"]) <= 1.0

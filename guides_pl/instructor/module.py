@@ -5,8 +5,9 @@ Linear of the language model) and trains only the adapters; `finetune="full"` tr
 weight. The offline tiny default (`model_name_or_path=None`) has random weights, which LoRA
 cannot adapt (low-rank updates of noise learn little), so use `full` for it; LoRA is meant for a
 real checkpoint (`model_name_or_path="Qwen/Qwen2-VL-2B-Instruct"` or a local folder). The loss
-is on the answer tokens only. Validation also decodes a few batches and logs `val/verb_acc`:
-how often the generated Next Action has the label's phase verb.
+is on the answer tokens only. Validation also decodes a few batches and logs `val/verb_acc` (how
+often the generated Next Action has the label's phase verb) and `val/exact_acc` (how often it is
+the label, whole text).
 """
 
 from __future__ import annotations
@@ -206,6 +207,9 @@ class InstructorModule(pl.LightningModule):
             outs = self.instructor(cache_size=0).generate(batch["image"], batch["state"], batch["task"])
             hits = [float(action_verb(o.next_action) == action_verb(a)) for o, a in zip(outs, batch["next_action"], strict=True)]
             self.log("val/verb_acc", sum(hits) / n, prog_bar=True, batch_size=n)
+            # the whole answer too: a right phase verb can hide a lost direction clause (issue 30)
+            exact = [float(o.next_action.strip() == a.strip()) for o, a in zip(outs, batch["next_action"], strict=True)]
+            self.log("val/exact_acc", sum(exact) / n, prog_bar=True, batch_size=n)
             self.log("val/confidence", sum(o.confidence for o in outs) / n, batch_size=n)
 
     def on_fit_start(self) -> None:
