@@ -49,6 +49,7 @@ class ReflectorStats:
     triggered: int = 0
     reprompted: int = 0
     no_examples: int = 0
+    changed: int = 0  # triggered answers whose Next Action the reflection changed
     conf_before: list[float] = field(default_factory=list)
     conf_after: list[float] = field(default_factory=list)
     extra_time_s: float = 0.0
@@ -60,7 +61,7 @@ class ReflectorStats:
 
         return {
             "steps": self.steps, "triggered": self.triggered, "reprompted": self.reprompted,
-            "no_examples": self.no_examples, "trigger_rate": self.triggered / self.steps if self.steps else None,
+            "no_examples": self.no_examples, "changed": self.changed, "trigger_rate": self.triggered / self.steps if self.steps else None,
             "conf_before": mean(self.conf_before), "conf_after": mean(self.conf_after),
             "extra_time_per_step_s": self.extra_time_s / self.steps if self.steps else None,
             "extra_time_s": self.extra_time_s,
@@ -70,7 +71,7 @@ class ReflectorStats:
         """Sum of two stats (e.g. from rollout workers)."""
         return ReflectorStats(
             self.steps + other.steps, self.triggered + other.triggered, self.reprompted + other.reprompted,
-            self.no_examples + other.no_examples, self.conf_before + other.conf_before,
+            self.no_examples + other.no_examples, self.changed + other.changed, self.conf_before + other.conf_before,
             self.conf_after + other.conf_after, self.extra_time_s + other.extra_time_s,
         )
 
@@ -93,11 +94,17 @@ class Reflector:
         max_iterations: re-prompts per step while the confidence stays below `tau`.
         same_task_only: retrieve only pairs of the current task (the paper's M_task).
         run_id: provenance written with stored pairs.
+        max_records: cap of the log: after each write the least recently seen records beyond it
+            are pruned (None: no cap).
+        trace: a JSONL file; each reflection appends one line with what every step produced
+            (the thinking given to the LLM, its diagnosis and which backend wrote it, the query,
+            the examples, the answers and confidences before and after). None: only `events`.
     """
 
     def __init__(self, instructor: Any, memory: ExecutionLog | str | os.PathLike[str] | None = None,
                  llm: LLMBackend | None = None, tau: float = 0.7, k: int = 3, max_iterations: int = 1,
-                 same_task_only: bool = True, min_score: float | None = None, run_id: str | None = None) -> None:
+                 same_task_only: bool = True, min_score: float | None = None, run_id: str | None = None,
+                 max_records: int | None = None, trace: str | os.PathLike[str] | None = None) -> None:
         self.instructor = instructor
         self.memory = ExecutionLog(memory) if isinstance(memory, (str, os.PathLike)) else memory
         llm = llm or TemplateLLM()
@@ -107,7 +114,11 @@ class Reflector:
         self.same_task_only, self.min_score = same_task_only, min_score
         self.run_id = run_id or time.strftime("run-%Y%m%d-%H%M%S")
         self.stats = ReflectorStats()
-        self.events: deque[dict[str, Any]] = deque(maxlen=1000)  # last reflections: query, examples, confs
+        self.events: deque[dict[str, Any]] = deque(maxlen=1000)  # last reflections (the trace lines)
+        if max_records is not None and int(max_records) < 1:
+            raise ValueError(f"Reflector: max_records must be >= 1 or None, got {max_records!r}")
+        self.max_records = None if max_records is None else int(max_records)
+        self.trace = None if trace is None else os.fspath(trace)
         self._episodes: dict[int, list[tuple[str, str, str, int]]] = {}  # slot -> (cond, action, source, step)
         self._steps: dict[int, int] = {}
         self._tasks: dict[int, str] = {}
@@ -141,6 +152,7 @@ class Reflector:
             return outputs, sources
         t0 = time.perf_counter()
         before = {i: _conf(outputs[i]) for i in pending}
+        first = {i: outputs[i].next_action.strip() for i in pending}
         self.stats.triggered += len(pending)
         shown: dict[int, set[int]] = {i: set() for i in pending}  # later iterations get fresh examples
         for _ in range(self.max_iterations):
@@ -154,13 +166,18 @@ class Reflector:
             new = self.instructor.generate([images[i] for i in ask], [states[i] for i in ask], [tasks[i] for i in ask],
                                            extra_context=[contexts[i] for i in ask])
             for i, out in zip(ask, new, strict=True):
-                found[i][1]["conf_after"] = out.confidence
+                event = found[i][1]
+                event.update(conf_after=out.confidence, answer_after=[out.condition, out.next_action],
+                             parsed_after=bool(out.parsed))
                 if out.parsed or not outputs[i].parsed:  # an unparseable re-answer never replaces a parsed one
                     outputs[i], sources[i] = out, "reflector"
+                event["replaced"] = sources[i] == "reflector" and outputs[i] is out
+                self._write_trace(event)
             pending = [i for i in ask if self.trigger(outputs[i].confidence)]
             if not pending:
                 break
         for i in before:
+            self.stats.changed += outputs[i].next_action.strip() != first[i]
             self.stats.conf_before.append(before[i])
             self.stats.conf_after.append(_conf(outputs[i]))
         self.stats.extra_time_s += time.perf_counter() - t0
@@ -169,18 +186,42 @@ class Reflector:
     def _examples_for(self, out: Any, task: str, shown: set[int]) -> tuple[str, dict[str, Any]]:
         """Steps 1-2 for one answer: diagnostic query, top-k retrieval, formatted examples ('' if none)."""
         thinking = (out.chain_of_thought or out.raw or "").strip() or f"Condition: {out.condition}"
-        query = self.llm.diagnose(thinking, task)
+        fallbacks = getattr(self.llm, "fallbacks", 0)
+        diagnosis = self.llm.diagnose(thinking, task)
+        backend = self.llm
+        if isinstance(backend, FallbackLLM):
+            backend = backend.fallback if backend.fallbacks > fallbacks else backend.primary
+        query = diagnosis
         if not query.strip():  # a bare local model may say nothing usable
             log.warning("Reflector: %s returned no query; using the template", self.llm.name)
-            query = TemplateLLM().diagnose(thinking, task)
+            backend = TemplateLLM()
+            query = backend.diagnose(thinking, task)
         examples = [] if self.memory is None else [r for r in self.memory.search(
             query, k=self.k + len(shown), task=task if self.same_task_only else None, min_score=self.min_score)
             if r.id not in shown][: self.k]
         shown.update(r.id for r in examples)
-        event = {"task": task, "query": query, "conf_before": out.confidence,
+        # the template is no language model: every record says so, beside the sentence it wrote
+        event = {"run_id": self.run_id, "task": task, "thinking": thinking, "diagnosis": diagnosis,
+                 "diagnosis_by": backend.name, "diagnosis_is_template": isinstance(backend, TemplateLLM),
+                 "query": query, "answer_before": [out.condition, out.next_action], "conf_before": out.confidence,
                  "examples": [(r.condition, r.action, r.score, r.run_id) for r in examples]}
         self.events.append(event)
+        if not examples:
+            self._write_trace(event)  # no re-prompt: the record ends at the retrieval
         return format_examples(examples), event
+
+    def _write_trace(self, event: dict[str, Any]) -> None:
+        """Append one JSON line to `trace` (one write call per line: workers may share the file)."""
+        if self.trace is None:
+            return
+        import json
+
+        line = (json.dumps(event, default=float) + "\n").encode()
+        fd = os.open(self.trace, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        try:
+            os.write(fd, line)
+        finally:
+            os.close(fd)
 
     # ---- episodes ----------------------------------------------------------------------------------
     def end_episode(self, success: bool | Sequence[bool], episode: int | None = None) -> AddReport:
@@ -204,6 +245,8 @@ class Reflector:
                 report.added += rep.added
                 report.merged += rep.merged
                 report.ids += rep.ids
+        if self.memory is not None and self.max_records is not None and report.added:
+            report.pruned = self.memory.prune(max_records=self.max_records)
         self._episode_counter += max(len(slots), 1)
         self.reset()
         return report
@@ -239,6 +282,8 @@ class ReflectorConfig:
     llm_timeout_s: float = 10.0
     embedder: str = "minilm"
     run_id: str | None = None
+    max_records: int | None = None
+    trace: str | None = None
 
     @classmethod
     def load(cls, spec: str | os.PathLike[str] | dict[str, Any]) -> ReflectorConfig:
@@ -286,4 +331,5 @@ class ReflectorConfig:
         llm = make_llm(self.llm, model=self.llm_model, base_url=self.llm_base_url, api_key_env=self.llm_api_key_env,
                        timeout_s=self.llm_timeout_s)
         return Reflector(instructor, memory, llm=llm, tau=tau, k=self.k, max_iterations=self.max_iterations,
-                         same_task_only=self.same_task_only, run_id=self.run_id)
+                         same_task_only=self.same_task_only, run_id=self.run_id, max_records=self.max_records,
+                         trace=self.trace)

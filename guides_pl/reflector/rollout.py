@@ -49,7 +49,7 @@ class ReflectiveRolloutPolicy:
     def episode_stats(self) -> dict[str, float]:
         stats = dict(self.guided.episode_stats())
         now, before = self.reflector.stats.summary(), self._before
-        for key in ("steps", "triggered", "reprompted", "no_examples", "extra_time_s"):
+        for key in ("steps", "triggered", "reprompted", "no_examples", "changed", "extra_time_s"):
             stats[f"reflector_{key}"] = float(now[key] - before[key])
         s = self.reflector.stats
         n_b, n_a = int(before["steps"]), int(now["steps"])

@@ -67,6 +67,7 @@ class AddReport:
     added: int = 0
     merged: int = 0  # duplicates folded into an existing record (its count grew)
     ids: list[int] = field(default_factory=list)
+    pruned: int = 0  # records dropped afterwards to keep the log within its cap
 
 
 def read_meta(conn: sqlite3.Connection) -> dict[str, str]:
