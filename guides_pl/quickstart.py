@@ -102,13 +102,14 @@ def _experiment_config(args: argparse.Namespace, out: Path, data: Path, base_ckp
     cfg["rollout_policy"]["image_size"] = args.image_size
     cfg["seeds"] = [args.seed]
     cfg["arms"] = [a for a in cfg["arms"] if a["name"] in ("base", "control", "guides")]
-    # GUIDES with the headline's recipe, read from the shipped guidance config (the split at the
-    # tokens, psi at its own rate): one recipe for the README's job, the headline and `fit`
+    # GUIDES with the headline's recipe, read from the shipped guidance config (where g enters,
+    # psi's rate): one recipe for the README's job, the Lift headline and `fit`
     recipe = yaml.safe_load((CONFIGS / "guidance" / "guides_bc_transformer_cpu.yaml").read_text())["model"]["init_args"]
     for arm in cfg["arms"]:
         if arm["name"] == "guides":
             arm["finetune"] = {**arm.get("finetune", {}), **{k: recipe[k] for k in RECIPE_KEYS}}
-            arm["description"] = "GUIDES (the shipped recipe: frozen phi, g at the tokens, psi lr 1e-3)"
+            arm["description"] = (f"GUIDES (the shipped recipe: frozen phi, g at {recipe['inject_at'] or 'the transformer output'}, "
+                                  f"psi lr {recipe['aem_lr'] or 'as D'})")
     return _write_yaml(out / "quickstart_experiment.yaml", cfg)
 
 

@@ -269,7 +269,8 @@ def experiment_config(args: argparse.Namespace, plan: Plan, data: Path, instruct
         arm = dict(arm)
         if arm["name"] == "guides":
             arm["finetune"] = {**arm.get("finetune", {}), **{k: recipe[k] for k in RECIPE_KEYS}}
-            arm["description"] = "GUIDES (the shipped recipe: phi frozen, g at the tokens, psi lr 1e-3), the Instructor"
+            arm["description"] = (f"GUIDES (the shipped recipe: phi frozen, g at {recipe['inject_at'] or 'the transformer output'}, "
+                                  f"psi lr {recipe['aem_lr'] or 'as D'}), the Instructor")
         elif arm["name"] == "control":
             arm["description"] = "seed's control: the base trains as long as GUIDES (all parameters, its own optimizer)"
         else:

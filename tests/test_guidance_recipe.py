@@ -13,7 +13,11 @@ import yaml
 from guides_pl.guidance.finetune import AEM_DEFAULTS, GuidanceFinetune
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
-HEADLINES = ("headline_lift", "headline_can", "headline_stack")
+# The headlines whose GUIDES recipe was chosen on selection episodes (issue 30): Lift
+# (headline_lift_selection.yaml). The can and the stack keep issue 18's recipe (g at the tokens,
+# psi at 10x) until their own selection runs; their configs say so.
+HEADLINES = ("headline_lift",)
+NOT_RESELECTED = ("headline_can", "headline_stack")
 # arm of the headline -> the shipped config that runs it
 ARMS = {
     "guides": "guides_bc_transformer_cpu.yaml",
@@ -85,9 +89,17 @@ def test_other_bc_transformer_guides_configs_share_the_recipe(name):
     assert not _differences(shipped, headline, WIDTH_FREE), (name, _differences(shipped, headline, WIDTH_FREE))
 
 
-def test_the_recipe_is_not_the_module_defaults():
-    """The check has teeth: the headline's guides arm is not what GuidanceFinetune does by default."""
-    headline, defaults = _headline_arm("headline_lift", "guides"), _effective({})
-    assert headline["inject_at"] == "tokens" and defaults["inject_at"] is None
-    assert headline["aem_lr"] == pytest.approx(1e-3) and headline["aem_weight_decay"] == 0.0
-    assert _differences(headline, defaults, ("inject_at", "aem_lr", "aem_weight_decay"))
+def test_the_headlines_not_yet_reselected_keep_issue_18s_recipe():
+    for experiment in NOT_RESELECTED:
+        arm = _headline_arm(experiment, "guides")
+        assert (arm["inject_at"], arm["aem_lr"], arm["aem_weight_decay"]) == ("tokens", pytest.approx(1e-3), 0.0)
+
+
+def test_the_drift_check_has_teeth(tmp_path):
+    """A shipped config with the other recipe (g at the tokens, psi at 10x) is caught."""
+    shipped = _shipped(ARMS["guides"])
+    other = {**shipped, "inject_at": "tokens", "aem_lr": 1e-3, "aem_weight_decay": 0.0}
+    headline = _headline_arm("headline_lift", "guides")
+    keys = (set(shipped) | set(headline)) - NOT_RECIPE
+    assert not _differences(shipped, headline, keys)
+    assert set(_differences(other, headline, keys)) == {"inject_at", "aem_lr", "aem_weight_decay"}

@@ -38,7 +38,8 @@ def test_quickstart_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str
 
 
 def test_the_quickstart_guides_arm_is_the_shipped_recipe(tmp_path: Path) -> None:
-    """The README's job fine-tunes GUIDES as the headline does (g at the tokens, psi at 1e-3)."""
+    """The README's job fine-tunes GUIDES as the Lift headline does (the shipped recipe, which
+    tests/test_guidance_recipe.py keeps equal to headline_lift.yaml's guides arm)."""
     import yaml
 
     from guides_pl.quickstart import CONFIGS, RECIPE_KEYS, _experiment_config, build_parser
@@ -49,4 +50,4 @@ def test_the_quickstart_guides_arm_is_the_shipped_recipe(tmp_path: Path) -> None
     recipe = yaml.safe_load((CONFIGS / "guidance" / "guides_bc_transformer_cpu.yaml").read_text())["model"]["init_args"]
     guides = next(a for a in cfg["arms"] if a["name"] == "guides")
     assert {k: guides["finetune"][k] for k in RECIPE_KEYS} == {k: recipe[k] for k in RECIPE_KEYS}
-    assert guides["finetune"]["inject_at"] == "tokens" and [a["name"] for a in cfg["arms"]] == ["base", "control", "guides"]
+    assert set(RECIPE_KEYS) <= set(guides["finetune"]) and [a["name"] for a in cfg["arms"]] == ["base", "control", "guides"]

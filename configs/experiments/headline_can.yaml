@@ -54,7 +54,8 @@ arms:
     data: {init_args: {max_train_demos: null}}
     description: "seed's control on all 80 demos of the task (15 the policy's + 65 only the Instructor saw)"
   # GUIDES at the seed's split (phi = observation encoders + token embedding, frozen; D = GPT + GMM
-  # head) with psi at 10x the rate: the shipped recipe (configs/guidance/guides_bc_transformer_cpu.yaml)
+  # head) with psi at 10x the rate: issue 18's recipe, not yet re-chosen on this task's selection
+  # episodes (the Lift headline's selection moved the shipped recipe to g at the transformer output)
   - name: guides
     finetune: {inject_at: tokens, aem_lr: 1.0e-3, aem_weight_decay: 0.0}
     description: "GUIDES (inject_at tokens, psi lr 1e-3), Instructor"

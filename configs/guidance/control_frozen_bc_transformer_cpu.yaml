@@ -9,7 +9,7 @@ model:
   init_args:
     base_ckpt: runs/lift_bc_transformer/checkpoints/last.ckpt
     guidance: none
-    inject_at: tokens               # as the GUIDES arm (guides_bc_transformer_cpu.yaml)
+    inject_at: null                 # as the GUIDES arm (guides_bc_transformer_cpu.yaml)
     trainable: decoder
     optimizer: finetune
     aem: {d_aem: 8, n_heads: 2}     # only counted, for the schedule

@@ -4,9 +4,10 @@
 # The data must carry per-step labels (`guides-pl label --data data/lift.hdf5`).
 #
 # The headline's recipe (configs/experiments/headline_*.yaml, arm `guides`; tests/test_guidance_recipe.py
-# keeps them equal): g joins the tokens (inject_at: tokens), so φ (observation encoders + token
-# embedding) is frozen and D (GPT + GMM head) and ψ_η (at 10x the lr, no weight decay) train on the
-# policy's own NLL with φ(x) + g. The schedule is E_η = |η|/|θ| · E with E the base checkpoint's
+# keeps it equal to headline_lift.yaml's, chosen on selection episodes by headline_lift_selection.yaml):
+# g joins the transformer's output (inject_at: null = transformer_output), so φ (observation
+# encoders + GPT) is frozen and D (the GMM head) and ψ_η (at D's rate) train on the policy's own
+# NLL with φ(x) + g. `inject_at: tokens` (D = GPT + GMM head) is the issue-18 recipe. The schedule is E_η = |η|/|θ| · E with E the base checkpoint's
 # `epochs_trained` (min_epochs clamps it); the module's FollowGuidanceSchedule callback makes
 # the Trainer train exactly E_η epochs, whatever trainer.max_epochs says.
 #
@@ -20,7 +21,7 @@ model:
   init_args:
     base_ckpt: runs/lift_bc_transformer/checkpoints/last.ckpt
     guidance: aem
-    inject_at: tokens               # the headline's split: phi = obs encoders + token embedding; or null (transformer_output)
+    inject_at: null                 # transformer_output: phi = obs encoders + GPT, D = the GMM head (or `tokens`)
     trainable: decoder              # φ frozen; `all` trains every parameter
     instruction_source: labels      # or `instructor` (+ instructor: {checkpoint: ..., camera: agentview})
     instruction_field: next_action
@@ -28,8 +29,8 @@ model:
     aem: {d_aem: 64, n_heads: 4, ffn_hidden: null, use_task: true, task_tokens: true, dropout: 0.0}
     lr: 1.0e-4
     weight_decay: 0.01
-    aem_lr: 1.0e-3                  # psi_eta at 10x the rate of D (null: lr)
-    aem_weight_decay: 0.0           # (null: weight_decay)
+    aem_lr: null                    # psi_eta at D's rate (the tokens recipe of issue 18 used 1e-3)
+    aem_weight_decay: null          # (null: weight_decay)
     base_epochs: null               # null: the checkpoint's epochs_trained
     schedule_override: null         # e.g. 100 for the seed's fixed schedule
     schedule_fraction: null         # e.g. 0.1 for 10% of E

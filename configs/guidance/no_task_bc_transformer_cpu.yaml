@@ -5,12 +5,12 @@ model:
   init_args:
     base_ckpt: runs/lift_bc_transformer/checkpoints/last.ckpt
     guidance: aem
-    inject_at: tokens
+    inject_at: null
     aem: {d_aem: 8, n_heads: 2, use_task: false}
     lr: 1.0e-4
     weight_decay: 0.01
-    aem_lr: 1.0e-3
-    aem_weight_decay: 0.0
+    aem_lr: null
+    aem_weight_decay: null
     min_epochs: 5
     eta_budget: 0.05
     epoch_every_n_steps: base
