@@ -37,7 +37,7 @@ def held_out_frames(paths: Sequence[str | Path], split: str = "valid", camera: s
     last 20% of demos, as the Instructor's data module holds out) or of all demos (`"all"`).
 
     Each frame: `image` (H, W, 3) uint8 or None, `state` {eef_pos (3,), gripper_qpos (2,)},
-    `task`, `next_action` (the label), `file`, `demo`, `t`. `max_frames` keeps an evenly spaced
+    `task`, `next_action` and `condition` (the labels), `file`, `demo`, `t`. `max_frames` keeps an evenly spaced
     subset over all files."""
     if split not in ("valid", "all"):
         raise ValueError(f"split must be 'valid' or 'all', got {split!r}")
@@ -55,7 +55,8 @@ def held_out_frames(paths: Sequence[str | Path], split: str = "valid", camera: s
             raise ValueError(f"{path}: has a single demo, none to hold out; use split 'all'")
         for s in InstructionDataset(path, demos, image_key=image_key, stride=stride).samples:
             frames.append({"image": s["image"], "state": {k: s["state"][k] for k in ROLLOUT_STATE_KEYS if k in s["state"]},
-                           "task": s["task"], "next_action": s["next_action"], "file": str(path), "demo": s["demo"],
+                           "task": s["task"], "next_action": s["next_action"], "condition": s["condition"],
+                           "file": str(path), "demo": s["demo"],
                            "t": s["t"]})
     if not frames:
         raise ValueError(f"no parsed labeled frames in {[str(p) for p in paths]} (split {split!r})")
