@@ -5,7 +5,7 @@ On validation windows (all, and those whose label changes within the window) and
 (translation, rotation, gripper sign flips) when g is swapped from the true instruction to a
 shuffled one and to g = 0, next to |a|, plus the validation loss (NLL for the BC-Transformer)
 for each. `benchmarks/guidance_use.py` reports the loss alone, with a fixed-label variant too.
-The numbers come from `guides_pl.guidance.leverage.guidance_leverage` (the experiment report
+The numbers come from `guides_pl.experiments.diagnostics.leverage.guidance_leverage` (the experiment report
 calls the same function per GUIDES arm).
 
     python benchmarks/guidance_leverage.py --ckpt runs/experiments/lift_guides_vs_control/guides/seed_0/final.ckpt \
@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", help="also write the result here")
     args = p.parse_args(argv)
 
-    from guides_pl.guidance.leverage import format_leverage, guidance_leverage
+    from guides_pl.experiments.diagnostics.leverage import format_leverage, guidance_leverage
 
     t0 = time.perf_counter()
     try:

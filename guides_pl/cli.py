@@ -36,7 +36,8 @@ USER_ERRORS: tuple[str, ...] = (
     "guides_pl.evaluation.results:RolloutConfigError",
     "guides_pl.openai_client:ChatUnavailableError",
     "guides_pl.reflector.llm:LLMUnavailableError",
-    "guides_pl.guidance.rewrite:RewriteRuleError",
+    "guides_pl.experiments.diagnostics.rewrite:RewriteRuleError",
+    "guides_pl.mapping_file:MappingFileError",
     "jsonargparse:ArgumentError",
     "argparse:ArgumentError",
 )

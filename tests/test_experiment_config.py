@@ -101,7 +101,7 @@ def test_a_config_given_twice_is_refused(tmp_path: Path, capsys: pytest.CaptureF
     ({"arms": 3}, "arms: Expected a <class 'list'>. Got value: 3"),
     ({"seeds": ["a"]}, "seeds: Expected a <class 'int'>. Got value: a"),
     ({"finetune": [1, 2]}, "finetune: expected a mapping of FinetuneConfig fields, got [1, 2]"),
-    ({"arms": [{"name": "guides", "rollout": [1]}]}, "arms[0].rollout: expected a mapping of GuidedRolloutConfig"),
+    ({"arms": [{"name": "guides", "rollout": [1]}]}, "arms[0].rollout: expected a mapping of ExperimentRolloutConfig"),
     ({"rollout": {"n_episodes": "many"}}, "rollout.n_episodes: Expected a <class 'int'>. Got value: many"),
     ({"arms": [{"name": "guides"}, {"name": "t", "train_from": "guides", "rollout": {"source": "telepathy"}}]},
      "arms[1].rollout.source: Expected a typing.Literal"),
@@ -184,8 +184,11 @@ def test_shipped_configs_parse_unchanged_by_the_schema() -> None:
 
 
 def test_the_schema_follows_the_classes_it_describes() -> None:
-    """FinetuneConfig / AEMConfig / GuidedRolloutConfig mirror GuidanceFinetune, AEM_DEFAULTS and
-    from_spec: a new argument there must be added here (or the config refuses it)."""
+    """FinetuneConfig / AEMConfig / GuidedRolloutConfig / ExperimentRolloutConfig mirror
+    GuidanceFinetune, AEM_DEFAULTS, the method's from_spec and the experiment builders: a new
+    argument there must be added here (or the config refuses it)."""
+    from guides_pl.experiments.diagnostics import builder
+    from guides_pl.experiments.diagnostics.options import ExperimentRolloutConfig
     from guides_pl.guidance import rollout_policy
     from guides_pl.guidance.finetune import AEM_DEFAULTS, GuidanceFinetune
     from guides_pl.guidance.rollout_config import GuidedRolloutConfig, SourceName
@@ -195,8 +198,11 @@ def test_the_schema_follows_the_classes_it_describes() -> None:
     assert {f.name for f in dataclasses.fields(FinetuneConfig)} == params
     assert dataclasses.asdict(AEMConfig()) == AEM_DEFAULTS
     spec = set(inspect.signature(rollout_policy.from_spec).parameters) - {"checkpoint"}
-    assert {f.name for f in dataclasses.fields(GuidedRolloutConfig)} == spec | {"reflector"}
-    assert typing.get_args(SourceName) == tuple(rollout_policy.SOURCES)
+    assert {f.name for f in dataclasses.fields(GuidedRolloutConfig)} == spec
+    diagnostics = set(inspect.signature(builder.reflective).parameters) - {"checkpoint", "options"}
+    assert set(inspect.signature(builder.guided).parameters) - {"checkpoint", "options"} == diagnostics - {"reflector"}
+    assert {f.name for f in dataclasses.fields(ExperimentRolloutConfig)} == spec | diagnostics
+    assert typing.get_args(SourceName) == (*rollout_policy.SOURCES, *rollout_policy.SOURCE_ALIASES)
 
 
 def test_parse_errors_are_experiment_config_errors() -> None:

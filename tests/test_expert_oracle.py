@@ -13,8 +13,12 @@ import pytest
 from guides_pl.envs.experts import get_expert
 from guides_pl.envs.factory import default_env_args, make_env
 from guides_pl.envs.snapshot import cameras_off, fingerprint, restore, snapshot
+from guides_pl.experiments.diagnostics.entries import experiment_entry
 from guides_pl.guidance.oracle import LABEL_KEYS, ExpertOracle, instructions_agree, replay_with_oracle
 from guides_pl.instructor.labelers import action_verb
+
+#: the guided policy as an experiment builds it (its diagnostics: agreement recording, corruption)
+GUIDED = experiment_entry("guided")
 
 
 def _same(a: dict, b: dict) -> bool:
@@ -230,7 +234,7 @@ def test_guided_rollouts_record_instruction_oracle_and_agreement(tiny_guides_ckp
     ckpt, data = tiny_guides_ckpt
     env_args = default_env_args("Lift")
     config = RolloutConfig(n_episodes=1, horizon=6, seed=0, n_workers=0)
-    shadow = run_rollouts(PolicySpec("guided", str(ckpt), {"source": "random", "dataset": str(data),
+    shadow = run_rollouts(PolicySpec(GUIDED, str(ckpt), {"source": "random", "dataset": str(data),
                                                             "record_oracle_agreement": True}), env_args, config)
     ep = shadow.episodes[0]
     assert ep.reason in ("horizon", "success"), ep.reason
@@ -242,18 +246,18 @@ def test_guided_rollouts_record_instruction_oracle_and_agreement(tiny_guides_ckp
     assert summary["instruction_agreement"] == pytest.approx(np.mean(steps["agree"]))
     assert ep.guidance["oracle_time_s"] > 0 and json.dumps(shadow.to_dict())
 
-    own = run_rollouts(PolicySpec("guided", str(ckpt), {"source": "expert_oracle"}), env_args, config)
+    own = run_rollouts(PolicySpec(GUIDED, str(ckpt), {"source": "expert_oracle"}), env_args, config)
     ep = own.episodes[0]
     assert ep.reason in ("horizon", "success"), ep.reason
     assert ep.steps["instruction"] == ep.steps["oracle"] and own.summary()["instruction_agreement"] == 1.0
     assert ep.guidance["instructor_queries"] >= 1
 
-    plain = run_rollouts(PolicySpec("guided", str(ckpt), {"source": "random", "dataset": str(data)}), env_args, config)
+    plain = run_rollouts(PolicySpec(GUIDED, str(ckpt), {"source": "random", "dataset": str(data)}), env_args, config)
     assert plain.episodes[0].steps is None and "instruction_agreement" not in plain.summary()
 
     # a hindsight source is not the expert: a look-ahead oracle beside it records the agreement,
     # and the source still sees every step (every_step: its history is the episode's)
-    late = run_rollouts(PolicySpec("guided", str(ckpt), {"source": "expert_oracle", "record_oracle_agreement": True,
+    late = run_rollouts(PolicySpec(GUIDED, str(ckpt), {"source": "expert_oracle", "record_oracle_agreement": True,
                                                          "oracle": {"hindsight": True}}), env_args, config)
     ep = late.episodes[0]
     assert ep.reason in ("horizon", "success"), ep.reason
@@ -273,7 +277,7 @@ def test_agreement_recording_leaves_the_rollout_unchanged(tiny_guides_ckpt) -> N
     config = RolloutConfig(n_episodes=1, horizon=24, seed=3, n_workers=0)
 
     def run(**opts):
-        spec = PolicySpec("guided", str(ckpt), {"source": "random", "dataset": str(data), **opts})
+        spec = PolicySpec(GUIDED, str(ckpt), {"source": "random", "dataset": str(data), **opts})
         return run_rollouts(spec, env_args, config).episodes[0]
 
     every1 = run(record_oracle_agreement=True, agreement_every=1)

@@ -8,9 +8,19 @@ from pathlib import Path
 
 import pytest
 
-from guides_pl.guidance.corrupt import CorruptedSource, corrupt_source, sweep_arms, task_vocabularies
+from guides_pl.experiments.diagnostics.corrupt import (
+    CorruptedSource,
+    corrupt_source,
+    sweep_arms,
+    task_vocabularies,
+)
+from guides_pl.experiments.diagnostics.entries import experiment_entry
 from guides_pl.guidance.instructions import FixedSource
 from guides_pl.stats import wilson_interval
+
+#: the guided policy as an experiment builds it (its diagnostics: agreement recording, corruption)
+GUIDED = experiment_entry("guided")
+
 
 VOCAB = ["Approach the cube.", "Grasp the cube.", "Lift the cube."]
 
@@ -79,8 +89,8 @@ def test_guided_rollouts_with_corrupted_oracle(tiny_guides_ckpt: tuple[Path, Pat
     from guides_pl.evaluation.specs import PolicySpec, env_args_from_checkpoint
 
     ckpt, labeled = tiny_guides_ckpt
-    spec = PolicySpec(entry="guided", checkpoint=str(ckpt),
-                      options={"source": "oracle", "dataset": [str(labeled)], "tau_sim": 1.0, "gate": "phi",
+    spec = PolicySpec(entry=GUIDED, checkpoint=str(ckpt),
+                      options={"source": "demo_oracle", "dataset": [str(labeled)], "tau_sim": 1.0, "gate": "phi",
                                "corrupt_p": 0.5})
     env_args = env_args_from_checkpoint(ckpt)
     run = run_rollouts(spec, env_args, RolloutConfig(n_episodes=2, horizon=12, seed=100, n_workers=0)).to_dict()

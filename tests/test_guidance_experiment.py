@@ -45,7 +45,7 @@ def test_shipped_configs_have_both_arms_and_every_ablation(path: Path) -> None:
     assert arms["no_task"].finetune["aem"]["use_task"] is False and arms["no_task"].trains
     zs = arms["zero_shot_instructor"].rollout
     assert zs["instructor"]["zero_shot"] is True and zs["source"] == "instructor"
-    assert arms["oracle"].rollout == {"source": "oracle", "tau_sim": 1.0}
+    assert arms["oracle"].rollout == {"source": "demo_oracle", "tau_sim": 1.0}
     assert len(SHIPPED) >= 3
 
 
@@ -136,7 +136,7 @@ def test_experiment_end_to_end(lift_hdf5: Path, tmp_path: Path) -> None:
         "finetune": {"aem": {"d_aem": 8}, "eta_budget": None, "min_epochs": 2},
         "trainer": {"accelerator": "cpu", "enable_model_summary": False},
         "rollout": {"n_episodes": 2, "horizon": 15, "seed": 100, "n_workers": 0},
-        "rollout_policy": {"source": "oracle", "gate": "phi"},
+        "rollout_policy": {"source": "demo_oracle", "gate": "phi"},
         "arms": [{"name": "base", "kind": "base"},
                  {"name": "control", "guidance": "none", "finetune": {"trainable": "all", "optimizer": "base"}},
                  {"name": "control_frozen", "guidance": "none"}, {"name": "guides"},

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from guides_pl.guidance.leverage import format_leverage, guidance_leverage, validation_leverage
+from guides_pl.experiments.diagnostics.leverage import format_leverage, guidance_leverage, validation_leverage
 
 
 def _dataset(module, data):

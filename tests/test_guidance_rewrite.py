@@ -9,10 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from guides_pl.guidance.corrupt import CorruptedSource
+from guides_pl.experiments.diagnostics.corrupt import CorruptedSource
+from guides_pl.experiments.diagnostics.rewrite import RewrittenSource, compile_rules, rewrite_source
 from guides_pl.guidance.instructions import FixedSource
-from guides_pl.guidance.oracle import ExpertOracle
-from guides_pl.guidance.rewrite import RewrittenSource, compile_rules, rewrite_source
 
 FILES = Path(__file__).resolve().parents[1] / "model_zoo" / "files"
 NODIR = [[r", moving [a-z]+( and [a-z]+)*\.$", ", and."]]  # the stack Instructor's approach quirk
@@ -50,10 +49,10 @@ def test_bad_rules_name_the_rule() -> None:
 
 def _rollout(options: dict, steps: int = 12, seed: int = 3) -> tuple[np.ndarray, list[str], dict]:
     from guides_pl.envs.factory import make_env
-    from guides_pl.guidance.rollout_policy import from_spec
+    from guides_pl.experiments.diagnostics.builder import guided
 
     torch.set_num_threads(1)
-    policy = from_spec(str(FILES / "lift-bct-guides.ckpt"), gate="phi", tau_sim=0.95, **options)
+    policy = guided(str(FILES / "lift-bct-guides.ckpt"), gate="phi", tau_sim=0.95, **options)
     env = make_env(policy.model.metadata["env_args"], camera=list(policy.cameras), image_size=policy.image_size)
     try:
         policy.bind_env(env)
@@ -85,17 +84,27 @@ def test_a_rewritten_answer_reaches_the_policy() -> None:
 
 
 def test_an_oracle_under_two_wrappers_still_observes_every_step() -> None:
-    """The rollout policy finds the expert oracle under a rewrite of a corruption (it must see each
-    observation to keep its grasp history); before, only one wrapper was looked through."""
-    # (the policy built directly, with no shadow oracle: from_spec passes the source's oracle as one)
-    from guides_pl.guidance.rollout_policy import from_spec
+    """The expert oracle under a rewrite of a corruption still gets the rollout policy's per-step
+    hooks (it must see each observation to keep its grasp history): the wrappers pass `observe`
+    and `bind_env` through to the source under them."""
+    from guides_pl.experiments.diagnostics.builder import guided
+    from guides_pl.experiments.diagnostics.oracle_agreement import AgreementRecorder
+    from guides_pl.guidance.oracle import LABEL_KEYS
 
-    policy = from_spec(str(FILES / "lift-bct-guides.ckpt"), source="expert_oracle", gate="phi", rewrite=NODIR)
-    assert isinstance(policy.source, RewrittenSource) and isinstance(policy.source.inner, ExpertOracle)
-    assert policy._oracles == [policy.source.inner]
-    nested = RewrittenSource(CorruptedSource(policy.source.inner, 0.5, ["A.", "B."]), NODIR)
-    policy2 = type(policy)(policy.model, nested, gate=policy.gate)
-    assert policy2._oracles == [policy.source.inner]
+    policy = guided(str(FILES / "lift-bct-guides.ckpt"), source="expert_oracle", gate="phi", rewrite=NODIR)
+    # the expert-oracle source records its own agreement, outermost; the rewrite under it
+    assert isinstance(policy.source, AgreementRecorder) and policy.source.own
+    assert isinstance(policy.source.inner, RewrittenSource) and policy.source.oracle is policy.source.inner.inner
+    oracle = policy.source.oracle
+    nested = RewrittenSource(CorruptedSource(oracle, 0.5, ["A.", "B."]), NODIR)
+    obs = {k: np.zeros(7 if k == "object" else 4 if k.endswith("quat") else 2 if k.endswith("qpos") else 3)
+           for k in LABEL_KEYS}
+    oracle.reset()
+    for _ in range(3):
+        nested.observe(obs)
+    assert len(oracle.history) == 3
+    sentinel = object()
+    assert getattr(nested, "end_step", sentinel) is sentinel  # a hook no source under it has: none
 
 
 # ------------------------------------------------------------------ issue 33.3: checked and bounded
@@ -131,7 +140,7 @@ def test_a_catastrophic_pattern_on_a_long_answer_returns_at_once() -> None:
 
 
 def test_an_answer_over_the_cap_passes_through_and_is_counted() -> None:
-    from guides_pl.guidance.rewrite import MAX_TEXT_CHARS
+    from guides_pl.experiments.diagnostics.rewrite import MAX_TEXT_CHARS
 
     src = RewrittenSource(FixedSource("Grasp " * MAX_TEXT_CHARS), [["Grasp", "Hold"]])
     src.reset()

@@ -83,7 +83,7 @@ def _episode(policy, env, steps: int, seed: int = 0) -> list[np.ndarray]:
 
 
 def test_oracle_guided_rollout_reports_gate_and_time(checkpoints, labeled, env) -> None:
-    policy = from_spec(str(checkpoints["aem"]), source="oracle", dataset=str(labeled), tau_sim=0.95, gate="phi")
+    policy = from_spec(str(checkpoints["aem"]), source="demo_oracle", dataset=str(labeled), tau_sim=0.95, gate="phi")
     assert policy.gate.backend == "phi" and policy.task
     _episode(policy, env, 12)
     stats = policy.episode_stats()

@@ -9,12 +9,16 @@ import pytest
 from guides_pl.envs.factory import default_env_args
 from guides_pl.evaluation.rollout import RolloutConfig, run_rollouts
 from guides_pl.evaluation.specs import PolicySpec
+from guides_pl.experiments.diagnostics.entries import experiment_entry
 from guides_pl.guidance.oracle import build_expert_oracle
+
+#: the guided policy as an experiment builds it (its diagnostics: agreement recording, corruption)
+GUIDED = experiment_entry("guided")
 
 
 def _run(ckpt, options, horizon=6):
     config = RolloutConfig(n_episodes=1, horizon=horizon, seed=0, n_workers=0, terminate_on_success=False)
-    return run_rollouts(PolicySpec("guided", str(ckpt), options), default_env_args("Lift"), config).episodes[0]
+    return run_rollouts(PolicySpec(GUIDED, str(ckpt), options), default_env_args("Lift"), config).episodes[0]
 
 
 def test_gated_oracle_is_asked_only_when_the_gate_opens(tiny_guides_ckpt) -> None:

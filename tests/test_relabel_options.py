@@ -56,11 +56,11 @@ def test_a_yaml_options_file_is_named(capsys, fake_ckpt, tmp_path):
 
 
 def test_good_options_pass():
-    from guides_pl.guidance.rollout_policy import from_spec
+    from guides_pl.experiments.diagnostics.builder import guided
 
-    check_options("guided", from_spec, {"source": "oracle", "tau_sim": 0.9, "rewrite": [["a", "b"]],
-                                        "instructor": {"zero_shot": True}})
-    assert check_entry("guided") is from_spec
+    check_options("guided", guided, {"source": "demo_oracle", "tau_sim": 0.9, "rewrite": [["a", "b"]],
+                                     "instructor": {"zero_shot": True}})
+    assert check_entry("guided") is guided  # an experiment's rollout_policy mapping, diagnostics included
 
 
 _values = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True) | st.text(max_size=8),
@@ -74,10 +74,10 @@ _keys = st.sampled_from(["source", "tau_sim", "rewrite", "instructor", "corrupt_
 @given(st.dictionaries(_keys, _values, max_size=4))
 def test_fuzz_options_pass_or_raise_one_line(options):
     """Fuzz: any JSON options pass the check or raise one ValueError line naming --options."""
-    from guides_pl.guidance.rollout_policy import from_spec
+    from guides_pl.experiments.diagnostics.builder import guided
 
     try:
-        check_options("guided", from_spec, options)
+        check_options("guided", guided, options)
     except ValueError as err:
         assert "\n" not in str(err) and str(err).startswith("--options"), str(err)
 

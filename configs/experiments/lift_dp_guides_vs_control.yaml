@@ -85,4 +85,4 @@ arms:
   - {name: random_guidance, ablation: random_guidance}
   - {name: no_task, ablation: no_task}
   - {name: zero_shot_instructor, ablation: zero_shot_instructor, rollout: {instructor: {image_size: 32}}}
-  - {name: oracle, ablation: oracle}
+  - {name: oracle, ablation: oracle}  # source demo_oracle: the demos' stored labels (expert_oracle looks ahead)

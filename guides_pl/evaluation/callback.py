@@ -50,7 +50,7 @@ class RolloutEvaluation(Callback):
         env_args: robomimic env_args; default: the module's `env_args` (from its data module).
         policy_entry / policy_options: `PolicySpec` entry and options that rebuild the policy
             from the saved checkpoint; "auto": "guided" for a GUIDES fine-tune (its
-            `policy_options` name the instruction source, e.g. {"source": "oracle", "dataset":
+            `policy_options` name the instruction source, e.g. {"source": "demo_oracle", "dataset":
             ...}), "checkpoint" for a base policy.
         prefix: metric namespace.
         dirpath: where rollout checkpoints, videos and JSON go (default:

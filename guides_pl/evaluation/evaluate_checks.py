@@ -29,13 +29,17 @@ import json
 from pathlib import Path
 from typing import Any
 
+from guides_pl.mapping_file import MappingFileError, read_mapping
+
 # An episode this long (planning steps) with one source call is a gate that never reopened.
 SPARSE_MIN_PLANS = 20
 OPTIONS_SEPARATOR = "::"
 # the command line's guidance options (argparse dests), which an options file may also set
 GUIDANCE_OPTIONS = ("guidance", "instructor", "instructor_camera", "labels", "instruction", "tau_sim",
                     "gate_reference", "gate", "reflector", "allow_sparse_queries")
-SOURCES = ("instructor", "oracle", "random", "fixed", "none")
+SOURCES = ("instructor", "demo_oracle", "random", "fixed", "none")
+#: old names still accepted (the guided builder logs what to write instead)
+SOURCE_ALIASES = {"oracle": "demo_oracle"}
 
 
 class EvaluateError(ValueError):
@@ -45,14 +49,14 @@ class EvaluateError(ValueError):
 def add_guidance_args(g: Any, defaults: bool = True) -> None:
     """The guidance options, on the command line (`g`: an argument group) and in an options file."""
     none: Any = None if defaults else argparse.SUPPRESS
-    g.add_argument("--guidance", choices=SOURCES, default=none,
+    g.add_argument("--guidance", choices=(*SOURCES, *SOURCE_ALIASES), default=none,
                    help="instruction source of a GUIDES checkpoint (default: instructor)")
     g.add_argument("--instructor", metavar="CKPT", default=none,
                    help="Instructor checkpoint folder/archive, zoo:NAME, or 'zero-shot'")
     g.add_argument("--instructor-camera", default="agentview" if defaults else argparse.SUPPRESS,
                    help="camera the Instructor sees")
     g.add_argument("--labels", nargs="+", metavar="HDF5", default=none,
-                   help="labeled demos (oracle source; random source's vocabulary)")
+                   help="labeled demos (demo_oracle source; random source's vocabulary)")
     g.add_argument("--instruction", default=none, help="the text of the 'fixed' source")
     g.add_argument("--tau-sim", type=float, default=none, help="similarity-gate threshold τ_sim (paper: 0.95)")
     g.add_argument("--gate-reference", choices=["previous", "last_query"], default=none,
@@ -119,16 +123,10 @@ def row_args(args: argparse.Namespace, options_file: str | None) -> argparse.Nam
     out.extra_options, out.instructor_options = {}, {}
     if options_file is None:
         return out
-    import yaml
-
     try:
-        doc = yaml.safe_load(Path(options_file).read_text())
-    except OSError as err:
-        raise EvaluateError(f"{options_file}: cannot read the checkpoint's options file ({err.strerror})") from err
-    except yaml.YAMLError as err:
-        raise EvaluateError(f"{options_file}: malformed YAML ({getattr(err, 'problem', err)})") from err
-    if not isinstance(doc, dict):
-        raise EvaluateError(f"{options_file}: expected a mapping of rollout options, got {type(doc).__name__}")
+        doc = read_mapping(options_file, what="rollout options")
+    except MappingFileError as err:
+        raise EvaluateError(str(err)) from err
     parser = argparse.ArgumentParser(prog=options_file, add_help=False)
     add_guidance_args(parser, defaults=False)
     actions = {a.dest: a for a in parser._actions if a.dest in GUIDANCE_OPTIONS}
@@ -176,13 +174,13 @@ def check_guided(args: argparse.Namespace, ckpt: str, where: str) -> None:
     if source == "instructor" and not args.instructor:
         raise EvaluateError(
             f"{ckpt}: a GUIDES checkpoint needs an instruction source and its default is the Instructor: give "
-            f"--instructor (folder, archive, zoo:NAME or zero-shot){where}, or --guidance oracle|random --labels "
+            f"--instructor (folder, archive, zoo:NAME or zero-shot){where}, or --guidance demo_oracle|random --labels "
             "HDF5, --guidance fixed --instruction TEXT, --guidance none (no guidance)")
-    if source in ("oracle", "random") and not args.labels:
+    if source in ("demo_oracle", "oracle", "random") and not args.labels:
         raise EvaluateError(f"{ckpt}: --guidance {source} needs --labels HDF5 (labeled demos){where}")
     if source == "fixed" and not args.instruction:
         raise EvaluateError(f"{ckpt}: --guidance fixed needs --instruction TEXT{where}")
-    files = list(args.labels or []) if source in ("oracle", "random") else []
+    files = list(args.labels or []) if source in ("demo_oracle", "oracle", "random") else []
     if source == "instructor" and args.instructor != "zero-shot" and not str(args.instructor).startswith("zoo:"):
         files.append(args.instructor)
     for f in files:

@@ -172,8 +172,10 @@ def _spec(args: argparse.Namespace, ckpt: str | None, guided: bool, where: str =
         raise EvaluateError(f"--policy-entry {entry!r}: {err}") from err
     if not inspect.isfunction(builder):
         raise EvaluateError(f"--policy-entry {entry!r}: {target} is not a function")
-    sources = getattr(sys.modules.get(builder.__module__), "SOURCES", None)
-    if sources is not None and options.get("source", sources[0]) not in sources:
+    module = sys.modules.get(builder.__module__)
+    sources = getattr(module, "SOURCES", None)
+    known = (*sources, *getattr(module, "SOURCE_ALIASES", {})) if sources is not None else ()  # old names too
+    if sources is not None and options.get("source", sources[0]) not in known:
         raise EvaluateError(f"field source: {options['source']!r} is not one of {list(sources)}{where}")
     params = inspect.signature(builder).parameters
     if not any(p.kind is p.VAR_KEYWORD for p in params.values()):

@@ -38,9 +38,10 @@ class EpisodeResult:
     `config_error`: the episode could not start because the policy or the env could not be
     built (a configuration error, the same for every episode), not because the policy failed.
 
-    `steps` (guided rollouts with the expert oracle recording, see
-    `guides_pl.guidance.rollout_policy`): per step, `instruction` (what the policy got), `oracle`
-    (the expert oracle's label) and `agree` (bool), lists of equal length.
+    `steps` (the rollout policy's `episode_steps()`; an experiment's guided arm recording the
+    expert oracle's agreement, `guides_pl.experiments.diagnostics.oracle_agreement`): per recorded
+    step, `t`, `instruction` (what the policy got), `oracle` (the expert oracle's label), `agree`
+    and `agree_exact` (bool), lists of equal length.
     """
 
     index: int

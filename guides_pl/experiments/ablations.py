@@ -31,9 +31,9 @@ ABLATIONS: dict[str, dict[str, Any]] = {
         "description": "GUIDES weights; Instructor without motion fine-tune",
         "train_from": "{reference}", "rollout": {"source": "instructor", "instructor": {"zero_shot": True}},
     },
-    "oracle": {
+    "oracle": {  # the demo-label oracle (source "demo_oracle"; "expert_oracle" is the look-ahead one)
         "description": "GUIDES weights; expert kinematic labels for the true state, every step",
-        "train_from": "{reference}", "rollout": {"source": "oracle", "tau_sim": 1.0},
+        "train_from": "{reference}", "rollout": {"source": "demo_oracle", "tau_sim": 1.0},
     },
 }
 

@@ -36,8 +36,8 @@ def _printable(text: str) -> str:
 
 
 
-_SCHEMA_NAMES = ("FinetuneConfig", "AEMConfig", "RolloutConfig", "GuidedRolloutConfig", "OracleOptions",
-                 "InstructorOptions", "ArmFields")
+_SCHEMA_NAMES = ("FinetuneConfig", "AEMConfig", "RolloutConfig", "ExperimentRolloutConfig", "GuidedRolloutConfig",
+                 "OracleOptions", "InstructorOptions", "ArmFields")
 _NOISE = re.compile(r"Does not validate against|Subtypes:|^\s*Errors:|Given value type|NoneType")
 
 

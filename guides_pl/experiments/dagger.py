@@ -354,6 +354,7 @@ def main(argv: list[str] | None = None) -> int:
     if note:
         print(f"guides-pl relabel-rollouts: {note.replace(' to collect', '')}", file=sys.stderr)
     try:
+        from guides_pl.experiments.diagnostics.entries import experiment_entry
         from guides_pl.experiments.policy_options import check_entry, check_options, read_options
 
         options = read_options(args.options)
@@ -364,7 +365,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     config = RelabelConfig(checkpoint=ckpt, like=args.like, horizon=args.horizon, camera=args.camera,
                            image_size=args.image_size, window=args.window, device=args.device,
-                           terminate_on_success=not args.no_terminate_on_success, entry=args.entry, options=options)
+                           terminate_on_success=not args.no_terminate_on_success, entry=experiment_entry(args.entry),
+                           options=options)
     with contextlib.redirect_stdout(sys.stderr):
         s = relabel_rollouts(config, args.out, args.episodes, seed=args.seed, workers=args.workers,
                              valid_fraction=args.valid_fraction, progress=not args.quiet)

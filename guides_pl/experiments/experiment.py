@@ -50,6 +50,7 @@ from guides_pl.experiments.cache import (
     rollout_settings,
     stage_lock,
 )
+from guides_pl.experiments.diagnostics.entries import experiment_entry
 from guides_pl.experiments.experiment_config import (
     ArmConfig,
     ExperimentConfig,
@@ -189,13 +190,15 @@ def _evaluate_arm(cfg: ExperimentConfig, arm: ArmConfig, checkpoint: str, out_di
     base = resolve_path(cfg.base_ckpt)
     env_args = specs.env_args_from_checkpoint(base)
     if arm.kind == "base":
-        spec = specs.PolicySpec(entry="checkpoint", checkpoint=base, options={})
+        entry = "checkpoint"
+        spec = specs.PolicySpec(entry=entry, checkpoint=base, options={})
     else:
         opts = merged({"dataset": cfg.data_paths}, merged(cfg.rollout_policy, arm.rollout))
-        # "reflector" options switch the arm to GUIDES + Reflector (entry in the evaluation layer)
+        # "reflector" options switch the arm to GUIDES + Reflector; the builders add the diagnostics
         entry = "reflective" if opts.get("reflector") else "guided"
-        spec = specs.PolicySpec(entry=entry, checkpoint=checkpoint, options=opts)
-    digest = inputs_digest({"entry": spec.entry, "checkpoint": file_sha256(spec.checkpoint) if spec.checkpoint else None,
+        spec = specs.PolicySpec(entry=experiment_entry(entry), checkpoint=checkpoint, options=opts)
+    # the alias, not the builder's path: rollouts cached before the diagnostics moved stay valid
+    digest = inputs_digest({"entry": entry, "checkpoint": file_sha256(spec.checkpoint) if spec.checkpoint else None,
                             "options": spec.options,
                             "rollout": rollout_settings(cfg.rollout),
                             "content": content_digests(spec.options.get("dataset"),
@@ -209,7 +212,7 @@ def _evaluate_arm(cfg: ExperimentConfig, arm: ArmConfig, checkpoint: str, out_di
         # crashed / timed-out episodes are not failures of the policy: roll the arm out again
         log.warning("%s: %d of its cached episodes errored; rolling the arm out again", result_path, errors)
     rcfg = rollout.RolloutConfig(**{**cfg.rollout, "video_dir": str(out_dir / "videos")})
-    store = _reflector_store(spec.options) if spec.entry == "reflective" else None
+    store = _reflector_store(spec.options) if entry == "reflective" else None
     log_start = _log_size(store) if store else None
     result = resolve_evaluator(cfg.evaluator, cfg.source)(spec, env_args, rcfg, task=arm.name)
     data = result.to_dict()
@@ -237,9 +240,10 @@ def _log_size(store: str) -> dict[str, Any]:
 # ---------------------------------------------------------------------------------------------- driver
 def arm_leverage(cfg: ExperimentConfig, checkpoint: str, out_dir: Path) -> dict[str, Any]:
     """How much the arm's instruction steers its action on validation windows
-    (`guides_pl.guidance.leverage.guidance_leverage`), cached in `out_dir/leverage.json` beside
-    the checkpoint it was measured on, keyed by the checkpoint's and data's content."""
-    from guides_pl.guidance.leverage import cached_guidance_leverage
+    (`guides_pl.experiments.diagnostics.leverage.guidance_leverage`), cached in
+    `out_dir/leverage.json` beside the checkpoint it was measured on, keyed by the checkpoint's and
+    data's content."""
+    from guides_pl.experiments.diagnostics.leverage import cached_guidance_leverage
 
     with stage_lock(out_dir / ".leverage.lock", f"{out_dir} (leverage)"):  # a second run reuses it
         return cached_guidance_leverage(out_dir / "leverage.json", str(checkpoint), cfg.data_paths)

@@ -1,15 +1,12 @@
-"""The experiment YAML as typed dataclasses, parsed by jsonargparse (the parser `fit`'s
-LightningCLI uses): composition of repeated `--config` files, dotted overrides
-(`--rollout.n_episodes 5`), type checks, and every field that names code resolved through a
-type-checked, allow-listed path.
+"""The experiment YAML, composed and checked: repeated `--config` files (`__base__` chains),
+dotted overrides (`--rollout.n_episodes 5`), type checks against the schema
+(`guides_pl.experiments.experiment_schema`, parsed by jsonargparse as `fit`'s LightningCLI
+parses), and every field that names code resolved through a type-checked, allow-listed path; the
+runner's `ExperimentConfig` / `ArmConfig`.
 
-Schema: `ExperimentFields` (top level) with `ArmFields` per arm, `FinetuneConfig` (with
-`AEMConfig`) for the fine-tune arguments, `guides_pl.evaluation.rollout.RolloutConfig` for
-`rollout:`, `guides_pl.guidance.rollout_config.GuidedRolloutConfig` for `rollout_policy:` and each
-arm's `rollout:`, the `pl.Trainer` signature for `trainer:` and a `LightningDataModule` subclass
-for `data:`. Parsing keeps only what the files and the command line set (no defaults filled in):
-the runner's `ExperimentConfig` holds those plain mappings, so the input digests of cached
-stages (`guides_pl.experiments.cache`) are what they were before the schema existed.
+Parsing keeps only what the files and the command line set (no defaults filled in): the runner's
+`ExperimentConfig` holds those plain mappings, so the input digests of cached stages
+(`guides_pl.experiments.cache`) are what they were before the schema existed.
 
 Composition: `__base__: FILE` in a config names a file (relative to it) read first; later files
 override earlier ones key by key (lists replace). A file given twice, or named by a `__base__`
@@ -18,10 +15,9 @@ and given again, is refused: applying it a second time would undo what came betw
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import yaml
 
@@ -38,116 +34,18 @@ from guides_pl.experiments.config_checks import (
     safe_name,
     who_sets,
 )
+from guides_pl.experiments.diagnostics.options import ExperimentRolloutConfig
+from guides_pl.experiments.experiment_schema import (
+    AEMConfig,
+    ArmFields,
+    ExperimentFields,
+    FinetuneConfig,
+    arm_parser,
+    experiment_parser,
+)
 from guides_pl.guidance.rollout_config import GuidedRolloutConfig, InstructorOptions, OracleOptions
 
 BASE_KEY = "__base__"
-
-
-# --------------------------------------------------------------------------------------- schema
-@dataclass
-class AEMConfig:
-    """ψ_η's shape (`guides_pl.guidance.finetune.AEM_DEFAULTS`; a test keeps the two equal)."""
-
-    d_aem: int = 64
-    n_heads: int = 4
-    ffn_hidden: int | None = None
-    use_task: bool = True
-    task_tokens: bool = True
-    dropout: float = 0.0
-
-
-@dataclass
-class FinetuneConfig:
-    """`GuidanceFinetune`'s arguments an experiment sets (the base checkpoint, `guidance` and the
-    matched schedule come from the experiment and its arm; a test keeps these in step with the
-    module's signature)."""
-
-    inject_at: str | None = None
-    trainable: Literal["decoder", "all"] = "decoder"
-    optimizer: Literal["finetune", "base"] = "finetune"
-    instruction_source: Literal["labels", "instructor", "mixed"] = "labels"
-    mixed_p: float = 0.5
-    instruction_field: Literal["next_action", "condition"] = "next_action"
-    instructor: dict[str, Any] | None = None
-    text_encoder: str | None = None
-    aem: AEMConfig = field(default_factory=AEMConfig)
-    lr: float = 1.0e-4
-    aem_lr: float | None = None
-    weight_decay: float = 0.01
-    aem_weight_decay: float | None = None
-    betas: list[float] | None = None
-    base_epochs: int | None = None
-    schedule_fraction: float | None = None
-    min_epochs: int = 1
-    max_epochs: int | None = None
-    eta_budget: float | None = 0.01
-    epoch_every_n_steps: int | str | None = "base"
-    ema: bool | None = None
-    follow_schedule: bool = True
-
-
-@dataclass
-class ArmFields:
-    """One arm (see `guides_pl.experiments.experiment`): `finetune` and `rollout` override the
-    shared sections; `ablation` (and `reference`) fill fields from
-    `guides_pl.experiments.ablations.ABLATIONS`."""
-
-    name: str
-    kind: Literal["finetune", "base"] = "finetune"
-    guidance: Literal["aem", "none"] = "aem"
-    finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
-    #: overrides of the shared `data` for this arm's training (`{init_args: {max_train_demos: null}}`);
-    #: checked as the merged data module spec
-    data: dict[str, Any] | None = None
-    train_from: str | None = None
-    match_epochs: str | None = None
-    rollout: GuidedRolloutConfig = field(default_factory=GuidedRolloutConfig)
-    description: str = ""
-    ablation: str | None = None
-    reference: str | None = None
-
-
-@dataclass
-class ExperimentFields:
-    """The experiment file's top level (`data:` and `trainer:` are added from Lightning's own
-    classes by `experiment_parser`)."""
-
-    name: str | None = None
-    description: str = ""
-    #: "test": a reported table, refused on selection seeds; "selection": a run that chooses
-    #: something (a recipe, a rate), refused on test seeds (guides_pl.experiments.selection)
-    purpose: Literal["test", "selection"] = "test"
-    base_ckpt: str | None = None
-    output_dir: str = "runs/experiments"
-    evaluator: str = DEFAULT_EVALUATOR
-    seeds: list[int] = field(default_factory=lambda: [0])
-    finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
-    rollout: RolloutConfig = field(default_factory=RolloutConfig)
-    rollout_policy: GuidedRolloutConfig = field(default_factory=GuidedRolloutConfig)
-    arms: list[ArmFields] = field(default_factory=list)
-
-
-@functools.lru_cache(maxsize=1)
-def experiment_parser() -> Any:
-    """The jsonargparse parser of an experiment config (built once: it imports Lightning)."""
-    from jsonargparse import ActionConfigFile, ArgumentParser
-    from lightning.pytorch import LightningDataModule, Trainer
-
-    p = ArgumentParser(prog="guides-pl experiment", exit_on_error=False, allow_abbrev=False)
-    p.add_argument("--config", action=ActionConfigFile)  # fed by `compose`, one per file, in order
-    p.add_class_arguments(ExperimentFields, None, fail_untyped=True)
-    p.add_subclass_arguments(LightningDataModule, "data", required=False)
-    p.add_class_arguments(Trainer, "trainer", fail_untyped=False)
-    return p
-
-
-@functools.lru_cache(maxsize=1)
-def arm_parser() -> Any:
-    from jsonargparse import ArgumentParser
-
-    p = ArgumentParser(exit_on_error=False)
-    p.add_class_arguments(ArmFields, None)
-    return p
 
 
 # ------------------------------------------------------------------------------------ files
@@ -397,7 +295,7 @@ def _check_ranges(cfg: ExperimentConfig, source: str | Path) -> None:
             raise ExperimentConfigError(source, f"arms[{i}].rollout.reflector: the Reflector refines Instructor "
                                                 f"answers; source must be 'instructor', got {opts['source']!r}")
         if opts.get("rewrite"):  # patterns and replacements checked now, not at an episode's first query
-            from guides_pl.guidance.rewrite import RewriteRuleError, compile_rules
+            from guides_pl.experiments.diagnostics.rewrite import RewriteRuleError, compile_rules
 
             try:
                 compile_rules(opts["rewrite"], option=f"arms[{i}].rollout.rewrite")
@@ -426,6 +324,7 @@ def missing_inputs(cfg: ExperimentConfig) -> list[str]:
             out.append(f"arms[{i}].rollout.instructor.checkpoint ({arm.name}): no such folder {ckpt}")
     return out
 
-__all__ = ["AEMConfig", "ArmConfig", "ArmFields", "ExperimentConfig", "ExperimentConfigError", "ExperimentFields", "FinetuneConfig",
-           "GuidedRolloutConfig", "InstructorOptions", "OracleOptions", "RolloutConfig", "compose",
-           "config_files", "experiment_parser", "load_experiment", "missing_inputs", "parse_experiment_config"]
+__all__ = ["AEMConfig", "ArmConfig", "ArmFields", "ExperimentConfig", "ExperimentConfigError", "ExperimentFields",
+           "ExperimentRolloutConfig", "FinetuneConfig", "GuidedRolloutConfig", "InstructorOptions", "OracleOptions",
+           "RolloutConfig", "compose", "config_files", "experiment_parser", "load_experiment", "missing_inputs",
+           "parse_experiment_config"]

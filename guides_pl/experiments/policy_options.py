@@ -10,38 +10,35 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from guides_pl.mapping_file import read_mapping
+
 __all__ = ["check_entry", "check_options", "read_options"]
 
 
 def read_options(spec: str | None) -> dict[str, Any]:
-    """`--options`: None → {}; a .json/.yaml/.yml file; else inline JSON. Must be a mapping."""
+    """`--options`: None → {}; a .json/.yaml/.yml file (`guides_pl.mapping_file`); else inline
+    JSON. Must be a mapping; errors name the option and the file."""
     if not spec:
         return {}
-    path = Path(spec)
-    if path.suffix.lower() in (".json", ".yaml", ".yml"):
-        if not path.is_file():
-            raise ValueError(f"--options {spec}: no such file")
-        import yaml
-
-        try:
-            value = yaml.safe_load(path.read_text())  # YAML is a superset of JSON
-        except yaml.YAMLError as err:
-            raise ValueError(f"--options {spec}: not valid YAML/JSON: {' '.join(str(err).split())}") from err
-    else:
-        try:
-            value = json.loads(spec)
-        except json.JSONDecodeError as err:
-            raise ValueError(f"--options: neither a .json/.yaml file nor inline JSON ({err})") from err
+    if Path(spec).suffix.lower() in (".json", ".yaml", ".yml"):
+        return read_mapping(spec, what="builder options", where=f"--options {spec}")
+    try:
+        value = json.loads(spec)
+    except json.JSONDecodeError as err:
+        raise ValueError(f"--options: neither a .json/.yaml file nor inline JSON ({err})") from err
     if not isinstance(value, dict):
         raise ValueError(f"--options {spec}: expected a mapping of builder options, got {type(value).__name__}")
     return value
 
 
 def check_entry(entry: str) -> Callable[..., Any]:
-    """`--entry`'s builder: an alias of `POLICY_ENTRIES` or a `guides_pl.*` "module:function" (never
-    `os:system`: the command calls what it names). Raises ValueError naming the option."""
+    """`--entry`'s builder: an alias of `POLICY_ENTRIES` ("guided" and "reflective" as an experiment
+    builds them, diagnostics included: `diagnostics.entries`) or a `guides_pl.*` "module:function"
+    (never `os:system`: the command calls what it names). Raises ValueError naming the option."""
     from guides_pl.evaluation.specs import POLICY_ENTRIES, resolve_entry
+    from guides_pl.experiments.diagnostics.entries import experiment_entry
 
+    entry = experiment_entry(entry)
     target = POLICY_ENTRIES.get(entry, entry)
     if not target.startswith("guides_pl.") or ":" not in target:
         raise ValueError(f"--entry {entry!r}: not a policy builder; use one of {', '.join(POLICY_ENTRIES)} "
@@ -87,6 +84,6 @@ def check_options(entry: str, builder: Callable[..., Any], options: dict[str, An
         except Exception as err:  # jsonargparse's ArgumentError: the key and the type it expected
             raise ValueError(f"{where}: {' '.join(str(err).split())}") from err
     if options.get("rewrite"):
-        from guides_pl.guidance.rewrite import compile_rules
+        from guides_pl.experiments.diagnostics.rewrite import compile_rules
 
         compile_rules(options["rewrite"], option=f"{where}: rewrite")

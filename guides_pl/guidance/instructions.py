@@ -5,9 +5,11 @@ rollout reuses the last instruction. Sources:
 
 * :class:`InstructorSource`: the trained Instructor VLM (the paper's setting), or an Instructor
   without the motion fine-tune (the zero-shot ablation).
-* :class:`OracleSource`: the upper bound: the kinematic labels of the expert demos, retrieved for
-  the current true state (the stored label of the nearest expert frame in object-relative
-  coordinates: gripper-to-object offset, finger opening, object height).
+* :class:`OracleSource` (source "demo_oracle"): the kinematic labels of the expert demos,
+  retrieved for the current true state (the stored label of the nearest expert frame in
+  object-relative coordinates: gripper-to-object offset, finger opening, object height).
+* `guides_pl.guidance.oracle.ExpertOracle` (source "expert_oracle"): what the task's scripted
+  expert would do next from the live state, labelled by the training labels' labeler.
 * :class:`RandomSource`: a random instruction from the training label vocabulary at every query
   (the "random guidance at inference" ablation: in-distribution text carrying no information).
 * :class:`FixedSource`: one constant instruction.
@@ -33,10 +35,12 @@ class InstructionSource(Protocol):
 
 
 class WrappedSource:
-    """Base of a source that wraps another (`guidance.corrupt`, `guidance.rewrite`): each query
-    asks `inner` and passes its answer through `_answer`; the episode hooks are forwarded, the
-    stats merged, other attributes read from `inner` (e.g. an Instructor source's `last_output`).
-    Subclasses give `_answer()` and `_own_stats()`."""
+    """Base of a source that wraps another (an experiment's diagnostics,
+    `guides_pl.experiments.diagnostics`): each query asks `inner` and passes its answer through
+    `_answer`; `reset`, `start_episode` and the stats are forwarded and merged, any other attribute
+    (the rollout policy's optional hooks `bind_env`, `observe`, `end_step`, an Instructor source's
+    `last_output`, the expert oracle's `every_step`) is read from `inner`. Subclasses give
+    `_answer()` and `_own_stats()`."""
 
     def __init__(self, inner: InstructionSource) -> None:
         self.inner = inner

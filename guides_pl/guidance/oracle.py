@@ -22,7 +22,8 @@ this rollout, k steps late). It answers "which phase was the hand in" where the 
 answers "which phase would the expert start from here"; no env steps are taken.
 
 Used two ways: as an instruction source (`rollout_policy: {source: expert_oracle}`, queried every
-step), and as a shadow labeler beside any other source (`record_oracle_agreement: true`), which
+step), and, in an experiment, as a shadow labeler beside any other source
+(`record_oracle_agreement: true`, `guides_pl.experiments.diagnostics.oracle_agreement`), which
 measures how often the instruction the policy got agrees with the expert's (the Instructor's
 on-policy accuracy).
 """

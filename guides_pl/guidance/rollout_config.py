@@ -1,21 +1,24 @@
-"""Typed rollout-policy options: what `guides_pl.guidance.rollout_policy.from_spec` takes, as
-dataclasses a config parser (jsonargparse, as `fit`'s LightningCLI) checks field by field.
+"""Typed rollout-policy options: what `guides_pl.guidance.rollout_policy.from_spec` takes (the
+method's knobs), as dataclasses a config parser (jsonargparse, as `fit`'s LightningCLI) checks
+field by field.
 
-An experiment's `rollout_policy:` and every arm's `rollout:` are parsed against
-`GuidedRolloutConfig`, so an unknown option or a wrong type is refused with its dotted name
-before any work; the options still reach `from_spec` as the plain keyword arguments the config
-set (nothing filled in: the cached rollouts' input digests stay what they were). This module
-imports nothing heavy (no torch), so a parser can be built without loading a policy.
+An experiment parses its `rollout_policy:` and every arm's `rollout:` against a subclass with the
+experiment's diagnostics and the Reflector
+(`guides_pl.experiments.diagnostics.options.ExperimentRolloutConfig`), so an unknown option or a
+wrong type is refused with its dotted name before any work; the options still reach the builders
+as the plain keyword arguments the config set (nothing filled in: the cached rollouts' input
+digests stay what they were). This module imports nothing heavy (no torch), so a parser can be
+built without loading a policy.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Literal
 
-#: the instruction sources `from_spec` builds (`guides_pl.guidance.rollout_policy.SOURCES`; a test
-#: keeps the two equal)
-SourceName = Literal["instructor", "oracle", "expert_oracle", "random", "fixed", "none"]
+#: the instruction sources `from_spec` builds (`guides_pl.guidance.rollout_policy.SOURCES`, then its
+#: `SOURCE_ALIASES`; a test keeps them equal)
+SourceName = Literal["instructor", "demo_oracle", "expert_oracle", "random", "fixed", "none", "oracle"]
 
 
 @dataclass
@@ -54,13 +57,8 @@ class OracleOptions:
 
 @dataclass
 class GuidedRolloutConfig:
-    """The options of a guided (or GUIDES + Reflector) rollout policy: `from_spec`'s keyword
-    arguments but the checkpoint, plus `reflector` (the evaluation layer's "reflective" entry,
-    `guides_pl.reflector.rollout.from_spec`, takes it and passes the rest on).
-
-    Attributes mirror `from_spec`'s arguments (a test keeps the two in step); `reflector` is a
-    `ReflectorConfig` mapping, a YAML/JSON file or an execution-log path.
-    """
+    """The options of a guided rollout policy: `from_spec`'s keyword arguments but the checkpoint
+    (a test keeps the two in step)."""
 
     source: SourceName = "instructor"
     instructor: InstructorOptions = field(default_factory=InstructorOptions)
@@ -76,9 +74,4 @@ class GuidedRolloutConfig:
     image_size: int = 84
     seed: int = 0
     device: str = "cpu"
-    corrupt_p: float = 0.0
-    record_oracle_agreement: bool = False
-    agreement_every: int = 1
     oracle: OracleOptions = field(default_factory=OracleOptions)
-    rewrite: list[list[str]] | None = None
-    reflector: dict[str, Any] | str | None = None

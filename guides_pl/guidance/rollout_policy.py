@@ -6,8 +6,8 @@ without importing it (guidance sits below evaluation). Workers build it with
 `PolicySpec(entry="guided", checkpoint=<guidance .ckpt>, options={...})` → :func:`from_spec`,
 which loads the checkpoint without Lightning (`guides_pl.guidance.guided_model`).
 
-:meth:`GuidedRolloutPolicy.act` is the whole path, in order. Per planning step (every step for BC,
-every `n_action_steps` for Diffusion Policy):
+:meth:`GuidedRolloutPolicy.act` is the whole method, in order. Per planning step (every step for
+BC, every `n_action_steps` for Diffusion Policy):
 1. the similarity gate compares this frame with the previous planning frame (CLIP features of the
    gate camera, or φ features of the observation history);
 2. when s_t ≤ τ_sim (or on the first step) the instruction source is queried, else the previous
@@ -28,20 +28,20 @@ env the runner hands over with `bind_env(env)`, only on the steps the gate queri
 `RobosuiteEnv.render` gives the same pixels as the env's camera observation (flipped alike;
 tests/test_guided_act.py checks it bitwise). Lazy render time is reported as `lazy_render_time_s`.
 
-The expert oracle (`guides_pl.guidance.oracle`, source "expert_oracle") needs the live env too
-(`bind_env`). It is queried at every planning step (past the gate), or, with the oracle option
-`every_step: false`, only when the gate asks, as the Instructor is (its look-ahead costs `horizon`
-env steps per query). With `record_oracle_agreement` it also runs as a shadow labeler beside any
-other source: every `agreement_every`-th step records the instruction the policy got, the
-oracle's label and whether they agree (`episode_steps()`, with the step index `t`; the runner
-stores them in `EpisodeResult.steps`), and `episode_stats()` has the episode's
-`instruction_agreement`. Shadow time is reported as `oracle_time_s`.
+The source's own hooks, each optional and forwarded by wrappers (`instructions.WrappedSource`):
+`bind_env(env)` (the expert oracle looks ahead in the live env), `observe(obs)` before and
+`end_step()` after every control step (the expert oracle's history; a wrapper's per-step
+records), `start_episode(index, seed)`, `episode_stats()` and `episode_steps()` (per-step records
+the runner stores in `EpisodeResult.steps`). Experiment diagnostics (oracle-agreement recording,
+corrupted or rewritten instructions) are such wrappers, in `guides_pl.experiments.diagnostics`;
+they reach a built policy through :meth:`GuidedRolloutPolicy.wrap_source`.
 """
 
 from __future__ import annotations
 
+import logging
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from contextlib import nullcontext
 from typing import Any
 
@@ -61,11 +61,25 @@ from guides_pl.guidance.instructions import (
     load_instructor,
     read_label_vocabulary,
 )
-from guides_pl.guidance.oracle import ExpertOracle, build_expert_oracle, instructions_agree
+from guides_pl.guidance.oracle import build_expert_oracle
 from guides_pl.instructor.labelers import object_spec
 from guides_pl.policies.rollout import GuidablePolicyRollout
 
-SOURCES = ("instructor", "oracle", "expert_oracle", "random", "fixed", "none")
+log = logging.getLogger(__name__)
+
+SOURCES = ("instructor", "demo_oracle", "expert_oracle", "random", "fixed", "none")
+#: old source names still accepted (one deprecation line each time one is built)
+SOURCE_ALIASES = {"oracle": "demo_oracle"}
+
+
+def source_name(kind: str) -> str:
+    """The current name of source `kind` (an alias logs one line saying what to write instead)."""
+    if kind in SOURCE_ALIASES:
+        new = SOURCE_ALIASES[kind]
+        log.warning("instruction source %r is deprecated: write %r (the demo-label oracle; 'expert_oracle' is the "
+                    "look-ahead one)", kind, new)
+        return new
+    return kind
 
 
 class GuidedRolloutPolicy:
@@ -82,10 +96,6 @@ class GuidedRolloutPolicy:
         lazy_cameras: cameras only the source reads, rendered through the bound env on query steps.
         image_size: camera resolution when the policy itself reads no images.
         device: torch device.
-        oracle: an expert oracle recording its label beside the instruction the policy got (the
-            source itself when that is the oracle).
-        agreement_every: record that every k-th control step (1: every step; each record costs
-            one oracle look-ahead unless the source is the oracle and was just queried).
     """
 
     def __init__(
@@ -100,19 +110,14 @@ class GuidedRolloutPolicy:
         lazy_cameras: Sequence[str] = (),
         image_size: int = 84,
         device: str = "cpu",
-        oracle: ExpertOracle | None = None,
-        agreement_every: int = 1,
     ) -> None:
-        if agreement_every < 1:
-            raise ValueError(f"agreement_every must be >= 1, got {agreement_every}")
-        self.agreement_every = int(agreement_every)
         self.device = torch.device(device)
         model = model if isinstance(model, GuidedModel) else GuidedModel.from_module(model)
         self.model = model.to(self.device).eval()
         self.policy = model.policy
         if model.aem is not None and source is None:
-            raise ValueError("a GUIDES checkpoint needs an instruction source (instructor, oracle, expert_oracle, "
-                             "random or fixed)")
+            raise ValueError("a GUIDES checkpoint needs an instruction source (instructor, demo_oracle, "
+                             "expert_oracle, random or fixed)")
         self.source = source if model.aem is not None else None
         meta_tasks = list(model.metadata.get("task_descriptions") or [])
         self.task = task or (meta_tasks[0] if meta_tasks else "")
@@ -137,49 +142,43 @@ class GuidedRolloutPolicy:
         self.instructions: list[str] = []
         self._time_source = 0.0
         self._time_render = 0.0
-        self.oracle = oracle if oracle is not None else (source if isinstance(source, ExpertOracle) else None)
-        # every expert oracle that needs each step's observation: the shadow, and the source's own
-        # (the source itself or the one under its wrappers: corrupted, rewritten) when it is another one
-        inner = source
-        while getattr(inner, "inner", None) is not None:
-            inner = inner.inner
-        self._oracles = [o for o in dict.fromkeys([self.oracle, inner]) if isinstance(o, ExpertOracle)]
-        self._steps: dict[str, list] = {"t": [], "instruction": [], "oracle": [], "agree": [], "agree_exact": []}
-        self._t = 0
+
+    def wrap_source(self, wrap: Callable[[InstructionSource], InstructionSource]) -> None:
+        """Replace the source by `wrap(source)` before the first episode (an upper layer's wrappers);
+        the control arm, which has no source, is left as it is."""
+        if self.source is not None:
+            self.source = wrap(self.source)
+
+    def _hook(self, name: str, *args: Any) -> Any:
+        """The source's optional hook `name` called with `args` (None when it has none)."""
+        fn = getattr(self.source, name, None) if self.source is not None else None
+        return fn(*args) if fn is not None else None
 
     # ------------------------------------------------------------------ protocol
     def bind_env(self, env: Any) -> None:
-        """Called by the rollout runner with its env: lazy cameras render through it, the expert
-        oracle looks ahead in it."""
+        """Called by the rollout runner with its env: lazy cameras render through it, the source
+        (the expert oracle) looks ahead in it."""
         self._env = env
-        for o in self._oracles:
-            o.bind_env(env)
+        self._hook("bind_env", env)
 
     def episode_steps(self) -> dict[str, list] | None:
-        """Per step of the last episode: the instruction the policy got, the oracle's label, whether
-        their phase verbs agree (`agree`) and whether the whole texts do (`agree_exact`)."""
-        return {k: list(v) for k, v in self._steps.items()} if self.oracle is not None else None
+        """The source's per-step records of the last episode (e.g. the oracle agreement), or None."""
+        return self._hook("episode_steps")
 
     def reset(self) -> None:
         self.stepper.reset()
         self.gate.reset()
         self.gate.reset_counts()
-        if self.source is not None:
-            self.source.reset()
+        self._hook("reset")
         self.instruction = None
         self.instructions = []
         self._time_source = 0.0
         self._time_render = 0.0
-        for o in self._oracles:
-            o.reset()
-        self._steps = {"t": [], "instruction": [], "oracle": [], "agree": [], "agree_exact": []}
-        self._t = 0
 
     # ------------------------------------------------------------------ one control step
     def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
         """The action (A,) for `obs`: gate → instruction source → text encoder + ψ_η → policy."""
-        for o in self._oracles:
-            o.observe(obs)
+        self._hook("observe", obs)
         window = self.stepper.observe(obs)  # {key: (1, T_o, ...)} when a plan is due, else None
         if window is not None:
             cache = getattr(self.policy, "window_cache", None)
@@ -189,15 +188,7 @@ class GuidedRolloutPolicy:
                 g = self._guidance(instruction)  # None, or (1, D)
                 self.stepper.plan(window, guidance=g)
         action = self.stepper.next_action()
-        if self.oracle is not None and self.source is not None and self._t % self.agreement_every == 0:
-            label = self.oracle.text()  # computed once per step: the source's own answer when it is the oracle
-            self._steps["t"].append(self._t)
-            self._steps["instruction"].append(self.instruction)
-            self._steps["oracle"].append(label)
-            self._steps["agree"].append(instructions_agree(self.instruction, label, self.oracle.field))
-            # the whole text as well: a phase verb can be right while the rest (a direction) is lost
-            self._steps["agree_exact"].append(self.instruction is not None and self.instruction.strip() == label.strip())
-        self._t += 1
+        self._hook("end_step")
         return action
 
     def __call__(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -258,14 +249,9 @@ class GuidedRolloutPolicy:
         return out
 
     def start_episode(self, index: int, seed: int) -> None:
-        """Lets a source seed itself per episode (e.g. `guidance.corrupt`) and every expert oracle
-        draw its expert's style from the episode seed; the env resets as usual."""
-        hook = getattr(self.source, "start_episode", None)
-        if hook is not None:
-            hook(index, seed)
-        for o in self._oracles:
-            if o is not self.source:
-                o.start_episode(index, seed)
+        """Lets the source seed itself per episode (a corrupted one, the expert oracle's style);
+        the env resets as usual."""
+        self._hook("start_episode", index, seed)
 
     def episode_stats(self) -> dict[str, float]:
         """Read by the runner after each episode."""
@@ -280,14 +266,7 @@ class GuidedRolloutPolicy:
                 "distinct_instructions": float(len(set(self.instructions))),
                 "source_calls": float(len(self.instructions)),  # > queries when the source answers every step
             })
-            stats.update(getattr(self.source, "episode_stats", dict)() or {})  # a source's own counts
-        if self.oracle is not None and self._steps["agree"]:
-            stats["instruction_agreement"] = float(np.mean(self._steps["agree"]))
-            stats["instruction_agreement_exact"] = float(np.mean(self._steps["agree_exact"]))
-            if self.oracle is not self.source:  # shadow time: neither the policy's nor the source's
-                stats["oracle_time_s"] = self.oracle.time_s
-        if self.oracle is not None and self.oracle.recover:  # answers changed by a new attempt (a dropped object)
-            stats["oracle_recovered"] = float(self.oracle.n_recovered)
+            stats.update(self._hook("episode_stats") or {})  # a source's own counts
         return stats
 
 
@@ -295,8 +274,9 @@ def build_source(
     kind: str, model: GuidedModel, field: str, instructor: Mapping[str, Any] | None, dataset: str | Sequence[str] | None,
     fixed_text: str | None, seed: int, device: str, oracle: Mapping[str, Any] | None = None,
 ) -> tuple[InstructionSource | None, tuple[str, ...]]:
-    """(source, cameras it needs) for `kind` in SOURCES; `oracle` holds the expert oracle's
-    options ({"horizon": k, "window": labeler window, "check_restore": bool})."""
+    """(source, cameras it needs) for `kind` in SOURCES (or an alias); `oracle` holds the expert
+    oracle's options ({"horizon": k, "window": labeler window, "check_restore": bool})."""
+    kind = source_name(kind)
     datasets = [dataset] if isinstance(dataset, str) else list(dataset or [])
     if kind == "none" or model.aem is None:
         return None, ()
@@ -304,9 +284,9 @@ def build_source(
         opts = dict(instructor or {})
         camera = opts.get("camera", "agentview")
         return InstructorSource(load_instructor(opts, device=device), camera=camera, field=field), ((camera,) if camera else ())
-    if kind == "oracle":
+    if kind == "demo_oracle":
         if not datasets:
-            raise ValueError("source 'oracle' needs options['dataset']: the labeled expert demos of the task")
+            raise ValueError("source 'demo_oracle' needs options['dataset']: the labeled expert demos of the task")
         # where the object's position sits in `object` comes from the task's metadata
         env_name = (model.metadata.get("env_args") or {}).get("env_name", "")
         return OracleSource(datasets, field=field, object_slice=slice(*object_spec(env_name).pos_slice)), ()
@@ -339,56 +319,33 @@ def from_spec(
     image_size: int = 84,
     seed: int = 0,
     device: str = "cpu",
-    corrupt_p: float = 0.0,
-    record_oracle_agreement: bool = False,
-    agreement_every: int = 1,
     oracle: Mapping[str, Any] | None = None,
-    rewrite: Sequence[Sequence[str]] | None = None,
 ) -> GuidedRolloutPolicy:
-    """Builder for `PolicySpec(entry="guided", checkpoint=..., options={...})`.
+    """Builder for `PolicySpec(entry="guided", checkpoint=..., options={...})`: the method's knobs only
+    (an experiment's diagnostics wrap the source of the policy this returns:
+    `guides_pl.experiments.diagnostics`).
 
     Args:
         checkpoint: a `GuidanceFinetune` checkpoint (GUIDES or control arm).
-        source: "instructor", "oracle", "random", "fixed" or "none" (see `guides_pl.guidance.instructions`).
+        source: one of SOURCES (see `guides_pl.guidance.instructions`; "oracle" is the old name of
+            "demo_oracle").
         instructor: Instructor options ({"checkpoint": ..., "camera": "agentview"} or {"zero_shot": true}).
-        dataset: labeled HDF5(s): the oracle's expert demos / the random source's vocabulary.
+        dataset: labeled HDF5(s): the demo oracle's expert demos / the random source's vocabulary /
+            the expert oracle's recorded labeler and style.
         instruction: the fixed source's text.
-        corrupt_p: replace each instruction by a wrong label with this probability
-            (`guides_pl.guidance.corrupt`, the instruction-accuracy sweep).
         tau_sim, gate, clip_model, gate_camera, gate_reference: the similarity gate (see
             `guides_pl.guidance.gate.build_gate`).
-        record_oracle_agreement: run the expert oracle beside the source and record, per step,
-            its label and whether the instruction agrees (always on for source "expert_oracle").
-        agreement_every: record the agreement every k-th control step (the shadow oracle's cost
-            is one look-ahead per record).
         oracle: the expert oracle's options (see `build_expert_oracle`).
-        rewrite: `[[pattern, replacement], ...]` regex substitutions applied to every answer
-            (`guides_pl.guidance.rewrite`, after `corrupt_p`): what the text carries beyond its verb.
     """
     if checkpoint is None:
         raise ValueError("PolicySpec(entry='guided') needs the guidance checkpoint path")
     model = load_guided_model(checkpoint, map_location=device)  # no Lightning in a rollout worker
-    field = model.instruction_field
-    src, lazy = build_source(source, model, field, instructor, dataset, instruction, seed, device, oracle=oracle)
-    # A corrupted expert oracle still records the oracle's own label: the agreement rate is then
-    # the instruction accuracy the sweep's x axis needs.
-    # (a hindsight oracle is not the expert's: the agreement is then measured by a look-ahead one)
-    shadow = src if isinstance(src, ExpertOracle) and not src.hindsight else None
-    if corrupt_p:
-        from guides_pl.guidance.corrupt import corrupt_source
-
-        src = corrupt_source(src, corrupt_p, dataset, seed)
-    if rewrite:
-        from guides_pl.guidance.rewrite import rewrite_source
-
-        src = rewrite_source(src, rewrite)
-    if shadow is None and record_oracle_agreement and src is not None:
-        shadow = build_expert_oracle({**(oracle or {}), "hindsight": False}, field, dataset)
+    src, lazy = build_source(source, model, model.instruction_field, instructor, dataset, instruction, seed, device,
+                             oracle=oracle)
     g = build_gate(tau_sim, backend=gate, clip_model=clip_model, policy=model.policy, device=device,
                    reference=gate_reference)
     # The CLIP gate reads its camera at every planning step: rendered eagerly. The source's cameras
     # are read only on the steps the gate queries: rendered lazily.
     eager = (gate_camera,) if g.backend == "clip" else ()
     return GuidedRolloutPolicy(model, src, task=task, gate=g, gate_camera=gate_camera, n_action_steps=n_action_steps,
-                               extra_cameras=eager, lazy_cameras=lazy, image_size=image_size, device=device,
-                               oracle=shadow, agreement_every=agreement_every)
+                               extra_cameras=eager, lazy_cameras=lazy, image_size=image_size, device=device)

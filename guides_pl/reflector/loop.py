@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from guides_pl.instructor.prompt import format_examples_text
+from guides_pl.mapping_file import read_mapping
 from guides_pl.reflector.confidence import ConfidenceTrigger
 from guides_pl.reflector.llm import FallbackLLM, LLMBackend, TemplateLLM, make_llm
 from guides_pl.reflector.memory import AddReport, ExecutionLog, Record
@@ -297,12 +298,7 @@ class ReflectorConfig:
             if not path.endswith((".yaml", ".yml", ".json")):
                 return cls(store=path)
             source = path
-            if not os.path.isfile(path):
-                raise FileNotFoundError(f"{path}: no Reflector config file")
-            import yaml
-
-            with open(path, encoding="utf-8") as f:
-                spec = yaml.safe_load(f) or {}
+            spec = read_mapping(path, what="Reflector fields", where=f"{path} (Reflector config)")
         if not isinstance(spec, dict):
             raise ValueError(f"{source}: a Reflector config must be a mapping, got {type(spec).__name__}")
         if "init_args" in spec:

@@ -7,7 +7,7 @@ wrong instruction is one the AEM saw in training, like an Instructor's mistake, 
 Whether a query is corrupted and by which label come from an RNG seeded per episode by
 (`seed`, episode seed), so an arm is reproducible whatever worker runs which episode.
 
-In an experiment YAML (the rollout options reach `guides_pl.guidance.rollout_policy.from_spec`)::
+In an experiment YAML (the rollout options reach `guides_pl.experiments.diagnostics.builder`)::
 
     - {name: expert_oracle_p25, train_from: guides,
        rollout: {source: expert_oracle, corrupt_p: 0.25, tau_sim: 1.0}}
@@ -111,7 +111,7 @@ class CorruptedSource(WrappedSource):
 
 def corrupt_source(source: InstructionSource | None, p: float, dataset: str | Sequence[str] | None,
                    seed: int = 0) -> InstructionSource | None:
-    """The registration hook of `rollout_policy.from_spec`: `source` wrapped when p > 0.
+    """`source` wrapped when p > 0 (the `corrupt_p` diagnostic, `diagnostics.builder`).
 
     The vocabulary is read from `dataset` (the labeled demos the experiment trains on)."""
     if source is None or not p:

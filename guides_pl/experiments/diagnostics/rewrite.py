@@ -16,7 +16,7 @@ pattern are refused; replacements use Python's template syntax (`\\1`, `\\g<name
 against the pattern's groups when the rules are compiled, and an answer longer than
 `MAX_TEXT_CHARS` passes through unchanged (counted in `rewrite_skipped_queries`). Each episode's `guidance` stats
 count the answers a rule changed (`rewritten_rate`). Agreement with the expert oracle is scored
-on the phase verb (`guidance.oracle.instructions_agree`), so a rewrite that keeps the verb keeps it.
+on the phase verb (`guides_pl.guidance.oracle.instructions_agree`), so a rewrite that keeps the verb keeps it.
 """
 
 from __future__ import annotations
@@ -189,7 +189,7 @@ class RewrittenSource(WrappedSource):
 
 def rewrite_source(source: InstructionSource | None,
                    rules: Sequence[Sequence[str]] | Mapping[str, str] | None) -> InstructionSource | None:
-    """The hook of `rollout_policy.from_spec`: `source` wrapped when rules are given."""
+    """`source` wrapped when rules are given (the `rewrite` diagnostic, `diagnostics.builder`)."""
     if source is None or not rules:
         return source
     return RewrittenSource(source, rules)
