@@ -15,6 +15,7 @@ EXTRAS: dict[str, tuple[str, str, str]] = {
     "faiss": ("reflector", "faiss-cpu", "the Reflector execution log's ANN index"),
     "sklearn": ("tsne", "scikit-learn", "the t-SNE plot of guidance embeddings (`guides-pl analyze tsne`)"),
     "imageio_ffmpeg": ("video", "imageio-ffmpeg", "rollout videos (`--video`)"),
+    "ray": ("ray", "ray", "rollouts on a Ray cluster (`--backend ray`)"),
 }
 
 

@@ -3,6 +3,7 @@
     guides-pl evaluate --ckpt runs/lift/last.ckpt --episodes 50 --workers 2 --horizon 400 --out out/
     guides-pl evaluate --ckpt guides.ckpt --instructor INSTRUCTOR --tau-sim 0.95 --out out/
     guides-pl evaluate --replay data/lift.hdf5 --episodes 4 --out out/     # env sanity check
+    guides-pl evaluate --ckpt base.ckpt --backend ray --address auto --workers 0   # on a Ray cluster
     guides-pl evaluate --ckpt base.ckpt guides.ckpt control.ckpt::control.yaml --instructor INSTRUCTOR
 
 Base and GUIDES checkpoints share one table: the guidance options apply to the GUIDES ones, and
@@ -69,7 +70,12 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--env-name", help="run in this robosuite env instead (same kwargs)")
     r = p.add_argument_group("rollouts")
     r.add_argument("--episodes", type=int, default=50)
-    r.add_argument("--workers", type=int, default=2, help="env worker subprocesses (0: in this process)")
+    r.add_argument("--workers", type=int, default=2,
+                   help="env worker subprocesses (0: in this process); with --backend ray, Ray actors (0: one per CPU)")
+    r.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="where episodes run: this machine's worker processes, or Ray actors (guides-pl[ray])")
+    r.add_argument("--address", default=None,
+                   help="with --backend ray: the cluster to join (auto, HOST:PORT, ray://...; default: a local instance)")
     r.add_argument("--horizon", type=int, default=400)
     r.add_argument("--seed", type=int, default=0, help="episode i uses seed SEED + i")
     r.add_argument("--no-terminate-on-success", action="store_true")
@@ -209,6 +215,15 @@ def _rows(args: argparse.Namespace) -> list[_Row]:
     for flag, (value, low, high) in bounds.items():
         if value is not None and (value < low or (high is not None and value > high)):
             raise EvaluateError(f"{flag} {value}: must be >= {low}" + (f" and <= {high}" if high else ""))
+    if args.address is not None and args.backend != "ray":
+        raise EvaluateError("--address is the Ray cluster's: give it with --backend ray")
+    if args.backend == "ray":
+        from guides_pl.extras import MissingExtraError, require
+
+        try:
+            require("ray")
+        except MissingExtraError as err:
+            raise EvaluateError(f"--backend ray: {err}") from err
     if args.replay and args.ckpt:
         raise EvaluateError("give --ckpt or --replay, not both")
     sources = [split_ckpt_arg(c) for c in args.ckpt] if args.ckpt else [(None, None)]
@@ -271,7 +286,7 @@ def _evaluate(args: argparse.Namespace, argv: list[str] | None) -> int:
             n_episodes=args.episodes, horizon=args.horizon, seed=args.seed, n_workers=args.workers,
             terminate_on_success=not args.no_terminate_on_success, video_episodes=args.videos,
             video_dir=str(out / "videos" / video_row), video_camera=args.camera, video_size=args.video_size,
-            episode_timeout_s=args.timeout, mujoco_gl=args.mujoco_gl,
+            episode_timeout_s=args.timeout, mujoco_gl=args.mujoco_gl, backend=args.backend, address=args.address,
         )
         task = name or (f"{row.env_args.get('env_name', '?')}:{Path(ckpt).stem}" if ckpt and len(rows) > 1 else None)
 

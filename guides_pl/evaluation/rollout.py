@@ -12,6 +12,9 @@ fresh process, and its episode is rerun; the replacement is recorded in
 failure and the run goes on. An episode whose policy or env cannot be built (`config_error`) stops
 the run with `RolloutConfigError` unless `stop_on_config_error` is off. Per-worker pipes rather than one shared queue: a process killed
 while holding a shared queue's lock would deadlock every other worker.
+
+`RolloutConfig.backend = "ray"` runs the same episodes on Ray actors instead
+(`guides_pl.evaluation.ray_backend`, the `guides-pl[ray]` extra): same seeds, same results.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields
 from multiprocessing.connection import wait
-from typing import Any
+from typing import Any, Literal
 
 from guides_pl.evaluation import results as R
 from guides_pl.evaluation.results import EpisodeResult, RolloutConfigError, RolloutResult, WorkerEvent
@@ -55,6 +58,9 @@ class RolloutConfig:
         stop_on_config_error: raise `RolloutConfigError` at the first episode whose policy or env
             cannot be built (and for missing env metadata) instead of recording every episode as
             failed.
+        backend: "local" (this module's worker subprocesses) or "ray" (Ray actors,
+            `guides_pl.evaluation.ray_backend`; `n_workers` actors, 0: one per cluster CPU).
+        address: the Ray cluster to connect to (None: a local instance, or $RAY_ADDRESS).
     """
 
     n_episodes: int = 50
@@ -73,6 +79,8 @@ class RolloutConfig:
     mujoco_gl: str | None = None
     episode_indices: Sequence[int] | None = field(default=None)
     stop_on_config_error: bool = True
+    backend: Literal["local", "ray"] = "local"
+    address: str | None = None
 
     def episode_options(self) -> EpisodeOptions:
         names = {f.name for f in fields(EpisodeOptions)}
@@ -154,6 +162,8 @@ def run_rollouts(
     start = time.perf_counter()
     events: list[WorkerEvent] = []
     finished: list[int] = []
+    if config.backend not in ("local", "ray"):
+        raise ValueError(f"RolloutConfig.backend {config.backend!r}: use 'local' or 'ray'")
     if env_args is None and config.stop_on_config_error:
         raise RolloutConfigError(f"{task or 'rollout'}: no env metadata to build the environment from")
 
@@ -172,6 +182,10 @@ def run_rollouts(
         episodes = _failed_run(indices, config.seed, R.REASON_NO_ENV_METADATA)
     elif not indices:
         episodes = []
+    elif config.backend == "ray":
+        from guides_pl.evaluation.ray_backend import run_in_ray
+
+        episodes = run_in_ray(config, spec, env_args, indices, events, on_episode_start, checked)
     elif config.n_workers <= 0:
         episodes = _run_in_process(spec, env_args, config, indices, checked)
     else:

@@ -31,7 +31,7 @@ log = logging.getLogger(__name__)
 
 #: rollout settings that change how episodes are run, not what happens in them
 OUTCOME_FREE_ROLLOUT_KEYS = frozenset({
-    "n_workers", "episode_timeout_s", "startup_timeout_s", "max_attempts", "mujoco_gl",
+    "n_workers", "episode_timeout_s", "startup_timeout_s", "max_attempts", "mujoco_gl", "backend", "address",
     "video_episodes", "video_dir", "video_camera", "video_size", "video_fps",
 })
 DIGEST_KEY = "inputs_digest"

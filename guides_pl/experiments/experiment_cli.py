@@ -13,8 +13,12 @@ import argparse
 import logging
 import os
 import sys
+from typing import TYPE_CHECKING
 
 from guides_pl.progress import configure_cli_logging
+
+if TYPE_CHECKING:
+    from guides_pl.experiments.experiment_config import ExperimentConfig
 
 
 class _Parser(argparse.ArgumentParser):
@@ -42,6 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", nargs="*", default=None, help="override the training seeds (0 1 2 or [0, 1, 2])")
     p.add_argument("--episodes", type=int, default=None, help="= --rollout.n_episodes")
     p.add_argument("--workers", type=int, default=None, help="= --rollout.n_workers")
+    p.add_argument("--backend", choices=("local", "ray"), default=None,
+                   help="= --rollout.backend: rollouts in local worker processes or on Ray actors (guides-pl[ray])")
+    p.add_argument("--address", default=None, help="= --rollout.address: the Ray cluster (default: a local instance)")
     return p
 
 
@@ -49,13 +56,29 @@ def overrides_of(args: argparse.Namespace, rest: list[str]) -> list[str]:
     """The dotted options of the command line, the shorthands among them."""
     out = list(rest)
     for flag, value in (("--base_ckpt", args.base_ckpt), ("--output_dir", args.output_dir),
-                        ("--rollout.n_episodes", args.episodes), ("--rollout.n_workers", args.workers)):
+                        ("--rollout.n_episodes", args.episodes), ("--rollout.n_workers", args.workers),
+                        ("--rollout.backend", args.backend), ("--rollout.address", args.address)):
         if value is not None:
             out += [flag, str(value)]
     if args.seeds is not None:
         given = " ".join(args.seeds).strip()
         out += ["--seeds", given if given.startswith("[") else "[" + ", ".join(args.seeds) + "]"]
     return out
+
+
+def _check_backend(cfg: ExperimentConfig) -> None:
+    """Before hours of fine-tuning: a Ray backend needs ray installed; an address needs the backend."""
+    from guides_pl.experiments.experiment import ExperimentConfigError
+    from guides_pl.extras import MissingExtraError, require
+
+    rollout = cfg.rollout or {}
+    if rollout.get("address") is not None and rollout.get("backend", "local") != "ray":
+        raise ExperimentConfigError(cfg.source, "rollout.address: the Ray cluster's address needs rollout.backend ray")
+    if rollout.get("backend") == "ray":
+        try:
+            require("ray")
+        except MissingExtraError as err:
+            raise ExperimentConfigError(cfg.source, f"rollout.backend ray: {err}") from err
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -84,6 +107,11 @@ def main(argv: list[str] | None = None) -> int:
         doc = dict(sorted(cfg.composed.items(), key=lambda kv: order.index(kv[0]) if kv[0] in order else len(order)))
         print(yaml.safe_dump(doc, sort_keys=False, allow_unicode=True, width=120), end="")
         return 0
+    try:
+        _check_backend(cfg)
+    except ExperimentConfigError as err:
+        print(f"guides-pl experiment: {err}", file=sys.stderr)
+        return 2
     if args.dry_run:
         from guides_pl.experiments.experiment_config import missing_inputs
 
