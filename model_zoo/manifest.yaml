@@ -159,3 +159,98 @@ entries:
     url: files/can-instructor-tiny.tar.gz
     size: 2803832
     sha256: 24f497cbf9804638c56215784f8a016241a66bf7eb53fea011814653e0c99bab
+- name: lift-blind-bct-base
+  kind: base-policy
+  architecture: bc_transformer
+  tasks:
+  - Lift
+  epochs: 150
+  description: 'The Lift headline''s blind base (issue 30): BC-Transformer CPU preset
+    on 40 of 60 scripted Lift demos, proprioception only (EEF pose + gripper), 150
+    robomimic epochs'
+  card: cards/lift-blind-bct-base.md
+  metrics:
+  - name: success_rate
+    value: 0.64
+    episodes: 50
+    seed: 7000
+    command: guides-pl evaluate --ckpt zoo:lift-blind-bct-base --episodes 50 --seed
+      7000 --horizon 200 --workers 2
+    ci95:
+    - 0.5014101687611269
+    - 0.7586125034815326
+  files:
+  - name: lift-blind-bct-base.ckpt
+    url: files/lift-blind-bct-base.ckpt
+    size: 1350537
+    sha256: e50a787a1816358f19c11634d37bf702aee66a0c40aad220d934aaec202199ad
+- name: lift-blind-bct-control
+  kind: guidance
+  architecture: bc_transformer
+  tasks:
+  - Lift
+  epochs: 165
+  description: 'The seed''s control of the Lift headline, training seed 0: lift-blind-bct-base
+    + 15 epochs, all parameters, the base optimizer, no guidance'
+  card: cards/lift-blind-bct-control.md
+  metrics:
+  - name: success_rate
+    value: 0.64
+    episodes: 50
+    seed: 7000
+    command: guides-pl evaluate --ckpt zoo:lift-blind-bct-control --episodes 50 --seed
+      7000 --horizon 200 --workers 2
+    ci95:
+    - 0.5014101687611269
+    - 0.7586125034815326
+  files:
+  - name: lift-blind-bct-control.ckpt
+    url: files/lift-blind-bct-control.ckpt
+    size: 1353101
+    sha256: 43126edb77cfc251112a7c571e3c28ea1964ef819e0455943ad5ddef54f208c0
+- name: lift-blind-bct-guides
+  kind: guidance
+  architecture: bc_transformer
+  tasks:
+  - Lift
+  epochs: 165
+  description: 'GUIDES of the Lift headline, training seed 0: lift-blind-bct-base,
+    phi frozen, g at the transformer output, D + psi 15 epochs; queried with lift-blind-instructor-tiny'
+  card: cards/lift-blind-bct-guides.md
+  metrics:
+  - name: success_rate
+    value: 0.62
+    episodes: 50
+    seed: 7000
+    command: guides-pl evaluate --ckpt zoo:lift-blind-bct-guides::model_zoo/cards/lift-blind-bct-guides.options.yaml
+      --episodes 50 --seed 7000 --horizon 200 --workers 2
+    ci95:
+    - 0.4815044693099298
+    - 0.7413721068980641
+  files:
+  - name: lift-blind-bct-guides.ckpt
+    url: files/lift-blind-bct-guides.ckpt
+    size: 589403
+    sha256: 892ac09e74e9b8a1974b61bbb618da4f8841a13ddffc1176feac63f046272b7d
+- name: lift-blind-instructor-tiny
+  kind: instructor
+  architecture: tiny-llava
+  tasks:
+  - Lift
+  epochs: 20
+  description: 'The Lift headline''s Instructor (issue 30): tiny LLaVA trained fully
+    on the direction labels (kinematic-v1-dir) of 60 scripted Lift demos, 32x32 agentview;
+    vocabulary from its training labels'
+  card: cards/lift-blind-instructor-tiny.md
+  metrics:
+  - name: instruction_agreement_on_policy
+    value: 0.398
+    episodes: 150
+    seed: 7000
+    command: guides-pl experiment --config configs/experiments/headline_lift.yaml
+      --arms guides
+  files:
+  - name: lift-blind-instructor-tiny.tar.gz
+    url: files/lift-blind-instructor-tiny.tar.gz
+    size: 2813930
+    sha256: 8a932ede704fed2d5867c1fbc19361274f801329c9b547ec65c3e7a6988e43e1

@@ -67,6 +67,10 @@ def _metrics_from_rollouts(path: Path, command: str) -> list[dict]:
     run = data["runs"][0] if "runs" in data else data
     s = run["summary"]
     ci = s.get("success_ci95")
+    if not ci and "successes" in s:  # a rollouts.json carries the counts, not the interval
+        from guides_pl.stats import wilson_interval
+
+        ci = wilson_interval(int(s["successes"]), int(s["episodes"]))
     metric = {"name": "success_rate", "value": float(s["success_rate"]), "episodes": int(s["episodes"]),
               "seed": int(run["seed"]), "command": command}
     if ci:
