@@ -16,6 +16,8 @@ EXTRAS: dict[str, tuple[str, str, str]] = {
     "sklearn": ("tsne", "scikit-learn", "the t-SNE plot of guidance embeddings (`guides-pl analyze tsne`)"),
     "imageio_ffmpeg": ("video", "imageio-ffmpeg", "rollout videos (`--video`)"),
     "ray": ("ray", "ray", "rollouts on a Ray cluster (`--backend ray`)"),
+    "pyarrow": ("lerobot", "pyarrow", "LeRobot datasets' parquet files (`guides-pl convert`, LeRobotDataModule)"),
+    "av": ("lerobot", "av", "LeRobot datasets' mp4 videos (`guides-pl convert`, LeRobotDataModule)"),
 }
 
 

@@ -151,6 +151,12 @@ def secure_ckpt_path(config: Any) -> None:
     if not ckpt_path or str(ckpt_path) in LIGHTNING_KEYWORDS:
         return
     path = local_checkpoint(str(ckpt_path))
+    if path.is_dir():  # a save_pretrained folder (or hf:// repo): weights and config only
+        from guides_pl.policies.checkpoint_io import CheckpointError
+
+        raise CheckpointError(ckpt_path, "is a pretrained folder (weights and config, no training state), which "
+                              "--ckpt_path cannot resume; start from it with --model.init_from (fit) or "
+                              "--model.base_ckpt (a GUIDES fine-tune)")
     read_checkpoint(path, mmap=True)
     cfg["ckpt_path"] = str(path)
 

@@ -28,14 +28,21 @@ from guides_pl.policies.checkpoint_io import (
     read_checkpoint,
 )
 from guides_pl.policies.guidable import GuidablePolicy
+from guides_pl.policies.hub import PretrainedMixin, module_state
+from guides_pl.policies.model_card import card_info
 from guides_pl.policies.registry import policy_entry
 
 _AEM_PREFIX = "aem."
 
 
 @dataclass
-class GuidedModel:
+class GuidedModel(PretrainedMixin):
     """A trained GUIDES (or control-arm) model for inference.
+
+    `save_pretrained(dir)` / `from_pretrained(dir | "owner/repo" | "hf://owner/repo")` /
+    `push_to_hub(repo_id)` (huggingface_hub's `ModelHubMixin`) write and read it, AEM and guidance
+    settings included, as safetensors + `config.json` + a model card; the folder loads wherever a
+    guidance checkpoint path does (`load_guidance_module`, `evaluate --ckpt`).
 
     Attributes:
         policy: the `GuidablePolicy` (φ, D), eval mode, at the fine-tune's injection point.
@@ -44,6 +51,12 @@ class GuidedModel:
         instruction_field: "next_action" or "condition" (what the instruction source answers).
         metadata: the base checkpoint's `guides_pl` block (shape_meta, env_args, task_descriptions).
         path: the checkpoint file (informational).
+        guidance_metadata: the checkpoint's whole `guides_pl` block (AEM, schedule, injection
+            point, instruction source; what `save_pretrained` writes).
+        hparams: the fine-tune's hyper-parameters.
+        card_info: what its model card says (`guides_pl.policies.model_card.card_info`).
+        source_module: the in-memory `GuidanceFinetune` of :meth:`from_module` (its metadata is
+            taken when saved).
     """
 
     policy: GuidablePolicy
@@ -52,13 +65,35 @@ class GuidedModel:
     instruction_field: str = "next_action"
     metadata: dict[str, Any] = field(default_factory=dict)
     path: str = ""
+    guidance_metadata: dict[str, Any] = field(default_factory=dict)
+    hparams: dict[str, Any] = field(default_factory=dict)
+    card_info: dict[str, Any] = field(default_factory=dict)
+    source_module: Any = field(default=None, repr=False, compare=False)
 
     @classmethod
     def from_module(cls, module: Any) -> GuidedModel:
         """The same parts of an in-memory `GuidanceFinetune` (shared, not copied)."""
         return cls(policy=module.policy, aem=module.aem, text_encoder_name=module.hparams["text_encoder"],
                    instruction_field=module.hparams["instruction_field"], metadata=dict(module.base.metadata),
-                   path=str(module.hparams.get("base_ckpt") or ""))
+                   path=str(module.hparams.get("base_ckpt") or ""), source_module=module)
+
+    def hub_checkpoint(self) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+        meta, hparams = self.guidance_metadata, self.hparams
+        if self.source_module is not None:
+            from guides_pl.guidance.finetune_checkpoint import finetune_metadata
+
+            meta, hparams = finetune_metadata(self.source_module), dict(self.source_module.hparams)
+        if not meta:
+            raise ValueError("this GuidedModel holds no guidance metadata to save; build it with load_guided_model "
+                             "or GuidedModel.from_module")
+        state = module_state("policy.", self.policy)
+        if self.aem is not None:
+            state.update(module_state(_AEM_PREFIX, self.aem))
+        return meta, hparams, state
+
+    @classmethod
+    def load_pretrained(cls, folder: Any, map_location: str | torch.device = "cpu") -> GuidedModel:
+        return load_guided_model(str(folder), map_location)
 
     @property
     def text_encoder(self) -> TextEncoder:
@@ -93,6 +128,7 @@ class GuidanceCheckpoint:
     hparams: dict[str, Any]
     state_dict: Mapping[str, Any]
     path: str
+    card: dict[str, Any] = field(default_factory=dict)
 
     @property
     def guidance(self) -> str:
@@ -100,8 +136,8 @@ class GuidanceCheckpoint:
 
 
 def read_guidance_checkpoint(ref: str) -> GuidanceCheckpoint:
-    """The one reader of guidance checkpoints (ours or `zoo:NAME`, through `read_checkpoint`:
-    weights only, URLs refused); a `CheckpointError` names the file and field of what is wrong."""
+    """The one reader of guidance checkpoints (ours, `zoo:NAME`, a `save_pretrained` folder or
+    `hf://owner/repo`, through `read_checkpoint`: weights only, other URLs refused); a `CheckpointError` names the file and field of what is wrong."""
     path = local_checkpoint(ref)
     ckpt = read_checkpoint(path, mmap=True)
     meta = ckpt.get(METADATA_KEY)
@@ -118,7 +154,8 @@ def read_guidance_checkpoint(ref: str) -> GuidanceCheckpoint:
     unknown = sorted({k.split(".")[0] for k in state_dict} - {"policy", "aem"})
     if unknown:
         raise CheckpointError(path, f"field 'state_dict' has entries under {unknown}, beyond 'policy.*' and 'aem.*'")
-    return GuidanceCheckpoint(dict(meta), dict(ckpt.get("hyper_parameters") or {}), state_dict, str(path))
+    return GuidanceCheckpoint(dict(meta), dict(ckpt.get("hyper_parameters") or {}), state_dict, str(path),
+                              card=card_info(ckpt, str(ref)))
 
 
 def guided_model_from(ckpt: GuidanceCheckpoint, with_aem: bool = True) -> GuidedModel:
@@ -134,7 +171,8 @@ def guided_model_from(ckpt: GuidanceCheckpoint, with_aem: bool = True) -> Guided
     model = GuidedModel(policy=policy, aem=None,
                         text_encoder_name=str(meta.get("text_encoder") or hp.get("text_encoder") or DEFAULT_TEXT_ENCODER),
                         instruction_field=str(meta.get("instruction_field") or hp.get("instruction_field") or "next_action"),
-                        metadata=dict(meta["base"]), path=path)
+                        metadata=dict(meta["base"]), path=path, guidance_metadata=dict(meta), hparams=dict(hp),
+                        card_info=dict(ckpt.card))
     if ckpt.guidance == "aem":
         if with_aem:
             text_dim = int(model.text_encoder.dim)  # loaded now, as the fine-tune's constructor does

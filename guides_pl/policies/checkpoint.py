@@ -38,6 +38,8 @@ from guides_pl.policies.checkpoint_io import (  # noqa: F401 - re-exported: the 
     read_checkpoint,
 )
 from guides_pl.policies.guidable import GuidablePolicy
+from guides_pl.policies.hub import PretrainedMixin, module_state
+from guides_pl.policies.model_card import card_info
 from guides_pl.policies.registry import POLICIES, current_class_path, current_hparams, policy_entry
 
 if TYPE_CHECKING:
@@ -45,20 +47,33 @@ if TYPE_CHECKING:
 
 
 @dataclass
-class LoadedPolicy:
+class LoadedPolicy(PretrainedMixin):
     """A base policy loaded from a checkpoint, with what the checkpoint says about it.
+
+    `save_pretrained(dir)` / `from_pretrained(dir | "owner/repo" | "hf://owner/repo")` /
+    `push_to_hub(repo_id)` (huggingface_hub's `ModelHubMixin`) write and read it as safetensors +
+    `config.json` + a model card; the folder loads wherever a checkpoint path does.
 
     Attributes:
         policy: the `GuidablePolicy`, in eval mode.
         metadata: the ``checkpoint["guides_pl"]`` block (a robomimic file's translated).
         hparams: the training module's hyper-parameters (optimizer, LR schedule, epoch).
         path: the local file it came from.
+        card_info: what its model card says (`guides_pl.policies.model_card.card_info`).
     """
 
     policy: GuidablePolicy
     metadata: dict[str, Any] = field(default_factory=dict)
     hparams: dict[str, Any] = field(default_factory=dict)
     path: str = ""
+    card_info: dict[str, Any] = field(default_factory=dict)
+
+    def hub_checkpoint(self) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+        return self.metadata, self.hparams, module_state("policy.", self.policy)
+
+    @classmethod
+    def load_pretrained(cls, folder: Path, map_location: Any = "cpu") -> LoadedPolicy:
+        return load_policy(folder, map_location)
 
     @property
     def architecture(self) -> str:
@@ -109,14 +124,17 @@ def load_policy(
     """The base policy of our `.ckpt`, a robomimic `.pth` or `zoo:NAME`, in eval mode, no Lightning.
 
     Args:
-        ref: checkpoint file (or `zoo:NAME`).
+        ref: checkpoint file, `zoo:NAME`, a `save_pretrained` folder or `hf://owner/repo[@revision]`.
         map_location: as for `torch.load`.
         obs_keys: if given, every key must be one the checkpoint was trained on (clear error
             otherwise); keys the policy needs but that are not listed are reported too.
         architecture: if given, the checkpoint must be of this architecture.
     """
     path = local_checkpoint(ref)
-    return loaded_from_dict(read_checkpoint(path, map_location), path, obs_keys, architecture)
+    ckpt = read_checkpoint(path, map_location)
+    loaded = loaded_from_dict(ckpt, path, obs_keys, architecture)
+    loaded.card_info = card_info(ckpt, str(ref))
+    return loaded
 
 
 def policy_module(loaded: LoadedPolicy) -> BasePolicyModule:

@@ -4,6 +4,9 @@ Every checkpoint the project reads — `--ckpt_path`, `init_from`, `base_ckpt`, 
 `zoo:NAME` — comes through :func:`read_checkpoint`:
 
 * `zoo:NAME` is fetched by the zoo's downloader, which verifies the manifest's sha256;
+* a folder written by `save_pretrained` (`config.json` + `model.safetensors`,
+  :mod:`guides_pl.policies.hub_format`) is read as the checkpoint dict it stores, and
+  `hf://owner/repo[@revision]` is such a folder fetched into huggingface_hub's cache;
 * any other URL (`http://`, `https://`, `s3://`, `registry:` ...) is refused: a bare URL has no
   checksum, and Lightning would load an http `ckpt_path` with `weights_only=False`;
 * the local file is read with `torch.load(weights_only=True)`, so no pickled code runs, whatever
@@ -59,13 +62,19 @@ def local_checkpoint(ref: str | Path) -> Path:
     """The local file `ref` names: a path as is, `zoo:NAME` downloaded and sha256-verified.
 
     Raises:
-        CheckpointError: `ref` is a URL (never fetched without a checksum) or a directory.
+        CheckpointError: `ref` is a URL other than `hf://` (never fetched without a checksum) or a
+            directory that `save_pretrained` did not write.
         FileNotFoundError: no such file.
         guides_pl.zoo.download.ZooError: the zoo download or its checksum failed.
     """
     text = str(ref)
     if is_zoo_ref(text):
         return Path(resolve_path(text))
+    if text.startswith("hf://"):
+        from guides_pl.policies.hub_format import hub_snapshot, parse_hf_ref
+
+        repo_id, revision = parse_hf_ref(text)
+        return hub_snapshot(repo_id, revision)
     if is_url(text):
         raise CheckpointError(
             text, "is a URL; guides-pl does not load checkpoints from URLs (no checksum, and the file could run "
@@ -73,17 +82,24 @@ def local_checkpoint(ref: str | Path) -> Path:
         )
     path = Path(text).expanduser()
     if path.is_dir():
-        raise CheckpointError(path, "is a directory, not a checkpoint file")
+        from guides_pl.policies.hub_format import CONFIG_NAME, is_pretrained_dir
+
+        if is_pretrained_dir(path):
+            return path
+        raise CheckpointError(path, f"is a directory without a {CONFIG_NAME}, neither a checkpoint file nor a "
+                              "folder written by save_pretrained")
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such checkpoint file")
     return path
 
 
 def read_checkpoint(ref: str | Path, map_location: Any = "cpu", mmap: bool = False) -> dict[str, Any]:
-    """`torch.load(weights_only=True)` of the checkpoint `ref` names, as a dict.
+    """`torch.load(weights_only=True)` of the checkpoint `ref` names, as a dict (a pretrained
+    folder's `config.json` and safetensors weights, for a folder or `hf://` reference).
 
     Args:
-        ref: a local path or `zoo:NAME` (URLs are refused, see :func:`local_checkpoint`).
+        ref: a local path, a pretrained folder, `zoo:NAME` or `hf://owner/repo[@revision]` (other
+            URLs are refused, see :func:`local_checkpoint`).
         map_location: as for `torch.load`.
         mmap: memory-map the tensors (cheap metadata reads of large files; zip format only).
 
@@ -92,6 +108,10 @@ def read_checkpoint(ref: str | Path, map_location: Any = "cpu", mmap: bool = Fal
             anything outside the allow-list, or something other than a dict.
     """
     path = local_checkpoint(ref)
+    if path.is_dir():
+        from guides_pl.policies.hub_format import read_pretrained
+
+        return read_pretrained(path, map_location)
     try:
         with torch.serialization.safe_globals(SAFE_GLOBALS):
             try:
