@@ -85,6 +85,8 @@ def time_robomimic(data: Path, model_cfg: dict[str, Any], batch_size: int, warmu
     config = bc_transformer_config(data, model_cfg, batch_size, LOW_DIM)
     model = make_algo(config, device)
     loader = train_loader(config)
+    if len(loader) == 0:  # run_epoch would raise a bare StopIteration
+        raise ValueError(f"{data}: robomimic: no batch of {batch_size} from {len(loader.dataset)} training windows")
     TrainUtils.run_epoch(model=model, data_loader=loader, epoch=1, num_steps=warmup)
     t0 = time.perf_counter()
     TrainUtils.run_epoch(model=model, data_loader=loader, epoch=2, num_steps=steps)
@@ -112,10 +114,23 @@ def _both_trainers(data: Path, model_cfg: dict[str, Any], batch_size: int) -> tu
     return algo, train_loader(config), policy, opt, dm.train_dataloader()
 
 
-def _cycle(loader: Any) -> Any:
-    """The loader's batches, epoch after epoch."""
+def _cycle(loader: Any, what: str = "loader") -> Any:
+    """The loader's batches, epoch after epoch. A loader with no batch (a file with fewer training
+    windows than one batch: robomimic's `drop_last=True` loader) is an error, not an endless loop."""
     while True:
-        yield from loader
+        n = 0
+        for batch in loader:
+            n += 1
+            yield batch
+        if n == 0:
+            raise ValueError(f"{what}: no batch of {loader.batch_size} from {len(loader.dataset)} training windows "
+                             "(give a larger file or a smaller --batch-size)")
+
+
+def batch_samples(batch: dict[str, Any]) -> int:
+    """Samples in a batch (its first action dimension): a pass's last batch of our plain loader is
+    partial (robomimic's drops it), so a step is not always `batch_size` samples."""
+    return int(batch["actions"].shape[0])
 
 
 def interleaved(data: Path, model_cfg: dict[str, Any], batch_size: int, steps: int) -> dict[str, float]:
@@ -123,25 +138,31 @@ def interleaved(data: Path, model_cfg: dict[str, Any], batch_size: int, steps: i
     hits both alike): robomimic = next batch of train.py's loader, `process_batch_for_training`,
     `postprocess_batch_for_training`, `train_on_batch` (run_epoch's body); ours = next batch of
     our loader, `training_step`'s `compute_loss`, backward, the module's `configure_optimizers`
-    AdamW step (Lightning's loop around it left out). Returns median seconds per step of each."""
+    AdamW step (Lightning's loop around it left out). Returns the median seconds per step of each
+    and the samples per second of each (samples each step really held / its time, median)."""
     algo, rm_loader, policy, opt, ours_loader = _both_trainers(data, model_cfg, batch_size)
     # Cycled: a small file's loader (drop_last) holds fewer batches than the steps asked for.
-    rm_batches, ours_batches = _cycle(rm_loader), _cycle(ours_loader)
+    rm_batches, ours_batches = _cycle(rm_loader, f"{data}: robomimic"), _cycle(ours_loader, f"{data}: guides-pl")
     times: dict[str, list[float]] = {"robomimic": [], "ours": []}
+    rates: dict[str, list[float]] = {"robomimic": [], "ours": []}
     for i in range(steps + 1):
+        rm_batch, ours_batch = next(rm_batches), next(ours_batches)
         t0 = time.perf_counter()
-        b = algo.postprocess_batch_for_training(algo.process_batch_for_training(next(rm_batches)),
+        b = algo.postprocess_batch_for_training(algo.process_batch_for_training(rm_batch),
                                                 obs_normalization_stats=None)
         algo.train_on_batch(b, epoch=1, validate=False)
         t1 = time.perf_counter()
         opt.zero_grad(set_to_none=True)
-        policy.compute_loss(next(ours_batches))["loss"].backward()
+        policy.compute_loss(ours_batch)["loss"].backward()
         opt.step()
         t2 = time.perf_counter()
         if i:  # the first step of each warms up
-            times["robomimic"].append(t1 - t0)
-            times["ours"].append(t2 - t1)
-    return {k: statistics.median(v) for k, v in times.items()}
+            for k, secs, batch in (("robomimic", t1 - t0, rm_batch), ("ours", t2 - t1, ours_batch)):
+                times[k].append(secs)
+                rates[k].append(batch_samples(batch) / secs)
+    out = {k: statistics.median(v) for k, v in times.items()}
+    out.update({f"{k}_samples_per_s": statistics.median(v) for k, v in rates.items()})
+    return out
 
 
 def profile_steps(data: Path, model_cfg: dict[str, Any], batch_size: int, steps: int, rows: int = 15) -> None:
@@ -281,11 +302,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"ratio ours/robomimic: {ratio:.2f}x (goal >= 1.3x)")
             if args.interleaved:
                 r = interleaved(data, cfg, args.batch_size, args.interleaved)
-                ratio = r["robomimic"] / r["ours"]
+                ours_sps, rm_sps = r["ours_samples_per_s"], r["robomimic_samples_per_s"]
+                ratio = ours_sps / rm_sps
                 print(f"interleaved, {args.interleaved} steps each: robomimic {r['robomimic']:.2f} s/step, ours "
-                      f"{r['ours']:.2f} s/step: ratio {ratio:.2f}x (goal >= 1.3x)")
-                report(f"training, BC-T {preset} preset, steps interleaved", f"{args.batch_size / r['ours']:.1f} samples/s",
-                       f"robomimic train_on_batch {args.batch_size / r['robomimic']:.1f}", ratio, ">= 1.3x")
+                      f"{r['ours']:.2f} s/step: ratio {ratio:.2f}x in samples/s (goal >= 1.3x)")
+                report(f"training, BC-T {preset} preset, steps interleaved", f"{ours_sps:.1f} samples/s",
+                       f"robomimic train_on_batch {rm_sps:.1f}", ratio, ">= 1.3x")
             else:
                 report(f"training, BC-T {preset} preset", f"{med['ours']:.0f} samples/s",
                        f"robomimic run_epoch {med['robomimic']:.0f}", ratio, ">= 1.3x")
