@@ -65,6 +65,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "quickstart": ("guides_pl.quickstart:main", "The README main job: collect -> base -> GUIDES -> rollout table."),
     "upgrade": ("guides_pl.upgrade:main", "Your robomimic checkpoint + HDF5 -> GUIDES and control fine-tunes -> before/after table."),
     "render": ("guides_pl.envs.render_cli:main", "Render camera images into an HDF5 from its demos' simulator states."),
+    "convert": ("guides_pl.data.convert:main", "Convert a robomimic HDF5 to a LeRobot v3 dataset folder, or back."),
 }
 
 

@@ -14,11 +14,13 @@ from guides_pl.data.validate import DatasetError, FileMeta, validate_file
 if TYPE_CHECKING:
     from guides_pl.data.datamodule import RobomimicDataModule
     from guides_pl.data.dataset import WindowDataset, collate_windows
+    from guides_pl.data.lerobot_datamodule import LeRobotDataModule
 
 __all__ = [
     "DatasetError",
     "FileMeta",
     "KeyStats",
+    "LeRobotDataModule",
     "NormalizationStats",
     "RobomimicDataModule",
     "WindowDataset",
@@ -28,6 +30,7 @@ __all__ = [
 
 _LAZY = {
     "RobomimicDataModule": "guides_pl.data.datamodule",
+    "LeRobotDataModule": "guides_pl.data.lerobot_datamodule",
     "WindowDataset": "guides_pl.data.dataset",
     "collate_windows": "guides_pl.data.dataset",
 }

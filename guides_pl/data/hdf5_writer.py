@@ -137,8 +137,10 @@ class RobomimicWriter:
         self.total += n
         return name
 
-    def close(self, valid_fraction: float = 0.1, split_seed: int = 0) -> Path:
-        """Write `data` attrs and `mask/{train,valid}`, then move the file into place."""
+    def close(self, valid_fraction: float = 0.1, split_seed: int = 0,
+              split: tuple[Sequence[str], Sequence[str]] | None = None) -> Path:
+        """Write `data` attrs and `mask/{train,valid}` (a seeded split, or `split` = (train, valid)
+        demo names as given, e.g. those of a converted file), then move the file into place."""
         if self._file is None:
             raise RuntimeError(f"{self.path}: writer is closed")
         attrs = self._data.attrs
@@ -148,7 +150,13 @@ class RobomimicWriter:
         attrs["date"] = time.strftime("%m-%d-%Y")
         for key, value in self._attrs.items():
             attrs[key] = value
-        train, valid = split_train_valid(self.demos, valid_fraction, split_seed)
+        if split is not None:
+            unknown = sorted((set(split[0]) | set(split[1])) - set(self.demos))
+            if unknown:
+                raise ValueError(f"{self.path}: split names demos {unknown} that were not written")
+            train, valid = list(split[0]), list(split[1])
+        else:
+            train, valid = split_train_valid(self.demos, valid_fraction, split_seed)
         mask = self._file.create_group(schema.MASK_GROUP)
         mask.create_dataset(schema.MASK_TRAIN, data=np.array(train, dtype="S"))
         mask.create_dataset(schema.MASK_VALID, data=np.array(valid, dtype="S"))
