@@ -185,3 +185,56 @@ def test_push_to_hub_then_from_pretrained(tmp_path: Path) -> None:
         _client(hub, tmp_path, "pull", "lift-bct-guides", "alice/guides", str(tmp_path / "actions.pt"))
     want = torch.load(GOLDEN, weights_only=True)["lift-bct-guides"]["actions"]
     assert torch.equal(torch.load(tmp_path / "actions.pt", weights_only=True)["from_pretrained"], want)
+
+
+_ZOO_CLIENT = """
+import sys, torch
+torch.set_num_threads(1)
+sys.path.insert(0, {tests!r})
+from test_policy_hub import _act
+from guides_pl.policies.checkpoint import load_policy
+from guides_pl.policies.checkpoint_io import local_checkpoint
+from guides_pl.zoo.download import ZooError
+print("PATH", local_checkpoint("zoo:hub-base"))
+torch.save({{"from_pretrained": _act(load_policy("zoo:hub-base"), "lift-bct-base")}}, sys.argv[1])
+try:
+    local_checkpoint("zoo:hub-wrong-sha")
+except ZooError as err:
+    print("REFUSED", err)
+"""
+
+
+def test_zoo_hf_entries_stay_in_huggingface_hubs_cache(tmp_path: Path) -> None:
+    """A zoo entry whose file is `hf://owner/repo/file` is fetched by huggingface_hub into its own
+    cache (HF_HOME), not copied into the zoo's; its sha256 is checked there and a mismatch refused."""
+    import hashlib
+
+    import yaml
+    from hub_server import HubServer
+
+    ckpt = FILES / "lift-bct-base.ckpt"
+    data = ckpt.read_bytes()
+    good = {"name": "lift-bct-base.ckpt", "url": "hf://alice/zoo/lift-bct-base.ckpt", "size": len(data),
+            "sha256": hashlib.sha256(data).hexdigest()}
+    entry = {"kind": "base-policy", "architecture": "bc_transformer", "tasks": ["Lift"]}
+    manifest = tmp_path / "manifest.yaml"
+    manifest.write_text(yaml.safe_dump({"schema_version": 1, "entries": [
+        {"name": "hub-base", **entry, "files": [good]},
+        {"name": "hub-wrong-sha", **entry, "files": [{**good, "sha256": "0" * 64}]}]}))
+    (tmp_path / "repo").mkdir()
+    (tmp_path / "repo" / "lift-bct-base.ckpt").write_bytes(data)
+    script = tmp_path / "zoo_client.py"
+    script.write_text(_ZOO_CLIENT.format(tests=str(ROOT / "tests")))
+    with HubServer() as hub:
+        hub.add_folder("alice/zoo", tmp_path / "repo")
+        env = {k: v for k, v in os.environ.items() if k not in ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE")}
+        env.update(HF_ENDPOINT=hub.endpoint, HF_HOME=str(tmp_path / "hf_home"), GUIDES_PL_MANIFEST=str(manifest),
+                   GUIDES_PL_CACHE=str(tmp_path / "zoo_cache"), OMP_NUM_THREADS="1")
+        out = subprocess.run([sys.executable, str(script), str(tmp_path / "actions.pt")], env=env,
+                             capture_output=True, text=True, timeout=1500)
+    assert out.returncode == 0, out.stderr[-3000:]
+    path = Path(out.stdout.split("PATH ", 1)[1].splitlines()[0])
+    assert (tmp_path / "hf_home") in path.parents and not (tmp_path / "zoo_cache" / "hub-base").exists()
+    assert "REFUSED" in out.stdout and "does not match the manifest's" in out.stdout
+    want = torch.load(GOLDEN, weights_only=True)["lift-bct-base"]["actions"]
+    assert torch.equal(torch.load(tmp_path / "actions.pt", weights_only=True)["from_pretrained"], want)

@@ -1,7 +1,7 @@
 """Checksummed, resumable downloads of zoo files into the cache.
 
 Finished files live at `<cache>/<entry>/<file>` and are only ever put there by an atomic rename
-after their sha256 matched. Interrupted downloads wait in `<cache>/.incomplete/<sha256>.part`
+after their sha256 matched; `hf://` files stay in huggingface_hub's own cache and are verified there. Interrupted downloads wait in `<cache>/.incomplete/<sha256>.part`
 and resume with an HTTP range request; a file whose checksum does not match is deleted and
 refused.
 """
@@ -11,7 +11,6 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
-import shutil
 from collections.abc import Iterator
 from pathlib import Path
 from urllib.parse import unquote, urlparse
@@ -124,21 +123,37 @@ def _local_source(url: str, entry: ZooEntry) -> Path:
     return (entry.base_dir / url).resolve()
 
 
-def _hf_download(url: str, part: Path) -> None:
+def _hf_repo_file(url: str) -> tuple[str, str]:
+    bits = url[len("hf://"):].split("/")
+    if len(bits) < 3 or not all(bits):
+        raise ZooError(f"{url}: hf:// URLs are hf://<owner>/<repo>/<path in repo>")
+    return "/".join(bits[:2]), "/".join(bits[2:])
+
+
+def _hf_cached(entry: ZooEntry, zfile: ZooFile) -> Path:
+    """An `hf://` file in huggingface_hub's own cache (downloaded there when missing; not copied
+    into ours), checked against the manifest's size and sha256."""
     from huggingface_hub import hf_hub_download
 
-    rest = url[len("hf://"):]
-    bits = rest.split("/")
-    if len(bits) < 3:
-        raise ZooError(f"{url}: hf:// URLs are hf://<owner>/<repo>/<path in repo>")
-    repo_id, filename = "/".join(bits[:2]), "/".join(bits[2:])
-    local = hf_hub_download(repo_id=repo_id, filename=filename)
-    shutil.copyfile(local, part)
+    repo_id, filename = _hf_repo_file(zfile.url)
+    path = Path(hf_hub_download(repo_id=repo_id, filename=filename))
+    where = f"zoo entry {entry.name!r}: file {zfile.name!r} from {zfile.url}"
+    if path.stat().st_size != zfile.size:
+        raise ZooError(f"{where}: {path.stat().st_size} bytes in huggingface_hub's cache ({path}), not the "
+                       f"manifest's {zfile.size}; refused")
+    digest = sha256_of(path)
+    if digest != zfile.sha256:
+        raise ZooError(f"{where}: sha256 {digest} in huggingface_hub's cache ({path}) does not match the "
+                       f"manifest's {zfile.sha256}; refused")
+    return path
 
 
 def download_file(entry: ZooEntry, zfile: ZooFile, root: Path | None = None, timeout: float = 30.0,
                   progress: bool = True) -> Path:
-    """Fetch one file into the cache (or find it there), verify its sha256, return its path."""
+    """Fetch one file into the cache (or find it there), verify its sha256, return its path.
+    `hf://` files stay in huggingface_hub's cache (`HF_HOME`), verified there."""
+    if urlparse(zfile.url).scheme == "hf":
+        return _hf_cached(entry, zfile)
     dest = cached_path(entry, zfile, root)
     if dest.is_file() and dest.stat().st_size == zfile.size and sha256_of(dest) == zfile.sha256:
         return dest
@@ -149,19 +164,12 @@ def download_file(entry: ZooEntry, zfile: ZooFile, root: Path | None = None, tim
     scheme = urlparse(url).scheme
     if scheme in ("http", "https"):
         overran = _http_download(url, part, zfile, timeout, progress)
-    elif scheme == "hf":
-        _hf_download(url, part)
-        overran = part.stat().st_size > zfile.size
     else:
         src = _local_source(url, entry)
         if not src.is_file():
             raise ZooError(f"zoo entry {entry.name!r}: file {zfile.name!r}: {src} does not exist")
         overran = _copy_capped(src, part, zfile.size)
     where = f"zoo entry {entry.name!r}: file {zfile.name!r} from {url}"
-    if overran:
-        if part.stat().st_size > zfile.size:  # a whole-file fetch (hf://): nothing to keep
-            part.unlink()
-            raise ZooError(f"{where}: larger than the manifest's size of {zfile.size} bytes; refused and deleted")
     digest = sha256_of(part)
     if digest != zfile.sha256:
         part.unlink()
@@ -196,7 +204,13 @@ def fetch(name: str, manifests: list[str | Path] | None = None, root: Path | Non
 def verify(entry: ZooEntry, root: Path | None = None) -> Iterator[tuple[ZooFile, str]]:
     """Check cached files of an entry; yields (file, status) with status ok | missing | corrupt."""
     for zfile in entry.files:
-        path = cached_path(entry, zfile, root)
+        if urlparse(zfile.url).scheme == "hf":  # verified where huggingface_hub keeps it
+            from huggingface_hub import try_to_load_from_cache
+
+            found = try_to_load_from_cache(*_hf_repo_file(zfile.url))
+            path = Path(found) if isinstance(found, str) else Path("/nonexistent")
+        else:
+            path = cached_path(entry, zfile, root)
         if not path.is_file():
             yield zfile, "missing"
         elif path.stat().st_size != zfile.size or sha256_of(path) != zfile.sha256:
