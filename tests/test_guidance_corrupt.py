@@ -148,3 +148,21 @@ def test_sweep_figure(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Non
     path.write_text(json.dumps({"name": "x", "rows": [_row("control", 1, 2, {})]}))
     assert main(["analyze", "sweep", str(path)]) == 2
     assert "no arm with rollout source 'expert_oracle'" in capsys.readouterr().err
+
+
+def test_the_sweep_on_the_fresh_oracle_takes_its_p0_arm_not_the_gated_one(tmp_path: Path) -> None:
+    """Issue 30's headline: the sweep arms and their p = 0 arm ask the oracle at every step
+    (`oracle: {every_step: true}`) and a gated `expert_oracle` arm sits beside them. The sweep
+    used to drop every arm with its own oracle options, so it plotted the gated arm alone."""
+    from guides_pl.experiments.sweep_figure import build_sweep
+
+    fresh = {"every_step": True}
+    rep = {"name": "headline_lift", "rows": [
+        _row("control", 32, 50, {}),
+        _row("expert_oracle", 34, 50, {"source": "expert_oracle"}),
+        _row("expert_oracle_fresh", 34, 50, {"source": "expert_oracle", "oracle": fresh}),
+        _row("oracle_p10", 34, 50, {"source": "expert_oracle", "oracle": fresh, "corrupt_p": 0.1}),
+        _row("oracle_p25", 34, 50, {"source": "expert_oracle", "oracle": fresh, "corrupt_p": 0.25}),
+        _row("oracle_p50", 32, 50, {"source": "expert_oracle", "oracle": fresh, "corrupt_p": 0.5})]}
+    points = build_sweep(rep)["points"]
+    assert [p["arm"] for p in points] == ["oracle_p50", "oracle_p25", "oracle_p10", "expert_oracle_fresh"]

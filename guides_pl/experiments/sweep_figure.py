@@ -19,23 +19,28 @@ from guides_pl.experiments.experiment_report import _clean, save_figure
 
 
 def sweep_points(report: dict[str, Any], source: str = "expert_oracle") -> list[dict[str, Any]]:
-    """One point per arm rolled out with `source`, sorted by accuracy. An arm that changes the
-    oracle itself (its own `rollout: {oracle: {recover | hindsight ...}}`) is another source, not
-    a point of the sweep: the sweep varies `corrupt_p` alone."""
-    points = []
+    """One point per arm rolled out with `source`, sorted by accuracy. The sweep varies
+    `corrupt_p` alone, so its points share one oracle: arms are grouped by their own `oracle`
+    options (`{every_step: true}` for the fresh oracle, `{recover: ...}`, ...), and the group that
+    holds the corrupted arms is the sweep (the fresh oracle's p = 0 arm with its p > 0 arms; a
+    gated oracle arm beside them is another source, not the sweep's p = 0)."""
+    groups: dict[str, list[dict[str, Any]]] = {}
     for r in report.get("rows", []):
         ro = r.get("rollout") or {}
-        if ro.get("source") != source or not r.get("episodes") or ro.get("oracle"):
+        if ro.get("source") != source or not r.get("episodes"):
             continue
         p = float(ro.get("corrupt_p") or 0.0)
         measured = (r.get("guidance_stats") or {}).get("corrupt_rate")
-        points.append({
+        groups.setdefault(json.dumps(ro.get("oracle") or {}, sort_keys=True), []).append({
             "arm": r["arm"], "corrupt_p": p, "accuracy_nominal": 1.0 - p,
             "accuracy": 1.0 - float(measured) if measured is not None else 1.0 - p,
             "accuracy_measured": measured is not None,
             "successes": r["successes"], "episodes": r["episodes"], "success_rate": r["success_rate"],
             "ci95": list(r["success_ci95"]),
         })
+    if not groups:
+        return []
+    points = max(groups.values(), key=lambda g: (sum(x["corrupt_p"] > 0 for x in g), len(g)))
     return sorted(points, key=lambda x: x["accuracy"])
 
 
