@@ -198,7 +198,7 @@ entries:
     value: 0.64
     episodes: 50
     seed: 7000
-    command: guides-pl evaluate --ckpt zoo:lift-blind-bct-control --episodes 50 --seed
+    command: guides-pl evaluate --ckpt zoo:lift-blind-bct-control --guidance none --episodes 50 --seed
       7000 --horizon 200 --workers 2
     ci95:
     - 0.5014101687611269

@@ -60,6 +60,30 @@ def test_a_guides_checkpoint_without_a_source_is_refused_before_rollout(in_tmp, 
     assert not (in_tmp / "out").exists()
 
 
+def test_a_control_checkpoint_needs_no_instruction_source(in_tmp, capsys, tiny_guides_ckpt) -> None:
+    """A control arm's checkpoint (GuidanceFinetune, guidance none) has no ψ_η: evaluating it
+    asked for an Instructor (the zoo's control card command failed that way)."""
+    import lightning.pytorch as pl
+
+    from guides_pl.data import RobomimicDataModule
+    from guides_pl.guidance.finetune import GuidanceFinetune
+
+    guides, labeled = tiny_guides_ckpt
+    control = GuidanceFinetune(str(guides.parent / "base.ckpt"), guidance="none", schedule_override=1, eta_budget=None)
+    t = pl.Trainer(accelerator="cpu", logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                   enable_model_summary=False, default_root_dir=str(in_tmp), max_steps=2)
+    t.fit(control, RobomimicDataModule(str(labeled), frame_stack=4, batch_size=16, train_filter_key=None,
+                                       valid_filter_key=None))
+    t.save_checkpoint(str(in_tmp / "control.ckpt"))
+    rc, out, err = _run(capsys, "--ckpt", str(in_tmp / "control.ckpt"), *FAST)
+    assert rc == 0, err[-2000:]
+    assert json.loads((in_tmp / "out" / "result.json").read_text())
+    # a GUIDES checkpoint in the same command still needs its source
+    rc, _, err = _run(capsys, "--ckpt", str(in_tmp / "control.ckpt"), str(guides), *FAST)
+    assert rc == 2
+    _one_line(err, str(guides), "needs an instruction source")
+
+
 def test_env_inputs_are_checked_before_rollout(in_tmp, capsys, tiny_base_ckpt) -> None:
     rc, out, err = _run(capsys, "--ckpt", str(tiny_base_ckpt), "--env-name", "NoSuchEnv", *FAST)
     assert rc == 2 and out == ""

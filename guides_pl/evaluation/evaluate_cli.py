@@ -229,27 +229,31 @@ def _rows(args: argparse.Namespace) -> list[_Row]:
     sources = [split_ckpt_arg(c) for c in args.ckpt] if args.ckpt else [(None, None)]
     if args.name is not None and len(args.name) != len(sources):
         raise EvaluateError(f"{len(args.name)} --name for {len(sources)} checkpoints")
-    checked: list[tuple[str | None, str | None, bool]] = []
+    checked: list[tuple[str | None, str | None, bool, bool]] = []
     for source, options_file in sources:  # every checkpoint is checked before the first rollout
         if source is None:
-            checked.append((None, None, False))
+            checked.append((None, None, False, False))
             continue
         try:
             local = str(local_checkpoint(source))
         except FileNotFoundError as err:
             raise EvaluateError(f"checkpoint not found: {source}") from err
-        guided = _check_loadable(local).get("kind") == "guidance"
+        meta = _check_loadable(local)
+        guided = meta.get("kind") == "guidance"
         if options_file is not None and not guided:
             raise EvaluateError(f"{source}{OPTIONS_SEPARATOR}{options_file}: guidance options for a base "
                                 "checkpoint (guides_pl.kind is not 'guidance')")
-        checked.append((local, options_file, guided))
+        # a control arm's checkpoint (trained with guidance none) has no ψ_η to feed: it needs no source
+        checked.append((local, options_file, guided, meta.get("guidance") == "none"))
     given = guidance_given(args)
-    if given and not any(g for _, _, g in checked):
+    if given and not any(g for _, _, g, _ in checked):
         raise EvaluateError(f"{' '.join(given)}: these options need a GUIDES checkpoint (guides_pl.kind 'guidance'); "
                             f"{'this one is' if len(checked) == 1 else 'none of these is'} a base policy")
     rows, envs = [], {}
-    for local, options_file, guided in checked:
+    for local, options_file, guided, unguided in checked:
         a = row_args(args, options_file)
+        if guided and unguided and a.guidance is None:
+            a.guidance = "none"
         where = f" (in {options_file})" if options_file else ""
         if guided:
             check_guided(a, local, where)
