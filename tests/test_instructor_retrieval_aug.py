@@ -14,8 +14,8 @@ import pytest
 import torch
 
 from guides_pl.instructor.dataset import InstructionDataset, InstructorDataModule, collate_instructions
-from guides_pl.instructor.labelers import action_verb
 from guides_pl.instructor.label_cli import main as label_main
+from guides_pl.instructor.labelers import action_verb
 from guides_pl.instructor.module import InstructorModule
 from guides_pl.instructor.prompt import EXAMPLES_SENTENCE, build_messages, prompt_as_text
 from guides_pl.instructor.retrieval_aug import ExamplePool, RetrievalAugmentation, RetrievalAugmentedDataset
