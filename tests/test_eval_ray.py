@@ -39,7 +39,14 @@ def _shaped(ckpt: Path) -> dict:
 @pytest.fixture(scope="module")
 def ray_instance():
     # tests/ on the actors' path: the dying policy below is imported there by name
-    ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": {"PYTHONPATH": str(TESTS)}})
+    for attempt in range(4):
+        try:
+            ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": {"PYTHONPATH": str(TESTS)}})
+            break
+        except Exception as err:  # ray gives its raylet 30 s to register (fixed): on loaded cores, try again
+            ray.shutdown()
+            if attempt == 3:
+                raise RuntimeError(f"a local Ray instance did not start in 4 tries (cores too busy?): {err}") from err
     yield ray
     ray.shutdown()
 
