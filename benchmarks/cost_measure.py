@@ -117,11 +117,29 @@ def _mean_dicts(items: list[dict[str, float]]) -> dict[str, float]:
     return {k: statistics.fmean(d[k] for d in items) for k in items[0]}
 
 
-def experiment_costs(root: Path, wall_s: float | None = None, allow_reused: bool = False) -> dict[str, Any]:
+def _rows_of_partial_run(root: Path) -> dict[str, Any]:
+    """results.json's rows for a run still going (no report yet): every arm folder with finished
+    stages, its role from its records; stage walls unknown (their overheads read 0)."""
+    rows, seeds = [], set()
+    for arm in sorted(d for d in root.iterdir() if d.is_dir()):
+        if (arm / "rollouts.json").is_file():
+            rows.append({"arm": arm.name, "kind": "base", "seeds": [0]})
+            continue
+        done = sorted(d for d in arm.glob("seed_*") if (d / "rollouts.json").is_file() and (d / "train.json").is_file())
+        if done:
+            rec = _read_json(done[0] / "train.json")
+            arm_seeds = [int(d.name.split("_", 1)[1]) for d in done]
+            seeds.update(arm_seeds)
+            rows.append({"arm": arm.name, "kind": "finetune", "guidance": rec.get("guidance", "aem"), "seeds": arm_seeds})
+    return {"rows": rows, "seeds": sorted(seeds) or [0]}
+
+
+def experiment_costs(root: Path, wall_s: float | None = None, allow_reused: bool = False,
+                     partial: bool = False) -> dict[str, Any]:
     """Costs per arm role (averaged over seeds and over arms of one role) of the experiment in
     `root` (the folder holding results.json). `allow_reused`: take the per-step and per-episode
     costs of stages the last run reused from an earlier one (their stage overheads read 0)."""
-    report = _read_json(root / "results.json")
+    report = _read_json(root / "results.json") if not partial else _rows_of_partial_run(root)
     roles: dict[str, dict[str, list[dict[str, float]]]] = {}
     stage_wall = 0.0
     n_aem = 0
@@ -138,14 +156,14 @@ def experiment_costs(root: Path, wall_s: float | None = None, allow_reused: bool
             if (d / "rollouts.json").is_file():
                 rollouts = _read_json(d / "rollouts.json")
                 stage = float(cost.get("rollout_wall_s") or 0) / len(dirs)
-                if stage < 0.5 * float(rollouts["summary"]["wall_time_s"]) and not allow_reused:
+                if stage < 0.5 * float(rollouts["summary"]["wall_time_s"]) and not (allow_reused or partial):
                     raise SystemExit(f"{d / 'rollouts.json'}: {name}'s rollouts were reused from an earlier run "
                                      f"(stage {stage:.1f} s): measure costs on a run that ran every stage")
                 rc = rollout_costs(rollouts)
                 rc["runner_overhead_s"] = max(0.0, stage - float(rollouts["summary"]["wall_time_s"]))
                 r["rollout"].append(rc)
             if row.get("train_from") is None and role != "base":
-                tc = train_costs(d, float(cost.get("train_wall_s") or 0) / n_seeds, allow_reused)
+                tc = train_costs(d, float(cost.get("train_wall_s") or 0) / n_seeds, allow_reused or partial)
                 if tc:
                     r["train"].append(tc)
                     n_aem += role == "guides"
@@ -203,16 +221,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--results", type=Path, help="an experiment's folder (holds results.json)")
     p.add_argument("--wall", type=float, help="the experiment command's measured wall time, s")
     p.add_argument("--config", help="the experiment's YAML: its `--dry-run` is timed as the process start-up")
+    p.add_argument("--startup-s", type=float, help="the process start-up, measured already (instead of --config)")
     p.add_argument("--env-steps", nargs="+", metavar="TASK", help="also time env steps of these tasks")
     p.add_argument("--steps", type=int, default=100, help="env steps per task for --env-steps")
     p.add_argument("--allow-reused", action="store_true",
                    help="also read stages the last run reused from an earlier one (per-step costs only)")
+    p.add_argument("--partial", action="store_true",
+                   help="a run still going (no results.json): the arms whose stages finished")
     p.add_argument("--out", type=Path, required=True, help="costs JSON to write")
     args = p.parse_args(argv)
     if not args.results and not args.env_steps:
         p.error("give --results and/or --env-steps")
-    out: dict[str, Any] = experiment_costs(args.results, args.wall, args.allow_reused) if args.results else {"roles": {}}
-    if args.config:
+    out: dict[str, Any] = experiment_costs(args.results, args.wall, args.allow_reused, args.partial) if args.results else {"roles": {}}
+    if args.startup_s is not None:
+        out["startup_s"] = args.startup_s
+    elif args.config:
         out["startup_s"] = dry_run_seconds(args.config)
     out["load_average"] = list(os.getloadavg())
     out["cores"] = os.cpu_count()

@@ -39,8 +39,8 @@ def test_costs_of_a_real_run_predict_its_stages(tiny_guides_ckpt: tuple[Path, Pa
     report = run_experiment(cfg)
     costs = measure.experiment_costs(tmp_path / "runs" / "cost", wall_s=None)
     control, base = costs["roles"]["control"], costs["roles"]["base"]
-    assert base["train"] is None and control["train"]["epochs"] == 1
     rec = report["rows"][1]
+    assert base["train"] is None and control["train"]["epochs"] == rec["epochs"] >= 1
     # steps per epoch from the fit's own log; seconds per step x steps = the fit's time
     t = control["train"]
     assert t["step_s"] * t["epochs"] * t["steps_per_epoch"] == pytest.approx(rec["train_time_s"])
