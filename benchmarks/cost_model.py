@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -213,14 +212,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "seed-table":
         print("| cores | GPUs | experiments | episodes | rollout core-h | fine-tune h | predicted wall h | days |")
         print("|---|---|---|---|---|---|---|---|")
-        for n, m in zip(args.cores, gpus):
+        for n, m in zip(args.cores, gpus, strict=True):
             r = seed_table(costs, n, m, args.gpu_speedup, horizon=args.horizon, length_fraction=args.length_fraction,
                            workers=args.workers, env_ms=args.env_ms, epochs=args.epochs, step_s=args.step_s)
             print(f"| {n} | {m} | {r['experiments']} | {r['episodes']:,} | {r['rollout_core_h']:,.0f} | "
                   f"{r['train_h']:,.1f} | {r['wall_h']:,.0f} | {r['wall_h'] / 24:,.1f} |")
         return 0
     plan = plan_from_config(args.config, args.arms, args.seeds, args.episodes, args.horizon, args.workers)
-    for n, m in zip(args.cores, gpus):
+    for n, m in zip(args.cores, gpus, strict=True):
         total = print_table(predict(costs, plan, n, m, args.gpu_speedup, epochs=args.epochs),
                             f"{args.config}: arms {[a[0] for a in plan.arms]}, seeds {plan.seeds}, {plan.episodes} "
                             f"episodes, horizon {plan.horizon}, {plan.workers} workers, {n} cores, {m} GPUs")
