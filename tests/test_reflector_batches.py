@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from guides_pl.reflector.batches import plot_batches, run_batches
+from guides_pl.experiments.reflector_batches import plot_batches, run_batches
 from guides_pl.reflector.memory import ExecutionLog
 
 FILES = Path(__file__).parents[1] / "model_zoo" / "files"

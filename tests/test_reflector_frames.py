@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
+from guides_pl.experiments.reflector_cli import main as reflector_main
 from guides_pl.instructor.inference import Instructor
 from guides_pl.instructor.label_cli import main as label_main
-from guides_pl.reflector.cli import main as reflector_main
 from guides_pl.reflector.embed import HashingEmbedder
 from guides_pl.reflector.frames import ARMS, format_frames, measure_frames, training_pool
 

@@ -30,6 +30,7 @@ from typing import Any
 
 import torch
 
+from guides_pl.policies.checkpoint_errors import CheckpointError
 from guides_pl.zoo.resolve import is_zoo_ref, resolve_path
 
 # checkpoint[METADATA_KEY]["kind"] of a base policy (docs/architecture.md, "Policies").
@@ -42,14 +43,6 @@ LIGHTNING_KEYWORDS = ("last", "best", "hpc")
 # hyper-parameters are plain dicts, RNG states plain tensors/lists (see policies/rng.py).
 SAFE_GLOBALS: list[Any] = []
 _URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*://")
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that cannot be used: names the file and what is wrong with it."""
-
-    def __init__(self, path: str | Path, message: str) -> None:
-        self.path = str(path)
-        super().__init__(f"{path}: {message}")
 
 
 def is_url(ref: str | Path) -> bool:

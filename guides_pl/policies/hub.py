@@ -70,7 +70,7 @@ class PretrainedMixin(ModelHubMixin, library_name=LIBRARY, tags=list(TAGS), pipe
 
     def generate_model_card(self, *args: Any, **kwargs: Any) -> Any:
         """The model card from `card_info` (task, data, epochs, zoo metrics with their command)."""
-        return model_card(getattr(self, "card_info", None) or {}, type(self).__name__, **kwargs)
+        return model_card(getattr(self, "card_info", None) or {}, type(self).__name__, type(self).__module__, **kwargs)
 
 
 def module_state(prefix: str, module: torch.nn.Module) -> dict[str, torch.Tensor]:

@@ -20,7 +20,7 @@ from typing import Any
 
 import torch
 
-from guides_pl.policies.checkpoint_io import CheckpointError
+from guides_pl.policies.checkpoint_errors import CheckpointError
 
 CONFIG_NAME = "config.json"
 WEIGHTS_NAME = "model.safetensors"

@@ -106,8 +106,9 @@ def _metric_rows(metrics: list[Mapping[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
-def model_card(info: Mapping[str, Any], class_name: str, **overrides: Any) -> Any:
-    """A `huggingface_hub.ModelCard` of `info` (:func:`card_info`); `overrides` replace its fields."""
+def model_card(info: Mapping[str, Any], class_name: str, module: str, **overrides: Any) -> Any:
+    """A `huggingface_hub.ModelCard` of `info` (:func:`card_info`) for the class `module.class_name`
+    (the usage snippet imports it from there); `overrides` replace its fields."""
     from huggingface_hub import ModelCard, ModelCardData
 
     info = {**info, **overrides}
@@ -117,7 +118,6 @@ def model_card(info: Mapping[str, Any], class_name: str, **overrides: Any) -> An
     kind = info.get("kind") or "policy"
     summary = info.get("description") or (f"A {kind} checkpoint of guides-pl (GUIDES: semantic guidance for robot "
                                           "imitation-learning policies), saved with `save_pretrained`.")
-    module = "guides_pl.guidance.guided_model" if class_name == "GuidedModel" else "guides_pl.policies.checkpoint"
     usage = (f"from {module} import {class_name}\n\n"
              f"model = {class_name}.from_pretrained(\"<owner>/<repo>\")  # or a local folder")
     return ModelCard.from_template(

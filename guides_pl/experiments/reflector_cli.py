@@ -1,7 +1,7 @@
 """`guides-pl reflector calibrate`: the confidence threshold τ that makes the Reflector fire on a
 given share of the Instructor's answers (guides_pl.reflector.calibrate); `guides-pl reflector
 frames`: whether a retrieved example changes its answers on held-out frames (guides_pl.reflector.frames);
-`guides-pl reflector batches`: episodes in successive batches on one growing log (guides_pl.reflector.batches).
+`guides-pl reflector batches`: episodes in successive batches on one growing log (guides_pl.experiments.reflector_batches).
 
     guides-pl reflector calibrate --instructor runs/instructor/final --data lift_labeled.hdf5 \\
         --rates 0.1 0.2 0.3 --out runs/reflector/tau.json
@@ -71,7 +71,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _batches(args: argparse.Namespace) -> int:
-    from guides_pl.reflector.batches import run_batches
+    from guides_pl.experiments.reflector_batches import run_batches
     from guides_pl.zoo.resolve import resolve_path
 
     try:
