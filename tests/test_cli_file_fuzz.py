@@ -30,6 +30,7 @@ FILE_ARGS: dict[str, list[str]] = {
     "reflector": ["reflector", "calibrate", "--instructor", "{D}", "--data", "{F}"],
     "zoo": ["zoo", "--manifest", "{F}", "list"],
     "upgrade": ["upgrade", "--base-ckpt", "{F}", "--data", "{F}", "--labels", "--out", "{D}/up"],
+    "convert": ["convert", "--src", "{F}", "--dst", "{D}/out_lerobot"],
 }
 # commands that read no file a user hands them (why, for each)
 NO_FILE: dict[str, str] = {

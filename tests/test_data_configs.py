@@ -10,7 +10,9 @@ from jsonargparse import ArgumentParser
 
 from guides_pl.data import RobomimicDataModule
 
-CONFIGS = sorted((Path(__file__).parents[1] / "configs" / "data").glob("*.yaml"))
+# the robomimic-HDF5 configs; configs/data/lift_lerobot.yaml needs a LeRobot folder that exists and
+# is built on a converted one in tests/test_lerobot_convert.py
+CONFIGS = sorted(p for p in (Path(__file__).parents[1] / "configs" / "data").glob("*.yaml") if "lerobot" not in p.stem)
 
 
 @pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])

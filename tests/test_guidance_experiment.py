@@ -58,7 +58,10 @@ def test_every_shipped_experiment_config_parses(path: Path) -> None:
     """The headline configs too (their runs take hours, so nothing else reads them in the suite)."""
     cfg = load_experiment_config(path)
     names = [a.name for a in cfg.arms]
-    assert len(names) == len(set(names)) and "control" in names and "guides" in names
+    assert len(names) == len(set(names)) and any(a.guidance == "aem" and a.trains for a in cfg.arms)
+    # a table (not a selection run, not a contrast beside another table) has both arms of the comparison
+    if cfg.purpose == "test" and not path.stem.endswith("_contrast"):
+        assert "control" in names and "guides" in names, names
     for arm in cfg.arms:  # an instruction-source override names a source the rollout policy knows
         source = arm.rollout.get("source", cfg.rollout_policy.get("source"))
         assert source is None or source in SOURCES, (arm.name, source)
@@ -66,7 +69,7 @@ def test_every_shipped_experiment_config_parses(path: Path) -> None:
 
 def test_config_errors_name_the_file_and_field(tmp_path: Path) -> None:
     base = {"base_ckpt": "b.ckpt", "data": DATA, "arms": [{"name": "guides"}]}
-    with pytest.raises(ExperimentConfigError, match="^exp.yaml: seed: unknown field; known: name, description, base_ckpt"):
+    with pytest.raises(ExperimentConfigError, match="^exp.yaml: seed: unknown field; known: name, description, purpose, base_ckpt"):
         parse_experiment_config({**base, "seed": 1}, "exp.yaml")
     with pytest.raises(ExperimentConfigError, match="arms\\[1\\].train_from='nope'"):
         parse_experiment_config({**base, "arms": [{"name": "guides"}, {"name": "r", "train_from": "nope"}]}, "exp.yaml")

@@ -143,3 +143,19 @@ def test_bad_lerobot_folders_name_the_file_and_field(converted: dict[str, Path],
     with pytest.raises(DatasetError, match=r"file-000.mp4: cannot be decoded"):
         lerobot_to_hdf5(bad, tmp_path / "x.hdf5")
     assert not (tmp_path / "x.hdf5").exists()
+
+
+def test_the_shipped_lerobot_data_config_builds_on_a_converted_folder(converted: dict[str, Path]) -> None:
+    """configs/data/lift_lerobot.yaml, with its root pointed at a real LeRobot folder, builds the
+    LeRobotDataModule through jsonargparse as `fit --config` does."""
+    import lightning.pytorch as pl
+    from jsonargparse import ArgumentParser
+
+    from guides_pl.data.lerobot_datamodule import LeRobotDataModule
+
+    parser = ArgumentParser()
+    parser.add_subclass_arguments(pl.LightningDataModule, "data")
+    cfg = parser.parse_path(Path(__file__).parents[1] / "configs" / "data" / "lift_lerobot.yaml")
+    cfg.data.init_args.root = str(converted["x264"])
+    dm = parser.instantiate_classes(cfg).data
+    assert isinstance(dm, LeRobotDataModule) and (dm.frame_stack, dm.seq_length) == (10, 1)

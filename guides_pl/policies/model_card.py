@@ -13,6 +13,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+from guides_pl.policies.checkpoint_io import METADATA_KEY
+
 LIBRARY = "guides-pl"
 TAGS = ["robotics", "imitation-learning", "guides-pl", "robosuite", "robomimic"]
 
@@ -72,7 +74,8 @@ def card_info(ckpt: Mapping[str, Any], ref: str) -> dict[str, Any]:
     stored = ckpt.get("guides_pl_card")
     if isinstance(stored, Mapping) and stored:
         return dict(stored)
-    meta = ckpt.get("guides_pl") if isinstance(ckpt.get("guides_pl"), Mapping) else {}
+    stored_meta = ckpt.get(METADATA_KEY)
+    meta = stored_meta if isinstance(stored_meta, Mapping) else {}
     base = meta.get("base") if isinstance(meta.get("base"), Mapping) else meta
     env_args = meta.get("env_args") or base.get("env_args") or {}
     dm = ckpt.get("datamodule_hyper_parameters") if isinstance(ckpt.get("datamodule_hyper_parameters"), Mapping) else {}
