@@ -282,9 +282,9 @@ def _check_ranges(cfg: ExperimentConfig, source: str | Path) -> None:
             if (lo is not None and v < lo) or (hi is not None and v > hi):
                 span = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
                 raise ExperimentConfigError(source, f"{where}.{key}: must be {span}, got {v!r}")
-    from guides_pl.experiments.selection import selection_overlap, test_overlap
+    from guides_pl.experiments.selection import reaches_test_range, selection_overlap
 
-    check = test_overlap if cfg.purpose == "selection" else selection_overlap
+    check = reaches_test_range if cfg.purpose == "selection" else selection_overlap
     if (clash := check(cfg.rollout.get("seed"), cfg.rollout.get("n_episodes"))) is not None:
         raise ExperimentConfigError(source, f"rollout.seed: {clash}")
     for i, arm in enumerate(cfg.arms):

@@ -47,21 +47,26 @@ def in_selection_range(seed: int, n_episodes: int) -> bool:
     return bool(r) and r.start < SELECTION_SEED + RANGE and r.stop > SELECTION_SEED
 
 
+def _overlap(seed: int | None, n_episodes: int | None, reaches: Any, why: str) -> str | None:
+    """`why` prefixed with the episode span when episodes `seed`... reach a range (`reaches`), else None."""
+    if seed is None or not n_episodes or not reaches(int(seed), int(n_episodes)):
+        return None
+    return f"episodes {seed}-{int(seed) + int(n_episodes) - 1} reach {why}"
+
+
 def selection_overlap(seed: int | None, n_episodes: int | None) -> str | None:
     """Why a table's rollout seeds may not be these (they reach the selection range), or None."""
-    if seed is None or not n_episodes or not in_selection_range(int(seed), int(n_episodes)):
-        return None
-    return (f"episodes {seed}-{int(seed) + int(n_episodes) - 1} reach the selection range ({SELECTION_SEED}+), "
-            f"where E, tau and checkpoints are chosen; report on other seeds (the headline's test range: {TEST_SEED}+)")
+    return _overlap(seed, n_episodes, in_selection_range,
+                    f"the selection range ({SELECTION_SEED}+), where E, tau and checkpoints are chosen; report on "
+                    f"other seeds (the headline's test range: {TEST_SEED}+)")
 
 
-def test_overlap(seed: int | None, n_episodes: int | None) -> str | None:
+def reaches_test_range(seed: int | None, n_episodes: int | None) -> str | None:
     """Why a selection run (`purpose: selection`) may not use these episodes (they reach the test
     range, which no choice may see), or None."""
-    if seed is None or not n_episodes or not in_test_range(int(seed), int(n_episodes)):
-        return None
-    return (f"episodes {seed}-{int(seed) + int(n_episodes) - 1} reach the test range ({TEST_SEED}+) of the "
-            f"reported tables; a selection run chooses on the selection range ({SELECTION_SEED}+)")
+    return _overlap(seed, n_episodes, in_test_range,
+                    f"the test range ({TEST_SEED}+) of the reported tables; a selection run chooses on the "
+                    f"selection range ({SELECTION_SEED}+)")
 
 
 def convergence_verdict(points: Sequence[Mapping[str, Any]], tail: float = 0.2, max_rel_change: float = 0.01,
