@@ -14,10 +14,11 @@ from guides_pl.guidance.finetune import AEM_DEFAULTS, GuidanceFinetune
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 # The headlines whose GUIDES recipe was chosen on selection episodes (issue 30): Lift
-# (headline_lift_selection.yaml). The can and the stack keep issue 18's recipe (g at the tokens,
-# psi at 10x) until their own selection runs; their configs say so.
+# (headline_lift_selection.yaml). The stack keeps issue 18's recipe (g at the tokens, psi at 10x)
+# until its own selection runs; its config says so. The can's re-run (headline_can_selection.yaml)
+# starts from the shipped recipe.
 HEADLINES = ("headline_lift",)
-NOT_RESELECTED = ("headline_can", "headline_stack")
+NOT_RESELECTED = ("headline_stack",)
 # arm of the headline -> the shipped config that runs it
 ARMS = {
     "guides": "guides_bc_transformer_cpu.yaml",
