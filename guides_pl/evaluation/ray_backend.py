@@ -18,7 +18,8 @@ or stays busy past the episode timeout is killed and replaced by a fresh actor, 
 is queued again, to run from its seed on the new actor, up to `max_attempts` runs. Ray's own task
 retries are off (`max_restarts=0`, `max_task_retries=0`): the driver does the retrying, so it
 records each replacement as a `WorkerEvent`, and results are kept by episode index, one each,
-so an episode is never counted twice.
+so an episode is never counted twice. The driver's loop is the local pool's
+(`guides_pl.evaluation.scheduler`); `RayPool` is its Ray half.
 """
 
 from __future__ import annotations
@@ -26,14 +27,11 @@ from __future__ import annotations
 import logging
 import os
 import sys
-import time
-from collections import deque
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
 from typing import Any
 
-from guides_pl.evaluation import results as R
 from guides_pl.evaluation.results import EpisodeResult, WorkerEvent
+from guides_pl.evaluation.scheduler import Died, Event, Finished, Ready, run_scheduled
 from guides_pl.evaluation.specs import PolicySpec
 from guides_pl.evaluation.worker import EpisodeOptions, EpisodeRunner, configure_process
 
@@ -41,7 +39,7 @@ log = logging.getLogger(__name__)
 
 
 class EpisodeActor:
-    """The Ray actor's class: one worker of the pool (wrapped by `ray.remote` in `run_in_ray`)."""
+    """The Ray actor's class: one worker of the pool (wrapped by `ray.remote` in `RayPool`)."""
 
     def __init__(self, wid: int, spec: PolicySpec, env_args: dict[str, Any], options: EpisodeOptions,
                  mujoco_gl: str) -> None:
@@ -73,17 +71,68 @@ def connect(address: str | None) -> Any:
     return ray
 
 
-@dataclass
-class _Actor:
-    """Driver-side handle of one actor."""
+class RayPool:
+    """The Ray backend's `WorkerPool`: one actor of `actor_cls` (wrapped by `ray.remote`) per slot.
 
-    wid: int
-    handle: Any
-    pending: Any  # ObjectRef of `ready()` until it returns, then of the episode being run
-    deadline: float
-    pid: int = -1
-    ready: bool = False
-    episode: int | None = None
+    Args:
+        ray: the connected `ray` module.
+        actor_cls: has `ready() -> pid` (build, then report) and `run(index, seed, video) ->
+            EpisodeResult dict`; built as `actor_cls(wid, *args)` (`EpisodeActor`).
+        args: the rest of its constructor's arguments.
+    """
+
+    name = "ray worker"
+    exit_codes = False  # Ray does not say how an actor's process ended
+
+    def __init__(self, ray: Any, actor_cls: type, args: tuple) -> None:
+        from ray.exceptions import GetTimeoutError, RayError
+
+        self.ray, self.args, self.errors = ray, args, (RayError, GetTimeoutError)
+        self.remote = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(actor_cls)
+        self.handles: dict[int, Any] = {}
+        self.calls: dict[int, Any] = {}  # ObjectRef of the slot's `ready()` or episode, until it returns
+        self.ready: dict[int, bool] = {}
+
+    def start(self, wid: int) -> int:
+        self.handles[wid] = handle = self.remote.remote(wid, *self.args)
+        self.calls[wid], self.ready[wid] = handle.ready.remote(), False
+        return -1  # the actor's pid comes with `ready()`
+
+    def dispatch(self, wid: int, index: int, seed: int, video: bool) -> None:
+        self.calls[wid] = self.handles[wid].run.remote(index, seed, video)
+
+    def poll(self, wids: Sequence[int], timeout: float) -> list[Event]:
+        busy = {self.calls[w]: w for w in wids if self.calls.get(w) is not None}
+        if not busy:
+            return []
+        finished, _ = self.ray.wait(list(busy), num_returns=1, timeout=timeout)
+        out: list[Event] = []
+        for ref in finished:
+            w = busy[ref]
+            self.calls[w] = None
+            try:
+                value = self.ray.get(ref, timeout=60)
+            except self.errors as err:  # the actor died (or its call could not run)
+                out.append(Died(w, " ".join(str(err).split())[:300]))
+                continue
+            if self.ready[w]:
+                out.append(Finished(w, value))
+            else:
+                self.ready[w] = True
+                out.append(Ready(w, int(value)))
+        return out
+
+    def kill(self, wid: int) -> int | None:
+        self.calls[wid] = None
+        try:
+            self.ray.kill(self.handles[wid], no_restart=True)
+        except self.errors[0]:  # already gone
+            pass
+        return None
+
+    def close(self, aborted: bool) -> None:
+        for wid in sorted(self.handles):  # nothing to finish on an actor: killed either way
+            self.kill(wid)
 
 
 def run_in_ray(
@@ -95,98 +144,7 @@ def run_in_ray(
 
     `config.n_workers` actors (<= 0: one per CPU of the cluster), at most one per episode."""
     ray = connect(getattr(config, "address", None))
-    from ray.exceptions import GetTimeoutError, RayError
-
     n_workers = config.n_workers if config.n_workers > 0 else int(ray.cluster_resources().get("CPU", 1))
     n_workers = max(1, min(n_workers, len(indices)))
-    remote = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(EpisodeActor)
-    args = (spec, env_args, config.episode_options(), config.gl_backend)
-    pending: deque[int] = deque(indices)
-    attempts: dict[int, int] = dict.fromkeys(indices, 0)
-    done: dict[int, EpisodeResult] = {}
-    startup_failures = 0
-
-    def start(wid: int) -> _Actor:
-        handle = remote.remote(wid, *args)
-        return _Actor(wid, handle, handle.ready.remote(), time.monotonic() + config.startup_timeout_s)
-
-    actors = [start(w) for w in range(n_workers)]
-
-    def replace(a: _Actor, kind: str, detail: str) -> None:
-        nonlocal startup_failures
-        try:
-            ray.kill(a.handle, no_restart=True)
-        except RayError:  # already gone
-            pass
-        i = a.episode
-        events.append(WorkerEvent(worker=a.wid, pid=a.pid, episode=-1 if i is None else i, kind=kind,
-                                  exitcode=None, detail=detail))
-        print(f"[rollout] ray worker {a.wid} (pid {a.pid}) {kind}"
-              + ("" if i is None else f" during episode {i}; rerunning it"), file=sys.stderr, flush=True)
-        if i is None:
-            startup_failures += 1
-        elif attempts[i] >= config.max_attempts:
-            reason = R.REASON_TIMEOUT if kind == "timeout" else R.REASON_WORKER_CRASHED
-            done[i] = EpisodeResult(index=i, seed=config.seed + i, worker=a.wid, attempts=attempts[i],
-                                    reason=f"{reason}: worker {kind} {attempts[i]} times ({detail})")
-            if on_result is not None:
-                on_result(done[i])
-        else:
-            pending.appendleft(i)
-        actors[a.wid] = start(a.wid)
-
-    try:
-        while len(done) < len(indices):
-            if startup_failures >= config.max_attempts * n_workers:  # actors cannot even start
-                for i in list(pending):
-                    done[i] = EpisodeResult(index=i, seed=config.seed + i,
-                                            reason=f"{R.REASON_WORKER_CRASHED}: ray workers failed to start {startup_failures} times")
-                pending.clear()
-                if len(done) >= len(indices):
-                    break
-            for a in actors:
-                if a.ready and a.episode is None and pending:
-                    i = pending.popleft()
-                    attempts[i] += 1
-                    a.episode = i
-                    a.deadline = time.monotonic() + config.timeout_s
-                    a.pending = a.handle.run.remote(i, config.seed + i, i < config.video_episodes)
-                    if on_episode_start is not None:
-                        on_episode_start(a.wid, a.pid, i)
-            busy = {a.pending: a for a in actors if a.pending is not None}
-            if not busy:
-                continue
-            timeout = max(0.0, min(a.deadline for a in busy.values()) - time.monotonic())
-            finished, _ = ray.wait(list(busy), num_returns=1, timeout=timeout)
-            for ref in finished:
-                a = busy[ref]
-                a.pending = None
-                try:
-                    value = ray.get(ref, timeout=60)
-                except (RayError, GetTimeoutError) as err:  # the actor died (or its call could not run)
-                    replace(a, "crashed", " ".join(str(err).split())[:300])
-                    continue
-                if not a.ready:
-                    a.ready, a.pid = True, int(value)
-                    startup_failures = 0
-                    continue
-                res = EpisodeResult.from_dict(value)
-                res.attempts = attempts[res.index]
-                if res.index not in done:
-                    done[res.index] = res
-                    if on_result is not None:
-                        on_result(res)
-                a.episode = None
-            now = time.monotonic()
-            for a in list(actors):
-                if a.pending is not None and now > a.deadline:
-                    limit = config.timeout_s if a.ready else config.startup_timeout_s
-                    a.pending = None
-                    replace(a, "timeout", f"no result after {limit:.0f} s")
-    finally:
-        for a in actors:
-            try:
-                ray.kill(a.handle, no_restart=True)
-            except RayError:  # already gone
-                pass
-    return list(done.values())
+    pool = RayPool(ray, EpisodeActor, (spec, env_args, config.episode_options(), config.gl_backend))
+    return run_scheduled(pool, n_workers, config, indices, events, on_episode_start, on_result)

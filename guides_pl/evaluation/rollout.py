@@ -4,8 +4,9 @@ Episode i always uses seed `seed + i` and is reseeded from it alone (see `worker
 per-episode results do not depend on the number of workers or on which worker ran what.
 
 Workers are `spawn`ed processes (fresh interpreter: no forked MuJoCo/EGL or torch state), each
-with its own env and renderer. The parent schedules: it sends each idle worker the next episode
-index over the worker's own pipe and waits on all pipes and process sentinels at once. A worker
+with its own env and renderer (`ProcessPool`). The parent schedules (`guides_pl.evaluation.scheduler`,
+the loop the Ray backend shares): it sends each idle worker the next episode index over the
+worker's own pipe and waits on all pipes and process sentinels at once. A worker
 that dies (segfault, OOM kill, SIGKILL) or runs past the episode timeout is killed, replaced by a
 fresh process, and its episode is rerun; the replacement is recorded in
 `RolloutResult.worker_events`. An episode whose worker dies `max_attempts` times is recorded as a
@@ -22,9 +23,7 @@ from __future__ import annotations
 import logging
 import multiprocessing as mp
 import os
-import sys
 import time
-from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields
 from multiprocessing.connection import wait
@@ -32,12 +31,11 @@ from typing import Any, Literal
 
 from guides_pl.evaluation import results as R
 from guides_pl.evaluation.results import EpisodeResult, RolloutConfigError, RolloutResult, WorkerEvent
+from guides_pl.evaluation.scheduler import Died, EpisodeStartHook, Event, Finished, Ready, run_scheduled
 from guides_pl.evaluation.specs import PolicySpec
 from guides_pl.evaluation.worker import EpisodeOptions, EpisodeRunner, configure_process, worker_main
 
 log = logging.getLogger(__name__)
-
-EpisodeStartHook = Callable[[int, int, int], None]  # (worker id, worker pid, episode index)
 
 
 @dataclass
@@ -95,37 +93,79 @@ class RolloutConfig:
         return self.mujoco_gl or os.environ.get("MUJOCO_GL") or "egl"
 
 
-class _Worker:
-    """Parent-side handle of one worker process."""
+class ProcessPool:
+    """The local backend's `WorkerPool`: one `spawn`ed subprocess per slot, each with its own pipe.
 
-    def __init__(self, wid: int, ctx: Any, args: tuple, startup_timeout_s: float) -> None:
-        self.wid = wid
-        self.conn, child = ctx.Pipe(duplex=True)
-        self.process = ctx.Process(target=worker_main, args=(wid, child, *args), daemon=True,
-                                   name=f"guides-pl-rollout-{wid}")
-        self.process.start()
+    Args:
+        target: the subprocess main, called as `target(wid, conn, *args)`; it sends ("ready", pid)
+            once built, then ("result", EpisodeResult dict) for each (index, seed, video) received,
+            and returns on `None` (`worker.worker_main`).
+        args: the rest of `target`'s arguments (picklable).
+    """
+
+    name = "worker"
+    exit_codes = True
+
+    def __init__(self, target: Callable[..., None], args: tuple) -> None:
+        self.ctx = mp.get_context("spawn")
+        self.target, self.args = target, args
+        self.procs: dict[int, Any] = {}
+        self.conns: dict[int, Any] = {}
+
+    def start(self, wid: int) -> int:
+        conn, child = self.ctx.Pipe(duplex=True)
+        proc = self.ctx.Process(target=self.target, args=(wid, child, *self.args), daemon=True,
+                                name=f"guides-pl-rollout-{wid}")
+        proc.start()
         child.close()  # the child's end lives in the child only: EOF here when it dies
-        self.pid: int = self.process.pid or -1
-        self.ready = False
-        self.episode: int | None = None
-        self.deadline = time.monotonic() + startup_timeout_s
+        self.procs[wid], self.conns[wid] = proc, conn
+        return proc.pid or -1
 
-    def kill(self) -> None:
-        if self.process.is_alive():
-            self.process.kill()
-        self.process.join(timeout=10)
-        self.conn.close()
+    def dispatch(self, wid: int, index: int, seed: int, video: bool) -> None:
+        self.conns[wid].send((index, seed, video))
 
-    def stop(self) -> None:
+    def poll(self, wids: Sequence[int], timeout: float) -> list[Event]:
+        ready = set(wait([self.conns[w] for w in wids] + [self.procs[w].sentinel for w in wids], timeout=timeout))
+        out: list[Event] = []
+        for w in wids:
+            conn, proc = self.conns[w], self.procs[w]
+            if conn in ready:
+                try:
+                    kind, payload = conn.recv()
+                except (EOFError, OSError):
+                    out.append(Died(w, "pipe closed"))
+                    continue
+                if kind == "ready":
+                    out.append(Ready(w, proc.pid or -1))
+                elif kind == "result":
+                    out.append(Finished(w, payload))
+            elif proc.sentinel in ready or not proc.is_alive():
+                out.append(Died(w, "process exited"))
+        return out
+
+    def kill(self, wid: int) -> int | None:
+        proc = self.procs[wid]
+        if proc.is_alive():
+            proc.kill()
+        proc.join(timeout=10)
+        self.conns[wid].close()
+        return proc.exitcode
+
+    def close(self, aborted: bool) -> None:
+        for wid in sorted(self.procs):
+            self.kill(wid) if aborted else self._stop(wid)
+
+    def _stop(self, wid: int) -> None:
+        proc, conn = self.procs[wid], self.conns[wid]
         try:
-            self.conn.send(None)
+            conn.send(None)
         except (BrokenPipeError, OSError):
             pass
-        self.process.join(timeout=10)
-        if self.process.is_alive():
-            self.process.kill()
-            self.process.join(timeout=5)
-        self.conn.close()
+        proc.join(timeout=10)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(timeout=5)
+        conn.close()
 
 
 def _failed_run(indices: list[int], seed: int, reason: str) -> list[EpisodeResult]:
@@ -219,83 +259,5 @@ def _run_in_workers(
     events: list[WorkerEvent], on_episode_start: EpisodeStartHook | None,
     on_result: Callable[[EpisodeResult], None] | None,
 ) -> list[EpisodeResult]:
-    ctx = mp.get_context("spawn")
-    args = (spec, env_args, config.episode_options(), config.gl_backend)
-    n_workers = min(config.n_workers, len(indices))
-    pending: deque[int] = deque(indices)
-    attempts: dict[int, int] = dict.fromkeys(indices, 0)
-    done: dict[int, EpisodeResult] = {}
-    startup_failures = 0
-    workers = [_Worker(w, ctx, args, config.startup_timeout_s) for w in range(n_workers)]
-
-    def replace(w: _Worker, kind: str, detail: str) -> None:
-        nonlocal startup_failures
-        w.kill()
-        exitcode = w.process.exitcode
-        i = w.episode
-        events.append(WorkerEvent(worker=w.wid, pid=w.pid, episode=-1 if i is None else i, kind=kind,
-                                  exitcode=exitcode, detail=detail))
-        print(f"[rollout] worker {w.wid} (pid {w.pid}) {kind} (exit code {exitcode})"
-              + ("" if i is None else f" during episode {i}; rerunning it"), file=sys.stderr, flush=True)
-        if i is not None:
-            if attempts[i] >= config.max_attempts:
-                reason = R.REASON_TIMEOUT if kind == "timeout" else R.REASON_WORKER_CRASHED
-                done[i] = EpisodeResult(index=i, seed=config.seed + i, worker=w.wid, attempts=attempts[i],
-                                        reason=f"{reason}: worker {kind} {attempts[i]} times ({detail})")
-                if on_result is not None:
-                    on_result(done[i])
-            else:
-                pending.appendleft(i)
-        else:
-            startup_failures += 1
-        workers[w.wid] = _Worker(w.wid, ctx, args, config.startup_timeout_s)
-
-    try:
-        while len(done) < len(indices):
-            if startup_failures >= config.max_attempts * n_workers:  # workers cannot even start
-                for i in list(pending):
-                    done[i] = EpisodeResult(index=i, seed=config.seed + i,
-                                            reason=f"{R.REASON_WORKER_CRASHED}: workers failed to start {startup_failures} times")
-                pending.clear()
-                if len(done) >= len(indices):
-                    break
-            for w in workers:
-                if w.ready and w.episode is None and pending:
-                    i = pending.popleft()
-                    attempts[i] += 1
-                    w.episode = i
-                    w.deadline = time.monotonic() + config.timeout_s
-                    w.conn.send((i, config.seed + i, i < config.video_episodes))
-                    if on_episode_start is not None:
-                        on_episode_start(w.wid, w.pid, i)
-            busy = [w for w in workers if not w.ready or w.episode is not None]
-            if not busy:
-                continue
-            timeout = max(0.0, min(w.deadline for w in busy) - time.monotonic())
-            ready = set(wait([w.conn for w in busy] + [w.process.sentinel for w in busy], timeout=timeout))
-            for w in busy:
-                if w.conn in ready:
-                    try:
-                        kind, payload = w.conn.recv()
-                    except (EOFError, OSError):
-                        replace(w, "crashed", "pipe closed")
-                        continue
-                    if kind == "ready":
-                        w.ready = True
-                        startup_failures = 0
-                    elif kind == "result":
-                        res = EpisodeResult.from_dict(payload)
-                        res.attempts = attempts[res.index]
-                        done[res.index] = res
-                        w.episode = None
-                        if on_result is not None:
-                            on_result(res)
-                elif w.process.sentinel in ready or not w.process.is_alive():
-                    replace(w, "crashed", "process exited")
-                elif time.monotonic() > w.deadline:
-                    replace(w, "timeout", f"no result after {config.timeout_s if w.ready else config.startup_timeout_s:.0f} s")
-    finally:
-        aborted = sys.exc_info()[0] is not None  # on_result stopped the run: no episode is waited for
-        for w in workers:
-            w.kill() if aborted else w.stop()
-    return list(done.values())
+    pool = ProcessPool(worker_main, (spec, env_args, config.episode_options(), config.gl_backend))
+    return run_scheduled(pool, min(config.n_workers, len(indices)), config, indices, events, on_episode_start, on_result)
