@@ -6,6 +6,9 @@ Each benchmark measures guides-pl against its peer side by side in the same run 
 figure back as a `RESULT {json}` line (`result_line.py`); this script prints their own tables as
 they run, then one table of every figure with the date, the machine and its load average
 (ratios, never absolute timings, compare across runs: shared machines drift by ±20% or more).
+The training rows are interleaved: the two loops ran in one process in alternating short blocks,
+so load drifts hit both alike; the ratio is the ratio of the two sides' medians, and the figure
+gives the lowest and highest ratio within a pair of blocks.
 The peers are built as their own training / rollout scripts build them (see each docstring).
 """
 
@@ -26,10 +29,11 @@ HERE = Path(__file__).resolve().parent
 # (name, script, arguments, what it compares); `--data` is passed to those marked with True.
 CORE = [
     ("dataloader", "dataloader.py", [], True, "loader samples/s vs robomimic SequenceDataset"),
-    ("train_cpu", "train_throughput.py", ["--presets", "cpu"], True, "BC-T training, CPU preset, vs robomimic run_epoch"),
-    ("train_full", "train_throughput.py", ["--presets", "full", "--rounds", "1", "--full-steps", "3",
-                                           "--interleaved", "4"], True,
-     "BC-T training, embed 512 x 6 layers, vs robomimic run_epoch"),
+    # both training lines: our Lightning loop and robomimic's run_epoch in alternating blocks (ABBA)
+    ("train_cpu", "train_throughput.py", ["--presets", "cpu"], True,
+     "BC-T training, CPU preset, vs robomimic run_epoch, interleaved"),
+    ("train_full", "train_throughput.py", ["--presets", "full"], True,
+     "BC-T training, embed 512 x 6 layers, vs robomimic run_epoch, interleaved"),
     ("diffusion_sampling", "diffusion_sampling.py", [], False,
      "DP action chunk vs LeRobot's port of the reference UNet ($DP_PEER_PATH); DDIM-10 vs DDPM-100"),
     ("policy_latency", "policy_latency.py", [], True, "BC-T ms per action vs robomimic RolloutPolicy"),
@@ -98,6 +102,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\n## Performance table — {start:%Y-%m-%d %H:%M %Z}")
     print(f"machine: {machine()}; load average (1 min) {load0[0]:.1f} at start, {load1[0]:.1f} at end")
     print(f"command: python benchmarks/run_all.py {' '.join(argv if argv is not None else sys.argv[1:])}\n")
+    print("training rows: INTERLEAVED, both loops timed in alternating blocks in one process; ratio = ratio of "
+          "the medians, the lowest-highest ratio within a pair in the figure\n")
     print("| figure | guides-pl | peer | ratio | goal |\n|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['figure']} | {r['ours']} | {r['peer']} | {r['ratio']:.2f}x | {r['goal']} |")

@@ -9,10 +9,12 @@ context, seq_length 1) and batch size:
 * robomimic: `SequenceDataset` (`hdf5_cache_mode="all"`) + `DataLoader(shuffle=True)` +
   `TrainUtils.run_epoch` (→ `algo.train_on_batch`), as its `scripts/train.py` does.
 
-Rounds alternate between the two (timings drift ±20% on shared machines); the median of each
-is reported with the ratio (goal ≥ 1.3×).
+The two loops run in one process in alternating short blocks (`interleaved_blocks`, order
+ABBA ABBA ..., `interleave.py`), so both meet the same load: timed one after the other on a
+shared machine, their ratio swung by 1000x either way. Reported: the median samples/s of each
+side's blocks, the ratio of the medians and its spread within the pairs (goal ≥ 1.3×).
 
-    python benchmarks/train_throughput.py --data data/lift.hdf5 --preset cpu --steps 100
+    python benchmarks/train_throughput.py --data data/lift.hdf5 --presets cpu --steps 20 --pairs 6
     python benchmarks/train_throughput.py --quick          # collects 5 Lift demos first
     python benchmarks/train_throughput.py --presets full --profile 2 --threads 1   # op tables
 """
@@ -20,6 +22,7 @@ is reported with the ratio (goal ≥ 1.3×).
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import statistics
 import sys
@@ -29,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+from interleave import summarize  # noqa: E402
 from result_line import report  # noqa: E402
 
 LOW_DIM = ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object"]
@@ -36,61 +40,96 @@ PRESETS = {
     "cpu": dict(context_length=10, embed_dim=64, num_layers=2, num_heads=4),
     "full": dict(context_length=10, embed_dim=512, num_layers=6, num_heads=8),
 }
+# option: (default, with --quick)
+DEFAULTS = {"collect": (10, 5), "steps": (20, 5), "full_steps": (2, 1), "warmup": (3, 2), "pairs": (6, 4)}
 
 
-def time_ours(data: Path, model_cfg: dict[str, Any], batch_size: int, warmup: int, steps: int, device: str,
-              compile: bool = False) -> tuple[float, float]:
-    """(samples/s over `steps` steps after `warmup`, seconds of the first step: with `compile` the
-    compilation happens there)."""
+def interleaved_blocks(data: Path, model_cfg: dict[str, Any], batch_size: int, warmup: int, block_steps: int,
+                       pairs: int, device: str, compile: bool = False) -> tuple[list[dict[str, Any]], float]:
+    """Our Lightning loop and robomimic's `run_epoch` in one process, timed in alternating blocks
+    of `block_steps` gradient steps (`interleave.schedule(pairs)`: ours, robomimic, robomimic,
+    ours, ...), after `warmup` untimed steps of each.
+
+    Ours is the `Trainer` fit `guides-pl fit` runs; a callback, at the start of a batch that ends
+    one of our blocks, runs robomimic's blocks due next (`TrainUtils.run_epoch(num_steps=
+    block_steps)` on train.py's algo and loader, `robomimic_peer`) before our next block starts, so
+    no block of ours holds robomimic's time. Our block = its steps from one batch start to the batch
+    start after its last step (the next batch's fetch included, as in every step). Returns the
+    record of timed blocks in the order they ran and the seconds of our first step (with `compile`
+    the compilation happens there)."""
     import lightning.pytorch as pl
+    import robomimic.utils.train_utils as TrainUtils
+    from interleave import OURS, PEER, check_alternation, schedule
+    from robomimic_peer import bc_transformer_config, make_algo, train_loader
 
     from guides_pl.data import RobomimicDataModule
     from guides_pl.policies.gpt_fast import compile_gpt
     from guides_pl.policies.lightning_modules import BCTransformerModule
 
-    class Clock(pl.Callback):
+    if warmup < 1 or block_steps < 1:
+        raise ValueError(f"warmup and block steps must be >= 1, got {warmup}, {block_steps}")
+    config = bc_transformer_config(data, model_cfg, batch_size, LOW_DIM)
+    algo = make_algo(config, device)
+    rm_loader = train_loader(config)
+    if len(rm_loader) == 0:  # run_epoch would raise a bare StopIteration
+        raise ValueError(f"{data}: robomimic: no batch of {batch_size} from {len(rm_loader.dataset)} training windows")
+    order, blocks, epochs = schedule(pairs), [], itertools.count(1)
+
+    def robomimic_block(steps: int) -> dict[str, Any]:
+        t0 = time.perf_counter()
+        TrainUtils.run_epoch(model=algo, data_loader=rm_loader, epoch=next(epochs), num_steps=steps)
+        # drop_last=True: every batch robomimic draws holds batch_size samples
+        return {"side": PEER, "steps": steps, "samples": steps * batch_size, "start": t0,
+                "seconds": time.perf_counter() - t0}
+
+    class Interleaver(pl.Callback):
         def __init__(self) -> None:
-            self.starts: list[float] = []
+            self.started, self.pos, self.held = 0, 0, 0  # batch starts seen, next in `order`, last batch's samples
+            self.open: dict[str, Any] | None = None  # our block being timed
+            self.t0, self.first_step_s = 0.0, float("nan")
 
         def on_fit_start(self, trainer: pl.Trainer, module: pl.LightningModule) -> None:
             if compile:
                 compile_gpt(module.policy.net.nets["transformer"])
 
-        def on_train_batch_start(self, trainer: pl.Trainer, *_: Any) -> None:
-            self.starts.append(time.perf_counter())
+        def on_train_batch_start(self, trainer: pl.Trainer, module: pl.LightningModule, batch: Any,
+                                 batch_idx: int) -> None:
+            t = time.perf_counter()
+            if self.started == 0:
+                self.t0 = t
+            elif self.started == 1:
+                self.first_step_s = t - self.t0
+            if self.open is not None:  # the step that just ended is the open block's
+                self.open["steps"] += 1
+                self.open["samples"] += self.held
+                if self.open["steps"] == block_steps:
+                    self.open["seconds"] = t - self.open["start"]
+                    blocks.append(self.open)
+                    self.open = None
+            self.started += 1
+            if self.started == warmup + 1:
+                robomimic_block(warmup)  # robomimic's untimed warm-up, after ours
+            if self.started > warmup and self.open is None:
+                while self.pos < len(order) and order[self.pos] == PEER:
+                    blocks.append(robomimic_block(block_steps))
+                    self.pos += 1
+                if self.pos < len(order):
+                    self.pos += 1
+                    self.open = {"side": OURS, "steps": 0, "samples": 0, "start": time.perf_counter()}
+            self.held = batch_samples(batch)
 
-        def on_train_batch_end(self, trainer: pl.Trainer, *_: Any) -> None:
-            if trainer.global_step == warmup + steps:
-                self.starts.append(time.perf_counter())
-
-    clock = Clock()
+    clock = Interleaver()
+    # warm-up, our timed steps, and one more batch start to close our last block
+    max_steps = warmup + pairs * block_steps + 1
     dm = RobomimicDataModule(str(data), obs_keys=LOW_DIM, frame_stack=model_cfg["context_length"], seq_length=1,
                              batch_size=batch_size)
-    module = BCTransformerModule(config=model_cfg, epoch_every_n_steps=warmup + steps)
-    trainer = pl.Trainer(max_steps=warmup + steps, accelerator=device, devices=1, logger=False,
+    module = BCTransformerModule(config=model_cfg, epoch_every_n_steps=max_steps)
+    trainer = pl.Trainer(max_steps=max_steps, accelerator=device, devices=1, logger=False,
                          enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
                          limit_val_batches=0, callbacks=[clock])
     trainer.fit(module, datamodule=dm)
-    t = clock.starts
-    return steps * batch_size / (t[warmup + steps] - t[warmup]), t[1] - t[0]
-
-
-def time_robomimic(data: Path, model_cfg: dict[str, Any], batch_size: int, warmup: int, steps: int,
-                   device: str) -> float:
-    """robomimic's loop as `scripts/train.py` runs it (`robomimic_peer`): `run_epoch` for
-    `warmup` steps, then timed for `steps`."""
-    import robomimic.utils.train_utils as TrainUtils
-    from robomimic_peer import bc_transformer_config, make_algo, train_loader
-
-    config = bc_transformer_config(data, model_cfg, batch_size, LOW_DIM)
-    model = make_algo(config, device)
-    loader = train_loader(config)
-    if len(loader) == 0:  # run_epoch would raise a bare StopIteration
-        raise ValueError(f"{data}: robomimic: no batch of {batch_size} from {len(loader.dataset)} training windows")
-    TrainUtils.run_epoch(model=model, data_loader=loader, epoch=1, num_steps=warmup)
-    t0 = time.perf_counter()
-    TrainUtils.run_epoch(model=model, data_loader=loader, epoch=2, num_steps=steps)
-    return steps * batch_size / (time.perf_counter() - t0)
+    check_alternation(blocks, pairs)
+    return blocks, clock.first_step_s
 
 
 def _both_trainers(data: Path, model_cfg: dict[str, Any], batch_size: int) -> tuple[Any, Any, Any, Any, Any]:
@@ -234,13 +273,13 @@ def compile_ab(data: Path, model_cfg: dict[str, Any], batch_size: int, steps: in
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", type=Path, help="robomimic HDF5 (low-dim Lift); default: collect --collect demos")
-    p.add_argument("--collect", type=int, default=10, help="demos to collect when --data is not given")
+    p.add_argument("--collect", type=int, help="demos to collect when --data is not given (10; quick 5)")
     p.add_argument("--presets", nargs="+", choices=sorted(PRESETS), default=["cpu", "full"])
     p.add_argument("--batch-size", type=int, default=100)
-    p.add_argument("--steps", type=int, default=100, help="timed steps, cpu preset")
-    p.add_argument("--full-steps", type=int, default=20, help="timed steps, full preset")
-    p.add_argument("--warmup", type=int, default=3)
-    p.add_argument("--rounds", type=int, default=2)
+    p.add_argument("--steps", type=int, help="steps per timed block, cpu preset (20; quick 5)")
+    p.add_argument("--full-steps", type=int, help="steps per timed block, full preset (2; quick 1)")
+    p.add_argument("--warmup", type=int, help="untimed steps of each loop before the blocks (3; quick 2)")
+    p.add_argument("--pairs", type=int, help="timed blocks of each loop, ABBA order (6; quick 4)")
     p.add_argument("--compile", action="store_true", help="also time ours with compile_gpt (torch.compile)")
     p.add_argument("--interleaved", type=int, default=0, metavar="STEPS",
                    help="also: robomimic's and our gradient steps interleaved one by one in one process")
@@ -250,10 +289,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="only: torch.profiler tables of robomimic's and our steps, per preset")
     p.add_argument("--threads", type=int, default=2, help="torch threads on CPU (robomimic's train.py: 2)")
     p.add_argument("--device", default="cpu")
-    p.add_argument("--quick", action="store_true", help="5 demos, 30 (full: 5) steps, 1 round")
+    p.add_argument("--quick", action="store_true", help="the quick values of the options above")
     args = p.parse_args(argv)
-    if args.quick:
-        args.collect, args.steps, args.full_steps, args.rounds = 5, 30, 5, 1
+    for k, (full, quick) in DEFAULTS.items():  # what is given on the command line wins over --quick
+        if getattr(args, k) is None:
+            setattr(args, k, quick if args.quick else full)
 
     import torch
 
@@ -277,47 +317,43 @@ def main(argv: list[str] | None = None) -> int:
         for preset in args.presets if not (args.compile_ab or args.profile) else ():
             cfg = PRESETS[preset]
             steps = args.full_steps if preset == "full" else args.steps
-            runs: dict[str, list[float]] = {"ours": [], "robomimic": [], "compiled": []}
-            first: dict[str, list[float]] = {"ours": [], "compiled": []}
-            for _ in range(args.rounds):
-                runs["robomimic"].append(time_robomimic(data, cfg, args.batch_size, args.warmup, steps, args.device))
-                sps, first_s = time_ours(data, cfg, args.batch_size, args.warmup, steps, args.device)
-                runs["ours"].append(sps)
-                first["ours"].append(first_s)
-                if args.compile:
-                    sps, first_s = time_ours(data, cfg, args.batch_size, args.warmup, steps, args.device, compile=True)
-                    runs["compiled"].append(sps)
-                    first["compiled"].append(first_s)
-            med = {k: statistics.median(v) for k, v in runs.items() if v}
-            print(f"\nBC-Transformer training throughput, preset {preset} {cfg}, batch {args.batch_size}, "
-                  f"{steps} steps x {args.rounds} rounds, device {args.device}, torch threads "
-                  f"{torch.get_num_threads()}")
-            print("| loop | samples/s (median) | rounds | first step s |\n|---|---|---|---|")
-            names = {"ours": "guides-pl (Lightning)", "compiled": "guides-pl + compile_gpt",
-                     "robomimic": "robomimic 0.3 run_epoch"}
-            for k in med:
-                fs = ", ".join(f"{x:.1f}" for x in first.get(k, []))
-                print(f"| {names[k]} | {med[k]:.0f} | {', '.join(f'{x:.0f}' for x in runs[k])} | {fs} |")
-            ratio = med["ours"] / med["robomimic"]
-            print(f"ratio ours/robomimic: {ratio:.2f}x (goal >= 1.3x)")
+            runs = {"ours": interleaved_blocks(data, cfg, args.batch_size, args.warmup, steps, args.pairs, args.device)}
+            if args.compile:
+                runs["compiled"] = interleaved_blocks(data, cfg, args.batch_size, args.warmup, steps, args.pairs,
+                                                      args.device, compile=True)
+            print(f"\nBC-Transformer training throughput, preset {preset} {cfg}, batch {args.batch_size}, device "
+                  f"{args.device}, torch threads {torch.get_num_threads()}; INTERLEAVED: {args.pairs} pairs of "
+                  f"{steps}-step blocks, ours and robomimic's alternating (ABBA), {args.warmup} warm-up steps each "
+                  "excluded")
+            print("| loop | samples/s (median of blocks) | per block, in order | first step s |\n|---|---|---|---|")
+            sums = {k: summarize(blocks) for k, (blocks, _) in runs.items()}
+            names = {"ours": "guides-pl (Lightning)", "compiled": "guides-pl + compile_gpt"}
+            for k, (_, first_s) in runs.items():
+                print(f"| {names[k]} | {sums[k]['ours']:.0f} | {', '.join(f'{x:.0f}' for x in sums[k]['ours_blocks'])} "
+                      f"| {first_s:.1f} |")
+                print(f"| robomimic 0.3 run_epoch (beside {names[k]}) | {sums[k]['peer']:.0f} | "
+                      f"{', '.join(f'{x:.0f}' for x in sums[k]['peer_blocks'])} | |")
+            r = sums["ours"]
+            print(f"ratio of medians ours/robomimic: {r['ratio']:.2f}x; within pairs {r['ratio_min']:.2f}x to "
+                  f"{r['ratio_max']:.2f}x (goal >= 1.3x)")
+            report(f"training, BC-T {preset} preset, interleaved ({args.pairs} pairs x {steps} steps; pairs "
+                   f"{r['ratio_min']:.2f}-{r['ratio_max']:.2f}x)", f"{r['ours']:.0f} samples/s",
+                   f"robomimic run_epoch {r['peer']:.0f}", r["ratio"], ">= 1.3x")
             if args.interleaved:
                 r = interleaved(data, cfg, args.batch_size, args.interleaved)
                 ours_sps, rm_sps = r["ours_samples_per_s"], r["robomimic_samples_per_s"]
-                ratio = ours_sps / rm_sps
-                print(f"interleaved, {args.interleaved} steps each: robomimic {r['robomimic']:.2f} s/step, ours "
-                      f"{r['ours']:.2f} s/step: ratio {ratio:.2f}x in samples/s (goal >= 1.3x)")
+                print(f"steps interleaved one by one (the loops left out), {args.interleaved} steps each: robomimic "
+                      f"{r['robomimic']:.2f} s/step, ours {r['ours']:.2f} s/step: ratio {ours_sps / rm_sps:.2f}x in "
+                      "samples/s (goal >= 1.3x)")
                 report(f"training, BC-T {preset} preset, steps interleaved", f"{ours_sps:.1f} samples/s",
-                       f"robomimic train_on_batch {rm_sps:.1f}", ratio, ">= 1.3x")
-            else:
-                report(f"training, BC-T {preset} preset", f"{med['ours']:.0f} samples/s",
-                       f"robomimic run_epoch {med['robomimic']:.0f}", ratio, ">= 1.3x")
+                       f"robomimic train_on_batch {rm_sps:.1f}", ours_sps / rm_sps, ">= 1.3x")
             if args.compile:
-                step_eager = args.batch_size / med["ours"]
-                step_comp = args.batch_size / med["compiled"]
-                compile_s = statistics.median(first["compiled"]) - statistics.median(first["ours"])
-                gain = step_eager - step_comp
-                print(f"compile_gpt: {med['compiled'] / med['ours']:.2f}x eager per step; compile time "
-                      f"~{compile_s:.0f} s (first step, compiled minus eager); pays back after "
+                # each against the robomimic blocks beside it: a ratio of ratios, not two moments of the load
+                speedup = sums["compiled"]["ratio"] / sums["ours"]["ratio"]
+                compile_s = runs["compiled"][1] - runs["ours"][1]
+                gain = args.batch_size / sums["ours"]["ours"] * (1 - 1 / speedup)  # seconds saved per step
+                print(f"compile_gpt: {speedup:.2f}x eager per step (each against its robomimic blocks); compile "
+                      f"time ~{compile_s:.0f} s (first step, compiled minus eager); pays back after "
                       + (f"{compile_s / gain:.0f} steps" if gain > 0 else "never (no per-step gain)"))
     return 0
 
