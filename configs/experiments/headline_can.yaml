@@ -22,7 +22,8 @@
 #   OMP_NUM_THREADS=1 guides-pl fit --config configs/instructor/tiny_headline.yaml --data.init_args.data_path='[data/cann80_img.hdf5]' \
 #       --data.init_args.retrieval_share 0.5 --data.init_args.retrieval_k 2 --data.init_args.retrieval_wrong_rate 0.15 \
 #       --data.init_args.retrieval_irrelevant_rate 0.15 --model.init_args.save_dir runs/instructor/tiny_headline_can \
-#       --trainer.default_root_dir runs/instructor/tiny_headline_can --trainer.max_epochs 20
+#       --trainer.default_root_dir runs/instructor/tiny_headline_can --trainer.max_epochs 8
+#   (8 epochs of 251 steps: the ~2,000 optimizer steps of Lift's 20 epochs on 60 demos)
 #   C=runs/can15/base/checkpoints; python benchmarks/convergence.py --ckpt $C/epoch=29.ckpt --ckpt $C/epoch=49.ckpt \
 #       --ckpt $C/epoch=79.ckpt --ckpt $C/epoch=99.ckpt --ckpt $C/epoch=119.ckpt --ckpt $C/epoch=149.ckpt \
 #       --episodes 20 --horizon 400 --seed 2000 --workers 2 --data data/cann80_img.hdf5 --out runs/can15/convergence
