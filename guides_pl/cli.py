@@ -59,7 +59,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "experiment": ("guides_pl.experiments.experiment_cli:main", "Run base / control / GUIDES arms from one base checkpoint."),
     "analyze": ("guides_pl.experiments.analyze_cli:main", "Analyses: tsne | headline | sweep | agreement."),
     "relabel-rollouts": ("guides_pl.experiments.dagger:main", "Roll out a policy; write its states with expert-oracle labels (DAgger)."),
-    "memory": ("guides_pl.reflector.memory.cli:main", "Inspect the Reflector's execution log: stats|export|import|prune."),
+    "memory": ("guides_pl.reflector.memory.cli:main", "Inspect and seed the Reflector's execution log: stats|export|import|prune|seed."),
     "reflector": ("guides_pl.experiments.reflector_cli:main", "Reflector tools: calibrate (tau for a target trigger rate), frames (examples on held-out frames), batches (success per batch as the log grows)."),
     "zoo": ("guides_pl.zoo.cli:main", "Model zoo: list | info | download | verify."),
     "quickstart": ("guides_pl.quickstart:main", "The README main job: collect -> base -> GUIDES -> rollout table."),

@@ -8,7 +8,7 @@ from pathlib import Path
 import guides_pl.reflector.memory as memory_pkg
 
 # bottom to top: a module may import only modules on a lower floor
-FLOORS = [{"schema", "dedup"}, {"io", "index"}, {"store"}, {"cli"}]
+FLOORS = [{"schema", "dedup"}, {"io", "index"}, {"store"}, {"seed"}, {"cli"}]
 PKG = "guides_pl.reflector.memory"
 
 
@@ -50,4 +50,4 @@ def test_public_names_import_from_the_package() -> None:
 
     assert (A2, E2) == (AddReport, ExecutionLog)
     assert issubclass(ExecutionLogError, RuntimeError) and Record.__dataclass_fields__["score"].default is None
-    assert SOURCES == ("instructor", "reflector") and text_hash("A b.", "c") == text_hash("a  b", "c")
+    assert SOURCES == ("instructor", "reflector", "demo") and text_hash("A b.", "c") == text_hash("a  b", "c")

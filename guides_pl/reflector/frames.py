@@ -9,7 +9,7 @@ three ways:
 * ``wrong``: k examples with another verb, nearest to the Instructor's own condition (a
   misleading retrieval);
 * ``retrieved``: the Reflector's own loop (diagnosis by its LLM, a query from it, top-k from an
-  execution log holding the training demos' pairs), on every frame whose confidence is below 1; an unparseable re-answer is not kept there
+  execution log seeded with the training demos' pairs as `guides-pl memory seed` seeds one), on every frame whose confidence is below 1; an unparseable re-answer is not kept there
   (the Reflector's rule), so its "right after" and confidences are those of the answer kept.
 
 For each arm, on frames where the Instructor alone is wrong and on those where it is right: how
@@ -29,24 +29,26 @@ from typing import Any
 
 import numpy as np
 
-from guides_pl.instructor.dataset import InstructionDataset, split_demos
+from guides_pl.instructor.dataset import split_demos
 from guides_pl.instructor.labelers import action_verb
 from guides_pl.instructor.prompt import format_examples_text
 from guides_pl.instructor.retrieval_aug import ExamplePool
 from guides_pl.reflector.calibrate import held_out_frames
+from guides_pl.reflector.memory.seed import demo_pairs, demo_samples, seed_pairs
 
 __all__ = ["ARMS", "format_frames", "measure_frames", "training_pool"]
 
 ARMS = ("right", "wrong", "retrieved")
 
 
+def _training_samples(paths: Sequence[str | Path]) -> list[dict[str, Any]]:
+    """The labeled steps of each file's training demos (the complement of its held-out ones)."""
+    return [s for p in paths for s in demo_samples(p, split_demos(p)[0])]
+
+
 def training_pool(paths: Sequence[str | Path]) -> ExamplePool:
     """The (condition, action) pairs of each file's training demos (the complement of its held-out ones)."""
-    samples: list[dict[str, Any]] = []
-    for p in paths:
-        train, _ = split_demos(p)
-        samples += InstructionDataset(p, train, image_key=None).samples
-    return ExamplePool(samples)
+    return ExamplePool(_training_samples(paths))
 
 
 def _mean(xs: list[float]) -> float | None:
@@ -92,7 +94,8 @@ def measure_frames(instructor: Any, paths: Sequence[str | Path], k: int = 2, cam
     from guides_pl.reflector.memory import ExecutionLog
 
     frames = held_out_frames(paths, split="valid", camera=camera, stride=stride, max_frames=max_frames)
-    pool = training_pool(paths)
+    samples = _training_samples(paths)
+    pool = ExamplePool(samples)
     images, states, tasks = [f["image"] for f in frames], [f["state"] for f in frames], [f["task"] for f in frames]
     plain = instructor.generate(images, states, tasks, batch_size=batch_size)
     alone = [action_verb(o.next_action) is not None and action_verb(o.next_action) == action_verb(f["next_action"])
@@ -113,9 +116,8 @@ def measure_frames(instructor: Any, paths: Sequence[str | Path], k: int = 2, cam
 
             embedder = SentenceEncoder()
         log = ExecutionLog(Path(tmp) / "log.sqlite", embedder=embedder)
-        for task in sorted(set(pool.tasks)):
-            pairs = [p for p, t in zip(pool.pairs, pool.tasks, strict=True) if t == task]
-            log.add_many(task, pairs, run_id="training-demos")
+        # the pool's pairs, stored as `guides-pl memory seed` stores them (under the frames' own task text)
+        seed_pairs(log, demo_pairs(samples))
         refl = Reflector(instructor, log, llm=llm, tau=1.0, k=k, run_id="frames")
         refl.events = deque()  # one event per reflected frame, all kept
         after, _ = refl.reflect(images, states, tasks, plain)

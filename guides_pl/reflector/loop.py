@@ -269,6 +269,10 @@ class ReflectorConfig:
     `tau` is a number, or `{quantile: r, data: [labeled .hdf5, ...]}`: calibrated at `build` on
     the Instructor's answers to those files' held-out frames so the Reflector fires on a share r
     (`guides_pl.reflector.calibrate.resolve_tau`; each rollout worker calibrates once).
+    `seed_data` (labeled .hdf5 files; with `seed_filter_key` / `seed_max_demos` choosing their
+    demos) seeds the log with the demos' labels before the first episode, under each file's task
+    description (`guides_pl.reflector.memory.seed`, as `guides-pl memory seed`): once per store,
+    idempotent, so every worker's `build` may call it.
     """
 
     store: str
@@ -285,6 +289,9 @@ class ReflectorConfig:
     run_id: str | None = None
     max_records: int | None = None
     trace: str | None = None
+    seed_data: list[str] | None = None
+    seed_filter_key: str | None = None
+    seed_max_demos: int | None = None
 
     @classmethod
     def load(cls, spec: str | os.PathLike[str] | dict[str, Any]) -> ReflectorConfig:
@@ -323,9 +330,33 @@ class ReflectorConfig:
             tau, row = resolve_tau(tau, instructor, source=f"Reflector config (store {self.store})")
             log.info("Reflector: tau %.4f calibrated for trigger rate %.2f (%.2f on %d frames)", tau,
                      row["target_rate"], row["rate"], row["frames"])
+        plan = self.seed_plan()  # seed files are read and checked before the store is opened
         memory = ExecutionLog(self.store, embedder=SentenceEncoder() if self.embedder == "minilm" else HashingEmbedder())
+        if plan is not None:
+            self.seed(memory, plan)
         llm = make_llm(self.llm, model=self.llm_model, base_url=self.llm_base_url, api_key_env=self.llm_api_key_env,
                        timeout_s=self.llm_timeout_s)
         return Reflector(instructor, memory, llm=llm, tau=tau, k=self.k, max_iterations=self.max_iterations,
                          same_task_only=self.same_task_only, run_id=self.run_id, max_records=self.max_records,
                          trace=self.trace)
+
+    def seed_plan(self) -> Any:
+        """The `SeedPlan` of `seed_data` (None without it); errors name the file and field."""
+        if not self.seed_data:
+            return None
+        from guides_pl.reflector.memory.seed import plan_seed
+
+        paths = [self.seed_data] if isinstance(self.seed_data, (str, os.PathLike)) else list(self.seed_data)
+        return plan_seed(paths, filter_key=self.seed_filter_key, max_demos=self.seed_max_demos)
+
+    def seed(self, memory: ExecutionLog, plan: Any = None) -> Any:
+        """Seed `memory` from `seed_data` (a no-op without it, and for files already seeded); the
+        `SeedReport`, or None without `seed_data`."""
+        plan = plan if plan is not None else self.seed_plan()
+        if plan is None:
+            return None
+        from guides_pl.reflector.memory.seed import seed_log
+
+        report = seed_log(memory, plan)
+        log.info("Reflector: %s", report.line())
+        return report

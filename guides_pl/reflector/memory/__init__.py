@@ -1,7 +1,8 @@
 """The execution log M_task (one concept, one direction of imports between its modules):
 
 ```
-cli      `guides-pl memory stats|export|import|prune`
+cli      `guides-pl memory stats|export|import|prune|seed`
+seed     labeled demos' (condition, action) pairs into a log, once per file and selection
 store    ExecutionLog: the SQLite store + search facade
 io       JSONL export/import, pruning        index   keeping the search index in sync
 schema   SQLite layout, Record/AddReport      dedup   which new pairs fold into which records

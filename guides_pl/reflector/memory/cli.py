@@ -1,4 +1,8 @@
-"""`guides-pl memory stats|export|import|prune --store PATH`: inspect and maintain an execution log."""
+"""`guides-pl memory stats|export|import|prune|seed --store PATH`: inspect, maintain and seed an execution log.
+
+`seed` adds the distinct (condition, action) labels of robomimic demo files
+(:mod:`~guides_pl.reflector.memory.seed`), e.g.
+`guides-pl memory seed --store runs/memory/x.sqlite --data data/a.hdf5 --filter-key train --max-demos 15`."""
 
 from __future__ import annotations
 
@@ -6,6 +10,8 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+
+from guides_pl.reflector.memory.schema import SOURCES
 
 __all__ = ["main"]
 
@@ -33,9 +39,17 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--max-records", type=int, default=None, help="keep only the N most recently seen")
     r.add_argument("--older-than-days", type=float, default=None, help="drop records not seen for D days")
     r.add_argument("--task", default=None)
-    r.add_argument("--source", choices=("instructor", "reflector"), default=None)
+    r.add_argument("--source", choices=SOURCES, default=None)
     r.add_argument("--dry-run", action="store_true", help="only count what would be deleted")
     r.add_argument("--all", action="store_true", help="required to delete with no age/size limit")
+    d = add("seed", "Add the distinct (condition, action) labels of labeled demo files (idempotent).")
+    d.add_argument("--data", action="append", required=True, metavar="HDF5",
+                   help="labeled robomimic file (`guides-pl label` output); repeat for several")
+    d.add_argument("--filter-key", default=None, help="only the demos of mask/<key> (e.g. train); default all demos")
+    d.add_argument("--max-demos", type=int, default=None,
+                   help="only the first N demos of each file's selection (as the policy's max_train_demos)")
+    d.add_argument("--task", default=None, help="task text to store under; default each file's task description "
+                   "(what a rollout's Reflector retrieves with)")
     return p
 
 
@@ -44,6 +58,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     from guides_pl.reflector.embed import HashingEmbedder, SentenceEncoder
     from guides_pl.reflector.memory.store import ExecutionLog, ExecutionLogError
 
+    plan = None
+    if args.action == "seed":  # every input is read and checked before the store is opened
+        from guides_pl.data.validate import DatasetError
+        from guides_pl.reflector.memory.seed import plan_seed
+
+        try:
+            plan = plan_seed(args.data, filter_key=args.filter_key, max_demos=args.max_demos, task=args.task)
+        except (DatasetError, ValueError) as err:
+            print(f"guides-pl memory seed: error: {err}", file=sys.stderr)
+            return 2
     embedder = SentenceEncoder() if args.embedder == "minilm" else HashingEmbedder()
     # An unusable store raises ExecutionLogError naming it: one line and exit 2 (guides_pl.cli).
     log = ExecutionLog(args.store, embedder=embedder, read_only=args.action in ("stats", "export"))
@@ -74,6 +98,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             n = log.prune(max_records=args.max_records, older_than_s=older, task=args.task, source=args.source,
                           dry_run=args.dry_run)
             print(f"{'would delete' if args.dry_run else 'deleted'} {n} records; store has {len(log)}")
+        elif args.action == "seed":
+            from guides_pl.reflector.memory.seed import seed_log
+
+            print(seed_log(log, plan).line())
     except (ExecutionLogError, ValueError, FileNotFoundError) as err:  # a bad JSONL, a missing --in file
         print(f"guides-pl memory: error: {err}", file=sys.stderr)
         return 2

@@ -17,7 +17,7 @@ __all__ = ["FORMAT", "SCHEMA_VERSION", "SOURCES", "AddReport", "ExecutionLogErro
 
 FORMAT = "guides-pl-execution-log"
 SCHEMA_VERSION = 1
-SOURCES = ("instructor", "reflector")
+SOURCES = ("instructor", "reflector", "demo")  # demo: seeded from labeled demos (memory.seed)
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
