@@ -1,8 +1,11 @@
 # The PickPlaceCanNarrow headline (issues 18 and 30), re-run clean like headline_lift.yaml: a
 # base policy that sees the object pose (EEF pose + gripper + robosuite's object-state) but is
-# given few demos, 15 of 80, trained E = 150 epochs of 100 steps (issue 18's E = 50 was not
-# converged: its validation loss still fell); an Instructor that sees the 32x32 camera, trained on
-# the task's 80 demos (5.3x the policy's; control_more_data gives those demos to the policy), with
+# given few demos, 30 of 80, trained E = 150 epochs of 100 steps (issue 18's base, 15 demos and
+# E = 50, was not converged: its validation loss still fell). With 15 demos the E = 150 base was
+# not mid-range: 15% at 150 epochs on selection episodes 2000-2019, falling from 60% at 50
+# (docs/results/headline_can_clean_convergence15.md), so the base is given 30 (chosen on those
+# selection episodes, before any test episode ran); an Instructor that sees the 32x32 camera, trained on
+# the task's 80 demos (2.7x the policy's; control_more_data gives those demos to the policy), with
 # half its training prompts carrying 2 retrieved examples (issue 34: the Instructor the Reflector
 # arm can re-prompt; guides and guides_reflector share it). The gap here is data, not sight: a
 # blind can base is not mid-range (docs/results/headline_blind.md). PickPlaceCanNarrow: the
@@ -16,17 +19,17 @@
 #   guides-pl collect --task PickPlaceCanNarrow --episodes 80 --out data/cann80_img.hdf5 --cameras agentview --image-size 32 --workers 2
 #   guides-pl label --data data/cann80_img.hdf5 --directions
 #   OMP_NUM_THREADS=1 guides-pl fit --config configs/data/lift_lowdim.yaml --config configs/policy/bc_transformer_cpu.yaml \
-#       --config configs/trainer/cpu.yaml --data.init_args.paths data/cann80_img.hdf5 --data.init_args.max_train_demos 15 \
+#       --config configs/trainer/cpu.yaml --data.init_args.paths data/cann80_img.hdf5 --data.init_args.max_train_demos 30 \
 #       --data.init_args.obs_keys='[robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos, object]' --trainer.max_epochs 150 \
-#       --trainer.logger=CSVLogger --trainer.logger.save_dir=runs --trainer.logger.name=can15 --trainer.logger.version=base
+#       --trainer.logger=CSVLogger --trainer.logger.save_dir=runs --trainer.logger.name=can30 --trainer.logger.version=base
 #   OMP_NUM_THREADS=1 guides-pl fit --config configs/instructor/tiny_headline.yaml --data.init_args.data_path='[data/cann80_img.hdf5]' \
 #       --data.init_args.retrieval_share 0.5 --data.init_args.retrieval_k 2 --data.init_args.retrieval_wrong_rate 0.15 \
 #       --data.init_args.retrieval_irrelevant_rate 0.15 --model.init_args.save_dir runs/instructor/tiny_headline_can \
 #       --trainer.default_root_dir runs/instructor/tiny_headline_can --trainer.max_epochs 8
 #   (8 epochs of 251 steps: the ~2,000 optimizer steps of Lift's 20 epochs on 60 demos)
-#   C=runs/can15/base/checkpoints; python benchmarks/convergence.py --ckpt $C/epoch=29.ckpt --ckpt $C/epoch=49.ckpt \
+#   C=runs/can30/base/checkpoints; python benchmarks/convergence.py --ckpt $C/epoch=29.ckpt --ckpt $C/epoch=49.ckpt \
 #       --ckpt $C/epoch=79.ckpt --ckpt $C/epoch=99.ckpt --ckpt $C/epoch=119.ckpt --ckpt $C/epoch=149.ckpt \
-#       --episodes 20 --horizon 400 --seed 2000 --workers 2 --data data/cann80_img.hdf5 --out runs/can15/convergence
+#       --episodes 20 --horizon 400 --seed 2000 --workers 2 --data data/cann80_img.hdf5 --out runs/can30/convergence
 #   OMP_NUM_THREADS=1 guides-pl experiment --config configs/experiments/headline_can_selection.yaml
 #   OMP_NUM_THREADS=1 guides-pl experiment --config configs/experiments/headline_can.yaml
 #   guides-pl analyze headline runs/experiments/headline_can/results.json
@@ -35,13 +38,13 @@
 #   guides-pl experiment --print_config --config configs/experiments/headline_can.yaml
 __base__: headline_base.yaml
 name: headline_can
-description: "PickPlaceCanNarrow, BC-Transformer with object pose (15 demos, E = 150), Instructor on the task's 80 demos; seed's control, control_frozen, control_more_data, GUIDES, GUIDES + Reflector, expert oracle (fresh, gated), random, accuracy sweep"
-base_ckpt: runs/can15/base/checkpoints/epoch=149.ckpt
+description: "PickPlaceCanNarrow, BC-Transformer with object pose (30 demos, E = 150), Instructor on the task's 80 demos; seed's control, control_frozen, control_more_data, GUIDES, GUIDES + Reflector, expert oracle (fresh, gated), random, accuracy sweep"
+base_ckpt: runs/can30/base/checkpoints/epoch=149.ckpt
 data:
   init_args:
     paths: data/cann80_img.hdf5
     obs_keys: [robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos, object]
-    max_train_demos: 15
+    max_train_demos: 30
 rollout:
   horizon: 400
 finetune:
@@ -58,12 +61,12 @@ arms:
   # GUIDES' trainable parameters without g: inject_at follows the guides arm's recipe
   - {name: control_frozen, guidance: none, finetune: {inject_at: null}, description: "GUIDES' trainable parameters (phi frozen), no guidance"}
   # the skeptic's arm: the seed's control given the Instructor's extra demos of this task as data
-  # (all 80 demos of the file, where the policy got 15)
+  # (all 80 demos of the file, where the policy got 30)
   - name: control_more_data
     guidance: none
     finetune: {trainable: all, optimizer: base}
     data: {init_args: {max_train_demos: null}}
-    description: "seed's control on all 80 demos of the task (15 the policy's + 65 only the Instructor saw)"
+    description: "seed's control on all 80 demos of the task (30 the policy's + 50 only the Instructor saw)"
   # GUIDES with the recipe headline_can_selection.yaml chooses on selection episodes 2000-2029
   # (written before that run with the shipped recipe, g at the transformer output, psi at D's rate)
   - name: guides
@@ -71,7 +74,7 @@ arms:
     description: "GUIDES (g at the transformer output, psi at D's rate), Instructor"
   # GUIDES + Reflector (issue 34, item 5): the same GUIDES weights and Instructor; tau = the
   # Instructor's 20% confidence quantile on the file's held-out demo frames (not episodes), so it
-  # fires on ~1 answer in 5; the execution log starts from the policy's 15 training demos' labels
+  # fires on ~1 answer in 5; the execution log starts from the policy's 30 training demos' labels
   # (guides-pl memory seed ...) and grows from each successful episode
   - name: guides_reflector
     train_from: guides
