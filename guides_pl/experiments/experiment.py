@@ -27,6 +27,11 @@ The YAML is parsed by `guides_pl.experiments.experiment_config` (typed dataclass
 and the field). Rollouts run through the evaluation layer's runner, named by `evaluator` ("module:function",
 default `guides_pl.evaluation.rollout:run_rollouts`) and resolved at run time, so a config can
 swap the runner and `import guides_pl.experiments.experiment` does not load robosuite.
+
+The run is a list of stages (`experiment_plan`: each arm's fine-tune per seed, each arm's
+rollouts per seed), run here one after the other, or as Ray tasks side by side with
+`parallel_arms.enabled` (`guides_pl.experiments.ray_arms`), into the same folders under the same
+cache keys.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ import inspect
 import json
 import logging
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -61,8 +67,9 @@ from guides_pl.experiments.experiment_config import (
 )
 
 # the config's names, here too: `guides_pl.cli.USER_ERRORS` names the error by this module
-__all__ = ["ArmConfig", "ExperimentConfig", "ExperimentConfigError", "evaluate_arm", "load_experiment",
-           "load_experiment_config", "parse_experiment_config", "run_experiment", "train_arm"]
+__all__ = ["ArmConfig", "ExperimentConfig", "ExperimentConfigError", "RolloutStage", "TrainStage", "evaluate_arm",
+           "experiment_plan", "load_experiment", "load_experiment_config", "parse_experiment_config",
+           "run_experiment", "run_rollout_stage", "run_train_stage", "train_arm"]
 
 log = logging.getLogger(__name__)
 
@@ -249,10 +256,33 @@ def arm_leverage(cfg: ExperimentConfig, checkpoint: str, out_dir: Path) -> dict[
         return cached_guidance_leverage(out_dir / "leverage.json", str(checkpoint), cfg.data_paths)
 
 
-def run_experiment(cfg: ExperimentConfig, arms: list[str] | None = None, skip_rollouts: bool = False) -> dict[str, Any]:
-    """Train and evaluate every arm for every seed; write and return the report dict."""
-    from guides_pl.experiments.experiment_report import build_report, write_report
+@dataclass(frozen=True)
+class TrainStage:
+    """One arm's fine-tune for one training seed; `match`: the arm trained before it (same seed)
+    whose E_η it trains for (None: its own schedule)."""
 
+    arm: ArmConfig
+    seed: int
+    out_dir: Path
+    match: str | None = None
+
+
+@dataclass(frozen=True)
+class RolloutStage:
+    """One arm's rollouts for one training seed; `source`: the training arm whose checkpoint it
+    rolls out (None: the base checkpoint)."""
+
+    arm: ArmConfig
+    seed: int
+    out_dir: Path
+    source: str | None = None
+
+
+def experiment_plan(cfg: ExperimentConfig, arms: list[str] | None = None
+                    ) -> tuple[list[ArmConfig], list[TrainStage | RolloutStage]]:
+    """(the selected arms, the stages in the order the local runner runs them). A stage depends
+    only on stages before it (a `TrainStage` named by `match` or `source`, same seed): the Ray
+    runner (`guides_pl.experiments.ray_arms`) runs the rest of them side by side."""
     selected = [a for a in cfg.arms if arms is None or a.name in arms]
     first_aem = next((a.name for a in cfg.arms if a.trains and a.guidance == "aem"), None)
     # a control arm run alone (`--arms control`) still needs its GUIDES arm's E_η (loaded, not
@@ -260,37 +290,73 @@ def run_experiment(cfg: ExperimentConfig, arms: list[str] | None = None, skip_ro
     matched = {a.match_epochs or (first_aem if a.guidance == "none" else None) for a in selected if a.trains}
     needed = {a.name for a in selected} | {a.train_from for a in selected if a.train_from} | (matched - {None})
     root = Path(cfg.output_dir) / cfg.name
-    records: dict[str, dict[int, dict[str, Any]]] = {}
+    stages: list[TrainStage | RolloutStage] = []
     for seed in cfg.seeds:
-        trained: dict[str, dict[str, Any]] = {}
         # GUIDES arms first: the control arms take their E_η.
         order = sorted((a for a in cfg.arms if a.trains and a.name in needed), key=lambda a: a.guidance != "aem")
-        for arm in order:
+        for i, arm in enumerate(order):
             match = arm.match_epochs or (first_aem if arm.guidance == "none" else None)
-            override = trained[match]["schedule"]["epochs"] if match and match in trained else None
-            t0 = time.perf_counter()
-            trained[arm.name] = train_arm(cfg, arm, seed, root / arm.name / f"seed_{seed}", schedule_override=override)
-            trained[arm.name]["train_wall_s"] = time.perf_counter() - t0  # this run's stage time (cost report)
-            if arm.guidance == "aem" and not skip_rollouts:
-                trained[arm.name]["leverage"] = arm_leverage(cfg, trained[arm.name]["checkpoint"],
-                                                             root / arm.name / f"seed_{seed}")
+            earlier = {a.name for a in order[:i]}  # an arm not trained before this one gives no E_η
+            stages.append(TrainStage(arm, seed, root / arm.name / f"seed_{seed}", match if match in earlier else None))
         for arm in selected:
             if arm.kind == "base":
                 # The base checkpoint does not depend on the training seed and its episodes are
                 # seeded by episode index: rolling it out per seed would repeat the same episodes
                 # and count them again in the pooled n. One rollout, under the first seed.
-                if seed != cfg.seeds[0]:
-                    continue
-                rec = {"checkpoint": cfg.base_ckpt, "seed": seed}
-                arm_dir = root / arm.name
+                if seed == cfg.seeds[0]:
+                    stages.append(RolloutStage(arm, seed, root / arm.name))
             else:
-                rec = dict(trained.get(arm.train_from or arm.name, {}))
-                arm_dir = root / arm.name / f"seed_{seed}"
-            if not skip_rollouts:
-                t0 = time.perf_counter()
-                rec["rollouts"] = evaluate_arm(cfg, arm, rec["checkpoint"], arm_dir)
-                rec["rollout_wall_s"] = time.perf_counter() - t0
-            records.setdefault(arm.name, {})[seed] = rec
+                stages.append(RolloutStage(arm, seed, root / arm.name / f"seed_{seed}", arm.train_from or arm.name))
+    return selected, stages
+
+
+def run_train_stage(cfg: ExperimentConfig, stage: TrainStage, matched: dict[str, Any] | None,
+                    skip_rollouts: bool = False) -> dict[str, Any]:
+    """Fine-tune `stage`'s arm (for the epochs of `matched`, the record of its `match` arm) and,
+    for a GUIDES arm with rollouts to come, measure its leverage; returns its record."""
+    override = matched["schedule"]["epochs"] if matched else None
+    t0 = time.perf_counter()
+    rec = train_arm(cfg, stage.arm, stage.seed, stage.out_dir, schedule_override=override)
+    rec["train_wall_s"] = time.perf_counter() - t0  # this run's stage time (cost report)
+    if stage.arm.guidance == "aem" and not skip_rollouts:
+        rec["leverage"] = arm_leverage(cfg, rec["checkpoint"], stage.out_dir)
+    return rec
+
+
+def run_rollout_stage(cfg: ExperimentConfig, stage: RolloutStage, trained: dict[str, Any] | None,
+                      skip_rollouts: bool = False) -> dict[str, Any]:
+    """The arm's record for the seed: its training record (`trained`, None for the base arm) with
+    its rollouts added (none with `skip_rollouts`)."""
+    rec = dict(trained) if trained is not None else {"checkpoint": cfg.base_ckpt, "seed": stage.seed}
+    if not skip_rollouts:
+        t0 = time.perf_counter()
+        rec["rollouts"] = evaluate_arm(cfg, stage.arm, rec["checkpoint"], stage.out_dir)
+        rec["rollout_wall_s"] = time.perf_counter() - t0
+    return rec
+
+
+def run_experiment(cfg: ExperimentConfig, arms: list[str] | None = None, skip_rollouts: bool = False) -> dict[str, Any]:
+    """Train and evaluate every arm for every seed; write and return the report dict. With
+    `parallel_arms.enabled` (and `rollout.backend: ray`) the stages run as Ray tasks
+    (`guides_pl.experiments.ray_arms`), into the same folders under the same cache keys."""
+    from guides_pl.experiments.experiment_report import build_report, write_report
+    from guides_pl.experiments.ray_arms import parallel_arms_options, run_stages_on_ray
+
+    selected, stages = experiment_plan(cfg, arms)
+    if parallel_arms_options(cfg) is not None:
+        results = run_stages_on_ray(cfg, stages, skip_rollouts)
+    else:
+        results, trained = [], {}
+        for stage in stages:
+            if isinstance(stage, TrainStage):
+                matched = trained.get((stage.match, stage.seed)) if stage.match else None
+                trained[(stage.arm.name, stage.seed)] = run_train_stage(cfg, stage, matched, skip_rollouts)
+            else:
+                source = trained.get((stage.source, stage.seed), {}) if stage.source else None
+                results.append(run_rollout_stage(cfg, stage, source, skip_rollouts))
+    records: dict[str, dict[int, dict[str, Any]]] = {}
+    for stage, rec in zip((s for s in stages if isinstance(s, RolloutStage)), results, strict=True):
+        records.setdefault(stage.arm.name, {})[stage.seed] = rec
     report = build_report(cfg, selected, records)
-    write_report(report, root)
+    write_report(report, Path(cfg.output_dir) / cfg.name)
     return report

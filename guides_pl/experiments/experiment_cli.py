@@ -49,6 +49,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=("local", "ray"), default=None,
                    help="= --rollout.backend: rollouts in local worker processes or on Ray actors (guides-pl[ray])")
     p.add_argument("--address", default=None, help="= --rollout.address: the Ray cluster (default: a local instance)")
+    p.add_argument("--parallel-arms", action="store_true", help="= --parallel_arms.enabled true: with --backend ray, "
+                   "each arm's fine-tune and rollouts are Ray tasks, side by side where the cluster has room "
+                   "(--parallel_arms.cpus N CPUs each, --parallel_arms.gpus G GPUs per fine-tune)")
     return p
 
 
@@ -60,6 +63,8 @@ def overrides_of(args: argparse.Namespace, rest: list[str]) -> list[str]:
                         ("--rollout.backend", args.backend), ("--rollout.address", args.address)):
         if value is not None:
             out += [flag, str(value)]
+    if args.parallel_arms:
+        out += ["--parallel_arms.enabled", "true"]
     if args.seeds is not None:
         given = " ".join(args.seeds).strip()
         out += ["--seeds", given if given.startswith("[") else "[" + ", ".join(args.seeds) + "]"]
@@ -67,8 +72,10 @@ def overrides_of(args: argparse.Namespace, rest: list[str]) -> list[str]:
 
 
 def _check_backend(cfg: ExperimentConfig) -> None:
-    """Before hours of fine-tuning: a Ray backend needs ray installed; an address needs the backend."""
+    """Before hours of fine-tuning: a Ray backend needs ray installed; an address and parallel
+    arms need the backend."""
     from guides_pl.experiments.experiment import ExperimentConfigError
+    from guides_pl.experiments.ray_arms import parallel_arms_options
     from guides_pl.extras import MissingExtraError, require
 
     rollout = cfg.rollout or {}
@@ -79,6 +86,7 @@ def _check_backend(cfg: ExperimentConfig) -> None:
             require("ray")
         except MissingExtraError as err:
             raise ExperimentConfigError(cfg.source, f"rollout.backend ray: {err}") from err
+    parallel_arms_options(cfg)  # parallel_arms without the Ray backend, or resources out of range
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -103,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
         import yaml
 
         order = ["name", "description", "base_ckpt", "output_dir", "evaluator", "data", "finetune", "trainer", "seeds",
-                 "rollout", "rollout_policy", "arms"]
+                 "rollout", "parallel_arms", "rollout_policy", "arms"]
         doc = dict(sorted(cfg.composed.items(), key=lambda kv: order.index(kv[0]) if kv[0] in order else len(order)))
         print(yaml.safe_dump(doc, sort_keys=False, allow_unicode=True, width=120), end="")
         return 0

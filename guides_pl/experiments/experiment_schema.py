@@ -3,6 +3,7 @@
 
 `ExperimentFields` is the top level, with `ArmFields` per arm, `FinetuneConfig` (with `AEMConfig`)
 for the fine-tune arguments, `guides_pl.evaluation.rollout.RolloutConfig` for `rollout:`,
+`ParallelArmsConfig` for `parallel_arms:` (arms as Ray tasks),
 `guides_pl.experiments.diagnostics.options.ExperimentRolloutConfig` (the method's
 `GuidedRolloutConfig` plus the diagnostics) for `rollout_policy:` and each arm's `rollout:`; the
 `pl.Trainer` signature for `trainer:` and a `LightningDataModule` subclass for `data:` are added
@@ -20,7 +21,8 @@ from guides_pl.evaluation.rollout import RolloutConfig
 from guides_pl.experiments.config_checks import DEFAULT_EVALUATOR
 from guides_pl.experiments.diagnostics.options import ExperimentRolloutConfig
 
-__all__ = ["AEMConfig", "ArmFields", "ExperimentFields", "FinetuneConfig", "arm_parser", "experiment_parser"]
+__all__ = ["AEMConfig", "ArmFields", "ExperimentFields", "FinetuneConfig", "ParallelArmsConfig", "arm_parser",
+           "experiment_parser"]
 
 
 @dataclass
@@ -87,6 +89,26 @@ class ArmFields:
 
 
 @dataclass
+class ParallelArmsConfig:
+    """`parallel_arms:`: the experiment's stages (each arm's fine-tune per seed, each arm's
+    rollouts per seed) as Ray tasks, side by side where the cluster has room
+    (`guides_pl.experiments.ray_arms`; needs `rollout.backend: ray`, and `rollout.address` names
+    the cluster). A stage waits only for what it needs: an arm's rollouts for its fine-tune (or
+    its `train_from` arm's), a control arm's fine-tune for the arm whose E_η it matches. Results
+    go to the local runner's folders under the same cache keys, so the table is the same
+    whichever ran it. One fine-tune on many devices or machines is Lightning's (`trainer:
+    {strategy: ddp, devices: N, num_nodes: M}`), not this."""
+
+    #: run the stages as Ray tasks (False: one after the other in this process)
+    enabled: bool = False
+    #: CPUs each task holds; an arm's rollouts run on min(rollout.n_workers, cpus) local worker
+    #: processes inside its task (rollout.n_workers 0: in the task's process)
+    cpus: float = 1.0
+    #: GPUs each fine-tune task holds (rollout tasks hold none: the env step runs on the CPU)
+    gpus: float = 0.0
+
+
+@dataclass
 class ExperimentFields:
     """The experiment file's top level (`data:` and `trainer:` are added from Lightning's own
     classes by `experiment_parser`)."""
@@ -104,6 +126,7 @@ class ExperimentFields:
     rollout: RolloutConfig = field(default_factory=RolloutConfig)
     rollout_policy: ExperimentRolloutConfig = field(default_factory=ExperimentRolloutConfig)
     arms: list[ArmFields] = field(default_factory=list)
+    parallel_arms: ParallelArmsConfig = field(default_factory=ParallelArmsConfig)
 
 
 @functools.lru_cache(maxsize=1)
