@@ -4,7 +4,11 @@
 # E = 50, was not converged: its validation loss still fell). With 15 demos the E = 150 base was
 # not mid-range: 15% at 150 epochs on selection episodes 2000-2019, falling from 60% at 50
 # (docs/results/headline_can_clean_convergence15.md), so the base is given 30 (chosen on those
-# selection episodes, before any test episode ran); an Instructor that sees the 32x32 camera, trained on
+# selection episodes, before any test episode ran). At a constant rate the 30-demo base did not
+# settle either: 5 / 35 / 55 / 80 / 15 / 5% at 30 / 50 / 80 / 100 / 120 / 150 epochs
+# (headline_can_clean_convergence30_constlr.md), so it trains with robomimic's linear schedule
+# (the rate falls linearly to 0.1x over the E = 150 epochs; the seed's control continues it);
+# an Instructor that sees the 32x32 camera, trained on
 # the task's 80 demos (2.7x the policy's; control_more_data gives those demos to the policy), with
 # half its training prompts carrying 2 retrieved examples (issue 34: the Instructor the Reflector
 # arm can re-prompt; guides and guides_reflector share it). The gap here is data, not sight: a
@@ -21,15 +25,16 @@
 #   OMP_NUM_THREADS=1 guides-pl fit --config configs/data/lift_lowdim.yaml --config configs/policy/bc_transformer_cpu.yaml \
 #       --config configs/trainer/cpu.yaml --data.init_args.paths data/cann80_img.hdf5 --data.init_args.max_train_demos 30 \
 #       --data.init_args.obs_keys='[robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos, object]' --trainer.max_epochs 150 \
-#       --trainer.logger=CSVLogger --trainer.logger.save_dir=runs --trainer.logger.name=can30 --trainer.logger.version=base
+#       --model.init_args.lr_scheduler linear_epochs --model.init_args.lr_milestones '[150]' --model.init_args.lr_decay_factor 0.1 \
+#       --trainer.logger=CSVLogger --trainer.logger.save_dir=runs --trainer.logger.name=can30lin --trainer.logger.version=base
 #   OMP_NUM_THREADS=1 guides-pl fit --config configs/instructor/tiny_headline.yaml --data.init_args.data_path='[data/cann80_img.hdf5]' \
 #       --data.init_args.retrieval_share 0.5 --data.init_args.retrieval_k 2 --data.init_args.retrieval_wrong_rate 0.15 \
 #       --data.init_args.retrieval_irrelevant_rate 0.15 --model.init_args.save_dir runs/instructor/tiny_headline_can \
 #       --trainer.default_root_dir runs/instructor/tiny_headline_can --trainer.max_epochs 8
 #   (8 epochs of 251 steps: the ~2,000 optimizer steps of Lift's 20 epochs on 60 demos)
-#   C=runs/can30/base/checkpoints; python benchmarks/convergence.py --ckpt $C/epoch=29.ckpt --ckpt $C/epoch=49.ckpt \
-#       --ckpt $C/epoch=79.ckpt --ckpt $C/epoch=99.ckpt --ckpt $C/epoch=119.ckpt --ckpt $C/epoch=149.ckpt \
-#       --episodes 20 --horizon 400 --seed 2000 --workers 2 --data data/cann80_img.hdf5 --out runs/can30/convergence
+#   C=runs/can30lin/base/checkpoints; python benchmarks/convergence.py --ckpt $C/epoch=49.ckpt \
+#       --ckpt $C/epoch=99.ckpt --ckpt $C/epoch=119.ckpt --ckpt $C/epoch=149.ckpt \
+#       --episodes 20 --horizon 400 --seed 2000 --workers 2 --data data/cann80_img.hdf5 --out runs/can30lin/convergence
 #   OMP_NUM_THREADS=1 guides-pl experiment --config configs/experiments/headline_can_selection.yaml
 #   OMP_NUM_THREADS=1 guides-pl experiment --config configs/experiments/headline_can.yaml
 #   guides-pl analyze headline runs/experiments/headline_can/results.json
@@ -39,7 +44,7 @@
 __base__: headline_base.yaml
 name: headline_can
 description: "PickPlaceCanNarrow, BC-Transformer with object pose (30 demos, E = 150), Instructor on the task's 80 demos; seed's control, control_frozen, control_more_data, GUIDES, GUIDES + Reflector, expert oracle (fresh, gated), random, accuracy sweep"
-base_ckpt: runs/can30/base/checkpoints/epoch=149.ckpt
+base_ckpt: runs/can30lin/base/checkpoints/epoch=149.ckpt
 data:
   init_args:
     paths: data/cann80_img.hdf5
