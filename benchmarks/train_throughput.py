@@ -132,6 +132,11 @@ def interleaved_blocks(data: Path, model_cfg: dict[str, Any], batch_size: int, w
     return blocks, clock.first_step_s
 
 
+def _rate(x: float) -> str:
+    """samples/s for the tables: 3 significant digits under 100 (a loaded machine gives 2 or 3)."""
+    return f"{x:,.0f}" if x >= 100 else f"{x:.3g}"
+
+
 def _both_trainers(data: Path, model_cfg: dict[str, Any], batch_size: int) -> tuple[Any, Any, Any, Any, Any]:
     """(robomimic algo, its train loader, our policy in train mode, our optimizer, our train
     loader) on the same file and model config, each built as its own training script builds it."""
@@ -325,20 +330,20 @@ def main(argv: list[str] | None = None) -> int:
                   f"{args.device}, torch threads {torch.get_num_threads()}; INTERLEAVED: {args.pairs} pairs of "
                   f"{steps}-step blocks, ours and robomimic's alternating (ABBA), {args.warmup} warm-up steps each "
                   "excluded")
-            print("| loop | samples/s (median of blocks) | per block, in order | first step s |\n|---|---|---|---|")
+            print("| loop | samples/s (median of blocks) | per block, in the order they ran | first step s |\n|---|---|---|---|")
             sums = {k: summarize(blocks) for k, (blocks, _) in runs.items()}
             names = {"ours": "guides-pl (Lightning)", "compiled": "guides-pl + compile_gpt"}
             for k, (_, first_s) in runs.items():
-                print(f"| {names[k]} | {sums[k]['ours']:.0f} | {', '.join(f'{x:.0f}' for x in sums[k]['ours_blocks'])} "
+                print(f"| {names[k]} | {_rate(sums[k]['ours'])} | {', '.join(_rate(x) for x in sums[k]['ours_blocks'])} "
                       f"| {first_s:.1f} |")
-                print(f"| robomimic 0.3 run_epoch (beside {names[k]}) | {sums[k]['peer']:.0f} | "
-                      f"{', '.join(f'{x:.0f}' for x in sums[k]['peer_blocks'])} | |")
+                print(f"| robomimic 0.3 run_epoch (beside {names[k]}) | {_rate(sums[k]['peer'])} | "
+                      f"{', '.join(_rate(x) for x in sums[k]['peer_blocks'])} | |")
             r = sums["ours"]
             print(f"ratio of medians ours/robomimic: {r['ratio']:.2f}x; within pairs {r['ratio_min']:.2f}x to "
                   f"{r['ratio_max']:.2f}x (goal >= 1.3x)")
             report(f"training, BC-T {preset} preset, interleaved ({args.pairs} pairs x {steps} steps; pairs "
-                   f"{r['ratio_min']:.2f}-{r['ratio_max']:.2f}x)", f"{r['ours']:.0f} samples/s",
-                   f"robomimic run_epoch {r['peer']:.0f}", r["ratio"], ">= 1.3x")
+                   f"{r['ratio_min']:.2f}-{r['ratio_max']:.2f}x)", f"{_rate(r['ours'])} samples/s",
+                   f"robomimic run_epoch {_rate(r['peer'])}", r["ratio"], ">= 1.3x")
             if args.interleaved:
                 r = interleaved(data, cfg, args.batch_size, args.interleaved)
                 ours_sps, rm_sps = r["ours_samples_per_s"], r["robomimic_samples_per_s"]

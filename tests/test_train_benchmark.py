@@ -101,5 +101,5 @@ def test_the_training_table_says_it_is_interleaved(bench, lift_hdf5: Path, capsy
     assert "INTERLEAVED: 2 pairs of 1-step blocks" in out and "1 warm-up steps each" in out
     results = [json.loads(line[len("RESULT "):]) for line in out.splitlines() if line.startswith("RESULT ")]
     assert len(results) == 1 and results[0]["figure"].startswith("training, BC-T cpu preset, interleaved (2 pairs x 1")
-    ours, peer = float(results[0]["ours"].split()[0]), float(results[0]["peer"].split()[-1])
+    ours, peer = (float(s.replace(",", "")) for s in (results[0]["ours"].split()[0], results[0]["peer"].split()[-1]))
     assert results[0]["ratio"] == pytest.approx(ours / peer, rel=0.02)  # the ratio of the two medians shown
