@@ -86,6 +86,12 @@ def test_seed_stores_each_distinct_pair_under_the_rollout_task(labeled: Path, tm
             found = log.search(query, k=per_cond[c], task=task)
             assert a in [r.action for r in found] and {r.condition for r in found} == {c}, (c, a)
 
+    # the CLI with exact-text dedup: one record per distinct pair too
+    exact = tmp_path / "exact_cli.sqlite"
+    assert cli(["memory", "seed", "--store", str(exact), "--data", str(labeled), "--filter-key", "train",
+                "--embedder", "hashing", "--dedup-threshold", "none"]) == 0
+    assert f"{len(distinct)} records added, 0 duplicates" in capsys.readouterr().out
+
     # the CLI, with the store's default near-duplicate folding: added + folded = distinct pairs
     store = tmp_path / "m.sqlite"
     args = ["memory", "seed", "--store", str(store), "--data", str(labeled), "--filter-key", "train",
@@ -172,6 +178,14 @@ def test_reflector_config_seeds_its_log_once_before_the_first_episode(labeled: P
     assert len(again.memory) == n
     again.memory.close()
     assert _snapshot(store) == before
+    # exact-text dedup for the seed only: every distinct pair of the two demos, the store's threshold kept after
+    exact = ReflectorConfig(store=str(tmp_path / "exact.sqlite"), embedder="hashing", seed_data=[str(labeled)],
+                            seed_filter_key="train", seed_max_demos=2, seed_dedup_threshold=None).build(instructor=None)
+    with h5py.File(labeled, "r") as f:
+        two = [d.decode() for d in f["mask"]["train"][()]][:2]
+    assert len(exact.memory) == len({(c, a) for d, c, a, _ in _pairs(labeled, "train") if d in two}) >= n
+    assert exact.memory.dedup_threshold == 0.95
+    exact.memory.close()
     with pytest.raises(ValueError, match="mask/nope"):
         ReflectorConfig(store=str(tmp_path / "x.sqlite"), embedder="hashing", seed_data=[str(labeled)],
                         seed_filter_key="nope").build(instructor=None)

@@ -272,7 +272,8 @@ class ReflectorConfig:
     `seed_data` (labeled .hdf5 files; with `seed_filter_key` / `seed_max_demos` choosing their
     demos) seeds the log with the demos' labels before the first episode, under each file's task
     description (`guides_pl.reflector.memory.seed`, as `guides-pl memory seed`): once per store,
-    idempotent, so every worker's `build` may call it.
+    idempotent, so every worker's `build` may call it. `seed_dedup_threshold` is the cosine at
+    which a seeded pair folds into a stored one (the store's 0.95; null: exact text only).
     """
 
     store: str
@@ -292,6 +293,7 @@ class ReflectorConfig:
     seed_data: list[str] | None = None
     seed_filter_key: str | None = None
     seed_max_demos: int | None = None
+    seed_dedup_threshold: float | None = 0.95
 
     @classmethod
     def load(cls, spec: str | os.PathLike[str] | dict[str, Any]) -> ReflectorConfig:
@@ -357,6 +359,10 @@ class ReflectorConfig:
             return None
         from guides_pl.reflector.memory.seed import seed_log
 
-        report = seed_log(memory, plan)
+        kept, memory.dedup_threshold = memory.dedup_threshold, self.seed_dedup_threshold
+        try:
+            report = seed_log(memory, plan)
+        finally:
+            memory.dedup_threshold = kept  # episodes' pairs fold at the store's own threshold
         log.info("Reflector: %s", report.line())
         return report

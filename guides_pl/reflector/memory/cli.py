@@ -50,7 +50,19 @@ def _parser() -> argparse.ArgumentParser:
                    help="only the first N demos of each file's selection (as the policy's max_train_demos)")
     d.add_argument("--task", default=None, help="task text to store under; default each file's task description "
                    "(what a rollout's Reflector retrieves with)")
+    d.add_argument("--dedup-threshold", type=_threshold, default=0.95,
+                   help="cosine at which a pair folds into a stored one of the task (the store's default 0.95); "
+                        "'none': exact text only (keeps pairs that differ in a direction word)")
     return p
+
+
+def _threshold(text: str) -> float | None:
+    if text.lower() == "none":
+        return None
+    value = float(text)
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must lie in (0, 1] or be 'none', got {text}")
+    return value
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -70,7 +82,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
     embedder = SentenceEncoder() if args.embedder == "minilm" else HashingEmbedder()
     # An unusable store raises ExecutionLogError naming it: one line and exit 2 (guides_pl.cli).
-    log = ExecutionLog(args.store, embedder=embedder, read_only=args.action in ("stats", "export"))
+    extra = {"dedup_threshold": args.dedup_threshold} if args.action == "seed" else {}
+    log = ExecutionLog(args.store, embedder=embedder, read_only=args.action in ("stats", "export"), **extra)
     try:
         if args.action == "stats":
             st = log.stats()
