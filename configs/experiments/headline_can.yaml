@@ -80,11 +80,24 @@ arms:
   # GUIDES + Reflector (issue 34, item 5): the same GUIDES weights and Instructor; tau = the
   # Instructor's 20% confidence quantile on the file's held-out demo frames (not episodes), so it
   # fires on ~1 answer in 5; the execution log starts from the policy's 30 training demos' labels
-  # (guides-pl memory seed ...) and grows from each successful episode
+  # (the seed_* fields: `guides-pl memory seed`) and grows from each successful episode
   - name: guides_reflector
     train_from: guides
     description: "GUIDES + Reflector (template LLM, MiniLM retrieval from the execution log)"
-    rollout: {reflector: {store: runs/memory/headline_can.sqlite, tau: {quantile: 0.2, data: [data/cann80_img.hdf5]}, k: 2, llm: template, embedder: minilm}}
+    rollout:
+      reflector:
+        store: runs/memory/headline_can.sqlite
+        tau: {quantile: 0.2, data: [data/cann80_img.hdf5]}
+        k: 2
+        llm: template
+        embedder: minilm
+        # the log starts from every distinct (condition, instruction) pair of the policy's 30
+        # training demos (at cosine >= 0.95 MiniLM folds pairs that differ in a direction word:
+        # kept apart here); one log for the three training seeds, run in order 0, 1, 2
+        seed_data: [data/cann80_img.hdf5]
+        seed_filter_key: train
+        seed_max_demos: 30
+        seed_dedup_threshold: null
   # the reference: the expert oracle (the demos' expert style, recovering after a drop) asked at
   # every planning step, no gate: the upper bound on what a right instruction is worth
   - name: expert_oracle_fresh
