@@ -12,6 +12,7 @@ worker starts in a fraction of a second."""
 from __future__ import annotations
 
 import signal
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -28,9 +29,11 @@ def _outcomes(episodes: list[EpisodeResult]) -> list[tuple]:
 
 
 def _run(tmp_path: Path, config: RolloutConfig, n_workers: int, fail_episode: int = -1, how: str = "die",
-         once: bool = True, on_result=None) -> tuple[list[EpisodeResult], list[WorkerEvent], list[tuple], list[int]]:
+         once: bool = True, on_result: Callable[[ProcessPool, EpisodeResult], None] | None = None,
+         ) -> tuple[list[EpisodeResult], list[WorkerEvent], list[tuple], list[int]]:
     """The scheduler over `n_workers` toy processes: (results by index, worker events,
-    dispatches (worker, pid, index), indices passed to on_result)."""
+    dispatches (worker, pid, index), indices passed to on_result). `on_result(pool, result)` runs
+    after each result is recorded."""
     pool = ProcessPool(toy_main, (str(tmp_path), fail_episode, how, once))
     events: list[WorkerEvent] = []
     started: list[tuple] = []
@@ -39,7 +42,7 @@ def _run(tmp_path: Path, config: RolloutConfig, n_workers: int, fail_episode: in
     def record(res: EpisodeResult) -> None:
         seen.append(res.index)
         if on_result is not None:
-            on_result(res)
+            on_result(pool, res)
 
     indices = list(range(config.n_episodes))
     out = run_scheduled(pool, n_workers, config, indices, events, lambda *a: started.append(a), record)
@@ -62,6 +65,36 @@ def test_a_worker_dying_mid_episode_is_replaced_and_its_episode_rerun_once(tmp_p
     assert len(runs_of_2) == 2 and runs_of_2[0][1] == died_pid and runs_of_2[1][1] != died_pid
     assert sorted(i for _, _, i in started) == [0, 1, 2, 2, 3, 4, 5]
     assert {e.worker for e in episodes} <= {0, 1, 2}
+
+
+def test_a_worker_that_died_idle_is_replaced_when_handed_an_episode(tmp_path: Path) -> None:
+    # The worker of the first result is killed (and reaped) while it waits for its next episode:
+    # handing it one fails on the closed pipe, which must count as a crash, not stop the run.
+    # At the first result at most 2 of the 6 episodes were handed out, so its slot gets another.
+    killed: list[tuple[int, int]] = []  # (worker, pid)
+
+    def kill_after_first_result(pool: ProcessPool, res: EpisodeResult) -> None:
+        if not killed:
+            proc = pool.procs[res.worker]
+            killed.append((res.worker, proc.pid))
+            proc.kill()
+            proc.join(timeout=10)
+            assert proc.exitcode == -signal.SIGKILL  # gone before the scheduler dispatches again
+
+    config = RolloutConfig(n_episodes=6, seed=20)
+    episodes, events, started, seen = _run(tmp_path, config, n_workers=2, on_result=kill_after_first_result)
+
+    ((wid, pid),) = killed
+    (event,) = events
+    lost = event.episode  # the episode handed to the dead worker
+    assert (event.kind, event.worker, event.pid, event.exitcode) == ("crashed", wid, pid, -signal.SIGKILL)
+    assert event.detail.startswith("pipe closed")
+    runs_on_dead = [i for _, p, i in started if p == pid]
+    assert len(runs_on_dead) == 2 and runs_on_dead[1] == lost  # its first episode, then the lost one
+    assert sorted(seen) == list(range(6))  # each episode reported once
+    assert [e.attempts for e in episodes] == [2 if i == lost else 1 for i in range(6)]
+    assert _outcomes(episodes) == _outcomes([toy_episode(i, 20 + i, 0) for i in range(6)])
+    assert sorted(i for _, _, i in started) == sorted([*range(6), lost])
 
 
 def test_an_episode_whose_workers_keep_dying_fails_after_max_attempts(tmp_path: Path) -> None:

@@ -111,8 +111,10 @@ class ProcessPool:
         self.target, self.args = target, args
         self.procs: dict[int, Any] = {}
         self.conns: dict[int, Any] = {}
+        self.lost: dict[int, str] = {}  # slot -> how handing it an episode failed (reported by `poll`)
 
     def start(self, wid: int) -> int:
+        self.lost.pop(wid, None)
         conn, child = self.ctx.Pipe(duplex=True)
         proc = self.ctx.Process(target=self.target, args=(wid, child, *self.args), daemon=True,
                                 name=f"guides-pl-rollout-{wid}")
@@ -122,14 +124,24 @@ class ProcessPool:
         return proc.pid or -1
 
     def dispatch(self, wid: int, index: int, seed: int, video: bool) -> None:
-        self.conns[wid].send((index, seed, video))
+        # A worker that died while idle is noticed only here (idle slots are not polled): the
+        # send fails on the closed pipe. Reported as a death at the next `poll`, as Ray reports an
+        # episode handed to a dead actor, so the scheduler replaces it and reruns the episode.
+        try:
+            self.conns[wid].send((index, seed, video))
+        except (BrokenPipeError, EOFError, OSError) as err:
+            self.lost[wid] = f"pipe closed on dispatch ({type(err).__name__})"
 
     def poll(self, wids: Sequence[int], timeout: float) -> list[Event]:
+        if any(w in self.lost for w in wids):
+            timeout = 0.0  # news already: do not wait on the others
         ready = set(wait([self.conns[w] for w in wids] + [self.procs[w].sentinel for w in wids], timeout=timeout))
         out: list[Event] = []
         for w in wids:
             conn, proc = self.conns[w], self.procs[w]
-            if conn in ready:
+            if w in self.lost:
+                out.append(Died(w, self.lost[w]))
+            elif conn in ready:
                 try:
                     kind, payload = conn.recv()
                 except (EOFError, OSError):

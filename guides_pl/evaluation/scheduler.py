@@ -72,7 +72,8 @@ class WorkerPool(Protocol):
         ...
 
     def dispatch(self, wid: int, index: int, seed: int, video: bool) -> None:
-        """Hand episode `index` (seed `seed`, record a video or not) to the ready, idle worker `wid`."""
+        """Hand episode `index` (seed `seed`, record a video or not) to the ready, idle worker `wid`.
+        A worker found gone here (it died while idle) is not an error: the next `poll` reports it `Died`."""
         ...
 
     def poll(self, wids: Sequence[int], timeout: float) -> list[Event]:
