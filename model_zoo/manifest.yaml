@@ -198,8 +198,8 @@ entries:
     value: 0.64
     episodes: 50
     seed: 7000
-    command: guides-pl evaluate --ckpt zoo:lift-blind-bct-control --guidance none --episodes 50 --seed
-      7000 --horizon 200 --workers 2
+    command: guides-pl evaluate --ckpt zoo:lift-blind-bct-control --guidance none
+      --episodes 50 --seed 7000 --horizon 200 --workers 2
     ci95:
     - 0.5014101687611269
     - 0.7586125034815326
@@ -254,3 +254,92 @@ entries:
     url: files/lift-blind-instructor-tiny.tar.gz
     size: 2813930
     sha256: 8a932ede704fed2d5867c1fbc19361274f801329c9b547ec65c3e7a6988e43e1
+- name: can30-bct-base
+  kind: base-policy
+  architecture: bc_transformer
+  tasks:
+  - PickPlaceCanNarrow
+  epochs: 150
+  description: 'The can headline''s base (issue 30): BC-Transformer CPU preset on
+    30 of 80 scripted PickPlaceCanNarrow demos, with the object pose, 150 robomimic
+    epochs, robomimic''s linear schedule to 0.1x'
+  card: cards/can30-bct-base.md
+  metrics:
+  - name: success_rate
+    value: 0.46
+    episodes: 50
+    seed: 7000
+    command: guides-pl evaluate --ckpt zoo:can30-bct-base --episodes 50 --seed 7000
+      --horizon 400 --workers 2
+    ci95:
+    - 0.3296965219222435
+    - 0.5960112860084252
+  files:
+  - name: can30-bct-base.ckpt
+    url: files/can30-bct-base.ckpt
+    size: 1363269
+    sha256: 064d1b04a03a52502844b646dbc9f3a4e4c3bd675e08ccb98376023cb91f92cc
+- name: can30-bct-control
+  kind: guidance
+  architecture: bc_transformer
+  tasks:
+  - PickPlaceCanNarrow
+  epochs: 165
+  description: 'The seed''s control of the can headline, training seed 0: can30-bct-base
+    + 15 epochs, all parameters, the base optimizer and schedule, no guidance'
+  card: cards/can30-bct-control.md
+  metrics:
+  - name: success_rate
+    value: 0.44
+    episodes: 50
+    seed: 7000
+    command: guides-pl evaluate --ckpt zoo:can30-bct-control --guidance none --episodes
+      50 --seed 7000 --horizon 400 --workers 2
+    ci95:
+    - 0.3116219921125717
+    - 0.5769397197834314
+  files:
+  - name: can30-bct-control.ckpt
+    url: files/can30-bct-control.ckpt
+    size: 1365897
+    sha256: bae1b31383d06d4dc9f6e3a2edc827ac4e9f9d3dd8db25f32fd591d2c7976882
+- name: can30-bct-guides
+  kind: guidance
+  architecture: bc_transformer
+  tasks:
+  - PickPlaceCanNarrow
+  epochs: 165
+  description: 'GUIDES arm of the can headline, training seed 0: phi frozen, g at
+    the transformer output, D + psi 15 epochs; queried with can30-instructor-tiny-raug'
+  card: cards/can30-bct-guides.md
+  metrics:
+  - name: success_rate
+    value: 0.8
+    episodes: 50
+    seed: 7000
+    command: guides-pl evaluate --ckpt zoo:can30-bct-guides::model_zoo/cards/can30-bct-guides.options.yaml
+      --episodes 50 --seed 7000 --horizon 400 --workers 2
+    ci95:
+    - 0.6696289406777458
+    - 0.8875624998422389
+  files:
+  - name: can30-bct-guides.ckpt
+    url: files/can30-bct-guides.ckpt
+    size: 594775
+    sha256: f1056c7505c4a85b8ffd6a03f922a6d6c8d0b41907b2286d539f4010de657d30
+- name: can30-instructor-tiny-raug
+  kind: instructor
+  architecture: tiny-llava
+  tasks:
+  - PickPlaceCanNarrow
+  epochs: 8
+  description: 'The can headline''s Instructor (issues 30, 34): tiny LLaVA trained
+    fully on the direction labels of 80 scripted PickPlaceCanNarrow demos, half its
+    prompts with 2 retrieved examples; vocabulary from its training labels'
+  card: cards/can30-instructor-tiny-raug.md
+  metrics: []
+  files:
+  - name: can30-instructor-tiny-raug.tar.gz
+    url: files/can30-instructor-tiny-raug.tar.gz
+    size: 2814192
+    sha256: 72de994f76f2c7c82a79dc49e2ccab96ed9272b2fb0d03e81f56608d8fe37042
