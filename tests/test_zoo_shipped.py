@@ -38,7 +38,8 @@ def test_shipped_policies_load_without_their_training_files(name, tmp_path):
 
     path = fetch(name, [MANIFEST], root=tmp_path, progress=False)
     meta = read_checkpoint_metadata(str(path))
-    assert meta["kind"] == ENTRIES[name].kind and meta.get("env_args", {}).get("env_name") == "Lift"
+    # the env the checkpoint builds is the task its entry is listed under
+    assert meta["kind"] == ENTRIES[name].kind and meta.get("env_args", {}).get("env_name") in ENTRIES[name].tasks
 
 
 @pytest.mark.slow
