@@ -7,6 +7,8 @@ from __future__ import annotations
 import json
 import os
 import signal
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import h5py
@@ -106,8 +108,32 @@ def test_seeds_fix_results_across_worker_counts_and_a_killed_worker_is_replaced(
     assert format_table([two_workers]) == format_table([in_process])
 
 
+@contextmanager
+def _fails_after(seconds: int, what: str) -> Iterator[None]:
+    """Raise in the main thread after `seconds` s: a run that would wait forever fails instead
+    (the scheduler's `finally` kills its workers)."""
+    def expire(signum: int, frame: object) -> None:
+        raise AssertionError(f"{what}: still running after {seconds} s")
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.alarm(seconds)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+
+
 @pytest.mark.slow
 def test_hung_worker_times_out_and_its_episode_is_rerun(lift_hdf5: Path) -> None:
+    spec = PolicySpec("replay", options={"dataset": str(lift_hdf5)})
+    env_args = env_args_from_dataset(lift_hdf5)
+    reference = run_rollouts(spec, env_args, RolloutConfig(n_episodes=2, horizon=200, n_workers=0))
+    # The episode timeout scales with the episodes just measured on this machine at its present
+    # load (their slowest includes building the env): a fixed 20 s was once too short for a real
+    # rerun episode under load (an episode is mostly its env reset: ~5-7 s at load 3, niced).
+    # A stopped worker never finishes, whatever the limit.
+    timeout = max(20.0, 10 * max(e.time_total_s for e in reference.episodes))
     stopped: list[int] = []
 
     def hang(worker: int, pid: int, episode: int) -> None:
@@ -115,12 +141,16 @@ def test_hung_worker_times_out_and_its_episode_is_rerun(lift_hdf5: Path) -> None
             stopped.append(pid)
             os.kill(pid, signal.SIGSTOP)  # the process exists but makes no progress
 
-    spec = PolicySpec("replay", options={"dataset": str(lift_hdf5)})
-    config = RolloutConfig(n_episodes=2, horizon=200, n_workers=1, episode_timeout_s=20)
-    result = run_rollouts(spec, env_args_from_dataset(lift_hdf5), config, on_episode_start=hang)
+    config = RolloutConfig(n_episodes=2, horizon=200, n_workers=1, episode_timeout_s=timeout)
+    # without the episode timeout the run would wait on the stopped worker forever
+    limit = int(2 * config.startup_timeout_s + 3 * timeout) + 60
+    with _fails_after(limit, "the hung worker was not timed out"):
+        result = run_rollouts(spec, env_args, config, on_episode_start=hang)
     (event,) = result.worker_events
     assert (event.kind, event.episode, event.pid) == ("timeout", 0, stopped[0])
+    assert event.detail == f"no result after {timeout:.0f} s"
     assert [(e.success, e.attempts) for e in result.episodes] == [(True, 2), (True, 1)]
+    assert _outcomes(result) == _outcomes(reference)  # the rerun is the episode its seed gives
 
 
 def test_bad_input_fails_episodes_with_reasons(trained_ckpt: Path, tmp_path: Path) -> None:
