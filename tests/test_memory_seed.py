@@ -190,3 +190,21 @@ def test_reflector_config_seeds_its_log_once_before_the_first_episode(labeled: P
         ReflectorConfig(store=str(tmp_path / "x.sqlite"), embedder="hashing", seed_data=[str(labeled)],
                         seed_filter_key="nope").build(instructor=None)
     assert not (tmp_path / "x.sqlite").exists()
+
+
+def test_a_reflector_arms_log_start_counts_the_seeded_records(labeled: Path, tmp_path: Path) -> None:
+    """The experiment measures a Reflector arm's log before its first episode: with `seed_data`
+    the seeded demos are already in it (it used to read 0, the workers seeding later)."""
+    from guides_pl.experiments.experiment import _log_size, _reflector_store
+
+    store = tmp_path / "arm.sqlite"
+    spec = {"store": str(store), "embedder": "hashing", "seed_data": [str(labeled)], "seed_filter_key": "train",
+            "seed_max_demos": 2, "seed_dedup_threshold": None}
+    assert _reflector_store({"reflector": spec}) == str(store)
+    with h5py.File(labeled, "r") as f:
+        two = [d.decode() for d in f["mask"]["train"][()]][:2]
+    distinct = {(c, a) for d, c, a, _ in _pairs(labeled, "train") if d in two}
+    assert _log_size(str(store))["records"] == len(distinct) > 0
+    before = _snapshot(store)
+    ReflectorConfig.load(spec).build(instructor=None).memory.close()  # a worker's build seeds nothing more
+    assert _snapshot(store) == before

@@ -231,11 +231,15 @@ def _evaluate_arm(cfg: ExperimentConfig, arm: ArmConfig, checkpoint: str, out_di
 
 
 def _reflector_store(options: dict[str, Any]) -> str:
-    """The execution-log path of a Reflector arm's options (a mapping, a YAML/JSON file or a store path)."""
+    """The execution-log path of a Reflector arm's options (a mapping, a YAML/JSON file or a store
+    path), seeded first from the config's `seed_data` (idempotent: the workers' own seeding is then
+    a no-op), so the arm's `log_start` counts the seeded records."""
     from guides_pl.reflector.loop import ReflectorConfig
 
     spec = options["reflector"]
-    return ReflectorConfig.load(dict(spec) if isinstance(spec, dict) else spec).store
+    cfg = ReflectorConfig.load(dict(spec) if isinstance(spec, dict) else spec)
+    cfg.seed_store()
+    return cfg.store
 
 
 def _log_size(store: str) -> dict[str, Any]:

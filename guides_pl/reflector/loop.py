@@ -321,8 +321,6 @@ class ReflectorConfig:
         return cls(**spec)
 
     def build(self, instructor: Any) -> Reflector:
-        from guides_pl.reflector.embed import HashingEmbedder, SentenceEncoder
-
         if self.embedder not in ("minilm", "hashing"):
             raise ValueError(f"ReflectorConfig.embedder must be 'minilm' or 'hashing', got {self.embedder!r}")
         tau = self.tau
@@ -333,7 +331,7 @@ class ReflectorConfig:
             log.info("Reflector: tau %.4f calibrated for trigger rate %.2f (%.2f on %d frames)", tau,
                      row["target_rate"], row["rate"], row["frames"])
         plan = self.seed_plan()  # seed files are read and checked before the store is opened
-        memory = ExecutionLog(self.store, embedder=SentenceEncoder() if self.embedder == "minilm" else HashingEmbedder())
+        memory = self.open_log()
         if plan is not None:
             self.seed(memory, plan)
         llm = make_llm(self.llm, model=self.llm_model, base_url=self.llm_base_url, api_key_env=self.llm_api_key_env,
@@ -341,6 +339,27 @@ class ReflectorConfig:
         return Reflector(instructor, memory, llm=llm, tau=tau, k=self.k, max_iterations=self.max_iterations,
                          same_task_only=self.same_task_only, run_id=self.run_id, max_records=self.max_records,
                          trace=self.trace)
+
+    def open_log(self) -> ExecutionLog:
+        """The execution log at `store`, with this config's embedder."""
+        from guides_pl.reflector.embed import HashingEmbedder, SentenceEncoder
+
+        if self.embedder not in ("minilm", "hashing"):
+            raise ValueError(f"ReflectorConfig.embedder must be 'minilm' or 'hashing', got {self.embedder!r}")
+        return ExecutionLog(self.store, embedder=SentenceEncoder() if self.embedder == "minilm" else HashingEmbedder())
+
+    def seed_store(self) -> Any:
+        """Seed the log at `store` from `seed_data` now (idempotent; a no-op without it), so that a
+        caller can measure the log's size after seeding and before the first episode; the
+        `SeedReport` or None."""
+        plan = self.seed_plan()
+        if plan is None:
+            return None
+        memory = self.open_log()
+        try:
+            return self.seed(memory, plan)
+        finally:
+            memory.close()
 
     def seed_plan(self) -> Any:
         """The `SeedPlan` of `seed_data` (None without it); errors name the file and field."""
