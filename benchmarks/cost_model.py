@@ -6,7 +6,7 @@ rollout run; seconds per fine-tune step and the fit's overhead; what an experime
 outside its stages). Measure it on the machine you predict for (a quiet one gives quiet
 figures); nothing else here is machine-specific.
 
-The runner's schedule (`guides_pl.experiments.experiment.run_experiment`): for each seed, the
+The runner's schedule (`guides_pl.experiments.runner.run_experiment`): for each seed, the
 training arms are fine-tuned one after another, then each arm is rolled out over its own worker
 pool (W workers, each one process on one core) before the next arm starts; the base checkpoint
 is rolled out once. So one experiment's wall time is

@@ -22,7 +22,8 @@ def _tools():
 
 @pytest.mark.slow
 def test_costs_of_a_real_run_predict_its_stages(tiny_guides_ckpt: tuple[Path, Path], tmp_path: Path) -> None:
-    from guides_pl.experiments.experiment import parse_experiment_config, run_experiment
+    from guides_pl.experiments.experiment import parse_experiment_config
+    from guides_pl.experiments.runner import run_experiment
 
     measure, model = _tools()
     guides_ckpt, labeled = tiny_guides_ckpt

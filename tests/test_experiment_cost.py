@@ -37,7 +37,7 @@ def test_report_sums_stage_times_over_seeds() -> None:
 
 @pytest.mark.slow
 def test_run_experiment_records_stage_wall_times(tiny_guides_ckpt: tuple[Path, Path], tmp_path: Path) -> None:
-    from guides_pl.experiments.experiment import run_experiment
+    from guides_pl.experiments.runner import run_experiment
 
     guides_ckpt, labeled = tiny_guides_ckpt
     cfg = parse_experiment_config({

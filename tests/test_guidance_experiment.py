@@ -119,7 +119,7 @@ def test_experiment_end_to_end(lift_hdf5: Path, tmp_path: Path) -> None:
     import lightning.pytorch as pl
 
     from guides_pl.data import RobomimicDataModule
-    from guides_pl.experiments.experiment import run_experiment
+    from guides_pl.experiments.runner import run_experiment
     from guides_pl.instructor.label_cli import main as label_main
     from guides_pl.policies.lightning_modules import BCTransformerModule
 
@@ -174,7 +174,7 @@ def test_control_arm_alone_trains_the_epochs_of_its_guides_arm(tiny_guides_ckpt:
                                                                tmp_path: Path) -> None:
     """`--arms control` (e.g. run in its own process) still matches GUIDES' E_η: it used to get
     its own schedule (|η| = 0 -> min_epochs) because the GUIDES arm was not in the plan."""
-    from guides_pl.experiments.experiment import run_experiment
+    from guides_pl.experiments.runner import run_experiment
 
     guides_ckpt, labeled = tiny_guides_ckpt
     cfg = parse_experiment_config({
@@ -257,7 +257,7 @@ def test_cached_rollouts_made_from_other_options_are_rolled_out_again(tiny_guide
 def test_a_finished_arm_is_retrained_when_its_finetune_options_change(tiny_guides_ckpt: tuple[Path, Path],
                                                                      tmp_path: Path) -> None:
     """`final.ckpt` existed, so an arm whose fine-tune arguments changed was not retrained."""
-    from guides_pl.experiments.experiment import run_experiment
+    from guides_pl.experiments.runner import run_experiment
 
     guides_ckpt, labeled = tiny_guides_ckpt
     spec = control_experiment("retrain", guides_ckpt.parent / "base.ckpt", labeled, tmp_path / "runs")
@@ -278,7 +278,7 @@ def test_base_arm_is_rolled_out_once_whatever_the_number_of_seeds(tiny_guides_ck
     """With `seeds: [0, 1]` the base arm was rolled out per seed: the same checkpoint on the
     same episode seeds, so the pooled table counted every base episode twice (n doubled, the
     interval too narrow)."""
-    from guides_pl.experiments.experiment import run_experiment
+    from guides_pl.experiments.runner import run_experiment
 
     guides_ckpt, labeled = tiny_guides_ckpt
     cfg = parse_experiment_config({
@@ -300,7 +300,8 @@ def test_training_seeds_change_the_batches_the_arms_see(tiny_guides_ckpt: tuple[
     weight difference 0.0, the same outcome on all 50 episodes)."""
     import torch
 
-    from guides_pl.experiments.experiment import data_spec_for_seed, run_experiment
+    from guides_pl.experiments.experiment import data_spec_for_seed
+    from guides_pl.experiments.runner import run_experiment
 
     guides_ckpt, labeled = tiny_guides_ckpt
     data = {"class_path": "guides_pl.data.RobomimicDataModule",
@@ -367,7 +368,7 @@ def test_an_arm_is_retrained_when_its_data_file_changes_in_place(tiny_guides_ckp
     import h5py
 
     from guides_pl.experiments.cache import content_digests
-    from guides_pl.experiments.experiment import run_experiment
+    from guides_pl.experiments.runner import run_experiment
 
     guides_ckpt, labeled = tiny_guides_ckpt
     data = shutil.copy(labeled, tmp_path / "data.hdf5")

@@ -69,7 +69,7 @@ from guides_pl.experiments.experiment_config import (
 # the config's names, here too: `guides_pl.cli.USER_ERRORS` names the error by this module
 __all__ = ["ArmConfig", "ExperimentConfig", "ExperimentConfigError", "RolloutStage", "TrainStage", "evaluate_arm",
            "experiment_plan", "load_experiment", "load_experiment_config", "parse_experiment_config",
-           "run_experiment", "run_rollout_stage", "run_train_stage", "train_arm"]
+           "run_rollout_stage", "run_train_stage", "train_arm"]
 
 log = logging.getLogger(__name__)
 
@@ -337,30 +337,3 @@ def run_rollout_stage(cfg: ExperimentConfig, stage: RolloutStage, trained: dict[
         rec["rollouts"] = evaluate_arm(cfg, stage.arm, rec["checkpoint"], stage.out_dir)
         rec["rollout_wall_s"] = time.perf_counter() - t0
     return rec
-
-
-def run_experiment(cfg: ExperimentConfig, arms: list[str] | None = None, skip_rollouts: bool = False) -> dict[str, Any]:
-    """Train and evaluate every arm for every seed; write and return the report dict. With
-    `parallel_arms.enabled` (and `rollout.backend: ray`) the stages run as Ray tasks
-    (`guides_pl.experiments.ray_arms`), into the same folders under the same cache keys."""
-    from guides_pl.experiments.experiment_report import build_report, write_report
-    from guides_pl.experiments.ray_arms import parallel_arms_options, run_stages_on_ray
-
-    selected, stages = experiment_plan(cfg, arms)
-    if parallel_arms_options(cfg) is not None:
-        results = run_stages_on_ray(cfg, stages, skip_rollouts)
-    else:
-        results, trained = [], {}
-        for stage in stages:
-            if isinstance(stage, TrainStage):
-                matched = trained.get((stage.match, stage.seed)) if stage.match else None
-                trained[(stage.arm.name, stage.seed)] = run_train_stage(cfg, stage, matched, skip_rollouts)
-            else:
-                source = trained.get((stage.source, stage.seed), {}) if stage.source else None
-                results.append(run_rollout_stage(cfg, stage, source, skip_rollouts))
-    records: dict[str, dict[int, dict[str, Any]]] = {}
-    for stage, rec in zip((s for s in stages if isinstance(s, RolloutStage)), results, strict=True):
-        records.setdefault(stage.arm.name, {})[stage.seed] = rec
-    report = build_report(cfg, selected, records)
-    write_report(report, Path(cfg.output_dir) / cfg.name)
-    return report

@@ -94,7 +94,8 @@ def main(argv: list[str] | None = None) -> int:
     configure_cli_logging(logging.INFO)  # each record once (libraries print through their own handlers)
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
-    from guides_pl.experiments.experiment import ExperimentConfigError, load_experiment, run_experiment
+    from guides_pl.experiments.experiment import ExperimentConfigError, load_experiment
+    from guides_pl.experiments.runner import run_experiment
 
     try:
         if not args.config:

@@ -1,7 +1,7 @@
 """An experiment's arms side by side as Ray tasks (`parallel_arms: {enabled: true}` with
 `rollout.backend: ray`; `guides-pl experiment --backend ray --parallel-arms`).
 
-The local runner (`guides_pl.experiments.experiment.run_experiment`) runs the stages of
+The local runner (`guides_pl.experiments.runner.run_experiment`) runs the stages of
 `experiment_plan` one after the other. Here each stage is a Ray task holding
 `parallel_arms.cpus` CPUs (and `parallel_arms.gpus` GPUs for a fine-tune), so independent stages
 run at once wherever the cluster has room:
