@@ -13,6 +13,7 @@ import json
 from pathlib import Path
 
 import pytest
+from ray_local import local_ray
 
 from guides_pl.evaluation.report import format_table
 from guides_pl.evaluation.results import EpisodeResult, RolloutResult
@@ -39,16 +40,7 @@ def _shaped(ckpt: Path) -> dict:
 @pytest.fixture(scope="module")
 def ray_instance():
     # tests/ on the actors' path: the dying policy below is imported there by name
-    for attempt in range(4):
-        try:
-            ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": {"PYTHONPATH": str(TESTS)}})
-            break
-        except Exception as err:  # ray gives its raylet 30 s to register (fixed): on loaded cores, try again
-            ray.shutdown()
-            if attempt == 3:
-                raise RuntimeError(f"a local Ray instance did not start in 4 tries (cores too busy?): {err}") from err
-    yield ray
-    ray.shutdown()
+    yield from local_ray(ray, runtime_env={"env_vars": {"PYTHONPATH": str(TESTS)}})
 
 
 def _evaluate(ckpt: Path, out: Path, *backend: str) -> tuple[dict, str]:

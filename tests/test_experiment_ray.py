@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 import yaml
 from payloads import control_experiment
+from ray_local import local_ray
 
 from guides_pl.experiments import experiment_cli
 
@@ -31,16 +32,7 @@ TIMINGS = ("cost", "train_time_s")
 @pytest.fixture(scope="module")
 def ray_instance():
     ray = pytest.importorskip("ray", reason="ray is not installed (the guides-pl[ray] extra): Ray arms untested")
-    for attempt in range(4):
-        try:
-            ray.init(num_cpus=2, include_dashboard=False)
-            break
-        except Exception as err:  # ray gives its raylet 30 s to register (fixed): on loaded cores, try again
-            ray.shutdown()
-            if attempt == 3:
-                raise RuntimeError(f"a local Ray instance did not start in 4 tries (cores too busy?): {err}") from err
-    yield ray
-    ray.shutdown()
+    yield from local_ray(ray)
 
 
 @pytest.fixture(scope="module")
