@@ -40,6 +40,30 @@ def lift_hdf5_images(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return collect(task="Lift", n_episodes=2, out_path=out, seed=0, workers=1, cameras=("agentview",), image_size=32)
 
 
+def _labeled_copy(src: Path, tmp_path_factory: pytest.TempPathFactory, name: str) -> Path:
+    """A copy of `src` labeled by `guides-pl label --directions` (kinematic-v1-dir)."""
+    import shutil
+
+    from guides_pl.instructor.label_cli import main as label_main
+
+    path = tmp_path_factory.mktemp("labeled") / name
+    shutil.copy(src, path)
+    assert label_main(["--data", str(path), "--directions"]) == 0
+    return path
+
+
+@pytest.fixture(scope="session")
+def lift_hdf5_dir_labeled(lift_hdf5: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """`lift_hdf5` with direction labels (read-only: copy it before changing it)."""
+    return _labeled_copy(lift_hdf5, tmp_path_factory, "lift_labeled.hdf5")
+
+
+@pytest.fixture(scope="session")
+def lift_hdf5_images_dir_labeled(lift_hdf5_images: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """`lift_hdf5_images` with direction labels (read-only: copy it before changing it)."""
+    return _labeled_copy(lift_hdf5_images, tmp_path_factory, "lift_img_labeled.hdf5")
+
+
 @pytest.fixture(scope="session")
 def tiny_base_ckpt(lift_hdf5: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A real base checkpoint (tiny BC-Transformer on object-state obs) written by Lightning after

@@ -5,7 +5,6 @@ Qwen2-VL through the same prompt builder."""
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import lightning.pytorch as pl
@@ -14,7 +13,6 @@ import pytest
 import torch
 
 from guides_pl.instructor.dataset import InstructionDataset, InstructorDataModule, collate_instructions
-from guides_pl.instructor.label_cli import main as label_main
 from guides_pl.instructor.labelers import action_verb
 from guides_pl.instructor.module import InstructorModule
 from guides_pl.instructor.prompt import EXAMPLES_SENTENCE, build_messages, prompt_as_text
@@ -22,11 +20,8 @@ from guides_pl.instructor.retrieval_aug import ExamplePool, RetrievalAugmentatio
 
 
 @pytest.fixture(scope="module")
-def labeled(lift_hdf5_images: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("raug") / "lift_img_labeled.hdf5"
-    shutil.copy(lift_hdf5_images, path)
-    assert label_main(["--data", str(path), "--directions"]) == 0
-    return path
+def labeled(lift_hdf5_images_dir_labeled: Path) -> Path:
+    return lift_hdf5_images_dir_labeled
 
 
 @pytest.fixture(scope="module")

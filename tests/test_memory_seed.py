@@ -16,7 +16,6 @@ import pytest
 
 from guides_pl.cli import main as cli
 from guides_pl.data.datamodule import RobomimicDataModule
-from guides_pl.instructor.label_cli import main as label_main
 from guides_pl.reflector.embed import HashingEmbedder
 from guides_pl.reflector.llm import TemplateLLM
 from guides_pl.reflector.loop import ReflectorConfig
@@ -25,11 +24,8 @@ from guides_pl.reflector.memory.seed import plan_seed, seed_log
 
 
 @pytest.fixture(scope="module")
-def labeled(lift_hdf5: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("seed") / "lift_labeled.hdf5"
-    shutil.copy(lift_hdf5, path)
-    assert label_main(["--data", str(path), "--directions"]) == 0
-    return path
+def labeled(lift_hdf5_dir_labeled: Path) -> Path:
+    return lift_hdf5_dir_labeled
 
 
 def _pairs(path: Path, filter_key: str | None) -> list[tuple[str, str, str, int]]:

@@ -5,14 +5,12 @@ arm names its diagnosis backend, the JSON is written, bad arguments exit 2."""
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import pytest
 
 from guides_pl.experiments.reflector_cli import main as reflector_main
 from guides_pl.instructor.inference import Instructor
-from guides_pl.instructor.label_cli import main as label_main
 from guides_pl.reflector.embed import HashingEmbedder
 from guides_pl.reflector.frames import ARMS, format_frames, measure_frames, training_pool
 
@@ -20,11 +18,8 @@ INSTRUCTOR = Path(__file__).parents[1] / "model_zoo" / "files" / "lift-instructo
 
 
 @pytest.fixture(scope="module")
-def labeled(lift_hdf5_images: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("frames") / "lift_img_labeled.hdf5"
-    shutil.copy(lift_hdf5_images, path)
-    assert label_main(["--data", str(path), "--directions"]) == 0
-    return path
+def labeled(lift_hdf5_images_dir_labeled: Path) -> Path:
+    return lift_hdf5_images_dir_labeled
 
 
 def test_measure_frames_counts_add_up(labeled: Path) -> None:
