@@ -212,6 +212,23 @@ def test_parse_errors_are_experiment_config_errors() -> None:
         parse_experiment_config({**GOOD, "data": {"init_args": {"paths": "x"}}}, "exp.yaml")
 
 
+
+@pytest.mark.parametrize(("parallel", "rollout", "message"), [
+    ({"enabled": True, "cpus": 0}, {"backend": "ray"}, "parallel_arms: cpus must be > 0 and gpus >= 0, got cpus=0, gpus=0"),
+    ({"cpus": 1, "gpus": -1}, {}, "parallel_arms: cpus must be > 0 and gpus >= 0, got cpus=1, gpus=-1"),
+    ({"enabled": True}, {}, "parallel_arms.enabled: arms run as Ray tasks; it needs rollout.backend ray"),
+])
+def test_parallel_arms_are_parsed_and_checked_when_the_config_loads(parallel: dict, rollout: dict,
+                                                                      message: str) -> None:
+    raw = {**GOOD, "rollout": {**GOOD["rollout"], **rollout}, "parallel_arms": parallel}
+    with pytest.raises(ExperimentConfigError, match=message.replace(".", r"\.")):
+        parse_experiment_config(raw, "exp.yaml")
+    ok = parse_experiment_config({**GOOD, "rollout": {**GOOD["rollout"], "backend": "ray"},
+                                  "parallel_arms": {"enabled": True, "cpus": 2}}, "exp.yaml")
+    assert (ok.parallel_arms.enabled, ok.parallel_arms.cpus, ok.parallel_arms.gpus) == (True, 2, 0.0)
+    assert parse_experiment_config(GOOD, "exp.yaml").parallel_arms.enabled is False
+
+
 SHIPPED = sorted(p for p in EXPERIMENTS.glob("*.yaml") if not p.stem.endswith("_base"))
 
 

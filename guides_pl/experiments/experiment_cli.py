@@ -72,10 +72,9 @@ def overrides_of(args: argparse.Namespace, rest: list[str]) -> list[str]:
 
 
 def _check_backend(cfg: ExperimentConfig) -> None:
-    """Before hours of fine-tuning: a Ray backend needs ray installed; an address and parallel
-    arms need the backend."""
+    """Before hours of fine-tuning: a Ray backend needs ray installed; an address needs the
+    backend (`parallel_arms` was checked when the config was loaded)."""
     from guides_pl.experiments.experiment import ExperimentConfigError
-    from guides_pl.experiments.ray_arms import parallel_arms_options
     from guides_pl.extras import MissingExtraError, require
 
     rollout = cfg.rollout or {}
@@ -86,7 +85,6 @@ def _check_backend(cfg: ExperimentConfig) -> None:
             require("ray")
         except MissingExtraError as err:
             raise ExperimentConfigError(cfg.source, f"rollout.backend ray: {err}") from err
-    parallel_arms_options(cfg)  # parallel_arms without the Ray backend, or resources out of range
 
 
 def main(argv: list[str] | None = None) -> int:

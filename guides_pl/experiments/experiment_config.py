@@ -40,6 +40,7 @@ from guides_pl.experiments.experiment_schema import (
     ArmFields,
     ExperimentFields,
     FinetuneConfig,
+    ParallelArmsConfig,
     arm_parser,
     experiment_parser,
 )
@@ -166,6 +167,8 @@ class ExperimentConfig:
     evaluator: str = DEFAULT_EVALUATOR
     description: str = ""
     purpose: str = "test"
+    #: `parallel_arms:` (the stages as Ray tasks), checked with the other ranges
+    parallel_arms: ParallelArmsConfig = field(default_factory=ParallelArmsConfig)
     source: str = "<dict>"
     #: the composed config as the files and the command line set it (`--print_config`)
     composed: dict[str, Any] = field(default_factory=dict, repr=False)
@@ -242,7 +245,8 @@ def validate(raw: dict[str, Any], source: str | Path, default_name: str) -> Expe
         trainer=raw.get("trainer") or {}, seeds=list(raw.get("seeds", [0])), rollout=raw.get("rollout") or {},
         rollout_policy=raw.get("rollout_policy") or {}, output_dir=str(raw.get("output_dir", "runs/experiments")),
         evaluator=str(raw.get("evaluator", DEFAULT_EVALUATOR)), description=str(raw.get("description", "")),
-        purpose=str(raw.get("purpose", "test")), source=str(source), composed=raw)
+        purpose=str(raw.get("purpose", "test")), parallel_arms=ParallelArmsConfig(**(raw.get("parallel_arms") or {})),
+        source=str(source), composed=raw)
     _check_ranges(cfg, source)
     resolve_evaluator(cfg.evaluator, source)
     return cfg
@@ -282,6 +286,12 @@ def _check_ranges(cfg: ExperimentConfig, source: str | Path) -> None:
             if (lo is not None and v < lo) or (hi is not None and v > hi):
                 span = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
                 raise ExperimentConfigError(source, f"{where}.{key}: must be {span}, got {v!r}")
+    par = cfg.parallel_arms
+    if par.cpus <= 0 or par.gpus < 0:
+        raise ExperimentConfigError(source, f"parallel_arms: cpus must be > 0 and gpus >= 0, got "
+                                            f"cpus={par.cpus:g}, gpus={par.gpus:g}")
+    if par.enabled and cfg.rollout.get("backend", "local") != "ray":
+        raise ExperimentConfigError(source, "parallel_arms.enabled: arms run as Ray tasks; it needs rollout.backend ray")
     from guides_pl.experiments.selection import reaches_test_range, selection_overlap
 
     check = reaches_test_range if cfg.purpose == "selection" else selection_overlap

@@ -51,18 +51,9 @@ log = logging.getLogger(__name__)
 
 
 def parallel_arms_options(cfg: ExperimentConfig) -> ParallelArmsConfig | None:
-    """The config's `parallel_arms` when enabled (None: the stages run in this process).
-    Refused (`ExperimentConfigError`) without `rollout.backend: ray`, or with cpus <= 0 or gpus < 0."""
-    given = (cfg.composed or {}).get("parallel_arms") or {}
-    opts = ParallelArmsConfig(**given)
-    if not opts.enabled:
-        return None
-    if (cfg.rollout or {}).get("backend", "local") != "ray":
-        raise ExperimentConfigError(cfg.source, "parallel_arms.enabled: arms run as Ray tasks; it needs rollout.backend ray")
-    if opts.cpus <= 0 or opts.gpus < 0:
-        raise ExperimentConfigError(cfg.source, f"parallel_arms: cpus must be > 0 and gpus >= 0, got "
-                                                f"cpus={opts.cpus!r}, gpus={opts.gpus!r}")
-    return opts
+    """The config's `parallel_arms` when enabled (None: the stages run in this process); its
+    ranges and the Ray backend it needs were checked when the config was loaded."""
+    return cfg.parallel_arms if cfg.parallel_arms.enabled else None
 
 
 def task_rollout_settings(rollout: dict[str, Any], cpus: float) -> dict[str, Any]:
