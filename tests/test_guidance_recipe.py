@@ -14,11 +14,9 @@ from guides_pl.guidance.finetune import AEM_DEFAULTS, GuidanceFinetune
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 # The headlines whose GUIDES recipe was chosen on selection episodes (issue 30): Lift
-# (headline_lift_selection.yaml). The stack keeps issue 18's recipe (g at the tokens, psi at 10x)
-# until its own selection runs; its config says so. The can's re-run (headline_can_selection.yaml)
-# starts from the shipped recipe.
-HEADLINES = ("headline_lift",)
-NOT_RESELECTED = ("headline_stack",)
+# (headline_lift_selection.yaml) and the can (headline_can_selection.yaml); the stack's config is
+# written with the shipped recipe before its selection (headline_stack_selection.yaml) runs.
+HEADLINES = ("headline_lift", "headline_can", "headline_stack")
 # arm of the headline -> the shipped config that runs it
 ARMS = {
     "guides": "guides_bc_transformer_cpu.yaml",
@@ -89,11 +87,6 @@ def test_other_bc_transformer_guides_configs_share_the_recipe(name):
     shipped, headline = _shipped(name), _headline_arm("headline_lift", "guides")
     assert not _differences(shipped, headline, WIDTH_FREE), (name, _differences(shipped, headline, WIDTH_FREE))
 
-
-def test_the_headlines_not_yet_reselected_keep_issue_18s_recipe():
-    for experiment in NOT_RESELECTED:
-        arm = _headline_arm(experiment, "guides")
-        assert (arm["inject_at"], arm["aem_lr"], arm["aem_weight_decay"]) == ("tokens", pytest.approx(1e-3), 0.0)
 
 
 def test_the_drift_check_has_teeth(tmp_path):
