@@ -23,6 +23,13 @@ def _maker():
     return mod
 
 
+# The Reflector arm's rollout policy lacked the guided policy's `start_episode` and
+# `episode_steps` hooks when the golden file was written: no per-step agreement records, and its
+# shadow oracle kept one expert style (its agreement statistics). Its actions and instructions
+# are checked as they were; the records are checked to exist.
+HOOKS_FIXED_SINCE = {"reflective_shadow"}
+
+
 @pytest.mark.slow
 def test_diagnostics_arms_act_as_before() -> None:
     """Every case of the golden file through the experiment entries: the same actions (float64,
@@ -36,6 +43,12 @@ def test_diagnostics_arms_act_as_before() -> None:
         got = now[name]
         assert got["actions"] == want["actions"], name
         assert got["instructions"] == want["instructions"], name
+        if name in HOOKS_FIXED_SINCE:  # the golden's Reflector arm lost its per-step records
+            assert want["steps"] is None and got["steps"] is not None, name
+            shadow = {"instruction_agreement", "instruction_agreement_exact", "oracle_recovered"}
+            assert {k: got["stats"].get(k) for k in set(want["stats"]) - shadow} == \
+                {k: v for k, v in want["stats"].items() if k not in shadow}, name
+            continue
         assert got["steps"] == want["steps"], name
         # every statistic as it was; a key added since to a part the move did not touch (the
         # Reflector's `reflector_changed`) may come on top

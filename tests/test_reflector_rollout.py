@@ -4,6 +4,7 @@ store) retrieves them."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -91,3 +92,79 @@ def test_reflector_needs_the_instructor_source(guides_and_instructor, tmp_path: 
     ckpt, _ = guides_and_instructor
     with pytest.raises(ValueError, match="source must be 'instructor'"):
         from_spec(str(ckpt), reflector={"store": str(tmp_path / "m.sqlite")}, source="random")
+
+
+def test_answers_the_reflector_changes_are_checked_against_the_expert_oracle(
+        tiny_guides_ckpt: tuple[Path, Path], fit_tiny_instructor, tmp_path: Path) -> None:
+    """Issue 34, item 5: the share of changed answers that agree with the fresh expert oracle.
+    A tiny Instructor answers A alone and B when shown the log's example B, so with τ = 1 every
+    query is reflected and changed; every step is recorded (agreement_every 1), so the counts of
+    the changed answers must be the step records' own agreement, after (B) and before (A)."""
+    from guides_pl.envs.factory import make_env
+    from guides_pl.evaluation.rollout import RolloutConfig, run_rollouts
+    from guides_pl.evaluation.specs import PolicySpec, env_args_from_checkpoint
+    from guides_pl.experiments.diagnostics.entries import experiment_entry
+    from guides_pl.guidance.oracle import instructions_agree
+    from guides_pl.instructor.prompt import build_messages, format_answer, format_examples_text
+    from guides_pl.reflector.embed import HashingEmbedder
+    from guides_pl.reflector.memory import ExecutionLog
+
+    ckpt, labeled = tiny_guides_ckpt
+    env_args = env_args_from_checkpoint(str(ckpt.with_name("base.ckpt")))
+    env = make_env(env_args, camera="agentview", image_size=32, seed=0)
+    obs, frames = env.reset(seed=0), []
+    for _ in range(4):
+        frames.append((obs["agentview_image"], {k: obs[k] for k in ("robot0_eef_pos", "robot0_gripper_qpos")}))
+        obs, *_ = env.step(np.zeros(env.action_dim))
+    env.close()
+    task = "pick up the cube and lift it"
+    pair_a = ("The gripper is open above the cube.", "Lower the gripper to the cube.")
+    pair_b = ("The gripper is around the cube.", "Close the gripper.")
+    context = format_examples_text([pair_b])
+    msgs = [build_messages(task, s) for _, s in frames] + [build_messages(task, s, extra_context=context)
+                                                           for _, s in frames]
+    inst = fit_tiny_instructor([" ".join(pair_a + pair_b), context], msgs, [img for img, _ in frames] * 2,
+                               [format_answer(*pair_a)] * 4 + [format_answer(*pair_b)] * 4, target_loss=0.02)
+    inst.save_pretrained(tmp_path / "instructor")
+    store = tmp_path / "memory.sqlite"
+    log = ExecutionLog(store, embedder=HashingEmbedder())
+    log.add_many(task, [pair_b], sources=["demo"])
+    log.close()
+
+    options = {"source": "instructor", "instructor": {"checkpoint": str(tmp_path / "instructor"), "camera": "agentview"},
+               "gate": "phi", "tau_sim": 2.0, "image_size": 32, "dataset": str(labeled),
+               "reflector": {"store": str(store), "tau": 1.0, "k": 1, "embedder": "hashing"},
+               "record_oracle_agreement": True, "agreement_every": 1}
+    result = run_rollouts(PolicySpec(experiment_entry("reflective"), str(ckpt), options), env_args,
+                          RolloutConfig(n_episodes=1, horizon=4, seed=0, n_workers=0))
+    ep = result.episodes[0]
+    stats, steps = ep.guidance, ep.steps
+    assert stats["reflector_changed"] == stats["revised_checked"] == ep.length == 4, (stats, steps)
+    assert set(steps["instruction"]) == {pair_b[1]}
+    assert stats["revised_agree"] == sum(steps["agree"])
+    assert stats["revised_agree_exact"] == sum(steps["agree_exact"])
+    assert stats["revised_before_agree"] == sum(instructions_agree(pair_a[1], o) for o in steps["oracle"])
+    assert len(steps["agree"]) == 4  # the checks add no step records
+
+    # without a Reflector the counts are absent: an Instructor arm's stats are as before
+    plain = {k: v for k, v in options.items() if k != "reflector"}
+    ep = run_rollouts(PolicySpec(experiment_entry("guided"), str(ckpt), plain), env_args,
+                      RolloutConfig(n_episodes=1, horizon=2, seed=0, n_workers=0)).episodes[0]
+    assert "revised_checked" not in ep.guidance and "instruction_agreement" in ep.guidance
+
+
+def test_the_reflective_policy_answers_every_hook_the_runner_calls_on_a_guided_one() -> None:
+    """The rollout worker reads optional hooks with getattr: one the wrapper lacks is skipped
+    silently (it lacked `start_episode`, so a shadow oracle kept one expert style, and
+    `episode_steps`, so a Reflector arm's rollouts.json had no agreement records)."""
+    import inspect
+
+    from guides_pl.evaluation import worker
+    from guides_pl.guidance.rollout_policy import GuidedRolloutPolicy
+    from guides_pl.reflector.rollout import ReflectiveRolloutPolicy
+
+    read = set(re.findall(r'getattr\(policy, "(\w+)"', inspect.getsource(worker)))
+    assert {"bind_env", "start_episode", "episode_stats", "episode_steps", "end_episode"} <= read
+    for hook in read:
+        if hasattr(GuidedRolloutPolicy, hook):
+            assert callable(getattr(ReflectiveRolloutPolicy, hook, None)), hook

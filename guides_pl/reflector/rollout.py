@@ -43,6 +43,14 @@ class ReflectiveRolloutPolicy:
     def __call__(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
         return self.guided(obs)
 
+    def start_episode(self, index: int, seed: int) -> None:
+        """Per-episode seeding of the guided policy's source (e.g. a shadow oracle's expert style)."""
+        self.guided.start_episode(index, seed)
+
+    def episode_steps(self) -> dict[str, list] | None:
+        """The guided policy's per-step records (an experiment's oracle agreement), or None."""
+        return self.guided.episode_steps()
+
     def end_episode(self, success: bool) -> None:
         self.reflector.end_episode(bool(success))
 
