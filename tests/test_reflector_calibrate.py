@@ -144,7 +144,8 @@ def test_reflector_arm_reports_trigger_rate_and_log_size(tiny_guides_ckpt, label
         "data": {"class_path": "guides_pl.data.RobomimicDataModule", "init_args": {"paths": str(labeled)}},
         "rollout": {"n_episodes": 2, "horizon": 3, "seed": 0, "n_workers": 0},
         "rollout_policy": {"source": "instructor", "instructor": {"checkpoint": str(inst_dir), "camera": "agentview"},
-                           "gate": "phi", "tau_sim": 2.0, "image_size": 32},
+                           "gate": "phi", "tau_sim": 2.0, "image_size": 32, "record_oracle_agreement": True,
+                           "agreement_every": 1},
         "arms": [{"name": "guides_reflector",
                   "rollout": {"reflector": {"store": str(store), "tau": 1.0, "k": 2, "embedder": "hashing"}}}],
     })
@@ -156,7 +157,11 @@ def test_reflector_arm_reports_trigger_rate_and_log_size(tiny_guides_ckpt, label
     rf = report["rows"][0]["reflector"]
     assert rf["steps"] == 6 and rf["triggered"] == 6 and rf["trigger_rate"] == 1.0  # τ = 1 fires on every answer
     assert rf["tau"] == 1.0 and rf["log_start"] == before
+    # every changed answer was checked against the fresh expert oracle (issue 34, item 5)
+    assert rf["revised"] is not None and rf["revised"]["checked"] == rf["changed"]
+    assert 0 <= rf["revised"]["agree"] <= rf["changed"] and 0 <= rf["revised"]["before_agree"] <= rf["changed"]
     md = format_markdown(report)
+    assert f"It changed {rf['changed']} answers." in md
     assert "Reflector (guides_reflector): fired on 6 of 6 Instructor answers at tau 1 (trigger rate 100.0%)" in md
     assert f"execution log 2 records, {before['bytes'] / 1e6:.2f} MB at the start of the arm" in md
 

@@ -103,19 +103,25 @@ def _pooled_agreement(records: Any, key: str = "instruction_agreement") -> float
 
 def _reflector_summary(arm: Any, per_seed: dict[int, dict[str, Any]]) -> dict[str, Any] | None:
     """A Reflector arm's trigger counts pooled over its episodes (the ReflectiveRolloutPolicy's
-    `reflector_*` episode stats; the rate is triggered / Instructor answers) and the execution
-    log's size before its first seed's and after its last seed's episodes; None for other arms."""
+    `reflector_*` episode stats; the rate is triggered / Instructor answers), the changed answers
+    checked against the fresh expert oracle (`revised_*`, where the arm records the agreement)
+    and the execution log's size before its first seed's and after its last seed's episodes;
+    None for other arms."""
     opts = getattr(arm, "rollout", None) or {}
     if not opts.get("reflector"):
         return None
-    counts = {"steps": 0.0, "triggered": 0.0, "reprompted": 0.0, "no_examples": 0.0}
-    logs, taus = [], []
+    counts = {"steps": 0.0, "triggered": 0.0, "reprompted": 0.0, "no_examples": 0.0, "changed": 0.0}
+    revised = {"checked": 0.0, "agree": 0.0, "agree_exact": 0.0, "before_agree": 0.0}
+    logs, taus, checked = [], [], False
     for seed in sorted(per_seed):
         data = per_seed[seed].get("rollouts") or {}
         for e in data.get("episodes") or []:
             g = e.get("guidance") or {}
             for k in counts:
                 counts[k] += float(g.get(f"reflector_{k}", 0.0))
+            checked |= "revised_checked" in g
+            for k in revised:
+                revised[k] += float(g.get(f"revised_{k}", 0.0))
             if "reflector_tau" in g:  # the τ the workers used (a calibrated one resolved to its number)
                 taus.append(float(g["reflector_tau"]))
         if data.get("reflector"):
@@ -126,7 +132,8 @@ def _reflector_summary(arm: Any, per_seed: dict[int, dict[str, Any]]) -> dict[st
             "trigger_rate": counts["triggered"] / counts["steps"] if counts["steps"] else None,
             "tau": _mean(taus) if taus else given if isinstance(given, int | float) else None,
             "tau_quantile": given.get("quantile") if isinstance(given, dict) else None,
-            "log_start": logs[0].get("log_start") if logs else None, "log_end": logs[-1].get("log_end") if logs else None}
+            "log_start": logs[0].get("log_start") if logs else None, "log_end": logs[-1].get("log_end") if logs else None,
+            "revised": {k: int(v) for k, v in revised.items()} if checked else None}
 
 
 def _leverage_summary(lev: dict[str, Any] | None) -> dict[str, Any] | None:
@@ -222,6 +229,14 @@ def _reflector_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
                     f"{tau} (trigger rate {_pct(rf['trigger_rate'])}%), re-prompted {rf['reprompted']}, "
                     f"{rf['no_examples']} with nothing to retrieve; execution log {size(rf.get('log_start'))} at the "
                     f"start of the arm, {size(rf.get('log_end'))} at the end."]
+        rev = rf.get("revised")
+        if rf.get("changed") is not None:
+            out[-1] += f" It changed {rf['changed']} answers."
+        if rev and rev["checked"]:
+            n = rev["checked"]
+            out[-1] += (f" Of the {n} changed answers the fresh expert oracle checked, {rev['agree']} agree with it by "
+                        f"phase verb ({_pct(rev['agree'] / n)}%; whole text {rev['agree_exact']}), where the "
+                        f"Instructor's own answers agreed in {rev['before_agree']} ({_pct(rev['before_agree'] / n)}%).")
     return out
 
 

@@ -188,9 +188,16 @@ class InstructorSource:
     def __init__(self, instructor: Any, camera: str | None = "agentview", field: str = schema.KEY_NEXT_ACTION) -> None:
         self.instructor, self.camera, self.field = instructor, camera, field
         self.last_output: Any = None
+        #: the Instructor's own next_action when a Reflector changed the last answer, else None
+        self.revision: str | None = None
 
     def reset(self) -> None:
         pass
+
+    @property
+    def reflects(self) -> bool:
+        """A Reflector refines this source's answers (`revision` says which ones it changed)."""
+        return hasattr(self.instructor, "last_revisions")
 
     def __call__(self, obs: Mapping[str, np.ndarray], task: str) -> str:
         image = None
@@ -202,6 +209,8 @@ class InstructorSource:
         state = {k: np.asarray(obs[k]) for k in (schema.EEF_POS, schema.GRIPPER_QPOS) if k in obs}
         out = self.instructor.generate([image], [state], [task])[0]
         self.last_output = out
+        revised = (getattr(self.instructor, "last_revisions", None) or [None])[0]
+        self.revision = revised if self.field == schema.KEY_NEXT_ACTION else None
         text = getattr(out, self.field)
         # An unparsed answer still steers: use its raw text rather than an empty string.
         return text if text else out.raw

@@ -124,6 +124,9 @@ class Reflector:
         self._steps: dict[int, int] = {}
         self._tasks: dict[int, str] = {}
         self._episode_counter = 0
+        #: per entry of the last `generate` batch: the Instructor's own next_action when the
+        #: reflection changed it, else None (an experiment checks changed answers against the oracle)
+        self.last_revisions: list[str | None] = []
         log.info("Reflector: tau=%.2f k=%d diagnosis by %s", self.trigger.tau, self.k, self.llm.name)
 
     # ---- one step ----------------------------------------------------------------------------------
@@ -131,7 +134,9 @@ class Reflector:
         """Instructor answers for a batch, refined where confidence is low; buffered for the log."""
         images, states, tasks = list(images), list(states), list(tasks)
         outputs = list(self.instructor.generate(images, states, tasks))
+        first = [out.next_action.strip() for out in outputs]
         outputs, sources = self.reflect(images, states, tasks, outputs)
+        self.last_revisions = [a if out.next_action.strip() != a else None for out, a in zip(outputs, first, strict=True)]
         for slot, (out, src) in enumerate(zip(outputs, sources, strict=True)):
             self._tasks[slot] = tasks[slot]
             step = self._steps.get(slot, 0)

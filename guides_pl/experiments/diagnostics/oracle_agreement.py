@@ -12,6 +12,13 @@ the two agree: by phase verb (`agree`, `instructions_agree`) and as whole texts 
 `instruction_agreement` / `instruction_agreement_exact`, the shadow's look-ahead time
 `oracle_time_s` and, for an oracle labelling new attempts, `oracle_recovered`.
 
+Behind a Reflector (issue 34) the recorder also checks every answer the reflection changed (the
+source's `revision`: the Instructor's own answer before it): at that step, recorded or not, the
+oracle labels the scene and the episode's stats count the changed answers (`revised_checked`),
+those that agree with the oracle after the change (`revised_agree`, whole text
+`revised_agree_exact`) and before it (`revised_before_agree`). These steps stay out of `steps`,
+so the agreement above is still that of every `every`-th step.
+
 When the oracle is the source's own (source "expert_oracle", possibly corrupted or rewritten), it
 sees each step through the source and is not observed twice; its label at a step it was asked is
 the answer it gave (computed once per step), so a corrupted oracle's agreement is the sweep's
@@ -51,9 +58,15 @@ class AgreementRecorder(WrappedSource):
         self.instruction: str | None = None  # the last answer: what the policy holds until the next query
         self._steps: dict[str, list] = {k: [] for k in _KEYS}
         self._t = 0
+        self._revised_from: str | None = None  # set by this step's query when a Reflector changed it
+        self._revisions: list[tuple[bool, bool, bool]] | None = None  # (after, after exact, before)
 
     def _answer(self, text: str, task: str) -> str:
         self.instruction = text
+        if self._revisions is None and getattr(self.inner, "reflects", False):  # an Instructor source behind a Reflector
+            self._revisions = []
+        if self._revisions is not None:
+            self._revised_from = self.inner.revision
         return text
 
     def _inner_hook(self, name: str, *args: Any) -> None:
@@ -72,9 +85,18 @@ class AgreementRecorder(WrappedSource):
         self._inner_hook("observe", obs)
 
     def end_step(self) -> None:
-        """After the step's action: the record of this step, when it is a recorded one."""
+        """After the step's action: the record of this step, when it is a recorded one, and the
+        check of an answer the Reflector changed at this step."""
+        label = None
+        if self._revised_from is not None and self._revisions is not None:
+            label = self.oracle.text()
+            self._revisions.append((instructions_agree(self.instruction, label, self.oracle.field),
+                                    self.instruction is not None and self.instruction.strip() == label.strip(),
+                                    instructions_agree(self._revised_from, label, self.oracle.field)))
+            self._revised_from = None
         if self._t % self.every == 0:
-            label = self.oracle.text()  # computed once per step: the source's own answer when it is the oracle
+            if label is None:  # computed once per step: the source's own answer when it is the oracle
+                label = self.oracle.text()
             self._steps["t"].append(self._t)
             self._steps["instruction"].append(self.instruction)
             self._steps["oracle"].append(label)
@@ -92,6 +114,8 @@ class AgreementRecorder(WrappedSource):
         self.instruction = None
         self._steps = {k: [] for k in _KEYS}
         self._t = 0
+        self._revised_from = None
+        self._revisions = None
 
     def start_episode(self, index: int, seed: int) -> None:
         super().start_episode(index, seed)
@@ -110,6 +134,11 @@ class AgreementRecorder(WrappedSource):
             stats["instruction_agreement_exact"] = float(np.mean(self._steps["agree_exact"]))
             if self.oracle is not self.inner:  # shadow time: neither the policy's nor the source's
                 stats["oracle_time_s"] = self.oracle.time_s
+        if self._revisions is not None:  # behind a Reflector: its changed answers against the oracle
+            rev = self._revisions
+            stats.update(revised_checked=float(len(rev)), revised_agree=float(sum(r[0] for r in rev)),
+                         revised_agree_exact=float(sum(r[1] for r in rev)),
+                         revised_before_agree=float(sum(r[2] for r in rev)))
         if self.oracle.recover:  # answers changed by a new attempt (a dropped object)
             stats["oracle_recovered"] = float(self.oracle.n_recovered)
         return stats
