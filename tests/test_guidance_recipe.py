@@ -13,10 +13,11 @@ import yaml
 from guides_pl.guidance.finetune import AEM_DEFAULTS, GuidanceFinetune
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
-# The headlines whose GUIDES recipe was chosen on selection episodes (issue 30): Lift
-# (headline_lift_selection.yaml) and the can (headline_can_selection.yaml); the stack's config is
-# written with the shipped recipe before its selection (headline_stack_selection.yaml) runs.
-HEADLINES = ("headline_lift", "headline_can", "headline_stack")
+# The headlines whose GUIDES recipe selection episodes chose (issue 30) as the shipped one: Lift
+# (headline_lift_selection.yaml) and the can (headline_can_selection.yaml). On the stack
+# (headline_stack_selection.yaml) they chose the other: g at the tokens, psi at 10x D's rate.
+HEADLINES = ("headline_lift", "headline_can")
+TOKENS_RECIPE = ("headline_stack",)
 # arm of the headline -> the shipped config that runs it
 ARMS = {
     "guides": "guides_bc_transformer_cpu.yaml",
@@ -87,6 +88,13 @@ def test_other_bc_transformer_guides_configs_share_the_recipe(name):
     shipped, headline = _shipped(name), _headline_arm("headline_lift", "guides")
     assert not _differences(shipped, headline, WIDTH_FREE), (name, _differences(shipped, headline, WIDTH_FREE))
 
+
+
+@pytest.mark.parametrize("experiment", TOKENS_RECIPE)
+def test_a_headline_whose_selection_chose_the_tokens_runs_it_in_guides_and_control_frozen(experiment):
+    arm = _headline_arm(experiment, "guides")
+    assert (arm["inject_at"], arm["aem_lr"], arm["aem_weight_decay"]) == ("tokens", pytest.approx(1e-3), 0.0)
+    assert _headline_arm(experiment, "control_frozen")["inject_at"] == "tokens"
 
 
 def test_the_drift_check_has_teeth(tmp_path):

@@ -60,8 +60,8 @@ arms:
     guidance: none
     finetune: {trainable: all, optimizer: base}
     description: "seed's control: the base trains 10 more epochs (all parameters, base optimizer)"
-  # GUIDES' trainable parameters without g: inject_at follows the guides arm's recipe
-  - {name: control_frozen, guidance: none, finetune: {inject_at: null}, description: "GUIDES' trainable parameters (phi frozen), no guidance"}
+  # GUIDES' trainable parameters without g: inject_at follows the guides arm's recipe (the tokens)
+  - {name: control_frozen, guidance: none, finetune: {inject_at: tokens}, description: "GUIDES' trainable parameters (phi frozen), no guidance"}
   # the skeptic's arm: the seed's control given the Instructor's extra demos of this task as data
   # (all 80 demos of the file, where the policy got 40)
   - name: control_more_data
@@ -69,11 +69,12 @@ arms:
     finetune: {trainable: all, optimizer: base}
     data: {init_args: {max_train_demos: null}}
     description: "seed's control on all 80 demos of the task (40 the policy's + 40 only the Instructor saw)"
-  # GUIDES with the recipe headline_stack_selection.yaml chooses on selection episodes 2000-2029
-  # (written before that run with the shipped recipe, g at the transformer output, psi at D's rate)
+  # GUIDES with the recipe headline_stack_selection.yaml chose on selection episodes 2000-2029:
+  # g at the tokens, psi at 10x D's rate without decay, 20/30 against 6/30 for g at the
+  # transformer output (docs/results/headline_stack_clean_selection.md)
   - name: guides
-    finetune: {inject_at: null, aem_lr: null, aem_weight_decay: null}
-    description: "GUIDES (g at the transformer output, psi at D's rate), Instructor"
+    finetune: {inject_at: tokens, aem_lr: 1.0e-3, aem_weight_decay: 0.0}
+    description: "GUIDES (g at the tokens, psi lr 1e-3 without decay), Instructor"
   # GUIDES + Reflector (issue 34, item 5): the same GUIDES weights and Instructor; tau = the
   # Instructor's 20% confidence quantile on the file's held-out demo frames (not episodes), so it
   # fires on ~1 answer in 5; the execution log starts from the policy's 40 training demos' labels
