@@ -343,3 +343,92 @@ entries:
     url: files/can30-instructor-tiny-raug.tar.gz
     size: 2814192
     sha256: 72de994f76f2c7c82a79dc49e2ccab96ed9272b2fb0d03e81f56608d8fe37042
+- name: stack40-bct-base
+  kind: base-policy
+  architecture: bc_transformer
+  tasks:
+  - StackNarrow
+  epochs: 100
+  description: 'The stack headline''s base (issue 30): BC-Transformer CPU preset on
+    40 of 80 scripted StackNarrow demos, with the object pose, 100 robomimic epochs,
+    robomimic''s linear schedule to 0.1x'
+  card: cards/stack40-bct-base.md
+  metrics:
+  - name: success_rate
+    value: 0.2
+    episodes: 50
+    seed: 7000
+    command: guides-pl evaluate --ckpt zoo:stack40-bct-base --episodes 50 --seed 7000
+      --horizon 300 --workers 2
+    ci95:
+    - 0.11243750015776106
+    - 0.33037105932225413
+  files:
+  - name: stack40-bct-base.ckpt
+    url: files/stack40-bct-base.ckpt
+    size: 1370757
+    sha256: d71cc60636a1c4278f59fffb949e5a55e55edf41379130b01078c6a8f39e7ea6
+- name: stack40-bct-control
+  kind: guidance
+  architecture: bc_transformer
+  tasks:
+  - StackNarrow
+  epochs: 110
+  description: 'The seed''s control of the stack headline, training seed 0: stack40-bct-base
+    + 10 epochs, all parameters, the base optimizer and schedule, no guidance'
+  card: cards/stack40-bct-control.md
+  metrics:
+  - name: success_rate
+    value: 0.34
+    episodes: 50
+    seed: 7000
+    command: guides-pl evaluate --ckpt zoo:stack40-bct-control --guidance none --episodes
+      50 --seed 7000 --horizon 300 --workers 2
+    ci95:
+    - 0.22436949222500085
+    - 0.47846173949767395
+  files:
+  - name: stack40-bct-control.ckpt
+    url: files/stack40-bct-control.ckpt
+    size: 1373385
+    sha256: 334491bc5b5b38c793058d983c5099318a80eacefc1f32e5eb77129d5c0848f8
+- name: stack40-instructor-tiny-raug
+  kind: instructor
+  architecture: tiny-llava
+  tasks:
+  - StackNarrow
+  epochs: 8
+  description: 'The stack headline''s Instructor (issues 30, 34): tiny LLaVA trained
+    fully on the direction labels of 80 scripted StackNarrow demos, half its prompts
+    with 2 retrieved examples; vocabulary from its training labels'
+  card: cards/stack40-instructor-tiny-raug.md
+  metrics: []
+  files:
+  - name: stack40-instructor-tiny-raug.tar.gz
+    url: files/stack40-instructor-tiny-raug.tar.gz
+    size: 2814179
+    sha256: 6350718937402cbd46683cdefe7872a69d37539637750cb353a54ef1bf7ead83
+- name: stack40-bct-guides
+  kind: guidance
+  architecture: bc_transformer
+  tasks:
+  - StackNarrow
+  epochs: 110
+  description: 'GUIDES arm of the stack headline, training seed 0: phi frozen, g at
+    the tokens, D + psi (10x D''s rate) 10 epochs; queried with stack40-instructor-tiny-raug'
+  card: cards/stack40-bct-guides.md
+  metrics:
+  - name: success_rate
+    value: 0.66
+    episodes: 50
+    seed: 7000
+    command: guides-pl evaluate --ckpt zoo:stack40-bct-guides::model_zoo/cards/stack40-bct-guides.options.yaml
+      --episodes 50 --seed 7000 --horizon 300 --workers 2
+    ci95:
+    - 0.521538260502326
+    - 0.7756305077749992
+  files:
+  - name: stack40-bct-guides.ckpt
+    url: files/stack40-bct-guides.ckpt
+    size: 1414599
+    sha256: 5ed68572d62e085f78b0a9f5ddee84b66126efb67f4ce7e0a17088ebfe7ed396
