@@ -45,15 +45,9 @@ from guides_pl.experiments.experiment import (
 )
 from guides_pl.experiments.experiment_schema import ParallelArmsConfig
 
-__all__ = ["parallel_arms_options", "run_stages_on_ray", "task_rollout_settings"]
+__all__ = ["run_stages_on_ray", "task_rollout_settings"]
 
 log = logging.getLogger(__name__)
-
-
-def parallel_arms_options(cfg: ExperimentConfig) -> ParallelArmsConfig | None:
-    """The config's `parallel_arms` when enabled (None: the stages run in this process); its
-    ranges and the Ray backend it needs were checked when the config was loaded."""
-    return cfg.parallel_arms if cfg.parallel_arms.enabled else None
 
 
 def task_rollout_settings(rollout: dict[str, Any], cpus: float) -> dict[str, Any]:
@@ -101,8 +95,8 @@ def run_stages_on_ray(cfg: ExperimentConfig, stages: list[TrainStage | RolloutSt
     task that fails cancels the others; a configuration error is raised as itself."""
     from guides_pl.evaluation.ray_backend import connect
 
-    opts = parallel_arms_options(cfg)
-    if opts is None:
+    opts = cfg.parallel_arms  # its ranges and the Ray backend it needs were checked at load
+    if not opts.enabled:
         raise ValueError("run_stages_on_ray: parallel_arms is not enabled in this config")
     ray = connect((cfg.rollout or {}).get("address"))
     _check_room(ray, opts, cfg)

@@ -25,10 +25,10 @@ def run_experiment(cfg: ExperimentConfig, arms: list[str] | None = None, skip_ro
     `parallel_arms.enabled` (and `rollout.backend: ray`) the stages run as Ray tasks
     (`guides_pl.experiments.ray_arms`), into the same folders under the same cache keys."""
     from guides_pl.experiments.experiment_report import build_report, write_report
-    from guides_pl.experiments.ray_arms import parallel_arms_options, run_stages_on_ray
-
     selected, stages = experiment_plan(cfg, arms)
-    if parallel_arms_options(cfg) is not None:
+    if cfg.parallel_arms.enabled:
+        from guides_pl.experiments.ray_arms import run_stages_on_ray
+
         results = run_stages_on_ray(cfg, stages, skip_rollouts)
     else:
         results, trained = [], {}
