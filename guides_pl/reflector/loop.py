@@ -134,9 +134,7 @@ class Reflector:
         """Instructor answers for a batch, refined where confidence is low; buffered for the log."""
         images, states, tasks = list(images), list(states), list(tasks)
         outputs = list(self.instructor.generate(images, states, tasks))
-        first = [out.next_action.strip() for out in outputs]
         outputs, sources = self.reflect(images, states, tasks, outputs)
-        self.last_revisions = [a if out.next_action.strip() != a else None for out, a in zip(outputs, first, strict=True)]
         for slot, (out, src) in enumerate(zip(outputs, sources, strict=True)):
             self._tasks[slot] = tasks[slot]
             step = self._steps.get(slot, 0)
@@ -147,11 +145,13 @@ class Reflector:
 
     def reflect(self, images: Sequence[Any], states: Sequence[Any], tasks: Sequence[str],
                 outputs: Sequence[Any]) -> tuple[list[Any], list[str]]:
-        """Refine the low-confidence entries of `outputs`; returns (outputs, source per entry).
+        """Refine the low-confidence entries of `outputs`; returns (outputs, source per entry) and
+        sets `last_revisions`.
 
         Re-prompts of one iteration go to the Instructor as one batch (per-query extra_context).
         """
         outputs, sources = list(outputs), ["instructor"] * len(outputs)
+        self.last_revisions = [None] * len(outputs)
         self.stats.steps += len(outputs)
         pending = [i for i, out in enumerate(outputs) if self.trigger(out.confidence)]
         if not pending:
@@ -183,7 +183,9 @@ class Reflector:
             if not pending:
                 break
         for i in before:
-            self.stats.changed += outputs[i].next_action.strip() != first[i]
+            if outputs[i].next_action.strip() != first[i]:
+                self.stats.changed += 1
+                self.last_revisions[i] = first[i]
             self.stats.conf_before.append(before[i])
             self.stats.conf_after.append(_conf(outputs[i]))
         self.stats.extra_time_s += time.perf_counter() - t0
@@ -326,8 +328,7 @@ class ReflectorConfig:
         return cls(**spec)
 
     def build(self, instructor: Any) -> Reflector:
-        if self.embedder not in ("minilm", "hashing"):
-            raise ValueError(f"ReflectorConfig.embedder must be 'minilm' or 'hashing', got {self.embedder!r}")
+        self._check_embedder()  # before a calibration or the seed files are read
         tau = self.tau
         if isinstance(tau, dict):
             from guides_pl.reflector.calibrate import resolve_tau
@@ -349,9 +350,12 @@ class ReflectorConfig:
         """The execution log at `store`, with this config's embedder."""
         from guides_pl.reflector.embed import HashingEmbedder, SentenceEncoder
 
+        self._check_embedder()
+        return ExecutionLog(self.store, embedder=SentenceEncoder() if self.embedder == "minilm" else HashingEmbedder())
+
+    def _check_embedder(self) -> None:
         if self.embedder not in ("minilm", "hashing"):
             raise ValueError(f"ReflectorConfig.embedder must be 'minilm' or 'hashing', got {self.embedder!r}")
-        return ExecutionLog(self.store, embedder=SentenceEncoder() if self.embedder == "minilm" else HashingEmbedder())
 
     def seed_store(self) -> Any:
         """Seed the log at `store` from `seed_data` now (idempotent; a no-op without it), so that a
