@@ -113,6 +113,9 @@ def test_labelling_does_not_perturb_the_rollout(base_and_demos):
     finally:
         relabeler.close()
     assert plain.length == labelled.length == 8 and not plain.labels and len(labelled.labels) == 8
+    # the oracle's resumed expert takes the episode's style (its seed), as a rollout's oracle and
+    # the demos' experts do, not one style for every episode
+    assert relabeler.oracle.style_seed == 5
     np.testing.assert_array_equal(np.stack(plain.actions), np.stack(labelled.actions))
     np.testing.assert_array_equal(np.stack(plain.states), np.stack(labelled.states))
 

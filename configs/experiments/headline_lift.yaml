@@ -17,6 +17,9 @@
 #   OMP_NUM_THREADS=1 guides-pl fit --config configs/instructor/tiny_headline.yaml --data.init_args.data_path='[data/lift60_img.hdf5]' \
 #       --model.init_args.save_dir runs/instructor/tiny_headline_lift --trainer.default_root_dir runs/instructor/tiny_headline_lift \
 #       --trainer.max_epochs 20
+#   guides-pl relabel-rollouts --ckpt runs/lift/base/checkpoints/epoch=149.ckpt --like data/lift60_img.hdf5 --episodes 40 \
+#       --seed 5000 --horizon 200 --camera agentview --image-size 32 --workers 2 --out data/lift_dagger40.hdf5
+#   OMP_NUM_THREADS=1 guides-pl fit --config configs/instructor/dagger_headline_lift.yaml   # the guides_dagger arm's Instructor
 #   C=runs/lift/base/checkpoints; python benchmarks/convergence.py --ckpt $C/epoch=39.ckpt --ckpt $C/epoch=49.ckpt \
 #       --ckpt $C/epoch=79.ckpt --ckpt $C/epoch=99.ckpt --ckpt $C/epoch=119.ckpt --ckpt $C/epoch=149.ckpt \
 #       --episodes 20 --horizon 200 --seed 2000 --workers 2 --data data/lift60_img.hdf5 --out runs/lift/convergence
@@ -65,7 +68,7 @@ arms:
     description: "GUIDES (g at the transformer output, psi at D's rate), Instructor"
   # DAgger where the Instructor's on-policy accuracy was lowest (Lift): the same GUIDES weights,
   # queried with an Instructor also trained on the base policy's own states labeled by the expert
-  # oracle (configs/instructor/dagger_headline_lift.yaml; not run in the issue-30 rerun yet)
+  # oracle, in the demos' expert style drawn per episode (configs/instructor/dagger_headline_lift.yaml)
   - name: guides_dagger
     train_from: guides
     description: "GUIDES checkpoint, DAgger Instructor (+ 40 relabeled base-policy rollouts)"

@@ -146,6 +146,7 @@ class EpisodeRelabeler:
             obs = self.env.reset_to(state)
         ep.model_file = self.env.get_model_xml()
         self.oracle.reset()
+        self.oracle.start_episode(index, seed)  # the episode's expert style, as a rollout's oracle draws it
         for t in range(cfg.horizon):
             state = self.env.get_state()
             if label:
