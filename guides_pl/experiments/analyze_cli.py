@@ -24,12 +24,14 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--perplexity", type=float, default=None, help="default min(30, (N-1)/3)")
     h = sub.add_parser("headline", help="GUIDES vs control across experiments: table with mean gains (JSON, MD, PNG)")
-    h.add_argument("results", nargs="+", help="results.json of `guides-pl experiment` runs")
+    h.add_argument("results", nargs="+", help="results.json of `guides-pl experiment` runs (files of one "
+                   "experiment are combined: guides_pl/experiments/combine.py)")
     h.add_argument("--out", default="headline", help="output prefix (writes .json, .md, .png)")
     h.add_argument("--pair", action="append", default=None, metavar="A:B",
                    help="arms to compare paired (A − B; repeat). Default: every arm vs control and vs guides")
     w = sub.add_parser("sweep", help="success vs instruction accuracy (the corrupt_p arms) with Wilson intervals (PNG, JSON, MD)")
-    w.add_argument("results", help="results.json of a `guides-pl experiment` run with corrupt_p arms")
+    w.add_argument("results", nargs="+", help="results.json of a `guides-pl experiment` run with corrupt_p arms "
+                   "(several files of that one experiment are combined)")
     w.add_argument("--source", default="expert_oracle", help="the rollout source of the sweep's arms")
     w.add_argument("--reference", default="control", help="arm drawn as a horizontal band")
     w.add_argument("--out", default="sweep", help="output prefix (writes .png, .json, .md)")
@@ -104,18 +106,20 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {rec['png']} ({len(rec['points'])} (task, instruction) pairs)")
     elif args.analysis == "headline":
         from guides_pl.experiments import headline
+        from guides_pl.experiments.combine import combine_reports
         from guides_pl.experiments.inputs import load_results
 
         def build() -> Any:  # a malformed --pair is a bad input too
             pairs = None if args.pair is None else [_pair(x) for x in args.pair]
-            return headline.summarize(load_results(args.results), pairs=pairs)
+            return headline.summarize(combine_reports(load_results(args.results)), pairs=pairs)
 
         return _table("headline", build, headline.write_summary, headline.format_markdown, args.out)
     elif args.analysis == "sweep":
         from guides_pl.experiments import sweep_figure
+        from guides_pl.experiments.combine import combine_one
         from guides_pl.experiments.inputs import load_results
 
-        return _table("sweep", lambda: sweep_figure.build_sweep(load_results([args.results])[0], source=args.source,
+        return _table("sweep", lambda: sweep_figure.build_sweep(combine_one(load_results(args.results)), source=args.source,
                                                                  reference=args.reference),
                       sweep_figure.write_sweep, sweep_figure.format_sweep, args.out)
     elif args.analysis == "agreement":
