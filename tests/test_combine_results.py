@@ -108,3 +108,15 @@ def test_analyze_sweep_draws_the_control_of_a_bridged_file(tmp_path):
     sweep = json.loads(out.with_suffix(".json").read_text())
     assert sweep["reference"]["arm"] == "control" and sweep["reference"]["episodes"] == 50
     assert sorted(p["arm"] for p in sweep["points"]) == ["expert_oracle_fresh", "oracle_p10", "oracle_p25", "oracle_p50"]
+
+
+def test_the_base_is_compared_by_its_bytes_where_both_files_record_them():
+    sweep, refs = (copy.deepcopy(r) for r in _load("headline_stack_clean_sweep_arms.json",
+                                                     "headline_stack_clean_refs_arms.json"))
+    sweep["base_ckpt_sha256"] = refs["base_ckpt_sha256"] = "ab" * 32
+    refs["base_ckpt"] = "elsewhere/epoch=99.ckpt"  # another folder, the same bytes
+    assert len(combine_one([sweep, refs])["rows"]) == 9 + 3
+    refs["base_ckpt"] = sweep["base_ckpt"]
+    refs["base_ckpt_sha256"] = "cd" * 32  # the same path, other bytes
+    with pytest.raises(ValueError, match="field 'base_ckpt_sha256'"):
+        combine_reports([sweep, refs])

@@ -114,6 +114,20 @@ def test_report_pools_seeds_with_wilson_intervals(tmp_path: Path) -> None:
     assert not math.isnan(report["rows"][0]["train_time_s"])
 
 
+def test_report_records_the_base_checkpoints_bytes(tmp_path: Path) -> None:
+    """results.json names the base by sha256 beside its path (combining files of one experiment
+    compares the bytes); a base that is not there has none."""
+    import hashlib
+
+    base = tmp_path / "base.ckpt"
+    base.write_bytes(b"a base checkpoint's bytes")
+    cfg = parse_experiment_config({"name": "t", "base_ckpt": str(base), "data": DATA, "arms": [{"name": "guides"}]})
+    assert build_report(cfg, cfg.arms, {"guides": {}})["base_ckpt_sha256"] == hashlib.sha256(base.read_bytes()).hexdigest()
+    cfg = parse_experiment_config({"name": "t", "base_ckpt": str(tmp_path / "gone.ckpt"), "data": DATA,
+                                   "arms": [{"name": "guides"}]})
+    assert build_report(cfg, cfg.arms, {"guides": {}})["base_ckpt_sha256"] is None
+
+
 @pytest.mark.slow
 def test_experiment_end_to_end(lift_hdf5: Path, tmp_path: Path) -> None:
     import lightning.pytorch as pl

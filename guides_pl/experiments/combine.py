@@ -5,8 +5,8 @@ The arms of one table need not run in one invocation or one folder: a later sess
 is gone. `guides-pl analyze headline a.json b.json` (and `analyze sweep`) combine results files
 of one experiment, and only when the files show that they are one:
 
-* the same experiment name, config file and base checkpoint, and the same test episodes
-  (rollout `n_episodes`, `horizon`, `seed`);
+* the same experiment name, config file and base checkpoint (its sha256 where both files record
+  it, else its path), and the same test episodes (rollout `n_episodes`, `horizon`, `seed`);
 * at least one arm in common, the **bridge**, with the same outcome on every (training seed,
   episode seed): the same policy rolled out on the same episodes by the same code and data
   (re-running the `base` arm beside the new arms costs one rollout of the base checkpoint);
@@ -47,7 +47,10 @@ def row_outcomes(report: dict[str, Any], row: dict[str, Any]) -> Outcomes:
 
 def _check_same_experiment(into: dict[str, Any], rep: dict[str, Any]) -> None:
     first = into["_paths"][0]
-    for key in IDENTITY:
+    keys = list(IDENTITY)
+    if into.get("base_ckpt_sha256") and rep.get("base_ckpt_sha256"):  # the bytes, where both recorded them
+        keys[keys.index("base_ckpt")] = "base_ckpt_sha256"
+    for key in keys:
         if into.get(key) != rep.get(key):
             raise ValueError(f"{_where(rep)}: field {key!r} is {rep.get(key)!r} where {first} (the same experiment "
                              f"name {rep.get('name')!r}) has {into.get(key)!r}: not one experiment; analyze them apart")

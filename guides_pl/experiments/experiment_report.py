@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from guides_pl.atomic import atomic_output, atomic_write_bytes
+from guides_pl.experiments.cache import file_sha256  # hashed once per file: the stages digested it already
 from guides_pl.stats import wilson_interval
 
 __all__ = ["build_report", "format_markdown", "wilson_interval", "write_report"]
@@ -85,8 +86,15 @@ def build_report(cfg: Any, arms: Sequence[Any], records: dict[str, dict[int, dic
             "reflector": _reflector_summary(arm, per_seed),
         })
     total = {k: sum(r["cost"][k] for r in rows) for k in ("train_s", "rollout_s", "train_wall_s", "rollout_wall_s")}
+    # the base's bytes, beside its path: results files of one experiment are combined by content
+    # (guides_pl/experiments/combine.py), whatever folder each run kept the checkpoint in
     return {"name": cfg.name, "description": cfg.description, "config": cfg.source, "base_ckpt": cfg.base_ckpt,
-            "seeds": cfg.seeds, "rollout": cfg.rollout, "rows": rows, "cost": total}
+            "base_ckpt_sha256": _sha_or_none(file_sha256(cfg.base_ckpt)), "seeds": cfg.seeds, "rollout": cfg.rollout, "rows": rows,
+            "cost": total}
+
+
+def _sha_or_none(digest: str) -> str | None:
+    return None if digest.startswith("missing:") else digest
 
 
 def _pooled_agreement(records: Any, key: str = "instruction_agreement") -> float | None:
