@@ -24,13 +24,12 @@ import copy
 from collections.abc import Sequence
 from typing import Any
 
+from guides_pl.experiments.paired import Outcomes, stored_outcomes
+
 #: the report fields that must be equal for two files to be one experiment
 IDENTITY = ("config", "base_ckpt")
 #: the rollout fields that name the test episodes
 EPISODE_KEYS = ("n_episodes", "horizon", "seed")
-
-Outcomes = dict[tuple[int, int], bool]
-
 
 def _where(report: dict[str, Any]) -> str:
     return str(report.get("_path", "<results>"))
@@ -42,7 +41,7 @@ def row_outcomes(report: dict[str, Any], row: dict[str, Any]) -> Outcomes:
     if not isinstance(stored, dict) or not stored:
         raise ValueError(f"{_where(report)}: arm {row.get('arm')!r} has no per-episode 'outcomes'; combining "
                          "results files needs them (re-run the arm, or analyze the file alone)")
-    return {(int(s), int(e)): bool(v) for s, eps in stored.items() for e, v in eps.items()}
+    return stored_outcomes(stored)
 
 
 def _check_same_experiment(into: dict[str, Any], rep: dict[str, Any]) -> None:

@@ -36,6 +36,11 @@ def outcomes_from_rollouts(rollouts: dict[str, Any]) -> dict[int, bool]:
     return {int(e["seed"]): bool(e.get("success")) for e in rollouts.get("episodes") or []}
 
 
+def stored_outcomes(stored: dict[str, dict[str, Any]]) -> Outcomes:
+    """A results row's `outcomes` ({"seed": {"episode seed": success}}) keyed by whole numbers."""
+    return {(int(s), int(e)): bool(v) for s, eps in stored.items() for e, v in eps.items()}
+
+
 def arm_outcomes(report: dict[str, Any], arm: str) -> Outcomes | None:
     """Per-episode outcomes of one arm of an experiment report; None when none are recorded."""
     row = next((r for r in report.get("rows", []) if r.get("arm") == arm), None)
@@ -43,7 +48,7 @@ def arm_outcomes(report: dict[str, Any], arm: str) -> Outcomes | None:
         return None
     stored = row.get("outcomes")
     if stored:
-        return {(int(s), int(e)): bool(v) for s, eps in stored.items() for e, v in eps.items()}
+        return stored_outcomes(stored)
     src = report.get("_path")
     if not src:
         return None
