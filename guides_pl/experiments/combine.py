@@ -20,7 +20,6 @@ what their own run measured (cost, agreement, leverage); the combined report lis
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Sequence
 from typing import Any
 
@@ -67,6 +66,11 @@ def _describe(diff: Sequence[tuple[int, int]]) -> str:
 
 def _merge_into(into: dict[str, Any], rep: dict[str, Any]) -> None:
     _check_same_experiment(into, rep)
+    if len(into["_paths"]) == 1:  # its first merge: every row of a combined report carries its outcomes
+        for row in into["rows"]:
+            row_outcomes(into, row)
+    for row in rep["rows"]:
+        row_outcomes(rep, row)
     have = {r["arm"]: r for r in into["rows"]}
     shared = [r for r in rep["rows"] if r.get("arm") in have]
     if not shared:
@@ -86,13 +90,8 @@ def _merge_into(into: dict[str, Any], rep: dict[str, Any]) -> None:
                              f"{into['_paths'][0]} has {have[row['arm']].get('seeds')}: a row's figures cannot be "
                              "merged across seeds; re-run the arm with all its seeds in one folder")
         if len(theirs) > len(mine):  # the same stage with more training seeds: keep the fuller row
-            into["rows"][into["rows"].index(have[row["arm"]])] = copy.deepcopy(row)
-    for row in into["rows"]:
-        row_outcomes(into, row)  # every row of a combined report carries its outcomes
-    for row in rep["rows"]:
-        if row.get("arm") not in have:
-            row_outcomes(rep, row)
-            into["rows"].append(copy.deepcopy(row))
+            into["rows"][into["rows"].index(have[row["arm"]])] = row
+    into["rows"].extend(row for row in rep["rows"] if row.get("arm") not in have)
     into["seeds"] = sorted({*(into.get("seeds") or []), *(rep.get("seeds") or [])})
     into["_paths"].append(_where(rep))
     into["_path"] = " + ".join(into["_paths"])
@@ -107,10 +106,8 @@ def combine_reports(reports: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     out: list[dict[str, Any]] = []
     for rep in reports:
         same = next((r for r in out if r.get("name") == rep.get("name")), None)
-        if same is None:
-            first = copy.deepcopy(rep)
-            first["_paths"] = [_where(rep)]
-            out.append(first)
+        if same is None:  # a new rows list: merging never alters the caller's reports or their rows
+            out.append({**rep, "rows": list(rep["rows"]), "_paths": [_where(rep)]})
         else:
             _merge_into(same, rep)
     return out

@@ -89,12 +89,8 @@ def build_report(cfg: Any, arms: Sequence[Any], records: dict[str, dict[int, dic
     # the base's bytes, beside its path: results files of one experiment are combined by content
     # (guides_pl/experiments/combine.py), whatever folder each run kept the checkpoint in
     return {"name": cfg.name, "description": cfg.description, "config": cfg.source, "base_ckpt": cfg.base_ckpt,
-            "base_ckpt_sha256": _sha_or_none(file_sha256(cfg.base_ckpt)), "seeds": cfg.seeds, "rollout": cfg.rollout, "rows": rows,
+            "base_ckpt_sha256": file_sha256(cfg.base_ckpt) if Path(cfg.base_ckpt).is_file() else None, "seeds": cfg.seeds, "rollout": cfg.rollout, "rows": rows,
             "cost": total}
-
-
-def _sha_or_none(digest: str) -> str | None:
-    return None if digest.startswith("missing:") else digest
 
 
 def _pooled_agreement(records: Any, key: str = "instruction_agreement") -> float | None:
