@@ -432,3 +432,41 @@ entries:
     url: files/stack40-bct-guides.ckpt
     size: 1414599
     sha256: 5ed68572d62e085f78b0a9f5ddee84b66126efb67f4ce7e0a17088ebfe7ed396
+- name: lift-blind-instructor-tiny-dagger
+  kind: instructor
+  architecture: tiny-llava
+  tasks:
+  - Lift
+  epochs: 4
+  description: 'The Lift headline''s DAgger Instructor (issue 30, item 6): lift-blind-instructor-tiny
+    fine-tuned 4 epochs on the 60 Lift demos plus 40 episodes of the blind base policy''s
+    own states labeled by the expert oracle (kinematic-v1-dir); the starting Instructor''s
+    vocabulary'
+  card: cards/lift-blind-instructor-tiny-dagger.md
+  metrics:
+  - name: instruction_agreement_on_policy
+    value: 0.746
+    episodes: 150
+    seed: 7000
+    command: guides-pl experiment --config configs/experiments/headline_lift.yaml
+      --seeds 0 1 2 --arms guides guides_dagger
+  - name: instruction_exact_agreement_on_policy
+    value: 0.512
+    episodes: 150
+    seed: 7000
+    command: guides-pl experiment --config configs/experiments/headline_lift.yaml
+      --seeds 0 1 2 --arms guides guides_dagger
+  - name: success_rate
+    value: 0.66
+    episodes: 50
+    seed: 7000
+    command: guides-pl evaluate --ckpt zoo:lift-blind-bct-guides::model_zoo/cards/lift-blind-instructor-tiny-dagger.options.yaml
+      --episodes 50 --seed 7000 --horizon 200 --workers 2
+    ci95:
+    - 0.521538260502326
+    - 0.7756305077749992
+  files:
+  - name: lift-blind-instructor-tiny-dagger.tar.gz
+    url: files/lift-blind-instructor-tiny-dagger.tar.gz
+    size: 2817942
+    sha256: e005afc6fc3294bde4594c5c8f5bb1ea7736d50fff91100a05ce72327b9bb746
