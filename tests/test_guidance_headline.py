@@ -10,7 +10,8 @@ import pytest
 
 from guides_pl.cli import main
 from guides_pl.experiments.experiment_report import wilson_interval
-from guides_pl.experiments.headline import difference_interval, load_reports, summarize
+from guides_pl.experiments.headline import difference_interval, summarize
+from guides_pl.experiments.inputs import load_results
 
 
 def _row(arm: str, successes: int, episodes: int = 50) -> dict:
@@ -66,8 +67,8 @@ def test_bad_results_files_are_named(tmp_path: Path, capsys: pytest.CaptureFixtu
     norows = tmp_path / "norows.json"
     norows.write_text(json.dumps({"name": "x"}))
     with pytest.raises(ValueError, match="bad.json: not JSON"):
-        load_reports([bad])
+        load_results([bad])
     with pytest.raises(ValueError, match="norows.json: field 'rows' missing"):
-        load_reports([norows])
+        load_results([norows])
     assert main(["analyze", "headline", str(tmp_path / "missing.json")]) == 2
     assert "missing.json: no such results file" in capsys.readouterr().err

@@ -11,7 +11,8 @@ import pytest
 from scipy.stats import binomtest
 
 from guides_pl.cli import main
-from guides_pl.experiments.headline import load_reports, summarize
+from guides_pl.experiments.headline import summarize
+from guides_pl.experiments.inputs import load_results
 from guides_pl.experiments.paired import arm_outcomes, compare
 from guides_pl.stats import mcnemar_exact, mcnemar_mdd, mcnemar_power, paired_bootstrap, wilson_interval
 
@@ -96,7 +97,7 @@ def test_headline_prints_paired_comparisons(tmp_path: Path, capsys: pytest.Captu
     path = tmp_path / "lift" / "results.json"
     path.parent.mkdir()
     path.write_text(json.dumps(rep))
-    s = summarize(load_reports([path]))
+    s = summarize(load_results([path]))
     comps = {(c["a"], c["b"]): c for c in s["rows"][0]["paired"]["comparisons"]}
     gc = comps[("guides", "control")]
     assert (gc["a_only"], gc["b_only"], gc["pairs"]) == (8, 1, 40)
@@ -159,7 +160,7 @@ def test_headline_primary_family_is_holm_adjusted_with_per_seed_differences(tmp_
         path.parent.mkdir()
         path.write_text(json.dumps(rep))
         reports.append(path)
-    s = summarize(load_reports(reports))
+    s = summarize(load_results(reports))
     prim = {r["experiment"]: r["primary"] for r in s["rows"]}
     assert s["primary_family"] == ["a", "b"]
     ps = [prim["a"]["mcnemar_p"], prim["b"]["mcnemar_p"]]

@@ -22,7 +22,6 @@ from typing import Any
 
 from guides_pl.atomic import atomic_write_bytes
 from guides_pl.experiments.experiment_report import _clean, save_figure
-from guides_pl.experiments.inputs import read_json
 from guides_pl.experiments.paired import (
     PAIRED_HEADER,
     arm_outcomes,
@@ -44,19 +43,6 @@ def difference_interval(s1: int, n1: int, s2: int, n2: int, z: float = Z_95) -> 
 
 def _arm(report: dict[str, Any], name: str) -> dict[str, Any] | None:
     return next((r for r in report.get("rows", []) if r.get("arm") == name and r.get("episodes")), None)
-
-
-def load_reports(paths: Sequence[str | Path]) -> list[dict[str, Any]]:
-    """Read experiment `results.json` files; a missing or malformed file is a ValueError naming it."""
-    out = []
-    for p in paths:
-        path = Path(p)
-        report = read_json(path, "results")
-        if not isinstance(report, dict) or not isinstance(report.get("rows"), list):
-            raise ValueError(f"{path}: field 'rows' missing; expected an experiment results.json")
-        report["_path"] = str(path)
-        out.append(report)
-    return out
 
 
 def summarize(reports: Sequence[dict[str, Any]], guides: str = "guides", control: str = "control",
