@@ -13,6 +13,7 @@ import pytest
 from guides_pl.experiments.analyze_cli import main as analyze_main
 from guides_pl.experiments.combine import combine_one, combine_reports
 from guides_pl.experiments.inputs import load_results
+from guides_pl.stats import wilson_interval
 
 RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"
 
@@ -120,3 +121,56 @@ def test_the_base_is_compared_by_its_bytes_where_both_files_record_them():
     refs["base_ckpt_sha256"] = "cd" * 32  # the same path, other bytes
     with pytest.raises(ValueError, match="field 'base_ckpt_sha256'"):
         combine_reports([sweep, refs])
+
+
+def _sweep_files() -> list[dict]:
+    # seeds 0-2 of the references (session 14), the sweep's seed 0 (session 14, no base arm) and
+    # seed 1 (session 15, with the base): the sweep's arms on disjoint training seeds
+    return _load("headline_stack_clean_refs012_arms.json", "headline_stack_clean_sweep_arms.json",
+                 "headline_stack_clean_sweep_s1_arms.json")
+
+
+def test_an_arm_on_disjoint_training_seeds_is_pooled_from_its_outcomes():
+    refs, seed0, seed1 = _sweep_files()
+    combined = combine_one([refs, seed0, seed1])
+    row = next(r for r in combined["rows"] if r["arm"] == "oracle_p10")
+    a = next(r for r in seed0["rows"] if r["arm"] == "oracle_p10")
+    b = next(r for r in seed1["rows"] if r["arm"] == "oracle_p10")
+    assert row["seeds"] == [0, 1] and row["episodes"] == 100 == a["episodes"] + b["episodes"]
+    assert row["successes"] == a["successes"] + b["successes"]
+    assert row["success_per_seed"] == a["success_per_seed"] + b["success_per_seed"]
+    assert row["success_ci95"] == pytest.approx(list(wilson_interval(row["successes"], 100)))
+    assert row["cost"]["rollout_s"] == pytest.approx(a["cost"]["rollout_s"] + b["cost"]["rollout_s"])
+    # pooled over each run's own recorded steps: not recomputable from two figures, so listed per part
+    assert row["instruction_agreement"] is None
+    assert [(p["seeds"], p["instruction_agreement"]) for p in row["parts"]] == [
+        ([0], a["instruction_agreement"]), ([1], b["instruction_agreement"])]
+    # the fresh oracle: seeds 0 and 1 nested in the references' 0-2, the fuller row kept
+    fresh = next(r for r in combined["rows"] if r["arm"] == "expert_oracle_fresh")
+    assert fresh["seeds"] == [0, 1, 2] and "parts" not in fresh
+    assert [r["arm"] for r in seed0["rows"]] == ["expert_oracle_fresh", "oracle_p10", "oracle_p25", "oracle_p50"]
+    assert [r["successes"] for r in seed1["rows"] if r["arm"] == "oracle_p10"] == [b["successes"]]  # inputs unaltered
+
+
+def test_the_base_bridges_whatever_training_seed_its_run_filed_it_under():
+    refs, _, seed1 = _sweep_files()
+    (base_refs,) = [r for r in refs["rows"] if r["arm"] == "base"]
+    (base_new,) = [r for r in seed1["rows"] if r["arm"] == "base"]
+    assert list(base_refs["outcomes"]) == ["0"] and list(base_new["outcomes"]) == ["1"]
+    only_base = {**seed1, "rows": [base_new] + [r for r in seed1["rows"] if r["arm"].startswith("oracle_p")]}
+    combined = combine_one([refs, only_base])
+    assert next(r for r in combined["rows"] if r["arm"] == "base") is base_refs
+    flipped = copy.deepcopy(only_base)
+    flipped["rows"][0]["outcomes"]["1"]["7004"] = 1 - flipped["rows"][0]["outcomes"]["1"]["7004"]
+    with pytest.raises(ValueError, match=r"'base' differs .* on 1 episode\(s\) \(episode 7004\)"):
+        combine_reports([refs, flipped])
+
+
+def test_shared_arms_only_on_other_seeds_are_no_bridge_and_other_arms_are_not_pooled():
+    _, seed0, seed1 = _sweep_files()
+    with pytest.raises(ValueError, match="no arm has episodes in common"):
+        combine_reports([seed0, seed1])  # seed 0 has no base: every shared arm ran on another seed
+    refs, seed0, seed1 = (copy.deepcopy(r) for r in _sweep_files())
+    next(r for r in seed1["rows"] if r["arm"] == "oracle_p10")["rollout"]["corrupt_p"] = 0.2
+    with pytest.raises(ValueError, match=r"'oracle_p10' has rollout .* not the same arm"):
+        combine_reports([refs, seed0, seed1])

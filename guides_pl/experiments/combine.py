@@ -10,8 +10,16 @@ of one experiment, and only when the files show that they are one:
 * at least one arm in common, the **bridge**, with the same outcome on every (training seed,
   episode seed): the same policy rolled out on the same episodes by the same code and data
   (re-running the `base` arm beside the new arms costs one rollout of the base checkpoint);
-* every arm they share has the same outcomes (a stage re-run from the same inputs); where one
-  file has the arm with more training seeds (a superset), the fuller row is kept.
+* every arm they share has the same outcomes where both have them (a stage re-run from the same
+  inputs); where one file has the arm with more training seeds (a superset), the fuller row is
+  kept. An arm rolled out once (the base) is compared by episode seed, whichever training seed
+  its run filed it under.
+* an arm the files have on **disjoint training seeds** (seed 2 added to a table of seeds 0–1) is
+  one row of the union, when the two rows are the same arm (kind, guidance, rollout, epochs, …):
+  its success, interval and per-seed rates recomputed from the pooled per-episode outcomes, its
+  cost summed, its means over seeds weighted by seeds. What each run pooled over its own recorded
+  steps (on-policy agreement, leverage) cannot be pooled exactly from the two figures: the row
+  gives None there and lists each run's figure under `parts`.
 
 Files of different experiments stay separate rows. A file that shares a name with another but
 fails a check is a ValueError naming both files and the field: never a silent merge. Rows keep
@@ -24,11 +32,18 @@ from collections.abc import Sequence
 from typing import Any
 
 from guides_pl.experiments.paired import Outcomes, stored_outcomes
+from guides_pl.stats import wilson_interval
 
 #: the report fields that must be equal for two files to be one experiment
 IDENTITY = ("config", "base_ckpt")
 #: the rollout fields that name the test episodes
 EPISODE_KEYS = ("n_episodes", "horizon", "seed")
+#: what makes two rows one arm, so that their training seeds can be pooled
+ARM_IDENTITY = ("kind", "guidance", "train_from", "rollout", "epochs", "schedule_rule", "eta_params", "theta_params")
+#: a row's means over its training seeds: pooled exactly, weighted by each part's seeds
+SEED_MEANS = ("query_rate", "instructor_ms_per_step", "train_time_s")
+#: what a run pooled over its own recorded steps (or measured on its first seed): listed per part
+PER_PART = ("instruction_agreement", "instruction_agreement_exact", "leverage", "reflector")
 
 def _where(report: dict[str, Any]) -> str:
     return str(report.get("_path", "<results>"))
@@ -64,6 +79,42 @@ def _describe(diff: Sequence[tuple[int, int]]) -> str:
     return shown + (f" and {len(diff) - 3} more" if len(diff) > 3 else "")
 
 
+def _rate(eps: dict[str, Any]) -> float:
+    return sum(bool(v) for v in eps.values()) / len(eps)
+
+
+def _weighted(a: Any, b: Any, wa: int, wb: int) -> Any:
+    if not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in (a, b)):
+        return None
+    return (wa * a + wb * b) / (wa + wb)
+
+
+def _part(report: dict[str, Any], row: dict[str, Any]) -> list[dict[str, Any]]:
+    return row.get("parts") or [{"source": _where(report), "seeds": row.get("seeds"), **{k: row.get(k) for k in PER_PART}}]
+
+
+def _pool_seeds(into: dict[str, Any], mine: dict[str, Any], rep: dict[str, Any], row: dict[str, Any]) -> dict[str, Any]:
+    """One row from two runs of one arm on disjoint training seeds (see the module docstring)."""
+    for key in ARM_IDENTITY:
+        if mine.get(key) != row.get(key):
+            raise ValueError(f"{_where(rep)}: arm {row['arm']!r} has {key} {row.get(key)!r} where {into['_paths'][0]} "
+                             f"has {mine.get(key)!r}: not the same arm, so its training seeds cannot be pooled")
+    outcomes = {**mine["outcomes"], **row["outcomes"]}  # {"training seed": {"episode seed": success}}
+    seeds = sorted(int(s) for s in outcomes)
+    n = sum(len(eps) for eps in outcomes.values())
+    succ = sum(bool(v) for eps in outcomes.values() for v in eps.values())
+    wa, wb = len(mine["outcomes"]), len(row["outcomes"])
+    ga, gb = mine.get("guidance_stats") or {}, row.get("guidance_stats") or {}
+    ca, cb = mine.get("cost") or {}, row.get("cost") or {}
+    return {**mine, "episodes": n, "errors": int(mine.get("errors") or 0) + int(row.get("errors") or 0),
+            "successes": succ, "success_rate": succ / n, "success_ci95": list(wilson_interval(succ, n)),
+            "success_per_seed": [_rate(outcomes[str(s)]) for s in seeds], "seeds": seeds, "outcomes": outcomes,
+            **{k: _weighted(mine.get(k), row.get(k), wa, wb) for k in SEED_MEANS},
+            "guidance_stats": {k: _weighted(ga[k], gb[k], wa, wb) for k in ga if k in gb},
+            "cost": {k: ca[k] + cb[k] for k in ca if k in cb},
+            **{k: None for k in PER_PART}, "parts": _part(into, mine) + _part(rep, row)}
+
+
 def _merge_into(into: dict[str, Any], rep: dict[str, Any]) -> None:
     _check_same_experiment(into, rep)
     if len(into["_paths"]) == 1:  # its first merge: every row of a combined report carries its outcomes
@@ -77,20 +128,34 @@ def _merge_into(into: dict[str, Any], rep: dict[str, Any]) -> None:
         raise ValueError(f"{_where(rep)} and {into['_paths'][0]}: experiment {rep.get('name')!r} in both, but no arm in "
                          "common, so nothing shows they roll out the same policy on the same episodes; re-run one arm "
                          "of the table beside the new ones (the base: one rollout) and combine again")
+    bridged = False
     for row in shared:
-        mine, theirs = row_outcomes(into, have[row["arm"]]), row_outcomes(rep, row)
+        kept = have[row["arm"]]
+        mine, theirs = row_outcomes(into, kept), row_outcomes(rep, row)
+        once = kept.get("kind") == "base" and row.get("kind") == "base"
+        if once:  # rolled out once: filed under its run's first training seed, compared by episode
+            mine, theirs = ({e: v for (_, e), v in o.items()} for o in (mine, theirs))
         common = set(mine) & set(theirs)
         diff = sorted(k for k in common if mine[k] != theirs[k])
-        if diff or not common:
+        if diff:
+            shown = _describe(diff) if not once else ", ".join(f"episode {e}" for e in diff[:3])
             raise ValueError(f"{_where(rep)}: arm {row['arm']!r} differs from {into['_paths'][0]}'s on "
-                             f"{len(diff) or 'all'} episode(s){f' ({_describe(diff)})' if diff else ''}: "
-                             "not the same stage, so not one experiment")
-        if not (set(mine) <= set(theirs) or set(theirs) <= set(mine)):
+                             f"{len(diff)} episode(s) ({shown}): not the same stage, so not one experiment")
+        bridged = bridged or bool(common)
+        if once or set(theirs) <= set(mine):
+            continue
+        if set(mine) < set(theirs):  # the same stage with more training seeds: keep the fuller row
+            into["rows"][into["rows"].index(kept)] = row
+        elif common:
             raise ValueError(f"{_where(rep)}: arm {row['arm']!r} has training seeds {row.get('seeds')} where "
-                             f"{into['_paths'][0]} has {have[row['arm']].get('seeds')}: a row's figures cannot be "
-                             "merged across seeds; re-run the arm with all its seeds in one folder")
-        if len(theirs) > len(mine):  # the same stage with more training seeds: keep the fuller row
-            into["rows"][into["rows"].index(have[row["arm"]])] = row
+                             f"{into['_paths'][0]} has {kept.get('seeds')}: they overlap in part, so pooling them "
+                             "would count the shared seeds twice; combine files whose seeds are disjoint or nested")
+        else:  # disjoint training seeds: one row of the union
+            into["rows"][into["rows"].index(kept)] = _pool_seeds(into, kept, rep, row)
+    if not bridged:
+        raise ValueError(f"{_where(rep)} and {into['_paths'][0]}: no arm has episodes in common (every shared arm ran "
+                         "on other training seeds), so nothing shows they roll out the same policy on the same "
+                         "episodes; re-run one arm of the table beside the new ones (the base: one rollout)")
     into["rows"].extend(row for row in rep["rows"] if row.get("arm") not in have)
     into["seeds"] = sorted({*(into.get("seeds") or []), *(rep.get("seeds") or [])})
     into["_paths"].append(_where(rep))
