@@ -121,6 +121,25 @@ def test_random_source_is_reproducible_and_in_vocabulary(labeled) -> None:
     assert xs == [b({}, "") for _ in range(20)] and set(xs) <= set(vocab) and len(set(xs)) > 1
 
 
+def test_random_source_draws_from_the_episode_seed_not_the_worker_history(labeled) -> None:
+    """Episode 7001 gets the same labels on a worker that ran 7000 before it as on one that did
+    not: the can's random-label arm, re-run with 2 workers, once differed on 4 of 50 episodes
+    because the stream followed each worker's reset count."""
+    vocab = read_label_vocabulary([labeled])
+    a, b = RandomSource(vocab, seed=3), RandomSource(vocab, seed=3)
+
+    def episode(src: RandomSource, seed: int) -> list[str]:
+        src.reset()  # the worker's order: reset, then start_episode
+        src.start_episode(0, seed)
+        return [src({}, "") for _ in range(20)]
+
+    episode(a, 7000)
+    assert episode(a, 7001) == episode(b, 7001)
+    assert episode(b, 7002) != episode(a, 7001)
+    other = RandomSource(vocab, seed=4)
+    assert episode(other, 7001) != episode(a, 7001)  # the source's own seed still counts
+
+
 def test_control_arm_rollout_needs_no_source_and_zero_guidance_matches(checkpoints, env) -> None:
     from guides_pl.policies.rollout import GuidablePolicyRollout
 

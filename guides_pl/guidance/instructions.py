@@ -110,8 +110,9 @@ class FixedSource:
 
 
 class RandomSource:
-    """Uniformly random labels from `vocabulary`, reproducible from `seed` (re-seeded per episode
-    by the rollout's own seed through :meth:`reset`'s counter)."""
+    """Uniformly random labels from `vocabulary`, reproducible from `seed` and the episode seed
+    (:meth:`start_episode`), whichever worker runs the episode and after whichever others; a
+    caller that never gives the episode seed gets a stream per :meth:`reset`."""
 
     def __init__(self, vocabulary: Sequence[str], seed: int = 0, field: str = schema.KEY_NEXT_ACTION) -> None:
         if not vocabulary:
@@ -123,6 +124,11 @@ class RandomSource:
     def reset(self) -> None:
         self._rng = np.random.default_rng([self.seed, self._episode])
         self._episode += 1
+
+    def start_episode(self, index: int, seed: int) -> None:
+        # the rollout worker calls this after reset: the draws then follow the episode seed, not how
+        # many episodes this worker's copy had reset before (which depends on the scheduling)
+        self._rng = np.random.default_rng([self.seed, int(seed)])
 
     def __call__(self, obs: Mapping[str, np.ndarray], task: str) -> str:
         return self.vocabulary[int(self._rng.integers(len(self.vocabulary)))]
