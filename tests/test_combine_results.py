@@ -174,3 +174,14 @@ def test_shared_arms_only_on_other_seeds_are_no_bridge_and_other_arms_are_not_po
     next(r for r in seed1["rows"] if r["arm"] == "oracle_p10")["rollout"]["corrupt_p"] = 0.2
     with pytest.raises(ValueError, match=r"'oracle_p10' has rollout .* not the same arm"):
         combine_reports([refs, seed0, seed1])
+
+
+def test_equal_figures_of_two_parts_pool_to_that_figure():
+    # Lift's references: seeds 0-1 (session 11) and seed 2 (session 15), bridged by the base
+    combined = combine_one(_load("headline_lift_clean_primary_arms.json", "headline_lift_clean_refs_seeds01_arms.json",
+                                 "headline_lift_clean_refs_s2_arms.json"))
+    rows = {r["arm"]: r for r in combined["rows"]}
+    assert rows["expert_oracle_fresh"]["seeds"] == [0, 1, 2] and rows["expert_oracle_fresh"]["instruction_agreement"] == 1.0
+    gated = rows["expert_oracle"]
+    assert gated["instruction_agreement"] is None and len({p["instruction_agreement"] for p in gated["parts"]}) == 2
+    assert rows["guides"]["seeds"] == [0, 1, 2] and "parts" not in rows["guides"]  # nested in the primary file's

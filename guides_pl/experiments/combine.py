@@ -18,8 +18,8 @@ of one experiment, and only when the files show that they are one:
   one row of the union, when the two rows are the same arm (kind, guidance, rollout, epochs, …):
   its success, interval and per-seed rates recomputed from the pooled per-episode outcomes, its
   cost summed, its means over seeds weighted by seeds. What each run pooled over its own recorded
-  steps (on-policy agreement, leverage) cannot be pooled exactly from the two figures: the row
-  gives None there and lists each run's figure under `parts`.
+  steps (on-policy agreement, leverage) cannot be pooled exactly from two different figures: the
+  row gives None there (the figure itself where both are equal) and lists each run's under `parts`.
 
 Files of different experiments stay separate rows. A file that shares a name with another but
 fails a check is a ValueError naming both files and the field: never a silent merge. Rows keep
@@ -112,7 +112,9 @@ def _pool_seeds(into: dict[str, Any], mine: dict[str, Any], rep: dict[str, Any],
             **{k: _weighted(mine.get(k), row.get(k), wa, wb) for k in SEED_MEANS},
             "guidance_stats": {k: _weighted(ga[k], gb[k], wa, wb) for k in ga if k in gb},
             "cost": {k: ca[k] + cb[k] for k in ca if k in cb},
-            **{k: None for k in PER_PART}, "parts": _part(into, mine) + _part(rep, row)}
+            # two equal figures pool to that figure (a fresh oracle agrees with itself on every step)
+            **{k: mine.get(k) if mine.get(k) == row.get(k) else None for k in PER_PART},
+            "parts": _part(into, mine) + _part(rep, row)}
 
 
 def _merge_into(into: dict[str, Any], rep: dict[str, Any]) -> None:
