@@ -122,8 +122,7 @@ def _merge_into(into: dict[str, Any], rep: dict[str, Any]) -> None:
     if len(into["_paths"]) == 1:  # its first merge: every row of a combined report carries its outcomes
         for row in into["rows"]:
             row_outcomes(into, row)
-    for row in rep["rows"]:
-        row_outcomes(rep, row)
+    theirs_by_arm = {row.get("arm"): row_outcomes(rep, row) for row in rep["rows"]}  # read (and checked) once
     have = {r["arm"]: r for r in into["rows"]}
     shared = [r for r in rep["rows"] if r.get("arm") in have]
     if not shared:
@@ -133,7 +132,7 @@ def _merge_into(into: dict[str, Any], rep: dict[str, Any]) -> None:
     bridged = False
     for row in shared:
         kept = have[row["arm"]]
-        mine, theirs = row_outcomes(into, kept), row_outcomes(rep, row)
+        mine, theirs = row_outcomes(into, kept), theirs_by_arm[row["arm"]]
         once = kept.get("kind") == "base" and row.get("kind") == "base"
         if once:  # rolled out once: filed under its run's first training seed, compared by episode
             mine, theirs = ({e: v for (_, e), v in o.items()} for o in (mine, theirs))
