@@ -2,7 +2,9 @@
 source wrappers built by `guides_pl.experiments.diagnostics.builder`: the same rollouts, bit for
 bit, as when they were keyword arguments of the method's `from_spec`
 (tests/golden/diagnostics_rollouts.json, written by the code before the move with
-tests/golden/make_diagnostics_rollouts.py); and the method's own builder takes none of them."""
+tests/golden/make_diagnostics_rollouts.py; its `random_shadow` case re-written since, when
+`RandomSource` began drawing from the episode seed); and the method's own builder takes none of
+them."""
 
 from __future__ import annotations
 

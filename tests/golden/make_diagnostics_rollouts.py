@@ -8,7 +8,13 @@ rewriting, a Reflector), computed by the code before those diagnostics moved out
 give the same actions and records bit for bit.
 
 Run from the repo root: `python tests/golden/make_diagnostics_rollouts.py` (it collects and
-labels one Lift demo for the label vocabulary, as the test does)."""
+labels one Lift demo for the label vocabulary, as the test does). That needs the code before the
+move; on today's code, `python tests/golden/make_diagnostics_rollouts.py --recase NAME` rewrites
+one case through the experiment entries, for a change of behaviour that is meant:
+
+- `random_shadow`, re-written at 35e5747's successor: `RandomSource` now draws an episode's
+  labels from the episode seed (`start_episode`), not from the worker's count of resets, so its
+  labels (and so the actions) changed; the other cases still hold the code before the move."""
 
 from __future__ import annotations
 
@@ -98,18 +104,37 @@ def rollout(entry: str, options: dict[str, Any]) -> dict[str, Any]:
     return {"actions": actions, "instructions": instructions, "stats": stats, "steps": steps}
 
 
-def run_all(entry_of: Callable[[str], str]) -> dict[str, Any]:
-    """Every case, with `entry_of(old entry)` naming the builder."""
+def run_all(entry_of: Callable[[str], str], only: set[str] | None = None) -> dict[str, Any]:
+    """Every case (or those named in `only`), with `entry_of(old entry)` naming the builder."""
     from guides_pl.evaluation.worker import configure_process
 
     configure_process(os.environ.get("MUJOCO_GL", "egl"))  # torch (and triton) before any EGL context
     with tempfile.TemporaryDirectory() as tmp:
         data = labeled_demo(Path(tmp))
         return {name: rollout(entry_of(entry), opts)
-                for name, (entry, opts) in cases(str(data), str(Path(tmp) / "memory.sqlite")).items()}
+                for name, (entry, opts) in cases(str(data), str(Path(tmp) / "memory.sqlite")).items()
+                if only is None or name in only}
+
+
+def main(argv: list[str]) -> None:
+    if argv[:1] == ["--recase"] and len(argv) == 2:
+        sys.path.insert(0, str(ROOT))
+        from guides_pl.experiments.diagnostics.entries import experiment_entry
+
+        golden = json.loads(GOLDEN.read_text())
+        if argv[1] not in golden:
+            raise SystemExit(f"{GOLDEN}: no case {argv[1]!r} (it has {', '.join(golden)})")
+        golden.update(run_all(experiment_entry, only={argv[1]}))
+        out = golden
+    elif not argv:
+        out = run_all(lambda entry: entry)
+    else:
+        raise SystemExit("usage: make_diagnostics_rollouts.py [--recase NAME]")
+    tmp = GOLDEN.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(out, indent=1) + "\n")
+    tmp.replace(GOLDEN)  # never a half-written golden file
+    print(f"wrote {GOLDEN}: {', '.join(out)}", file=sys.stderr)
 
 
 if __name__ == "__main__":
-    out = run_all(lambda entry: entry)
-    GOLDEN.write_text(json.dumps(out, indent=1) + "\n")
-    print(f"wrote {GOLDEN}: {', '.join(out)}", file=sys.stderr)
+    main(sys.argv[1:])
