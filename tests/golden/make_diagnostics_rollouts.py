@@ -12,7 +12,7 @@ labels one Lift demo for the label vocabulary, as the test does). That needs the
 move; on today's code, `python tests/golden/make_diagnostics_rollouts.py --recase NAME` rewrites
 one case through the experiment entries, for a change of behaviour that is meant:
 
-- `random_shadow`, re-written at 35e5747's successor: `RandomSource` now draws an episode's
+- `random_shadow`, re-written after 35e5747: `RandomSource` now draws an episode's
   labels from the episode seed (`start_episode`), not from the worker's count of resets, so its
   labels (and so the actions) changed; the other cases still hold the code before the move."""
 
