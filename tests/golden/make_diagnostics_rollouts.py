@@ -117,8 +117,10 @@ def run_all(entry_of: Callable[[str], str], only: set[str] | None = None) -> dic
 
 
 def main(argv: list[str]) -> None:
+    sys.path.insert(0, str(ROOT))  # either way the cases import guides_pl from this checkout
+    from guides_pl.atomic import atomic_write_bytes
+
     if argv[:1] == ["--recase"] and len(argv) == 2:
-        sys.path.insert(0, str(ROOT))
         from guides_pl.experiments.diagnostics.entries import experiment_entry
 
         golden = json.loads(GOLDEN.read_text())
@@ -130,9 +132,7 @@ def main(argv: list[str]) -> None:
         out = run_all(lambda entry: entry)
     else:
         raise SystemExit("usage: make_diagnostics_rollouts.py [--recase NAME]")
-    tmp = GOLDEN.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(out, indent=1) + "\n")
-    tmp.replace(GOLDEN)  # never a half-written golden file
+    atomic_write_bytes(GOLDEN, (json.dumps(out, indent=1) + "\n").encode())  # never a half-written golden file
     print(f"wrote {GOLDEN}: {', '.join(out)}", file=sys.stderr)
 
 
