@@ -84,6 +84,7 @@ def test_replaying_demos_succeeds(lift_hdf5: Path, caplog) -> None:
     assert result.summary()["success_rate"] == 1.0
 
 
+@pytest.mark.slow  # end to end (~25-40 s on 2 cores): CI runs it in the slow part
 def test_seeds_fix_results_across_worker_counts_and_a_killed_worker_is_replaced(trained_ckpt: Path) -> None:
     env_args = _shaped(env_args_from_checkpoint(trained_ckpt))
     spec = PolicySpec("checkpoint", str(trained_ckpt))
@@ -196,6 +197,7 @@ def test_bad_input_fails_episodes_with_reasons(trained_ckpt: Path, tmp_path: Pat
         run_rollouts(PolicySpec("checkpoint", str(bare)), None, cfg)
 
 
+@pytest.mark.slow  # end to end (~25-40 s on 2 cores): CI runs it in the slow part
 def test_evaluate_cli_prints_the_same_table_twice(trained_ckpt: Path, tmp_path: Path, capsys) -> None:
     from guides_pl.evaluation.evaluate_cli import main
 

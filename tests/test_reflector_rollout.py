@@ -94,6 +94,7 @@ def test_reflector_needs_the_instructor_source(guides_and_instructor, tmp_path: 
         from_spec(str(ckpt), reflector={"store": str(tmp_path / "m.sqlite")}, source="random")
 
 
+@pytest.mark.slow  # end to end (~25-40 s on 2 cores): CI runs it in the slow part
 def test_answers_the_reflector_changes_are_checked_against_the_expert_oracle(
         tiny_guides_ckpt: tuple[Path, Path], fit_tiny_instructor, tmp_path: Path) -> None:
     """Issue 34, item 5: the share of changed answers that agree with the fresh expert oracle.
