@@ -278,5 +278,6 @@ def test_a_template_without_an_assistant_turn_falls_back_to_prompt_plus_answer(l
     b = _batch(labeled, [0])
     enc = encode_training(proc, [build_messages(b["task"][0], b["state"][0], style="compact")], b["image"], b["answer"])
     lab = enc["labels"][0]
-    want = proc.tokenizer(b["answer"][0] + "</s>", add_special_tokens=False).input_ids
+    # the fallback writes prompt + " " + answer: the answer's first word carries that space ("▁Condition")
+    want = proc.tokenizer(" " + b["answer"][0] + "</s>", add_special_tokens=False).input_ids
     assert lab[lab != IGNORE_INDEX].tolist() == want

@@ -19,6 +19,7 @@ from guides_pl.instructor.demo_io import demo_names, read_labels
 from guides_pl.instructor.label_cli import main as label_main
 from guides_pl.instructor.labelers import OBJECT_SPECS, KinematicLabeler
 from guides_pl.instructor.models import build_tiny_tokenizer, default_corpus
+from guides_pl.instructor.parser import parse_instruction
 from guides_pl.instructor.prompt import format_answer
 from guides_pl.instructor.vocabulary import LabelVocabularyError, check_round_trip, round_trip
 
@@ -98,6 +99,48 @@ def test_fit_builds_the_vocabulary_from_the_training_labels(lift_hdf5: Path, tmp
 
     with pytest.raises(LabelVocabularyError, match=r"odd\.hdf5: .*'diagonally'"):
         _fit(InstructorModule(vocab_from=[str(plain)], max_new_tokens=48), [data])
+
+
+# Labels as people and other labelers write them: apostrophes, hyphens, decimals, units, quotes.
+# The old word-level tokenizer split them off with spaces ("can ' s", "3. 5"), so `fit` refused
+# labels its own vocabulary had been built from.
+FOREIGN_LABELS = [
+    ("The end-effector is 3.5 cm above the can's top.", "Move down 2 cm; then close the gripper."),
+    ("Gripper: open (fully)!", "Lift the cube -- slowly, to z=0.9?"),
+    ("The gripper is near the red/green block.", "Re-grasp the block, keeping it level at 45° yaw."),
+    ("Der Greifer ist offen, café.", 'Approach the "milk" carton, 10-15 cm/s.'),
+]
+
+
+def test_a_vocabulary_built_from_labels_says_them_as_written() -> None:
+    answers = [format_answer(c, a) for c, a in FOREIGN_LABELS]
+    tok = build_tiny_tokenizer(default_corpus() + answers)
+    for (cond, act), answer in zip(FOREIGN_LABELS, answers, strict=True):
+        assert round_trip(tok, answer)[:2] == (cond, act)
+    assert check_round_trip(tok, {"foreign.hdf5": answers}) == len(answers)
+
+
+def test_fit_trains_on_labels_with_punctuation_it_did_not_write(lift_hdf5: Path, tmp_path: Path) -> None:
+    """`fit` accepts labels it has never seen the like of, and every answer it trained on comes
+    back out of the tokenizer as written."""
+    from guides_pl.instructor.module import InstructorModule
+    from guides_pl.instructor.vocabulary import answers_by_file
+
+    data = _labeled_copy(lift_hdf5, tmp_path / "foreign.hdf5", "kinematic-v1")
+    with h5py.File(data, "r+") as f:
+        cond = f["data/demo_0/instructions/condition"]
+        act = f["data/demo_0/instructions/next_action"]
+        for i in range(len(act)):  # the data module samples every 8th step: each label on some
+            cond[i], act[i] = FOREIGN_LABELS[(i // 8) % len(FOREIGN_LABELS)]
+    module = InstructorModule(max_new_tokens=48)
+    trainer = _fit(module, [data])
+    dm = trainer.datamodule
+    trained = [a for texts in answers_by_file([dm.train_set, dm.val_set]).values() for a in texts]
+    assert {format_answer(c, a) for c, a in FOREIGN_LABELS} <= set(trained)
+    tok = module.processor.tokenizer
+    for answer in set(trained):
+        want = parse_instruction(answer)
+        assert round_trip(tok, answer)[:2] == (want.condition, want.next_action)
 
 
 def test_fit_command_refuses_an_unreproducible_label_in_one_line(lift_hdf5: Path, tmp_path: Path) -> None:

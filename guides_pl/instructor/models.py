@@ -4,13 +4,14 @@ The tiny default (`build_tiny_vlm`) is a `LlavaForConditionalGeneration` from co
 vision tower (32×32 or 64×64 images, 8-px patches) and a small Llama, random weights, no
 download. Its tokenizer is word-level, built offline from the prompt and label vocabulary with
 digits split one by one, so robot-state numbers are readable; any other word maps to `<unk>`.
+It is lossless on its corpus: a space is part of the token after it (`▁word`), so "can's",
+"end-effector" and "3.5" decode as written, not as "can ' s".
 Random weights cannot be adapted by LoRA (there is nothing pre-trained to steer), so the tiny
 model is trained fully (`finetune="full"`); LoRA is for real checkpoints (`load_vlm`).
 """
 
 from __future__ import annotations
 
-import re
 from collections.abc import Iterable
 from typing import Any
 
@@ -27,7 +28,10 @@ TINY_CHAT_TEMPLATE = (
     "{% endif %}{% endfor %}"
     "{% if add_generation_prompt %}ASSISTANT :{% endif %}"
 )
-_WORD_RE = re.compile(r"\d|[^\W\d_]+|[^\w\s]|_", re.UNICODE)
+# One piece: a run of letters, one digit or one other character, each with the space before it
+# ("▁", as in SentencePiece) when it had one; a space before a space is a piece of its own.
+_SPACE = "\u2581"
+_PIECE_RE = rf"{_SPACE}?(?:\p{{L}}+|\p{{N}}|[^\p{{L}}\p{{N}}{_SPACE}])|{_SPACE}"
 
 
 def default_corpus() -> list[str]:
@@ -59,25 +63,31 @@ def default_corpus() -> list[str]:
 def build_tiny_tokenizer(corpus: Iterable[str] | None = None) -> Any:
     """Word-level `PreTrainedTokenizerFast` over `corpus` (default `default_corpus()`).
 
-    Digits are single tokens; punctuation is split off; unknown words become `<unk>`."""
+    Digits are single tokens, every other non-letter character is a token, a letter run is one
+    token; the space before a piece belongs to it (`▁the`), so decoding is concatenation and
+    any text made of the corpus's pieces comes back character for character (but a leading space). Each word also
+    enters lower-case, capitalized, with and without its space; unknown pieces become `<unk>`."""
     from tokenizers import Regex, Tokenizer, decoders, models, normalizers, pre_tokenizers
 
-    words: set[str] = {str(d) for d in range(10)} | {"\n"}
+    normalizer = normalizers.Replace(" ", _SPACE)
+    pre_tokenizer = pre_tokenizers.Split(Regex(_PIECE_RE), behavior="isolated")
+    pieces: set[str] = {str(d) for d in range(10)} | {"\n", _SPACE}
     for text in corpus if corpus is not None else default_corpus():
-        for w in _WORD_RE.findall(text):
-            words.update((w, w.lower(), w.capitalize()))
+        pieces.update(p for p, _ in pre_tokenizer.pre_tokenize_str(normalizer.normalize_str(text)))
+    words: set[str] = set()
+    for p in pieces:
+        bare = p[1:] if p.startswith(_SPACE) and len(p) > 1 else p
+        for w in {bare, bare.lower(), bare.capitalize()}:
+            words.update((w, _SPACE + w))
     vocab = {tok: i for i, tok in enumerate(SPECIAL_TOKENS)}
     for w in sorted(words):
         vocab.setdefault(w, len(vocab))
     tok = Tokenizer(models.WordLevel(vocab=vocab, unk_token="<unk>"))
-    tok.normalizer = normalizers.NFKC()
-    tok.pre_tokenizer = pre_tokenizers.Sequence([
-        pre_tokenizers.Split(Regex(r"[ \t\r\f\v]+"), behavior="removed"),
-        pre_tokenizers.Split("\n", behavior="isolated"),  # newlines are tokens: the answer has two lines
-        pre_tokenizers.Punctuation(),
-        pre_tokenizers.Digits(individual_digits=True),
-    ])
-    tok.decoder = decoders.WordPiece(prefix="##", cleanup=True)  # words joined by spaces, " ." → "."
+    tok.normalizer = normalizer
+    tok.pre_tokenizer = pre_tokenizer
+    # as SentencePiece decodes: "▁" back to a space, the first token's space dropped (a generated
+    # answer starts with "▁Condition" after the prompt's "ASSISTANT :")
+    tok.decoder = decoders.Metaspace(replacement=_SPACE, prepend_scheme="always", split=False)
     return _wrap(tok)
 
 
@@ -99,6 +109,7 @@ def _wrap(tok: Any) -> Any:
         eos_token="</s>",
         extra_special_tokens={"image_token": "<image>"},
         padding_side="right",
+        clean_up_tokenization_spaces=False,  # the decoder already joins pieces as written
     )
 
 
