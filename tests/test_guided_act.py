@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from golden_match import assert_matches_golden
 
 ROOT = Path(__file__).resolve().parents[1]
 FILES = ROOT / "model_zoo" / "files"
@@ -28,12 +29,13 @@ def _golden_module():
 
 @pytest.mark.parametrize("case", ["instructor", "fixed", "control"])
 def test_guided_rollouts_act_as_before(case: str) -> None:
-    """Actions, instructions and query counts of 12-step rollouts equal, bit for bit, those the
-    callback-based path (before `act`, eager Instructor camera) recorded in guided_actions.pt."""
+    """Instructions and query counts of 12-step rollouts equal those the callback-based path
+    (before `act`, eager Instructor camera) recorded in guided_actions.pt, and so do the actions,
+    to float32 rounding (the file was written on another CPU: tests/golden_match.py)."""
     want = torch.load(GOLDEN / "guided_actions.pt", weights_only=True)[case]
     got = _golden_module().rollout(case)
     assert got["instructions"] == want["instructions"] and got["queries"] == want["queries"]
-    assert torch.equal(got["actions"], want["actions"])
+    assert_matches_golden(got["actions"], want["actions"])
 
 
 def test_lazy_instructor_camera_gives_the_eager_pixels() -> None:

@@ -1,5 +1,5 @@
 """Policies on the Hub: `save_pretrained` / `from_pretrained` / `push_to_hub` (huggingface_hub's
-`ModelHubMixin`) for base and GUIDES policies, bit-exact on the golden windows
+`ModelHubMixin`) for base and GUIDES policies, matching the golden windows
 (tests/golden/zoo_actions.pt), served by and pushed to a loopback Hub (tests/hub_server.py)."""
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from golden_match import assert_matches_golden
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "golden" / "zoo_actions.pt"
@@ -41,17 +42,22 @@ def _act(model, name: str) -> torch.Tensor:
 @pytest.mark.parametrize("name", NAMES)
 def test_save_pretrained_round_trip_is_bit_exact(name: str, tmp_path: Path) -> None:
     """A folder written by save_pretrained loads (from_pretrained, and the one loader given the
-    folder as a checkpoint path) to the same actions, bit for bit, as the golden file."""
+    folder as a checkpoint path) to the same actions, bit for bit, as the checkpoint it was saved
+    from, and those match the golden file (written on another CPU: to float32 rounding)."""
     from guides_pl.guidance.guided_model import GuidedModel
     from guides_pl.policies.checkpoint import LoadedPolicy
 
     cls = LoadedPolicy if name.endswith("base") else GuidedModel
     want = torch.load(GOLDEN, weights_only=True)[name]["actions"]
-    _load(name, str(FILES / f"{name}.ckpt")).save_pretrained(tmp_path / "saved")
+    original = _load(name, str(FILES / f"{name}.ckpt"))
+    acted = _act(original, name)
+    assert_matches_golden(acted, want)
+    original.save_pretrained(tmp_path / "saved")
     assert sorted(p.name for p in (tmp_path / "saved").iterdir()) == ["README.md", "config.json", "model.safetensors"]
     loaded = cls.from_pretrained(tmp_path / "saved")
-    assert type(loaded) is cls and torch.equal(_act(loaded, name), want)
-    assert torch.equal(_act(_load(name, str(tmp_path / "saved")), name), want)
+    # the round trip itself is exact: the same actions as the checkpoint it was saved from
+    assert type(loaded) is cls and torch.equal(_act(loaded, name), acted)
+    assert torch.equal(_act(_load(name, str(tmp_path / "saved")), name), acted)
     # saved again from the loaded folder: the same bytes (weights and config), the card kept
     loaded.save_pretrained(tmp_path / "again")
     for f in ("config.json", "model.safetensors"):
@@ -77,7 +83,7 @@ def test_guides_folder_keeps_aem_and_guidance_settings(tmp_path: Path) -> None:
     g = module.guidance_for([TASK] * 3, [INSTRUCTION] * 3)
     torch.manual_seed(0)
     golden = torch.load(GOLDEN, weights_only=True)["lift-bct-guides"]
-    assert torch.equal(module.policy.act(golden["obs"], guidance=g), golden["actions"])
+    assert_matches_golden(module.policy.act(golden["obs"], guidance=g), golden["actions"])
 
 
 def test_model_card_comes_from_the_zoo_card(tmp_path: Path) -> None:
@@ -156,7 +162,7 @@ def _client(hub, tmp_path: Path, *args: str) -> subprocess.CompletedProcess:
 def test_from_pretrained_from_a_loopback_hub(name: str, tmp_path: Path) -> None:
     """A real HTTP server answers the Hub's file-resolution requests; from_pretrained("owner/repo")
     and the one loader given hf://owner/repo download into huggingface_hub's cache and act as the
-    golden file says, bit for bit."""
+    golden file says (to float32 rounding: tests/golden_match.py)."""
     from hub_server import HubServer
 
     _load(name, "zoo:" + name).save_pretrained(tmp_path / "repo")
@@ -165,7 +171,8 @@ def test_from_pretrained_from_a_loopback_hub(name: str, tmp_path: Path) -> None:
         _client(hub, tmp_path, "pull-both", name, "alice/policy", str(tmp_path / "actions.pt"))
     want = torch.load(GOLDEN, weights_only=True)[name]["actions"]
     got = torch.load(tmp_path / "actions.pt", weights_only=True)
-    assert torch.equal(got["from_pretrained"], want) and torch.equal(got["hf_ref"], want)
+    assert torch.equal(got["from_pretrained"], got["hf_ref"])  # two loaders, one process: exact
+    assert_matches_golden(got["from_pretrained"], want)
     assert ("GET", "/alice/policy/resolve/main/model.safetensors") in hub.requests
     snapshots = list((tmp_path / "hf_home" / "hub" / "models--alice--policy" / "snapshots").iterdir())
     assert len(snapshots) == 1 and (snapshots[0] / "model.safetensors").is_file()  # huggingface_hub's cache
@@ -173,7 +180,7 @@ def test_from_pretrained_from_a_loopback_hub(name: str, tmp_path: Path) -> None:
 
 def test_push_to_hub_then_from_pretrained(tmp_path: Path) -> None:
     """push_to_hub goes through the Hub's commit API (create repo, validate the card's YAML,
-    preupload, commit) of the loopback server; what it stored loads bit-exact."""
+    preupload, commit) of the loopback server; what it stored loads to the golden actions."""
     from hub_server import HubServer
 
     with HubServer() as hub:
@@ -184,7 +191,7 @@ def test_push_to_hub_then_from_pretrained(tmp_path: Path) -> None:
         assert "success_rate" in hub.repos["alice/guides"]["README.md"].decode()
         _client(hub, tmp_path, "pull", "lift-bct-guides", "alice/guides", str(tmp_path / "actions.pt"))
     want = torch.load(GOLDEN, weights_only=True)["lift-bct-guides"]["actions"]
-    assert torch.equal(torch.load(tmp_path / "actions.pt", weights_only=True)["from_pretrained"], want)
+    assert_matches_golden(torch.load(tmp_path / "actions.pt", weights_only=True)["from_pretrained"], want)
 
 
 _ZOO_CLIENT = """
@@ -237,4 +244,4 @@ def test_zoo_hf_entries_stay_in_huggingface_hubs_cache(tmp_path: Path) -> None:
     assert (tmp_path / "hf_home") in path.parents and not (tmp_path / "zoo_cache" / "hub-base").exists()
     assert "REFUSED" in out.stdout and "does not match the manifest's" in out.stdout
     want = torch.load(GOLDEN, weights_only=True)["lift-bct-base"]["actions"]
-    assert torch.equal(torch.load(tmp_path / "actions.pt", weights_only=True)["from_pretrained"], want)
+    assert_matches_golden(torch.load(tmp_path / "actions.pt", weights_only=True)["from_pretrained"], want)

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from golden_match import assert_matches_golden
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "golden" / "zoo_actions.pt"
@@ -14,8 +15,9 @@ GOLDEN = ROOT / "tests" / "golden" / "zoo_actions.pt"
 
 @pytest.mark.parametrize("name", ["lift-bct-base", "lift-bct-control", "lift-bct-guides"])
 def test_zoo_files_act_as_before(name: str) -> None:
-    """The shipped files (made before `inject_at`) load at the default point and give, bit for
-    bit, the actions and losses the code before the option gave (tests/golden/make_zoo_actions.py)."""
+    """The shipped files (made before `inject_at`) load at the default point and give the actions
+    and losses the code before the option gave (tests/golden/make_zoo_actions.py; to float32
+    rounding, as the file was written on another CPU: tests/golden_match.py)."""
     import sys
 
     sys.path.insert(0, str(GOLDEN.parent))
@@ -24,7 +26,8 @@ def test_zoo_files_act_as_before(name: str) -> None:
     ref = torch.load(GOLDEN, weights_only=True)[name]
     now = actions(name)
     assert torch.equal(now["obs"][next(iter(now["obs"]))], ref["obs"][next(iter(ref["obs"]))])
-    assert torch.equal(now["actions"], ref["actions"]) and torch.equal(now["loss"], ref["loss"])
+    assert_matches_golden(now["actions"], ref["actions"])
+    assert_matches_golden(now["loss"], ref["loss"], "losses")
 
 
 def _bc_policy(point: str):
