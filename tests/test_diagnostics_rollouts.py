@@ -14,6 +14,8 @@ import logging
 from pathlib import Path
 
 import pytest
+import torch
+from golden_match import assert_matches_golden, matches_golden
 
 GOLDEN_DIR = Path(__file__).resolve().parent / "golden"
 
@@ -34,8 +36,9 @@ HOOKS_FIXED_SINCE = {"reflective_shadow"}
 
 @pytest.mark.slow
 def test_diagnostics_arms_act_as_before() -> None:
-    """Every case of the golden file through the experiment entries: the same actions (float64,
-    exactly), instructions, per-step agreement records and episode statistics (timings aside)."""
+    """Every case of the golden file through the experiment entries: the same instructions,
+    per-step agreement records and episode statistics (timings aside), their floats and the
+    actions to float32 rounding (the file was written on another CPU: tests/golden_match.py)."""
     from guides_pl.experiments.diagnostics.entries import experiment_entry
 
     golden = json.loads((GOLDEN_DIR / "diagnostics_rollouts.json").read_text())
@@ -43,18 +46,18 @@ def test_diagnostics_arms_act_as_before() -> None:
     assert set(now) == set(golden)
     for name, want in golden.items():
         got = now[name]
-        assert got["actions"] == want["actions"], name
+        assert_matches_golden(torch.tensor(got["actions"]), torch.tensor(want["actions"]), f"{name}: actions")
         assert got["instructions"] == want["instructions"], name
         if name in HOOKS_FIXED_SINCE:  # the golden's Reflector arm lost its per-step records
             assert want["steps"] is None and got["steps"] is not None, name
             shadow = {"instruction_agreement", "instruction_agreement_exact", "oracle_recovered"}
-            assert {k: got["stats"].get(k) for k in set(want["stats"]) - shadow} == \
-                {k: v for k, v in want["stats"].items() if k not in shadow}, name
+            assert matches_golden({k: got["stats"].get(k) for k in set(want["stats"]) - shadow},
+                                  {k: v for k, v in want["stats"].items() if k not in shadow}), name
             continue
-        assert got["steps"] == want["steps"], name
+        assert matches_golden(got["steps"], want["steps"]), name
         # every statistic as it was; a key added since to a part the move did not touch (the
         # Reflector's `reflector_changed`) may come on top
-        assert {k: got["stats"].get(k) for k in want["stats"]} == want["stats"], name
+        assert matches_golden({k: got["stats"].get(k) for k in want["stats"]}, want["stats"]), name
         assert set(got["stats"]) - set(want["stats"]) <= {"reflector_changed"}, name
 
 
