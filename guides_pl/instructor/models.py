@@ -64,9 +64,10 @@ def build_tiny_tokenizer(corpus: Iterable[str] | None = None) -> Any:
     """Word-level `PreTrainedTokenizerFast` over `corpus` (default `default_corpus()`).
 
     Digits are single tokens, every other non-letter character is a token, a letter run is one
-    token; the space before a piece belongs to it (`▁the`), so decoding is concatenation and
-    any text made of the corpus's pieces comes back character for character (but a leading space). Each word also
-    enters lower-case, capitalized, with and without its space; unknown pieces become `<unk>`."""
+    token; the space before a piece belongs to it (`▁the`), so decoding is concatenation and any
+    text made of the corpus's pieces comes back character for character (a leading space aside).
+    Each word also enters lower-case, capitalized, with and without its space; unknown pieces
+    become `<unk>`."""
     from tokenizers import Regex, Tokenizer, decoders, models, normalizers, pre_tokenizers
 
     normalizer = normalizers.Replace(" ", _SPACE)
