@@ -143,6 +143,32 @@ def test_fit_trains_on_labels_with_punctuation_it_did_not_write(lift_hdf5: Path,
         assert round_trip(tok, answer)[:2] == (want.condition, want.next_action)
 
 
+def test_the_prompts_task_words_join_the_vocabulary(lift_hdf5: Path, tmp_path: Path) -> None:
+    """A task description's words reach the prompt: before, "stack" (and any word of a task no
+    labeler names) became `<unk>`, so a multi-task Instructor could not tell such tasks apart."""
+    from guides_pl.data import schema
+    from guides_pl.instructor.module import InstructorModule
+    from guides_pl.instructor.vocabulary import labels_corpus, unsaid_words
+
+    tasks = {"stack.hdf5": "Stack the red cube on the green cube.", "nut.hdf5": "Fit the square nut onto its peg."}
+    files = []
+    for name, task in tasks.items():
+        path = _labeled_copy(lift_hdf5, tmp_path / name, "kinematic-v1")
+        with h5py.File(path, "r+") as f:
+            f["data"].attrs[schema.ATTR_TASK_DESCRIPTION] = task
+        files.append(path)
+    assert unsaid_words(build_tiny_tokenizer(default_corpus()), tasks["stack.hdf5"]) == ["Stack"]
+    module = InstructorModule(max_new_tokens=48)
+    _fit(module, files)
+    for task in tasks.values():
+        assert unsaid_words(module.processor.tokenizer, task) == []
+    # vocab_from reads the task descriptions of its files too; a fixed vocabulary without a task
+    # word trains (the prompt is not a target) but says which word the prompt loses
+    assert tasks["nut.hdf5"] in labels_corpus([files[1]])
+    with pytest.warns(UserWarning, match=r"without 'Stack'"):
+        _fit(InstructorModule(vocab_from=[str(files[1])], max_new_tokens=48), [files[0]])
+
+
 def test_fit_command_refuses_an_unreproducible_label_in_one_line(lift_hdf5: Path, tmp_path: Path) -> None:
     data = _labeled_copy(lift_hdf5, tmp_path / "odd.hdf5", "kinematic-v1")
     plain = _labeled_copy(lift_hdf5, tmp_path / "plain.hdf5", "kinematic-v1")

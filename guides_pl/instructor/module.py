@@ -17,7 +17,7 @@ from typing import Any, Literal
 
 import lightning.pytorch as pl
 import torch
-from lightning.pytorch.utilities import rank_zero_info
+from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
 
 from guides_pl.instructor.families import to_model
 from guides_pl.instructor.inference import Instructor
@@ -33,7 +33,7 @@ from guides_pl.instructor.models import (
 )
 from guides_pl.instructor.processing import encode_training
 from guides_pl.instructor.prompt import build_messages
-from guides_pl.instructor.vocabulary import answers_by_file, check_round_trip, labels_corpus
+from guides_pl.instructor.vocabulary import answers_by_file, check_round_trip, labels_corpus, unsaid_words
 from guides_pl.policies.checkpoint_io import METADATA_KEY
 
 
@@ -163,11 +163,18 @@ class InstructorModule(pl.LightningModule):
         if not sets:
             return
         answers = answers_by_file(sets)
+        # the prompt's task descriptions join too: a multi-task Instructor whose task words were
+        # <unk> could not tell its tasks apart ("stack the red cube ..." lost "stack")
+        tasks = sorted({str(s["task"]) for ds in sets for s in ds.samples if s.get("task")})
         if self.hparams.model_name_or_path is None and self.hparams.vocab_from is None:
-            corpus = default_corpus() + sorted({a for texts in answers.values() for a in texts})
+            corpus = default_corpus() + tasks + sorted({a for texts in answers.values() for a in texts})
             tokenizer = build_tiny_tokenizer(corpus)
             if tokenizer.get_vocab() != self.processor.tokenizer.get_vocab():
                 self._replace_tiny_tokenizer(tokenizer)
+        for task in tasks:
+            if lost := unsaid_words(self.processor.tokenizer, task):
+                rank_zero_warn(f"InstructorModule: the task description {task!r} reaches the prompt without "
+                               f"{', '.join(repr(w) for w in lost)} (not in the tokenizer's vocabulary)")
         n = check_round_trip(self.processor.tokenizer, answers, self.hparams.max_new_tokens)
         rank_zero_info(f"InstructorModule: all {n} distinct training labels round-trip through the tokenizer "
                        f"({len(self.processor.tokenizer)} tokens)")

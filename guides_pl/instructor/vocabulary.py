@@ -5,7 +5,9 @@ The tiny offline Instructor has a word-level tokenizer: a word outside its vocab
 moving forward and left." would train the model to say "... open, and." and no metric that
 compares phase verbs only would notice. These functions are the invariant `fit` enforces:
 
-* :func:`labels_corpus` — the label texts of labeled HDF5s (the tiny vocabulary's default source);
+* :func:`labels_corpus` — the label and task texts of labeled HDF5s (the tiny vocabulary's source
+  with `vocab_from`);
+* :func:`unsaid_words` — the words of a prompt text (a task description) the tokenizer lacks;
 * :func:`round_trip` — what (Condition, Next Action) the Instructor's own decode-and-parse path
   returns for a training answer;
 * :func:`check_round_trip` — raises :class:`LabelVocabularyError` (one line naming the file, the
@@ -27,15 +29,17 @@ class LabelVocabularyError(ValueError):
 
 
 def labels_corpus(paths: Iterable[str | Path]) -> list[str]:
-    """The distinct Condition and Next Action texts of every labeled demo of `paths`, sorted per file."""
+    """Per file of `paths`: its task description (the prompt's words), then the distinct Condition
+    and Next Action texts of its labeled demos, sorted."""
     import h5py
 
-    from guides_pl.instructor.demo_io import demo_names, read_labels
+    from guides_pl.instructor.demo_io import demo_names, env_name_and_task, read_labels
 
     texts: list[str] = []
     for p in paths:
         with h5py.File(p, "r") as f:
             names = demo_names(f)
+            texts.append(env_name_and_task(f)[1])
         seen: set[str] = set()
         for n in names:
             lab = read_labels(p, n)
@@ -51,6 +55,12 @@ def round_trip(tokenizer: Any, answer: str) -> tuple[str, str, int]:
     ids = tokenizer(answer, add_special_tokens=False).input_ids
     back = parse_instruction(tokenizer.decode(ids, skip_special_tokens=True))
     return back.condition, back.next_action, len(ids)
+
+
+def unsaid_words(tokenizer: Any, text: str) -> list[str]:
+    """Words of `text` that do not come back out of `tokenizer` (empty when it round-trips)."""
+    back = tokenizer.decode(tokenizer(text, add_special_tokens=False).input_ids, skip_special_tokens=True)
+    return [] if back == text else _lost_words(tokenizer, text, back)
 
 
 def _lost_words(tokenizer: Any, text: str, back: str) -> list[str]:
