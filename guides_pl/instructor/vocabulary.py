@@ -52,15 +52,21 @@ def labels_corpus(paths: Iterable[str | Path]) -> list[str]:
 def round_trip(tokenizer: Any, answer: str) -> tuple[str, str, int]:
     """(condition, next_action, n_tokens) after `answer` is encoded and decoded the way the
     Instructor's `generate` decodes its output (`skip_special_tokens=True`), then parsed."""
-    ids = tokenizer(answer, add_special_tokens=False).input_ids
-    back = parse_instruction(tokenizer.decode(ids, skip_special_tokens=True))
-    return back.condition, back.next_action, len(ids)
+    text, n_tokens = _decoded(tokenizer, answer)
+    back = parse_instruction(text)
+    return back.condition, back.next_action, n_tokens
 
 
 def unsaid_words(tokenizer: Any, text: str) -> list[str]:
     """Words of `text` that do not come back out of `tokenizer` (empty when it round-trips)."""
-    back = tokenizer.decode(tokenizer(text, add_special_tokens=False).input_ids, skip_special_tokens=True)
+    back, _ = _decoded(tokenizer, text)
     return [] if back == text else _lost_words(tokenizer, text, back)
+
+
+def _decoded(tokenizer: Any, text: str) -> tuple[str, int]:
+    """`text` encoded and decoded as `generate` decodes (`skip_special_tokens=True`), and its token count."""
+    ids = tokenizer(text, add_special_tokens=False).input_ids
+    return tokenizer.decode(ids, skip_special_tokens=True), len(ids)
 
 
 def _lost_words(tokenizer: Any, text: str, back: str) -> list[str]:
